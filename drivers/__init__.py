@@ -1,0 +1,1 @@
+"""Fieldbus drivers (CAN / CiA 402, Modbus) and their simulated devices."""

@@ -1,0 +1,1 @@
+"""spray-stack: robotic spray painting of complex curved surfaces."""

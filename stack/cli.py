@@ -1,0 +1,71 @@
+"""`spraystack` console script: one subcommand per pipeline stage.
+
+Each stage module that offers a subcommand exposes ``add_arguments(parser)``
+and ``run(args) -> int``; they are imported lazily so ``spraystack --help``
+stays fast and a broken optional stage cannot take the others down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+from stack.errors import SprayStackError
+
+#: subcommand name -> (module path, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "deposition": (
+        "stack.deposition.cli",
+        "deposition model and optimal stroke overlap / gun speed (reference §1)",
+    ),
+    "paths": ("stack.paths_cli", "workpiece -> patches -> strokes and gun poses -> coating"),
+    "order": ("stack.ttoi.cli", "order trajectories into the shortest tour (TTOI, reference §2-3)"),
+    "plan": ("stack.plan_cli", "whole chain to a timed joint trajectory (IK + TOPP-RA)"),
+    "run": ("stack.run_cli", "execute a trajectory on the simulated cell"),
+}
+
+
+def _stage_available(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, object | None]:
+    """Parser with every available subcommand; only the one named in ``argv`` is imported."""
+    parser = argparse.ArgumentParser(
+        prog="spraystack",
+        description="Robotic spray painting of complex curved surfaces.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    chosen = None
+    for name, (module_path, help_text) in SUBCOMMANDS.items():
+        if not _stage_available(module_path):
+            continue
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if argv and argv[0] == name:
+            chosen = importlib.import_module(module_path)
+            chosen.add_arguments(p)
+    return parser, chosen
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser, module = build_parser(argv)
+    args = parser.parse_args(argv)
+    try:
+        return int(module.run(args) or 0)
+    except SprayStackError as exc:
+        print(f"spraystack {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"spraystack {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
