@@ -291,3 +291,51 @@ def model_from_name(name: str, radius_m: float = PAPER_RADIUS_M, **overrides: fl
         scale = paper_flow_um_m2_s(radius_m) / model.flow_um_m2_s()
         model = model.with_params(peak_rate_um_s=model.peak_rate_um_s * scale)
     return model
+
+
+@dataclass(frozen=True)
+class StandoffScaled(DepositionModel):
+    """A model measured at standoff h₀ seen from another standoff h (straight-line cone).
+
+    With k = h₀/h the footprint grows by 1/k and the rate falls by k² (same flow):
+    f_h(x, y) = k² f(kx, ky), J_h(x) = k J(kx).
+    """
+
+    base: DepositionModel
+    standoff_m: float
+
+    def __post_init__(self) -> None:
+        _check_positive(standoff_m=self.standoff_m)
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return self.base.name
+
+    @property
+    def _k(self) -> float:
+        return self.base.standoff_m / self.standoff_m
+
+    @property
+    def extent_m(self) -> tuple[float, float]:
+        a, b = self.base.extent_m
+        return (a / self._k, b / self._k)
+
+    def rate_um_s(self, across_m, along_m):
+        k = self._k
+        return k**2 * self.base.rate_um_s(np.asarray(across_m) * k, np.asarray(along_m) * k)
+
+    def stripe_integral(self, offset_m):
+        k = self._k
+        return k * self.base.stripe_integral(np.asarray(offset_m, dtype=float) * k)
+
+    def params(self) -> dict[str, float]:
+        return {**self.base.params(), "standoff_m": self.standoff_m}
+
+
+def at_standoff(model: DepositionModel, standoff_m: float) -> DepositionModel:
+    """``model`` as it sprays from ``standoff_m`` (itself when that is its own standoff)."""
+    if abs(standoff_m - model.standoff_m) < 1e-12:
+        return model
+    if isinstance(model, StandoffScaled):
+        model = model.base
+    return StandoffScaled(model, standoff_m)

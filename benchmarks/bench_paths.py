@@ -1,0 +1,73 @@
+"""Patch + raster + coating on the demo parts: time per stage, film at 200 gauge points,
+and coating throughput in point-samples per second.
+
+Run: .venv/bin/python benchmarks/bench_paths.py [--parts hood compound plate] [--json]
+Targets (issue 3): demo:hood ≥ 98 % of 200 points in 50 ± 10 µm; hood chain < 10 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from stack.coating import predict_thickness
+from stack.config import PathsConfig
+from stack.pipeline import plan_paths
+from stack.raster import program_from_strokes
+
+
+def bench(part: str) -> dict:
+    t0 = time.perf_counter()
+    result = plan_paths(PathsConfig(), part=f"demo:{part}")
+    wall = time.perf_counter() - t0
+    # Coating throughput: (surface points) × (densified gun samples that paint them).
+    wp, patches = result.workpiece, result.patches
+    ids = np.unique(wp.mesh.faces[patches.face_patch >= 0])
+    program = program_from_strokes(result.strokes)
+    guns = program.sub_samples()[0]
+    t1 = time.perf_counter()
+    predict_thickness(result.model, program, wp.mesh.vertices[ids], wp.vertex_normals[ids], wp.mesh)
+    coat = time.perf_counter() - t1
+    s = result.coating.samples
+    return {
+        "part": part,
+        "patches": len(patches),
+        "strokes": len(result.strokes),
+        "poses": result.poses,
+        "wall_s": round(wall, 3),
+        "stage_s": {k: round(v, 3) for k, v in result.seconds.items()},
+        "within_tolerance_200": s.within_tolerance_fraction,
+        "film_200_um": {"mean": s.mean, "min": s.min, "max": s.max, "std": s.std},
+        "coating_points": int(len(ids)),
+        "coating_gun_samples": int(len(guns)),
+        "coating_s": round(coat, 3),
+        "point_samples_per_s": len(ids) * len(guns) / coat,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--parts", nargs="+", default=["hood", "compound", "plate"])
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    rows = [bench(p) for p in args.parts]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return
+    for r in rows:
+        f = r["film_200_um"]
+        print(
+            f"demo:{r['part']:<9} {r['patches']} patches {r['strokes']:3d} strokes "
+            f"{r['poses']:5d} poses | chain {r['wall_s']:.2f} s {r['stage_s']} | "
+            f"200 pts: {100 * r['within_tolerance_200']:.1f} % in tol, mean {f['mean']:.1f} "
+            f"min {f['min']:.1f} max {f['max']:.1f} µm | coating {r['coating_points']} pts × "
+            f"{r['coating_gun_samples']} gun samples in {r['coating_s']:.2f} s = "
+            f"{r['point_samples_per_s'] / 1e6:.0f} M point-samples/s"
+        )
+
+
+if __name__ == "__main__":
+    main()

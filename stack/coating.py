@@ -1,0 +1,390 @@
+"""Film-thickness prediction on curved surfaces from a gun program (reference §4, evaluation).
+
+A deposition model gives the rate f_p on a flat plate perpendicular to the gun axis at the
+reference standoff h₀. For a surface point p (unit normal n) and a gun at g with unit axis a,
+let w = p − g, h = w·a (axial distance) and ρ = |w − h a| (distance off the axis). The ray from
+the gun through p crosses the reference plane at lateral position ρ₀ = ρ h₀/h. Conserving the
+paint flux through the solid angle the ray sweeps gives
+
+    f_s(p) = f_p(ρ₀) · (h₀/h)² · cos β / cos α,
+
+with cos α = h/|w| (ray to gun axis) and cos β = n·(g − p)/|g − p| (ray to surface normal).
+(h₀/h)² is the standoff correction, cos β / cos α the incidence correction; on the calibration
+plate (h = h₀, n = −a) both are 1 and f_s = f_p. Points facing away (cos β ≤ 0), behind the gun
+(h ≤ 0) or occluded from the gun (a ray cast from p towards g hits the part first) get no paint.
+
+The film is Σ_j f_s(p; g_j) Δt_j over the gun samples j while the valve is open. Samples are
+densified so the gun moves at most ``max_step_m`` between them; pairs (point, sample) within
+reach are found with a KD-tree, and occlusion rays are cast once per point and stretch of
+``occlusion_stride`` samples (embree through trimesh where installed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from stack.deposition.models import DepositionModel
+from stack.errors import ConfigError
+
+MAX_STEP_M = 0.004
+#: Reach of the search around the aim point, in footprint radii / reference standoffs.
+REACH_RADII = 1.25
+REACH_STANDOFFS = 0.4
+
+
+@dataclass(frozen=True)
+class SprayProgram:
+    """Gun samples in time order: where the gun is, where it points, when, valve state.
+
+    The valve state of sample i holds until sample i + 1 (as a control loop commands it).
+    ``along`` orients non-circular footprints (the stroke direction; any vector not parallel
+    to the axis will do).
+    """
+
+    positions: np.ndarray  # (N, 3) m
+    axes: np.ndarray  # (N, 3) unit spray directions
+    along: np.ndarray  # (N, 3)
+    times_s: np.ndarray  # (N,) non-decreasing
+    valve_open: np.ndarray  # (N,) bool
+
+    @classmethod
+    def from_samples(
+        cls, positions: np.ndarray, axes: np.ndarray, times_s: np.ndarray, valve_open: np.ndarray
+    ) -> SprayProgram:
+        """Program from timed samples (e.g. a trajectory's TCP at the control period)."""
+        positions = np.asarray(positions, float)
+        times_s = np.asarray(times_s, float)
+        if np.any(np.diff(times_s) < 0) or not np.all(np.isfinite(times_s)):
+            raise ConfigError("spray program times must be finite and non-decreasing")
+        return cls(positions, _unit(axes), _along(positions), times_s, np.asarray(valve_open, bool))
+
+    @classmethod
+    def from_speeds(
+        cls,
+        positions: np.ndarray,
+        axes: np.ndarray,
+        speed_m_s: np.ndarray,
+        valve_open: np.ndarray,
+        travel_speed_m_s: float = 1.0,
+    ) -> SprayProgram:
+        """Program for a gun following ``positions`` ideally at the given local speeds.
+
+        Where the speed is not given (nan, air moves) the gun is assumed to travel at
+        ``travel_speed_m_s``; with the valve shut that only affects the program's duration.
+        """
+        positions = np.asarray(positions, float)
+        open_ = np.asarray(valve_open, bool)
+        speed = np.asarray(speed_m_s, float)
+        if np.any(~(speed[open_] > 0)):
+            raise ConfigError("gun speed must be > 0 wherever the valve is open")
+        speed = np.where(np.isfinite(speed) & (speed > 0), speed, travel_speed_m_s)
+        seg = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+        seg_t = seg / (0.5 * (speed[1:] + speed[:-1]))
+        times = np.concatenate([[0.0], np.cumsum(seg_t)])
+        return cls(positions, _unit(axes), _along(positions), times, open_)
+
+    def sub_samples(self, max_step_m: float = MAX_STEP_M):
+        """Midpoints of sub-segments no longer than ``max_step_m`` on open-valve segments:
+        (positions, axes, along, dwell_s) - each sub-sample stands for its slice of time."""
+        p = self.positions
+        if len(p) < 2:
+            empty = np.zeros((0, 3))
+            return empty, empty, empty, np.zeros(0)
+        open_seg = np.flatnonzero(self.valve_open[:-1])
+        seg = np.linalg.norm(p[open_seg + 1] - p[open_seg], axis=1)
+        seg_time = self.times_s[open_seg + 1] - self.times_s[open_seg]
+        pieces = np.maximum(np.ceil(seg / max_step_m), 1).astype(int)
+        a = np.repeat(open_seg, pieces)
+        starts = np.repeat(np.cumsum(pieces) - pieces, pieces)
+        frac = ((np.arange(pieces.sum()) - starts + 0.5) / np.repeat(pieces, pieces))[:, None]
+        positions = p[a] + frac * (p[a + 1] - p[a])
+        axes = _unit(self.axes[a] + frac * (self.axes[a + 1] - self.axes[a]))
+        along = self.along[a] + frac * (self.along[a + 1] - self.along[a])
+        dwell = np.repeat(seg_time / pieces, pieces)
+        return positions, axes, along, dwell
+
+    @property
+    def spray_time_s(self) -> float:
+        dt = np.diff(self.times_s)
+        return float(dt[self.valve_open[:-1]].sum())
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, float)
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    if np.any(norm == 0) or not np.all(np.isfinite(norm)):
+        raise ConfigError("spray axes must be finite non-zero vectors")
+    return v / norm
+
+
+def _along(positions: np.ndarray) -> np.ndarray:
+    if len(positions) < 2:
+        return np.tile([1.0, 0.0, 0.0], (len(positions), 1))
+    return np.gradient(positions, axis=0)
+
+
+def footprint_rate(
+    model: DepositionModel,
+    points: np.ndarray,
+    normals: np.ndarray,
+    gun: np.ndarray,
+    axis: np.ndarray,
+    along: np.ndarray,
+) -> np.ndarray:
+    """f_s (µm/s) at surface points for gun poses, row by row (the formula in the module doc)."""
+    w = points - gun
+    h = np.einsum("ij,ij->i", w, axis)
+    dist = np.linalg.norm(w, axis=1)
+    lateral = w - h[:, None] * axis
+    # Footprint frame: 'along' made perpendicular to the axis; 'across' completes it.
+    al = along - np.einsum("ij,ij->i", along, axis)[:, None] * axis
+    al_norm = np.linalg.norm(al, axis=1)
+    fallback = np.cross(axis, np.where(np.abs(axis[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    al = np.where(al_norm[:, None] > 1e-9, al / np.maximum(al_norm, 1e-12)[:, None], fallback)
+    al = al / np.linalg.norm(al, axis=1, keepdims=True)
+    ac = np.cross(axis, al)
+    h0 = model.standoff_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(h > 1e-6, h0 / h, 0.0)
+        x0 = np.einsum("ij,ij->i", lateral, ac) * scale
+        y0 = np.einsum("ij,ij->i", lateral, al) * scale
+        cos_alpha = np.where(dist > 0, h / dist, 0.0)
+        cos_beta = np.where(dist > 0, -np.einsum("ij,ij->i", normals, w) / dist, 0.0)
+        rate = model.rate_um_s(x0, y0) * scale**2 * cos_beta / cos_alpha
+    ok = (h > 1e-6) & (cos_beta > 0) & (cos_alpha > 0)
+    return np.where(ok, rate, 0.0)
+
+
+def predict_thickness(
+    model: DepositionModel,
+    program: SprayProgram,
+    points: np.ndarray,
+    normals: np.ndarray,
+    mesh: trimesh.Trimesh | None = None,
+    max_step_m: float = MAX_STEP_M,
+    occlusion_stride: int = 8,
+    chunk: int = 2048,
+) -> np.ndarray:
+    """Film thickness (µm) at ``points`` (unit ``normals``) laid by ``program``.
+
+    With ``mesh`` given, paint that the part itself shadows is removed by ray casting.
+    """
+    points = np.asarray(points, float)
+    normals = _unit(normals)
+    guns, axes, along, dwell = program.sub_samples(max_step_m)
+    film = np.zeros(len(points))
+    for i, j, rate in deposition_pairs(
+        model, guns, axes, along, points, normals, mesh, occlusion_stride, chunk
+    ):
+        film += np.bincount(i, weights=rate * dwell[j], minlength=len(points))
+    return film
+
+
+def deposition_pairs(
+    model: DepositionModel,
+    guns: np.ndarray,
+    axes: np.ndarray,
+    along: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    mesh: trimesh.Trimesh | None = None,
+    occlusion_stride: int = 8,
+    chunk: int = 2048,
+):
+    """Yield (point index i, gun sample j, rate f_s in µm/s) for every pair that gets paint,
+    in chunks of gun samples; occluded pairs are dropped when ``mesh`` is given."""
+    if len(guns) == 0 or len(points) == 0:
+        return
+    h0, reach_r = model.standoff_m, max(model.extent_m)
+    radius = math.hypot(REACH_RADII * reach_r, REACH_STANDOFFS * h0)
+    tree = cKDTree(points)
+    ray = mesh.ray if mesh is not None else None
+    for start in range(0, len(guns), chunk):
+        idx = np.arange(start, min(start + chunk, len(guns)))
+        aim = guns[idx] + h0 * axes[idx]
+        pairs = cKDTree(aim).sparse_distance_matrix(tree, radius, output_type="ndarray")
+        if len(pairs) == 0:
+            continue
+        j = idx[pairs["i"]]
+        i = pairs["j"]
+        rate = footprint_rate(model, points[i], normals[i], guns[j], axes[j], along[j])
+        keep = rate > 0
+        i, j, rate = i[keep], j[keep], rate[keep]
+        if ray is not None and len(i):
+            visible = _visible(ray, points, normals, guns, i, j, occlusion_stride)
+            i, j, rate = i[visible], j[visible], rate[visible]
+        yield i, j, rate
+
+
+def _visible(ray, points, normals, guns, i, j, stride) -> np.ndarray:
+    """Whether the straight line from point i to gun sample j is free of the part."""
+    key = i.astype(np.int64) * (len(guns) // stride + 2) + j // stride
+    unique, inverse = np.unique(key, return_inverse=True)
+    first = np.zeros(len(unique), dtype=np.int64)
+    first[inverse[::-1]] = np.arange(len(key))[::-1]
+    pi, gj = i[first], j[first]
+    offset = 1e-4
+    origins = points[pi] + offset * normals[pi]
+    to_gun = guns[gj] - origins
+    length = np.linalg.norm(to_gun, axis=1)
+    directions = to_gun / length[:, None]
+    blocked = np.zeros(len(unique), dtype=bool)
+    locations, ray_index, _ = ray.intersects_location(origins, directions, multiple_hits=False)
+    if len(ray_index):
+        hit_dist = np.linalg.norm(locations - origins[ray_index], axis=1)
+        blocked[ray_index[hit_dist < length[ray_index] - 1e-4]] = True
+    return ~blocked[inverse]
+
+
+@dataclass(frozen=True)
+class ThicknessStats:
+    """Film statistics at a set of points (µm)."""
+
+    mean: float
+    min: float
+    max: float
+    std: float
+    within_tolerance_fraction: float
+    samples: int
+
+    @classmethod
+    def of(cls, film_um: np.ndarray, target_um: float, tolerance_um: float) -> ThicknessStats:
+        film_um = np.asarray(film_um, float)
+        if film_um.size == 0:
+            raise ConfigError("no sample points to evaluate the coating at")
+        inside = np.abs(film_um - target_um) <= tolerance_um
+        return cls(
+            float(film_um.mean()),
+            float(film_um.min()),
+            float(film_um.max()),
+            float(film_um.std()),
+            float(inside.mean()),
+            int(film_um.size),
+        )
+
+    def to_json(self) -> dict:
+        return {
+            "mean": self.mean,
+            "min": self.min,
+            "max": self.max,
+            "std": self.std,
+            "within_tolerance_fraction": self.within_tolerance_fraction,
+            "samples": self.samples,
+        }
+
+
+def even_surface_samples(
+    mesh: trimesh.Trimesh,
+    vertex_normals: np.ndarray,
+    faces: np.ndarray,
+    count: int = 200,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` points spread evenly over the given faces (k-means centroids of dense area
+    samples, snapped back onto those faces), with their interpolated vertex normals.
+
+    Centroids sit about half a cell inside the painted boundary, as a gauge operator would
+    place them; the paper measures at 200 such points.
+    """
+    from scipy.cluster.vq import kmeans2
+
+    faces = np.asarray(faces)
+    if len(faces) == 0:
+        raise ConfigError("no painted faces to sample the coating on")
+    sub = mesh.submesh([faces], append=True, repair=False)
+    dense, _ = trimesh.sample.sample_surface(sub, max(40 * count, 8000), seed=seed)
+    centroids, _ = kmeans2(dense, count, seed=seed, minit="++")
+    closest, _, tri = trimesh.proximity.closest_point(sub, centroids)
+    bary = trimesh.triangles.points_to_barycentric(sub.triangles[tri], closest)
+    vn = np.asarray(vertex_normals)[mesh.faces[faces[tri]]]
+    normals = _unit(np.einsum("ij,ijk->ik", bary, vn))
+    return closest, normals
+
+
+def plot_thickness_map(
+    mesh: trimesh.Trimesh,
+    faces: np.ndarray,
+    vertex_film_um: np.ndarray,
+    target_um: float,
+    tolerance_um: float,
+    path,
+    title: str = "",
+    samples: np.ndarray | None = None,
+    sample_film_um: np.ndarray | None = None,
+) -> None:
+    """Heat-map of the painted faces coloured by film thickness (oblique view and plan view).
+
+    ``vertex_film_um`` is indexed like ``mesh.vertices``. The colour scale is centred on the
+    target and spans target ± 2·tolerance so out-of-tolerance areas stand out.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from stack.io import save_figure_atomic
+
+    faces = np.asarray(faces)
+    tri = mesh.vertices[mesh.faces[faces]]
+    face_film = np.asarray(vertex_film_um)[mesh.faces[faces]].mean(axis=1)
+    norm = matplotlib.colors.Normalize(target_um - 2 * tolerance_um, target_um + 2 * tolerance_um)
+    cmap = matplotlib.colormaps["RdYlBu_r"]
+    fig = plt.figure(figsize=(13, 5.5))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    ax3.add_collection3d(
+        Poly3DCollection(tri, facecolors=cmap(norm(face_film)), edgecolors="none", linewidths=0)
+    )
+    lo, hi = tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)
+    centre, half = (lo + hi) / 2, (hi - lo).max() / 2
+    for setter, c in zip((ax3.set_xlim, ax3.set_ylim, ax3.set_zlim), centre, strict=True):
+        setter(c - half, c + half)
+    ax3.view_init(elev=35, azim=-60)
+    ax3.set_xlabel("x (m)")
+    ax3.set_ylabel("y (m)")
+    ax3.set_zlabel("z (m)")
+    ax2 = fig.add_subplot(1, 2, 2)
+    xy = mesh.vertices[:, :2]
+    ax2.tripcolor(xy[:, 0], xy[:, 1], mesh.faces[faces], facecolors=face_film, cmap=cmap, norm=norm)
+    if samples is not None:
+        inside = np.abs(np.asarray(sample_film_um) - target_um) <= tolerance_um
+        ax2.scatter(*samples[inside, :2].T, s=6, c="k", marker="o", label="sample in tolerance")
+        ax2.scatter(*samples[~inside, :2].T, s=24, c="m", marker="x", label="sample out")
+        ax2.legend(loc="upper right", fontsize=7)
+    ax2.set_aspect("equal")
+    ax2.set_xlabel("x (m)")
+    ax2.set_ylabel("y (m)")
+    ax2.set_title("plan view")
+    fig.colorbar(matplotlib.cm.ScalarMappable(norm, cmap), ax=ax2, label="film thickness (µm)")
+    fig.suptitle(title or "predicted film thickness")
+    fig.tight_layout()
+    save_figure_atomic(path, lambda tmp, fmt: fig.savefig(tmp, format=fmt, dpi=110))
+    plt.close(fig)
+
+
+def plot_thickness_histogram(
+    film_um: np.ndarray, target_um: float, tolerance_um: float, path, title: str = ""
+) -> None:
+    """Histogram of film thickness with the tolerance band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from stack.io import save_figure_atomic
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.axvspan(target_um - tolerance_um, target_um + tolerance_um, color="tab:green", alpha=0.12)
+    ax.axvline(target_um, color="tab:green")
+    ax.hist(np.asarray(film_um), bins=60, color="tab:blue")
+    ax.set_xlabel("film thickness (µm)")
+    ax.set_ylabel("points")
+    ax.set_title(title or "film thickness")
+    fig.tight_layout()
+    save_figure_atomic(path, lambda tmp, fmt: fig.savefig(tmp, format=fmt, dpi=110))
+    plt.close(fig)

@@ -1,0 +1,59 @@
+"""`spraystack paths`: workpiece → patches → strokes and gun poses → predicted coating."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from stack.config import PathsConfig, load_yaml, parse_config
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("part", help="mesh file (STL/OBJ/PLY/GLB/...) or demo:plate|hood|compound")
+    p.add_argument("--units", choices=["mm", "m", "cm", "in"], help="units of the mesh file")
+    p.add_argument(
+        "--subdivide", action="store_true", help="refine a mesh too coarse for the spray radius"
+    )
+    p.add_argument("--config", type=Path, metavar="FILE.yaml", help="paint/raster options")
+    p.add_argument("--out", type=Path, default=Path("out/paths"), help="output directory")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from stack.pipeline import plan_paths, staged_directory, write_paths_outputs
+
+    data = load_yaml(args.config) if args.config else {}
+    cfg = parse_config(data, PathsConfig, str(args.config or "<defaults>"))
+    base = args.config.resolve().parent if args.config else Path.cwd()
+    if args.subdivide:
+        cfg = cfg.model_copy(
+            update={"workpiece": cfg.workpiece.model_copy(update={"subdivide": True})}
+        )
+    result = plan_paths(cfg, base, part=args.part, units=args.units, progress=not args.json)
+    with staged_directory(args.out) as tmp:
+        write_paths_outputs(result, tmp)
+    summary = result.summary()
+    summary["out"] = str(args.out)
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    t = summary.get("thickness_um", {})
+    print(f"part          {summary['part']}")
+    print(f"patches       {summary['patches']}")
+    print(f"strokes       {summary['strokes']}  ({summary['poses']} gun poses)")
+    print(
+        f"raster        spacing {summary['spacing_mm']:.1f} mm, speed "
+        f"{summary['speed_mm_s']:.1f} mm/s, standoff {summary['standoff_mm']:.0f} mm"
+    )
+    print(f"spray length  {summary['spray_length_m']:.2f} m")
+    if t:
+        print(
+            f"film at {t['samples']} points  mean {t['mean']:.1f}  min {t['min']:.1f}  "
+            f"max {t['max']:.1f}  std {t['std']:.2f} µm; "
+            f"{100 * t['within_tolerance_fraction']:.1f} % within tolerance"
+        )
+    for note in summary["notes"]:
+        print(f"note          {note}")
+    print(f"wrote         {args.out}/")
+    return 0

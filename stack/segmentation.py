@@ -1,0 +1,477 @@
+"""Patches: split a workpiece's paintable surface into pieces a raster can paint (reference §1).
+
+Algorithm (all on the paintable faces):
+
+1. Smooth regions: connected components of the face graph after cutting sharp edges
+   (dihedral angle > ``sharp_edge_deg``), via ``mesh.face_adjacency_angles`` and scipy.
+2. A smooth region whose normals all lie within ``max_normal_deviation_deg`` of its
+   area-weighted mean normal is one patch. Otherwise it is split by region growing: from a
+   seed (the face closest to the remaining faces' mean normal) grow best-first across smooth
+   edges, accepting a face while its normal stays within the deviation of the running
+   area-weighted patch normal.
+3. Slivers (area < ``min_patch_area_m2``) are merged, smallest first, into the adjacent patch
+   with the most similar mean normal; a sliver with no painted neighbour (an island, e.g. a
+   lone facet between unpainted walls) is left unpainted and reported in ``notes``.
+4. Overrides: ``labels`` (per-face patch ids, -1 = not painted) replace 1-3; ``target_count``
+   merges the most similar adjacent pair (the pair whose union has the smallest worst-face
+   deviation from its mean normal) until the count is reached; when there are too few
+   patches it first re-grows with a tighter deviation.
+
+Patches are numbered by decreasing area. Seams are the shared edges of adjacent patches.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass
+
+import networkx as nx
+import numpy as np
+import scipy.sparse as sp
+import trimesh
+from scipy.sparse.csgraph import connected_components
+
+from stack.errors import ConfigError
+from stack.workpiece import Workpiece, angle_weighted_vertex_normals
+
+
+@dataclass(frozen=True)
+class SegmentationOptions:
+    """Thresholds for :func:`segment` (angles in degrees, areas in m^2)."""
+
+    max_normal_deviation_deg: float = 45.0
+    sharp_edge_deg: float = 30.0
+    min_patch_area_m2: float = 0.005
+
+    def __post_init__(self):
+        if not 0 < self.max_normal_deviation_deg <= 180:
+            raise ConfigError(
+                f"max_normal_deviation_deg must be in (0, 180], got {self.max_normal_deviation_deg}"
+            )
+        if not 0 < self.sharp_edge_deg <= 180:
+            raise ConfigError(f"sharp_edge_deg must be in (0, 180], got {self.sharp_edge_deg}")
+        if not self.min_patch_area_m2 >= 0:
+            raise ConfigError(f"min_patch_area_m2 must be >= 0, got {self.min_patch_area_m2}")
+
+
+@dataclass(frozen=True)
+class Patch:
+    """One patch: its faces, area-weighted mean ``normal`` and ``centroid`` (m), the largest
+    angle between a face normal and ``normal``, and the indices of adjacent patches."""
+
+    index: int
+    faces: np.ndarray  # (n,) int, ascending
+    area_m2: float
+    normal: np.ndarray  # (3,) unit
+    centroid: np.ndarray  # (3,) m
+    max_deviation_deg: float
+    neighbours: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Seam:
+    """Boundary shared by patches ``patches = (a, b)``, a < b.
+
+    ``edges`` are mesh vertex index pairs; ``polylines`` chain them into vertex index paths
+    (closed loops repeat their first vertex); ``dihedral_deg`` is the mean dihedral angle
+    across the seam, ``angle_deg`` the angle between the two patch normals.
+    """
+
+    patches: tuple[int, int]
+    edges: np.ndarray  # (E, 2) int
+    polylines: tuple[np.ndarray, ...]
+    length_m: float
+    dihedral_deg: float
+    angle_deg: float
+
+
+@dataclass(frozen=True)
+class Patches:
+    """Segmentation result. ``face_patch[f]`` is the patch of face f, -1 = not painted."""
+
+    workpiece: Workpiece
+    face_patch: np.ndarray  # (F,) int
+    patches: tuple[Patch, ...]
+    seams: tuple[Seam, ...]
+    options: SegmentationOptions
+    notes: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.patches)
+
+    def __iter__(self):
+        return iter(self.patches)
+
+    def __getitem__(self, i: int) -> Patch:
+        return self.patches[i]
+
+    def seam(self, a: int, b: int) -> Seam | None:
+        key = (min(a, b), max(a, b))
+        return next((s for s in self.seams if s.patches == key), None)
+
+    def submesh(self, i: int, local_normals: bool = True) -> trimesh.Trimesh:
+        """Patch ``i`` as its own mesh; ``metadata["vertex_index"]`` maps to workpiece vertices.
+
+        With ``local_normals`` the vertex normals are re-weighted over this patch's faces only,
+        so a seam vertex carries this patch's normal rather than a blend across the crease.
+        """
+        mesh = self.workpiece.mesh
+        faces = mesh.faces[self.patches[i].faces]
+        used, inverse = np.unique(faces, return_inverse=True)
+        sub = trimesh.Trimesh(mesh.vertices[used], inverse.reshape(-1, 3), process=False)
+        if local_normals:
+            normals = angle_weighted_vertex_normals(sub)
+        else:
+            normals = self.workpiece.vertex_normals[used]
+        sub.vertex_normals = normals
+        sub.metadata["vertex_index"] = used
+        sub.metadata["patch"] = i
+        return sub
+
+    def summary(self) -> dict:
+        return {
+            "patches": len(self.patches),
+            "areas_m2": [round(p.area_m2, 6) for p in self.patches],
+            "normals": [np.round(p.normal, 4).tolist() for p in self.patches],
+            "seams": [
+                {"patches": list(s.patches), "length_m": round(s.length_m, 6)} for s in self.seams
+            ],
+            "notes": list(self.notes),
+        }
+
+
+def segment(
+    workpiece: Workpiece,
+    options: SegmentationOptions | None = None,
+    labels=None,
+    target_count: int | None = None,
+) -> Patches:
+    """Split ``workpiece``'s paintable faces into patches (see the module docstring)."""
+    options = options or SegmentationOptions()
+    mesh = workpiece.mesh
+    n_faces = len(mesh.faces)
+    notes: list[str] = []
+    if labels is not None:
+        if target_count is not None:
+            raise ConfigError("give either labels or target_count, not both")
+        face_patch = _check_labels(labels, n_faces)
+        notes.append("patches from user labels")
+    else:
+        graph = _FaceGraph(workpiece)
+        face_patch = _grow_and_merge(graph, options, notes)
+        if face_patch.max() < 0:
+            raise ConfigError(
+                f"{workpiece.source}: every patch is smaller than min_patch_area_m2 = "
+                f"{options.min_patch_area_m2:g}"
+            )
+        if target_count is not None:
+            if int(target_count) != target_count or target_count < 1:
+                raise ConfigError(f"target_count must be a positive integer, got {target_count}")
+            face_patch = _reach_count(graph, options, face_patch, int(target_count), notes)
+    return _build(workpiece, face_patch, options, notes)
+
+
+# ----------------------------------------------------------------------------- internals
+
+
+class _FaceGraph:
+    """Adjacency of paintable faces, with dihedral angles and shared-edge lengths."""
+
+    def __init__(self, wp: Workpiece):
+        mesh = wp.mesh
+        self.n = len(mesh.faces)
+        self.paint = wp.paintable_faces
+        self.normals = wp.face_normals
+        self.areas = mesh.area_faces
+        pairs = mesh.face_adjacency
+        keep = self.paint[pairs[:, 0]] & self.paint[pairs[:, 1]]
+        self.pairs = pairs[keep]
+        self.angles = mesh.face_adjacency_angles[keep]
+        edges = mesh.face_adjacency_edges[keep]
+        self.edge_len = np.linalg.norm(
+            mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1
+        )
+
+    def smooth_csr(self, sharp_deg: float) -> sp.csr_matrix:
+        smooth = self.angles <= np.radians(sharp_deg)
+        a, b = self.pairs[smooth].T
+        data = np.ones(2 * len(a))
+        return sp.csr_matrix((data, (np.r_[a, b], np.r_[b, a])), shape=(self.n, self.n))
+
+
+def _check_labels(labels, n_faces: int) -> np.ndarray:
+    arr = np.asarray(labels)
+    if arr.shape != (n_faces,):
+        raise ConfigError(f"labels: got {arr.size} entries, the mesh has {n_faces} faces")
+    if not np.issubdtype(arr.dtype, np.integer):
+        if not np.all(np.isfinite(arr)) or not np.all(arr == np.round(arr)):
+            raise ConfigError("labels must be integers (-1 = not painted)")
+        arr = arr.astype(np.int64)
+    if arr.min() < -1:
+        raise ConfigError(f"labels must be >= -1 (-1 = not painted), got {arr.min()}")
+    out = np.full(n_faces, -1, np.int64)
+    painted = arr >= 0
+    if not painted.any():
+        raise ConfigError("labels: no face is assigned to a patch")
+    out[painted] = np.unique(arr[painted], return_inverse=True)[1]
+    return out
+
+
+def _grow_and_merge(g: _FaceGraph, opt: SegmentationOptions, notes=None) -> np.ndarray:
+    csr = g.smooth_csr(opt.sharp_edge_deg)
+    paint_idx = np.flatnonzero(g.paint)
+    _, comp = connected_components(csr[paint_idx][:, paint_idx], directed=False)
+    cos_max = np.cos(np.radians(opt.max_normal_deviation_deg))
+    face_patch = np.full(g.n, -1, np.int64)
+    order = np.argsort(comp, kind="stable")
+    splits = np.flatnonzero(np.diff(comp[order])) + 1
+    next_label = 0
+    for region in np.split(paint_idx[order], splits):
+        mean = _unit((g.normals[region] * g.areas[region, None]).sum(axis=0))
+        if np.all(g.normals[region] @ mean >= cos_max - 1e-9):
+            face_patch[region] = next_label
+            next_label += 1
+        else:
+            next_label = _region_grow(g, csr, region, cos_max, face_patch, next_label)
+    return _merge_slivers(g, face_patch, opt.min_patch_area_m2, notes)
+
+
+def _region_grow(g, csr, region, cos_max, face_patch, next_label) -> int:
+    """Best-first growth inside one smooth region; writes labels, returns the next label.
+
+    Seeds sit in the dominant normal direction of what is left (the ~6 deg normal bin with
+    the most area), so the big flat or gently curved part of a region becomes one patch and
+    the steep rest is split off, independent of face order.
+    """
+    indptr, indices = csr.indptr, csr.indices.tolist()
+    normals, areas = g.normals, g.areas
+    free = np.zeros(g.n, bool)
+    free[region] = True
+    left = len(region)
+    while left:
+        rest = np.flatnonzero(free)
+        bins, inv = np.unique(np.round(normals[rest] * 10), axis=0, return_inverse=True)
+        inv = inv.ravel()
+        best = np.argmax(np.bincount(inv, areas[rest], minlength=len(bins)))
+        seed = int(rest[np.flatnonzero(inv == best)[0]])
+        acc = normals[seed] * areas[seed]
+        face_patch[seed] = next_label
+        free[seed] = False
+        left -= 1
+        heap = [(0.0, j) for j in indices[indptr[seed] : indptr[seed + 1]] if free[j]]
+        heapq.heapify(heap)
+        while heap:
+            _, f = heapq.heappop(heap)
+            if not free[f]:
+                continue
+            n = _unit(acc)
+            if normals[f] @ n < cos_max:
+                continue  # may seed or join a later patch
+            face_patch[f] = next_label
+            free[f] = False
+            left -= 1
+            acc = acc + normals[f] * areas[f]
+            n = _unit(acc)
+            for j in indices[indptr[f] : indptr[f + 1]]:
+                if free[j]:
+                    heapq.heappush(heap, (-float(normals[j] @ n), j))
+        # the running mean drifts while growing: hand back faces the final mean rejects
+        for _ in range(5):
+            members = np.flatnonzero(face_patch == next_label)
+            n = _unit((normals[members] * areas[members, None]).sum(axis=0))
+            out = members[(normals[members] @ n < cos_max - 1e-9) & (members != seed)]
+            if not len(out):
+                break
+            face_patch[out] = -1
+            free[out] = True
+            left += len(out)
+        next_label += 1
+    return next_label
+
+
+def _patch_stats(g: _FaceGraph, face_patch: np.ndarray):
+    painted = face_patch >= 0
+    k = int(face_patch.max()) + 1 if painted.any() else 0
+    area = np.bincount(face_patch[painted], g.areas[painted], minlength=k)
+    wn = g.normals[painted] * g.areas[painted, None]
+    nsum = np.stack([np.bincount(face_patch[painted], wn[:, i], minlength=k) for i in range(3)], 1)
+    return area, nsum
+
+
+def _patch_pairs(g: _FaceGraph, face_patch: np.ndarray):
+    """Adjacent patch pairs (a < b) and their shared-edge length."""
+    la, lb = face_patch[g.pairs[:, 0]], face_patch[g.pairs[:, 1]]
+    sel = (la != lb) & (la >= 0) & (lb >= 0)
+    if not sel.any():
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    key = np.column_stack([np.minimum(la[sel], lb[sel]), np.maximum(la[sel], lb[sel])])
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    return uniq, np.bincount(inv.ravel(), g.edge_len[sel])
+
+
+def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
+    face_patch = _compact(face_patch)
+    while True:
+        area, nsum = _patch_stats(g, face_patch)
+        pairs, seam_len = _patch_pairs(g, face_patch)
+        small = [p for p in np.argsort(area) if area[p] < min_area]
+        normal = nsum / np.maximum(np.linalg.norm(nsum, axis=1, keepdims=True), 1e-300)
+        merged = False
+        for p in small:
+            touch = (pairs == p).any(axis=1)
+            if not touch.any():
+                continue  # an isolated island: keep it
+            other = pairs[touch].sum(axis=1) - p
+            score = normal[other] @ normal[p] + 1e-9 * seam_len[touch]
+            face_patch[face_patch == p] = other[np.argmax(score)]
+            merged = True
+            break
+        if not merged:
+            islands = [p for p in small if not (pairs == p).any()]
+            if islands and notes is not None:
+                notes.append(
+                    f"{len(islands)} isolated sliver(s) below {min_area:g} m^2 left unpainted "
+                    f"({area[islands].sum():.3g} m^2)"
+                )
+            face_patch[np.isin(face_patch, islands)] = -1
+            return _compact(face_patch)
+        face_patch = _compact(face_patch)
+
+
+def _reach_count(g, opt, face_patch, target, notes) -> np.ndarray:
+    dev = opt.max_normal_deviation_deg
+    while face_patch.max() + 1 < target and dev > 5.0:
+        dev *= 0.75
+        tighter = SegmentationOptions(dev, opt.sharp_edge_deg, opt.min_patch_area_m2)
+        face_patch = _grow_and_merge(g, tighter)
+    have = int(face_patch.max()) + 1
+    if have < target:
+        raise ConfigError(
+            f"cannot split the surface into {target} patches: only {have} found even at "
+            f"{dev:.1f} deg normal deviation (use labels= for a manual split)"
+        )
+    if dev != opt.max_normal_deviation_deg:
+        notes.append(f"re-grown at {dev:.1f} deg normal deviation to reach {target} patches")
+    while face_patch.max() + 1 > target:
+        _, nsum = _patch_stats(g, face_patch)
+        pairs, seam_len = _patch_pairs(g, face_patch)
+        if len(pairs) == 0:
+            raise ConfigError(
+                f"cannot merge down to {target} patches: {face_patch.max() + 1} patches "
+                "remain and none of them are adjacent"
+            )
+        # cost of a merge = the worst face deviation from the merged patch's mean normal
+        members = np.argsort(face_patch, kind="stable")
+        bounds = np.searchsorted(face_patch[members], np.arange(face_patch.max() + 2))
+        face_normals = [g.normals[members[bounds[i] : bounds[i + 1]]] for i in range(len(nsum))]
+        cost = np.empty(len(pairs))
+        for j, (a, b) in enumerate(pairs):
+            m = _unit(nsum[a] + nsum[b])
+            cost[j] = -min((face_normals[a] @ m).min(), (face_normals[b] @ m).min())
+        a, b = pairs[np.argmin(cost - 1e-9 * seam_len)]
+        face_patch[face_patch == b] = a
+        face_patch = _compact(face_patch)
+    notes.append(f"target count {target} applied")
+    return face_patch
+
+
+def _compact(face_patch: np.ndarray) -> np.ndarray:
+    out = np.full_like(face_patch, -1)
+    painted = face_patch >= 0
+    out[painted] = np.unique(face_patch[painted], return_inverse=True)[1]
+    return out
+
+
+def _build(wp: Workpiece, face_patch, opt, notes) -> Patches:
+    mesh = wp.mesh
+    areas = mesh.area_faces
+    painted = face_patch >= 0
+    k = int(face_patch.max()) + 1
+    area = np.bincount(face_patch[painted], areas[painted], minlength=k)
+    rank = np.argsort(-area, kind="stable")  # renumber by decreasing area
+    relabel = np.empty(k, np.int64)
+    relabel[rank] = np.arange(k)
+    face_patch = np.where(painted, relabel[np.maximum(face_patch, 0)], -1)
+
+    pairs = mesh.face_adjacency
+    la, lb = face_patch[pairs[:, 0]], face_patch[pairs[:, 1]]
+    sel = (la != lb) & (la >= 0) & (lb >= 0)
+    key = np.column_stack([np.minimum(la[sel], lb[sel]), np.maximum(la[sel], lb[sel])])
+    seam_edges = mesh.face_adjacency_edges[sel]
+    seam_angles = mesh.face_adjacency_angles[sel]
+
+    order = np.argsort(face_patch, kind="stable")
+    start = np.searchsorted(face_patch[order], np.arange(k + 1))
+    centroids = mesh.triangles_center
+    normals, patches = [], []
+    neighbours: dict[int, set[int]] = {i: set() for i in range(k)}
+    for a, b in key:
+        neighbours[int(a)].add(int(b))
+        neighbours[int(b)].add(int(a))
+    for i in range(k):
+        faces = np.sort(order[start[i] : start[i + 1]])
+        w = areas[faces]
+        n = _unit((wp.face_normals[faces] * w[:, None]).sum(axis=0))
+        cos = np.clip(wp.face_normals[faces] @ n, -1.0, 1.0)
+        normals.append(n)
+        patches.append(
+            Patch(
+                index=i,
+                faces=faces,
+                area_m2=float(w.sum()),
+                normal=n,
+                centroid=(centroids[faces] * w[:, None]).sum(axis=0) / w.sum(),
+                max_deviation_deg=float(np.degrees(np.arccos(cos.min()))),
+                neighbours=tuple(sorted(neighbours[i])),
+            )
+        )
+    seams = []
+    if len(key):
+        uniq, inv = np.unique(key, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        for s, (a, b) in enumerate(uniq):
+            edges = seam_edges[inv == s]
+            length = np.linalg.norm(mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1)
+            seams.append(
+                Seam(
+                    patches=(int(a), int(b)),
+                    edges=edges,
+                    polylines=_chain(edges),
+                    length_m=float(length.sum()),
+                    dihedral_deg=float(np.degrees(seam_angles[inv == s].mean())),
+                    angle_deg=float(np.degrees(np.arccos(np.clip(normals[a] @ normals[b], -1, 1)))),
+                )
+            )
+    return Patches(wp, face_patch, tuple(patches), tuple(seams), opt, tuple(notes))
+
+
+def _chain(edges: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Split an edge set into vertex paths, breaking at ends and junctions (degree != 2)."""
+    graph = nx.Graph()
+    graph.add_edges_from(map(tuple, edges.tolist()))
+    seen: set[frozenset] = set()
+    out = []
+    stops = [v for v, d in graph.degree() if d != 2]
+    for s in stops:
+        for nb in graph.neighbors(s):
+            if frozenset((s, nb)) in seen:
+                continue
+            path = [s, nb]
+            seen.add(frozenset((s, nb)))
+            while graph.degree(path[-1]) == 2:
+                nxt = next(v for v in graph.neighbors(path[-1]) if v != path[-2])
+                if frozenset((path[-1], nxt)) in seen:
+                    break
+                seen.add(frozenset((path[-1], nxt)))
+                path.append(nxt)
+            out.append(np.array(path, dtype=np.int64))
+    for cycle in nx.cycle_basis(
+        graph.edge_subgraph(e for e in graph.edges if frozenset(e) not in seen)
+    ):
+        out.append(np.array([*cycle, cycle[0]], dtype=np.int64))
+    return tuple(out)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(v)
+    return v / norm if norm > 0 else v
