@@ -1,0 +1,438 @@
+"""TTOI benchmark: every solver on generated box- and car-like parts, vs the best known.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_ttoi.py              # full run (~10 min)
+    .venv/bin/python benchmarks/bench_ttoi.py --quick      # smaller, fewer reference runs
+    .venv/bin/python benchmarks/bench_ttoi.py --out DIR    # where the PNGs / JSON go
+
+Instances (generator below, deterministic): planar patches on the faces of a box
+(1.0 x 0.6 x 0.5 m) and of a car-like part (body 4.0 x 1.8 x 0.8 m + cabin), rastered
+with parallel strokes at a 100 mm standoff, all stored in the same direction (the index
+baseline runs them boustrophedon).  Patch level: 5-30 patches, one segment per patch,
+corners free; stroke level: 100 / 500 / 2000 strokes (the stroke spacing is scaled to hit
+the count).  Cost: air move with 50 mm retract, around the part (convex-hull detours) for
+patch level and up to 500 strokes, straight retract-move-approach at 2000 strokes.
+
+"Best known" = exact optimum where the DP applies (<= 15 segments), else the best of all
+runs here including long reference runs of ``aco`` with several seeds.  A lower bound
+(segment lengths + half an assignment-problem relaxation of the transitions, valid for
+symmetric costs) is printed for stroke-level instances to show how far "best known" could
+still be from optimal.  If ``stack.raster`` can produce strokes for ``demo:compound``, a
+Table-1-style comparison is printed too; otherwise the script says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from stack.raster import Stroke  # noqa: E402
+from stack.ttoi import AirMoveCost, cost_matrix, patch_instance, stroke_instance  # noqa: E402
+from stack.ttoi.convergence import plot_convergence  # noqa: E402
+from stack.ttoi.solvers import Problem, solve_problem  # noqa: E402
+from stack.ttoi.solvers.exact import MAX_SEGMENTS  # noqa: E402
+
+STANDOFF = 0.10
+SAMPLE = 0.01
+SPEED = 0.2563  # m/s, the paper's optimised gun speed
+
+
+# ---------------------------------------------------------------- instance generator
+@dataclass(frozen=True)
+class Face:
+    """A planar rectangle: origin corner, edge vectors u (stroke direction) and v."""
+
+    origin: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+    @property
+    def normal(self) -> np.ndarray:
+        n = np.cross(self.u, self.v)
+        return n / np.linalg.norm(n)
+
+    def split(self, nu: int, nv: int) -> list[Face]:
+        return [
+            Face(self.origin + i * self.u / nu + j * self.v / nv, self.u / nu, self.v / nv)
+            for j in range(nv)
+            for i in range(nu)
+        ]
+
+
+def _box_faces(lo, hi, skip_bottom=True) -> list[Face]:
+    """Outward-oriented faces of an axis-aligned box (u x v = outward normal)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    dx, dy, dz = hi - lo
+    X, Y, Z = np.eye(3)
+    faces = [
+        Face(np.array([lo[0], lo[1], hi[2]]), dx * X, dy * Y),  # top (+z)
+        Face(np.array([lo[0], lo[1], lo[2]]), dx * X, dz * Z),  # front (-y)
+        Face(np.array([hi[0], hi[1], lo[2]]), -dx * X, dz * Z),  # back (+y)
+        Face(np.array([lo[0], hi[1], lo[2]]), -dy * Y, dz * Z),  # left (-x)
+        Face(np.array([hi[0], lo[1], lo[2]]), dy * Y, dz * Z),  # right (+x)
+    ]
+    if not skip_bottom:
+        faces.append(Face(np.array([lo[0], hi[1], lo[2]]), dx * X, -dy * Y))
+    return faces
+
+
+def part(kind: str):
+    """(faces, obstacle mesh) of a generated part: 'box' or 'car'."""
+    import trimesh
+
+    if kind == "box":
+        lo, hi = np.array([0, 0, 0.0]), np.array([1.0, 0.6, 0.5])
+        mesh = trimesh.creation.box(bounds=[lo, hi])
+        return _box_faces(lo, hi), mesh
+    body_lo, body_hi = np.array([0, 0, 0.2]), np.array([4.0, 1.8, 1.0])
+    cab_lo, cab_hi = np.array([1.4, 0.1, 1.0]), np.array([3.2, 1.7, 1.5])
+    top, front, back, left, right = _box_faces(body_lo, body_hi)
+    X, Y = np.eye(3)[:2]
+    gap = 0.1  # keep hood / trunk strokes (and their lead-in / out) clear of the cabin
+    hood = Face(top.origin, (cab_lo[0] - body_lo[0] - gap) * X, top.v)
+    trunk = Face(np.array([cab_hi[0] + gap, 0, 1.0]), (body_hi[0] - cab_hi[0] - gap) * X, top.v)
+    faces = [hood, trunk, front, back, left, right, *_box_faces(cab_lo, cab_hi)]
+    mesh = trimesh.util.concatenate(
+        [
+            trimesh.creation.box(bounds=[body_lo, body_hi]),
+            trimesh.creation.box(bounds=[cab_lo, cab_hi]),
+        ]
+    )
+    return faces, mesh
+
+
+def raster(face: Face, spacing: float, patch: int, lead: float = 0.03) -> list[Stroke]:
+    """Parallel strokes along face.u, spaced along face.v, at the standoff (all same way)."""
+    n_str = max(1, int(round(np.linalg.norm(face.v) / spacing)))
+    length = np.linalg.norm(face.u)
+    du = face.u / length
+    n_pts = max(2, int(np.ceil((length + 2 * lead) / SAMPLE)) + 1)
+    t = np.linspace(-lead, length + lead, n_pts)
+    nrm = face.normal
+    out = []
+    for i in range(n_str):
+        base = face.origin + (i + 0.5) / n_str * face.v
+        surf = base + t[:, None] * du
+        pts = surf + STANDOFF * nrm
+        on = (t >= 0) & (t <= length)
+        out.append(
+            Stroke(
+                patch,
+                i,
+                pts,
+                np.repeat(-nrm[None], n_pts, axis=0),
+                surf,
+                on,
+                np.full(n_pts, SPEED),
+            )
+        )
+    return out
+
+
+def patches(kind: str, n_patches: int) -> tuple[list[Face], object]:
+    """Split the part's faces into about ``n_patches`` patches (largest face first)."""
+    faces, mesh = part(kind)
+    pieces = [(f, 1, 1) for f in faces]
+    while len(pieces) < n_patches:
+        areas = [np.linalg.norm(np.cross(f.u, f.v)) / (a * b) for f, a, b in pieces]
+        i = int(np.argmax(areas))
+        f, a, b = pieces[i]
+        lu, lv = np.linalg.norm(f.u) / a, np.linalg.norm(f.v) / b
+        pieces[i] = (f, a + 1, b) if lu >= lv else (f, a, b + 1)
+        if sum(a * b for _, a, b in pieces) > n_patches:
+            pieces[i] = (f, a, b)
+            pieces.append(None)  # cannot split to exactly n: stop
+            break
+    pieces = [p for p in pieces if p is not None]
+    out = [g for f, a, b in pieces for g in f.split(a, b)]
+    return out[:n_patches] if len(out) >= n_patches else out, mesh
+
+
+def patch_level(kind: str, n_patches: int, spacing: float = 0.07):
+    faces, mesh = patches(kind, n_patches)
+    return [raster(f, spacing, p) for p, f in enumerate(faces)], mesh
+
+
+def stroke_level(kind: str, n_strokes: int):
+    """About ``n_strokes`` strokes on the part's faces; returns (strokes, mesh)."""
+    faces, mesh = part(kind)
+    height = sum(np.linalg.norm(f.v) for f in faces)
+    spacing = height / n_strokes
+    strokes = []
+    for p, f in enumerate(faces):
+        strokes += raster(f, spacing, p)
+    return strokes, mesh
+
+
+# ---------------------------------------------------------------- reference numbers
+def lower_bound(P: Problem) -> float:
+    """Σ min internal length + ½ · min assignment of every vertex to a vertex of another
+    segment (each vertex has exactly one air move in a tour; valid for symmetric C)."""
+    from scipy.optimize import linear_sum_assignment
+
+    if np.any(P.nvar > 2):
+        return float("nan")
+    used = np.flatnonzero(P.seg_of >= 0)
+    D = P.C[np.ix_(used, used)].copy()
+    s = P.seg_of[used]
+    D[s[:, None] == s[None, :]] = 1e9
+    if P.fixed >= P.n_real:  # home has two air moves: duplicate it
+        h = int(np.flatnonzero(s == P.fixed)[0])
+        D = np.vstack([D, D[h]])
+        D = np.hstack([D, D[:, h : h + 1]])
+        D[h, -1] = D[-1, h] = D[-1, -1] = 1e9
+    r, c = linear_sum_assignment(D)
+    return float(P.L[:, 0].sum() + 0.5 * D[r, c].sum())
+
+
+def run_methods(P: Problem, methods: dict[str, float | None], seed: int = 0) -> dict:
+    out = {}
+    for m, tl in methods.items():
+        t = solve_problem(P, m, seed=seed, time_limit=tl)
+        out[m] = t
+    return out
+
+
+def bench_patch_level(quick: bool, out_dir: Path) -> list[dict]:
+    rows = []
+    sizes = [5, 10, 15, 30] if not quick else [5, 10]
+    for kind in ("box", "car"):
+        for n in sizes:
+            rasters, mesh = patch_level(kind, n)
+            cost = AirMoveCost(retract=0.05, obstacle=mesh)
+            t0 = time.perf_counter()
+            inst, _ = patch_instance(rasters, cost)
+            C = cost_matrix(cost, inst.points, inst.axes)
+            t_cost = time.perf_counter() - t0
+            P = Problem.build(inst, C)
+            inst2, _ = patch_instance(rasters, cost, any_corner=False)
+            P2 = Problem.build(inst2, cost_matrix(cost, inst2.points, inst2.axes))
+            methods = {"index": None, "greedy": None, "ga": 5.0, "paper-aco": 20.0, "aco": 1.0}
+            res = run_methods(P, methods)
+            exact = None
+            if len(rasters) <= MAX_SEGMENTS:
+                exact = solve_problem(P, "exact")
+                res["exact"] = exact
+                fixed = solve_problem(P2, "exact").total_length
+            else:
+                fixed = solve_problem(P2, "aco", time_limit=5.0).total_length
+            best_t = min(res.values(), key=lambda t: t.total_length)
+            best = best_t.total_length
+            for m, t in res.items():
+                rows.append(
+                    {
+                        "level": "patch",
+                        "part": kind,
+                        "size": len(rasters),
+                        "method": m,
+                        "total_m": t.total_length,
+                        "air_m": t.transition_length,
+                        "gap_pct": 100 * (t.total_length / best - 1),
+                        "air_gap_pct": 100 * (t.transition_length / best_t.transition_length - 1),
+                        "seconds": t.seconds,
+                        "best_is_exact": exact is not None,
+                        "fixed_corner_best_m": fixed,
+                        "cost_seconds": t_cost,
+                    }
+                )
+            if kind == "box" and len(rasters) == 5:
+                plot_convergence(
+                    {"paper ACO (best so far)": res["paper-aco"].history},
+                    out_dir / "ttoi_paper_aco_convergence.png",
+                    title="paper ACO, box part, 5 patches (cf. paper Fig. 3)",
+                )
+    return rows
+
+
+def bench_stroke_level(quick: bool, out_dir: Path) -> list[dict]:
+    rows = []
+    sizes = [100, 500, 2000] if not quick else [100, 500]
+    limits = {100: 1.0, 500: 1.8, 2000: 4.5}
+    for kind in ("box", "car"):
+        for n in sizes:
+            strokes, mesh = stroke_level(kind, n)
+            cost = AirMoveCost(retract=0.05, obstacle=mesh if n <= 500 else None)
+            inst = stroke_instance(strokes)
+            t0 = time.perf_counter()
+            C = cost_matrix(cost, inst.points, inst.axes)
+            t_cost = time.perf_counter() - t0
+            P = Problem.build(inst, C)
+            methods = {
+                "index": None,
+                "greedy": None,
+                "ga": 10.0,
+                "paper-aco": 10.0,
+                "aco": limits[n],
+            }
+            if n > 500:  # m = |V| = 4000 ants: one iteration alone takes minutes
+                methods.pop("paper-aco")
+            res = run_methods(P, methods)
+            ref_runs = 1 if quick else 3
+            ref_t = {100: 10.0, 500: 30.0, 2000: 60.0}[n] / (3 if quick else 1)
+            refs = [
+                solve_problem(P, "aco", seed=100 + s, time_limit=ref_t, stall=10**9)
+                for s in range(ref_runs)
+            ]
+            best = min([t.total_length for t in res.values()] + [t.total_length for t in refs])
+            lb = lower_bound(P)
+            seg = float(P.L[: P.n_real, 0].sum())
+            for m, t in res.items():
+                rows.append(
+                    {
+                        "level": "stroke",
+                        "part": kind,
+                        "size": len(strokes),
+                        "method": m,
+                        "total_m": t.total_length,
+                        "air_m": t.transition_length,
+                        "gap_pct": 100 * (t.total_length / best - 1),
+                        "air_gap_pct": 100 * (t.transition_length / (best - seg) - 1),
+                        "seconds": t.seconds,
+                        "best_m": best,
+                        "lower_bound_m": lb,
+                        "cost_seconds": t_cost,
+                    }
+                )
+            if kind == "car" and n == 500:
+                plot_convergence(
+                    {m: res[m].history for m in ("aco", "ga", "paper-aco") if m in res},
+                    out_dir / "ttoi_convergence_car500.png",
+                    title="car-like part, 500 strokes",
+                )
+    return rows
+
+
+def table1(out: list[str]) -> None:
+    """Table-1-style comparison on demo:compound, when the workpiece / raster stages exist.
+
+    Path lengths from each ordering at patch level (the paper's granularity, corners free),
+    air moves around the part; spray time = whole path at the optimised constant gun speed
+    (as in the paper's experiment).  The predicted film does not depend on the order, so
+    its statistics are printed once.
+    """
+    try:
+        from stack.config import PathsConfig
+        from stack.pipeline import plan_paths
+
+        res = plan_paths(PathsConfig(), part="demo:compound")
+    except Exception as exc:  # the workpiece / raster stages are written elsewhere
+        out.append(f"Table 1 for demo:compound skipped: {type(exc).__name__}: {exc}")
+        return
+    by_patch: dict[int, list[Stroke]] = {}
+    for st in res.strokes:
+        by_patch.setdefault(st.patch, []).append(st)
+    rasters = [by_patch[k] for k in sorted(by_patch)]
+    v = res.overlap.speed_m_s
+    cost = AirMoveCost(retract=0.05, obstacle=res.workpiece.mesh)
+    inst, _ = patch_instance(rasters, cost)
+    P = Problem.build(inst, cost_matrix(cost, inst.points, inst.axes))
+    out.append("")
+    out.append(
+        f"Table 1 (demo:compound, {len(rasters)} patches, {len(res.strokes)} strokes,"
+        f" v = {v * 1000:.1f} mm/s):"
+    )
+    out.append("| order | total path / m | air moves / m | spray time / s | vs non-optimised |")
+    out.append("|---|---|---|---|---|")
+    base = None
+    for m in ("index", "ga", "paper-aco", "aco", "exact"):
+        t = solve_problem(P, m, time_limit=10.0)
+        base = base or t.total_length
+        out.append(
+            f"| {m} | {t.total_length:.3f} | {t.transition_length:.3f} |"
+            f" {t.total_length / v:.1f} | {100 * (t.total_length / base - 1):+.1f} % |"
+        )
+    if res.coating is not None:
+        c = res.coating.samples
+        out.append(
+            f"predicted film at {c.samples} gauge points (any order): mean {c.mean:.1f},"
+            f" min {c.min:.1f}, max {c.max:.1f} um"
+        )
+
+
+def convergence_figures(out_dir: Path, out: list[str]) -> None:
+    """The paper's Fig. 3: paper ACO best-so-far, iteration-best and mean tour length."""
+    from stack.ttoi.solvers.paper_aco import paper_aco
+
+    for kind, n in (("box", 5), ("car", 30)):
+        rasters, mesh = patch_level(kind, n)
+        cost = AirMoveCost(retract=0.05, obstacle=mesh)
+        inst, _ = patch_instance(rasters, cost)
+        P = Problem.build(inst, cost_matrix(cost, inst.points, inst.axes))
+        t0 = time.perf_counter()
+        r = paper_aco(P, seed=0)
+        dt = time.perf_counter() - t0
+        h = r.best_per_iteration
+        last = int(np.flatnonzero(h > h[-1] + 1e-12).max() + 1) if np.any(h > h[-1]) else 0
+        name = f"ttoi_paper_aco_{kind}{n}.png"
+        plot_convergence(
+            {
+                "best so far": h,
+                "iteration best": r.iteration_best,
+                "iteration mean": r.iteration_mean,
+            },
+            out_dir / name,
+            title=f"paper ACO, {kind} part, {len(rasters)} patches (m = {r.ants.TL.size} ants)",
+        )
+        out.append(
+            f"paper ACO {kind} {len(rasters)} patches: {r.length:.3f} m, last improvement at"
+            f" iteration {last}, {dt:.2f} s -> {out_dir / name}"
+        )
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default="benchmarks/out")
+    args = ap.parse_args(argv)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = bench_patch_level(args.quick, out_dir) + bench_stroke_level(args.quick, out_dir)
+    (out_dir / "bench_ttoi.json").write_text(json.dumps(rows, indent=1))
+    lines = [
+        "| level | part | size | method | total / m | air / m | gap total | gap air | time / s |"
+    ]
+    lines.append("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        lines.append(
+            f"| {r['level']} | {r['part']} | {r['size']} | {r['method']} | {r['total_m']:.3f} |"
+            f" {r['air_m']:.3f} | {r['gap_pct']:.2f} % | {r['air_gap_pct']:.2f} % |"
+            f" {r['seconds']:.3f} |"
+        )
+    seen = set()
+    for r in rows:
+        key = (r["level"], r["part"], r["size"])
+        if key in seen:
+            continue
+        seen.add(key)
+        if r["level"] == "patch":
+            best = min(x["total_m"] for x in rows if (x["level"], x["part"], x["size"]) == key)
+            lines.append(
+                f"{key}: best {'(exact)' if r['best_is_exact'] else '(best known)'}"
+                f" {best:.3f} m with free corners vs {r['fixed_corner_best_m']:.3f} m with the"
+                f" paper's fixed corner; cost matrix {r['cost_seconds']:.2f} s"
+            )
+        else:
+            lines.append(
+                f"{key}: best known {r['best_m']:.3f} m, lower bound {r['lower_bound_m']:.3f} m"
+                f" ({100 * (r['best_m'] / r['lower_bound_m'] - 1):.1f} % above);"
+                f" cost matrix {r['cost_seconds']:.2f} s"
+            )
+    convergence_figures(out_dir, lines)
+    table1(lines)
+    text = "\n".join(lines)
+    (out_dir / "bench_ttoi.md").write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""``spraystack order INSTANCE.json``: order segments of a JSON instance into a tour.
+
+INSTANCE.json: ``{"units": "mm", "segments": [{"start": [x, y, z], "end": [x, y, z]}, ...],
+"home": [x, y, z]}`` (home optional).  The transition cost is the straight Euclidean
+distance between end points; all reported lengths are in the instance's units.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from stack.errors import ConfigError
+from stack.ttoi.costs import EuclideanCost, cost_matrix
+from stack.ttoi.graph import Instance, endpoint_instance
+from stack.ttoi.solvers import METHODS, Problem, solve_problem
+
+UNITS = {"mm": 1e-3, "m": 1.0, "in": 0.0254}
+
+
+def _vec3(x, where: str) -> list[float]:
+    if not isinstance(x, list) or len(x) != 3:
+        raise ConfigError(f"{where}: expected [x, y, z]")
+    for c in x:
+        if isinstance(c, bool) or not isinstance(c, int | float):
+            raise ConfigError(f"{where}: coordinates must be numbers, got {c!r}")
+        if not math.isfinite(c):
+            raise ConfigError(f"{where}: coordinates must be finite, got {c}")
+    return [float(c) for c in x]
+
+
+def load_instance(path: str | Path) -> tuple[Instance, str, float]:
+    """Read and validate a JSON instance; returns (instance in metres, units, metres/unit)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    if not text.strip():
+        raise ConfigError(f"{path}: file is empty")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be an object with 'units' and 'segments'")
+    units = data.get("units")
+    if units not in UNITS:
+        raise ConfigError(f"{path}: 'units' must be one of {', '.join(UNITS)}, got {units!r}")
+    segs = data.get("segments")
+    if not isinstance(segs, list) or not segs:
+        raise ConfigError(f"{path}: 'segments' must be a non-empty list")
+    starts, ends = [], []
+    for i, s in enumerate(segs):
+        if not isinstance(s, dict) or "start" not in s or "end" not in s:
+            raise ConfigError(f"{path}: segment {i} must be an object with 'start' and 'end'")
+        starts.append(_vec3(s["start"], f"{path}: segment {i} start"))
+        ends.append(_vec3(s["end"], f"{path}: segment {i} end"))
+    home = None
+    if data.get("home") is not None:
+        home = np.array(_vec3(data["home"], f"{path}: home")) * UNITS[units]
+    scale = UNITS[units]
+    try:
+        inst = endpoint_instance(
+            np.array(starts) * scale, np.array(ends) * scale, home=home, min_length=1e-12
+        )
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    return inst, units, scale
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("instance", help="instance JSON file (units, segments, optional home)")
+    parser.add_argument(
+        "--method",
+        default="aco",
+        choices=list(METHODS),
+        help="solver (default aco): " + "; ".join(f"{k}: {v}" for k, v in METHODS.items()),
+    )
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="S",
+        help="wall-clock budget in seconds for aco / paper-aco / ga",
+    )
+    parser.add_argument(
+        "--convergence", metavar="FILE.png", help="plot best tour length per iteration"
+    )
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.time_limit is not None and not (math.isfinite(args.time_limit) and args.time_limit > 0):
+        raise ConfigError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
+    if args.convergence and args.method not in ("aco", "paper-aco", "ga"):
+        raise ConfigError("--convergence needs an iterative method (aco, paper-aco or ga)")
+    inst, units, scale = load_instance(args.instance)
+    C = cost_matrix(EuclideanCost(), inst.points)
+    P = Problem.build(inst, C)
+    tour = solve_problem(P, args.method, seed=args.seed, time_limit=args.time_limit)
+    trans, total = tour.transition_length / scale, tour.total_length / scale
+    if args.convergence:
+        from stack.ttoi.convergence import plot_convergence
+
+        plot_convergence(
+            {args.method: tour.history / scale},
+            args.convergence,
+            unit=units,
+            title=f"{Path(args.instance).name}: {args.method}",
+        )
+    if args.json:
+        out = {
+            "tour": [{"segment": v.segment, "reversed": v.reversed} for v in tour.visits],
+            "transition_length": trans,
+            "total_length": total,
+            "method": args.method,
+            "seconds": tour.seconds,
+            "units": units,
+        }
+        print(json.dumps(out))
+    else:
+        order = " ".join(f"{v.segment}{'r' if v.reversed else ''}" for v in tour.visits)
+        print(f"method:            {args.method}")
+        print(f"segments:          {len(tour.visits)}")
+        print(f"air-move length:   {trans:.6g} {units}")
+        print(f"total length:      {total:.6g} {units}")
+        print(f"solver time:       {tour.seconds:.3f} s")
+        print(f"order (r=reversed): {order}")
+    return 0

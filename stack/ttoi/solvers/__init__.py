@@ -1,0 +1,82 @@
+"""TTOI solvers behind one interface: :func:`solve_problem` picks one by name."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from stack.errors import ConfigError
+from stack.ttoi.graph import Tour
+from stack.ttoi.solvers.aco import aco, default_time_limit
+from stack.ttoi.solvers.baselines import genetic, greedy, index_order
+from stack.ttoi.solvers.common import Deadline, LocalSearch, Problem
+from stack.ttoi.solvers.exact import MAX_SEGMENTS, solve_exact
+from stack.ttoi.solvers.lkh import solve_lkh
+from stack.ttoi.solvers.paper_aco import paper_aco
+
+#: method name -> one-line description (CLI help and docs)
+METHODS: dict[str, str] = {
+    "aco": "MAX-MIN ant colony + 2-opt/Or-opt with flips (default, scales to thousands)",
+    "paper-aco": "the paper's ant system: one ant per vertex, NVV/VV/NVE/VE, a=1 b=5 r=0.5",
+    "exact": f"dynamic programming over subsets with variant (<= {MAX_SEGMENTS} segments)",
+    "greedy": "nearest neighbour from the start",
+    "ga": "genetic algorithm: order crossover + direction mutation (paper refs [5, 6])",
+    "index": "non-optimised: index order, strokes boustrophedon",
+    "lkh": "LKH-3 through the optional package elkai",
+}
+
+
+def solve_problem(
+    P: Problem,
+    method: str = "aco",
+    *,
+    seed: int = 0,
+    time_limit: float | None = None,
+    **options,
+) -> Tour:
+    """Run one solver on a compiled problem; returns a :class:`Tour` in the cost's units.
+
+    ``time_limit`` (s) bounds the iterative methods (aco, paper-aco, ga); aco uses
+    :func:`default_time_limit` when it is None.  ``options`` go to the solver function.
+    """
+    if method not in METHODS:
+        raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
+        raise ConfigError(f"time limit must be > 0 s, got {time_limit}")
+    t0 = time.perf_counter()
+    history = None
+    if method == "aco":
+        dl = Deadline(default_time_limit(P.n) if time_limit is None else time_limit)
+        seq, var, history = aco(P, seed=seed, deadline=dl, **options)
+    elif method == "paper-aco":
+        res = paper_aco(P, seed=seed, deadline=Deadline(time_limit), **options)
+        seq, var, history = res.seq, res.var, res.best_per_iteration
+    elif method == "exact":
+        seq, var, _ = solve_exact(P)
+    elif method == "greedy":
+        seq, var = greedy(P)
+    elif method == "ga":
+        seq, var, history = genetic(P, seed=seed, deadline=Deadline(time_limit), **options)
+    elif method == "index":
+        seq, var = index_order(P)
+    else:
+        seq, var = solve_lkh(P, **options)
+    return P.tour(seq, var, method, time.perf_counter() - t0, history)
+
+
+__all__ = [
+    "METHODS",
+    "Deadline",
+    "LocalSearch",
+    "Problem",
+    "aco",
+    "default_time_limit",
+    "genetic",
+    "greedy",
+    "index_order",
+    "paper_aco",
+    "solve_exact",
+    "solve_lkh",
+    "solve_problem",
+]
