@@ -137,3 +137,74 @@ def resolve_path(value: str, base: Path | None) -> str:
     if value.startswith("demo:") or base is None or Path(value).is_absolute():
         return value
     return str((base / value).resolve())
+
+
+class CellInfo(_Section):
+    name: str = "cell"
+
+
+class RobotConfig(_Section):
+    """``description``: a built-in robot name (``paint6``, ``orbit6``) or a robot.yaml path."""
+
+    description: str = "paint6"
+    base_pose: Pose = Pose(xyz=(-1.2, 0.0, -0.35))
+
+
+class TTOIConfig(_Section):
+    method: Literal["aco", "paper-aco", "exact", "greedy", "ga", "index", "lkh"] = "aco"
+    granularity: Literal["stroke", "patch"] = "stroke"
+    seed: int = 0
+    time_limit_s: float | None = Field(2.0, gt=0)
+    retract_mm: float = Field(50.0, ge=0)
+    avoid_part: bool = True
+    start_at_home: bool = True
+
+
+class PlannerConfig(_Section):
+    ttoi: TTOIConfig = TTOIConfig()
+    air_step_mm: float = Field(10.0, gt=0)
+    ik: dict[str, Any] = {}  # stack.kinematics.IKOptions fields
+    timing: dict[str, Any] = {}  # stack.timing.TimingOptions fields
+
+
+class ExecutorConfig(_Section):
+    following_error_deg: float = Field(3.0, gt=0)
+    start_tolerance_deg: float = Field(0.5, gt=0)
+    approach: bool = False
+    approach_speed_fraction: float = Field(0.1, gt=0, le=1)
+    stop_mode: Literal["ramp", "hold"] = "ramp"
+    disable_on_stop: bool = True
+    watchdog_periods: float = Field(2.0, ge=1)
+
+
+class SimConfig(_Section):
+    backend: str = "drake-sim"
+    time_step_s: float = Field(0.001, gt=0, le=0.01)
+    start: Literal["trajectory", "home"] = "trajectory"
+    meshcat: bool = True
+    options: dict[str, Any] = {}  # backend-specific (stack.sim.SimOptions fields)
+    faults: list[dict[str, Any]] = []
+
+
+class CellConfig(PathsConfig):
+    """A paint cell: `spraystack plan` / `run` read this (see sim_configs/)."""
+
+    cell: CellInfo = CellInfo()
+    robot: RobotConfig = RobotConfig()
+    planner: PlannerConfig = PlannerConfig()
+    executor: ExecutorConfig = ExecutorConfig()
+    sim: SimConfig = SimConfig()
+
+
+def options_from(cls, values: dict[str, Any], where: str):
+    """Build an options dataclass from a config mapping; one-line error for unknown keys."""
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {unknown} (known: {sorted(known)})")
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None

@@ -1,0 +1,324 @@
+"""`spraystack plan`: the whole chain from a cell config to a timed joint trajectory.
+
+workpiece → patches → strokes (`stack.pipeline.plan_paths`) → TTOI tour → gun path →
+Drake IK → TOPP-RA timing → trajectory file, and the coating predicted from the *timed*
+TCP path (acceleration zones and valve delays included).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stack.coating import SprayProgram
+from stack.config import CellConfig, options_from, resolve_path
+from stack.errors import PlanningError
+from stack.pipeline import CoatingCheck, PathsResult, check_coating, plan_paths
+from stack.raster import GunPath
+
+MM = 1e-3
+
+
+def robot_yaml(cfg: CellConfig, base: Path | None) -> Path:
+    from stack.robot import builtin_robot_yaml
+
+    spec = cfg.robot.description
+    if spec.endswith((".yaml", ".yml")):
+        return Path(resolve_path(spec, base))
+    return builtin_robot_yaml(spec)
+
+
+def config_digest(cfg: CellConfig) -> str:
+    text = json.dumps(cfg.model_dump(mode="json"), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def cell_identity(cfg: CellConfig) -> dict:
+    return {"name": cfg.cell.name, "config_sha256": config_digest(cfg)}
+
+
+def paint_flow(time_s: np.ndarray, valve_events, open_delay: float, close_delay: float):
+    """Whether paint actually leaves the gun at each sample: valve commands land after the
+    valve's opening / closing delay (the planner already advanced the commands by them)."""
+    flowing = np.zeros(len(time_s), bool)
+    state, since = False, 0.0
+    changes = sorted(
+        (e.time_s + (open_delay if e.open else close_delay), e.open) for e in valve_events
+    )
+    bounds = [(t, o) for t, o in changes]
+    idx = 0
+    for t, is_open in bounds:
+        mask = (time_s >= since) & (time_s < t)
+        flowing[mask] = state
+        state, since = is_open, t
+        idx += 1
+    flowing[time_s >= since] = state
+    return flowing
+
+
+@dataclass
+class PlanResult:
+    paths: PathsResult
+    tour: object
+    gun_path: GunPath
+    robot: object
+    joint_path: object
+    timed: object
+    trajectory: object
+    coating: CoatingCheck
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def report(self) -> dict:
+        t = self.timed.report
+        jp = self.joint_path.report
+        c = self.coating
+        return {
+            "cell": self.trajectory.cell,
+            "robot": self.trajectory.robot.to_dict(),
+            "part": self.paths.workpiece.source,
+            "patches": len(self.paths.patches),
+            "strokes": len(self.paths.strokes),
+            "poses": int(jp.poses),
+            "ik_success_fraction": float(jp.success_fraction),
+            "cycle_time_s": float(t.cycle_time_s),
+            "spray_time_s": float(t.spray_time_s),
+            "path_length_m": {k: float(v) for k, v in t.path_length_m.items()},
+            "tool_speed_within_2pct_fraction": float(t.tool_speed_within_2pct_fraction),
+            "joint_limits_ok": bool(t.joint_limits_ok),
+            "thickness_um": c.samples.to_json(),
+            "thickness_um_vertices": c.vertices.to_json(),
+            "thickness_um_ideal_path": self.paths.coating.samples.to_json(),
+            "speed_mm_s": self.paths.overlap.speed_m_s / MM,
+            "spacing_mm": self.paths.overlap.spacing_m / MM,
+            "ttoi": {
+                "method": self.tour.method,
+                "transition_length_m": float(self.tour.transition_length),
+                "total_length_m": float(self.tour.total_length),
+                "seconds": float(self.tour.seconds),
+            },
+            "reachability": jp.to_dict(),
+            "timing": t.to_dict(),
+            "samples": int(len(self.trajectory.time_s)),
+            "control_period_s": float(self.trajectory.control_period_s),
+            "seconds": {k: round(v, 3) for k, v in self.seconds.items()},
+            "notes": self.paths.summary()["notes"],
+        }
+
+
+def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False) -> PlanResult:
+    from stack import ttoi
+    from stack.kinematics import IKOptions, solve_gun_path
+    from stack.robot import build_robot_model, load_robot_description
+    from stack.timing import TimingOptions, time_joint_path
+    from stack.trajectory import from_timed
+
+    seconds: dict[str, float] = {}
+    t0 = time.perf_counter()
+    paths = plan_paths(cfg, base, progress=progress)
+    seconds.update({f"paths.{k}": v for k, v in paths.seconds.items()})
+    seconds["paths"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    desc = load_robot_description(robot_yaml(cfg, base))
+    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
+    mesh = paths.workpiece.mesh
+    model = build_robot_model(desc, base_pose=pose, workpiece=mesh)
+    seconds["robot_model"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    tc = cfg.planner.ttoi
+    home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
+    obstacle = mesh if tc.avoid_part else None
+    retract = tc.retract_mm * MM
+    strokes = paths.strokes
+    if tc.granularity == "patch":
+        rasters = [[s for s in strokes if s.patch == p] for p in range(len(paths.patches))]
+        rasters = [r for r in rasters if r]
+        patch_tour = ttoi.order_patches(
+            rasters,
+            method=tc.method,
+            retract=retract,
+            obstacle=obstacle,
+            home=home_tcp,
+            seed=tc.seed,
+            time_limit=tc.time_limit_s,
+        )
+        strokes, tour = ttoi.expand_patch_tour(rasters, patch_tour)
+        tour_for_report = patch_tour
+    else:
+        tour = ttoi.order_strokes(
+            strokes,
+            method=tc.method,
+            retract=retract,
+            obstacle=obstacle,
+            home=home_tcp,
+            seed=tc.seed,
+            time_limit=tc.time_limit_s,
+        )
+        tour_for_report = tour
+    path = ttoi.gun_path(
+        strokes,
+        tour,
+        retract=retract,
+        step=cfg.planner.air_step_mm * MM,
+        obstacle=obstacle,
+        home=home_tcp,
+    )
+    seconds["ttoi"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    ik_options = options_from(IKOptions, cfg.planner.ik, "planner.ik")
+    joint_path = solve_gun_path(model, path, ik_options, seed_q=model.home, progress=progress)
+    seconds["ik"] = time.perf_counter() - t0
+    if joint_path.report.success_fraction < 1.0 and not cfg.planner.timing.get(
+        "allow_failed_poses", False
+    ):
+        raise PlanningError(joint_path.report.summary())
+
+    t0 = time.perf_counter()
+    timing_options = options_from(TimingOptions, cfg.planner.timing, "planner.timing")
+    timed = time_joint_path(model, path, joint_path, timing_options)
+    seconds["timing"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    gun = model.description.gun
+    open_delay = timing_options.valve_open_delay_s
+    close_delay = timing_options.valve_close_delay_s
+    open_delay = gun.valve_open_delay_s if open_delay is None else open_delay
+    close_delay = gun.valve_close_delay_s if close_delay is None else close_delay
+    tcp, axes = model.tcp_points_axes(timed.q)
+    flowing = paint_flow(timed.time_s, timed.valve_events, open_delay, close_delay)
+    program = SprayProgram.from_samples(tcp, axes, timed.time_s, flowing)
+    coating = check_coating(paths, program)
+    seconds["coating_timed"] = time.perf_counter() - t0
+
+    planning = {
+        "paint": cfg.paint.model_dump(mode="json"),
+        "raster": cfg.raster.model_dump(mode="json"),
+        "ttoi": tc.model_dump(mode="json"),
+        "speed_m_s": paths.overlap.speed_m_s,
+        "spacing_m": paths.overlap.spacing_m,
+        "valve_open_delay_s": open_delay,
+        "valve_close_delay_s": close_delay,
+        "base_pose": pose,
+        "part": paths.workpiece.source,
+    }
+    trajectory = from_timed(timed, model.robot_id, cell=cell_identity(cfg), planning=planning)
+    return PlanResult(
+        paths, tour_for_report, path, model, joint_path, timed, trajectory, coating, seconds
+    )
+
+
+def write_plan_outputs(result: PlanResult, out: Path) -> dict:
+    """trajectory.npz + trajectory.csv, report.json, pictures; returns the report."""
+    from stack.coating import plot_thickness_map
+    from stack.io import write_json_atomic
+    from stack.trajectory import write_trajectory
+
+    write_trajectory(out, result.trajectory)
+    paths, c = result.paths, result.coating
+    q_d, tol = paths.config.paint.target_um, paths.config.paint.tolerance_um
+    film = np.zeros(len(paths.workpiece.mesh.vertices))
+    film[c.vertex_ids] = c.vertex_film_um
+    plot_thickness_map(
+        paths.workpiece.mesh,
+        np.flatnonzero(paths.patches.face_patch >= 0),
+        film,
+        q_d,
+        tol,
+        out / "thickness_map.png",
+        title=f"{paths.workpiece.name}: film from the timed trajectory, "
+        f"{100 * c.samples.within_tolerance_fraction:.1f} % of {c.samples.samples} points "
+        f"in {q_d:g} ± {tol:g} µm",
+        samples=c.sample_points,
+        sample_film_um=c.sample_film_um,
+    )
+    plot_joints(result, out / "joints.png")
+    plot_tool_speed(result, out / "tcp_speed.png")
+    history = getattr(result.tour, "history", None)
+    if history is not None and len(history):
+        from stack.ttoi.convergence import plot_convergence
+
+        plot_convergence(
+            {result.tour.method: history},
+            out / "ttoi_convergence.png",
+            title=f"TTOI convergence ({result.tour.method})",
+        )
+    report = result.report()
+    write_json_atomic(out / "report.json", report)
+    return report
+
+
+def plot_joints(result: PlanResult, path: Path) -> None:
+    """Joint positions and velocities against their limits."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from stack.io import save_figure_atomic
+
+    timed, model = result.timed, result.robot
+    t = timed.time_s
+    n = len(model.joint_names)
+    fig, axes = plt.subplots(n, 2, figsize=(12, 1.6 * n + 1), sharex=True)
+    for j, name in enumerate(model.joint_names):
+        ax = axes[j, 0]
+        ax.plot(t, np.degrees(timed.q[:, j]), lw=0.8)
+        for lim in (model.position_lower[j], model.position_upper[j]):
+            if np.isfinite(lim):
+                ax.axhline(np.degrees(lim), color="tab:red", ls="--", lw=0.7)
+        ax.set_ylabel(f"{name}\n(deg)", fontsize=8)
+        ax = axes[j, 1]
+        ax.plot(t, np.degrees(timed.qd[:, j]), lw=0.8, color="tab:orange")
+        v = np.degrees(model.velocity_limits[j])
+        ax.axhline(v, color="tab:red", ls="--", lw=0.7)
+        ax.axhline(-v, color="tab:red", ls="--", lw=0.7)
+        ax.set_ylabel("deg/s", fontsize=8)
+    axes[0, 0].set_title("joint position (limits dashed)")
+    axes[0, 1].set_title("joint velocity (limits dashed)")
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 1].set_xlabel("time (s)")
+    fig.tight_layout()
+    save_figure_atomic(path, lambda tmp, fmt: fig.savefig(tmp, format=fmt, dpi=100))
+    plt.close(fig)
+
+
+def plot_tool_speed(result: PlanResult, path: Path) -> None:
+    """TCP speed along the program with the target speed where paint lands."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from stack.io import save_figure_atomic
+
+    timed = result.timed
+    fig, ax = plt.subplots(figsize=(12, 4))
+    ax.plot(timed.time_s, timed.tcp_speed_m_s * 1e3, lw=0.7, label="TCP speed")
+    ax.plot(timed.time_s, timed.target_speed_m_s * 1e3, lw=1.5, label="target (painting)")
+    ax.fill_between(
+        timed.time_s,
+        0,
+        np.where(timed.valve_open, 1, 0) * np.nanmax(timed.tcp_speed_m_s) * 1e3,
+        color="tab:green",
+        alpha=0.08,
+        step="mid",
+        label="valve commanded open",
+    )
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("mm/s")
+    r = timed.report
+    ax.set_title(
+        f"cycle {r.cycle_time_s:.1f} s, spray {r.spray_time_s:.1f} s, "
+        f"{100 * r.tool_speed_within_2pct_fraction:.1f} % of painted samples within ±2 % of v"
+    )
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    save_figure_atomic(path, lambda tmp, fmt: fig.savefig(tmp, format=fmt, dpi=100))
+    plt.close(fig)

@@ -1,0 +1,166 @@
+"""Drake IK over gun paths: accuracy, reachability report, trust region, collision."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from stack.kinematics import (
+    GunPoseIK,
+    IKOptions,
+    PoseStatus,
+    solve_gun_path,
+    synthetic_raster_path,
+)
+from stack.raster import GunPath
+from stack.robot import ROBOTS_DIR, build_robot_model, builtin_robot_yaml
+
+
+@pytest.fixture(scope="module")
+def paint6():
+    return build_robot_model(builtin_robot_yaml("paint6"))
+
+
+@pytest.fixture(scope="module")
+def small_path():
+    return synthetic_raster_path(size=(0.21, 0.5))
+
+
+def _single(points, axes) -> GunPath:
+    points = np.atleast_2d(points).astype(float)
+    axes = np.atleast_2d(axes).astype(float)
+    n = len(points)
+    return GunPath(
+        points=points,
+        axes=axes,
+        stroke_id=np.zeros(n, int),
+        valve_on=np.ones(n, bool),
+        speed_m_s=np.full(n, 0.25),
+    )
+
+
+def test_fk_of_solution_matches_targets(paint6, small_path):
+    opt = IKOptions(min_distance_m=None)
+    jp = solve_gun_path(paint6, small_path, opt)
+    assert jp.q.shape == (len(small_path.points), 6)
+    assert jp.success.all() and jp.report.success_fraction == 1.0
+    pts, axes = paint6.tcp_points_axes(jp.q)
+    err = np.linalg.norm(pts - small_path.points, axis=1)
+    assert err.max() <= opt.position_tol_m * math.sqrt(3) * 1.01
+    ang = np.degrees(np.arccos(np.clip(np.sum(axes * small_path.axes, axis=1), -1, 1)))
+    assert ang.max() <= opt.angle_tol_deg * 1.01
+    assert np.allclose(jp.position_error_m, err, atol=1e-9)
+    assert np.all((jp.q >= paint6.position_lower) & (jp.q <= paint6.position_upper))
+
+
+def test_trust_region_keeps_configuration_inside_strokes(paint6, small_path):
+    opt = IKOptions(min_distance_m=None)
+    jp = solve_gun_path(paint6, small_path, opt)
+    sid = small_path.stroke_id
+    same = (sid[1:] == sid[:-1]) & (sid[1:] >= 0)
+    dq = np.abs(np.diff(jp.q, axis=0))[same]
+    assert dq.max() <= opt.trust_region_rad + 1e-6
+    assert dq.max() < 0.1  # 10 mm steps move the joints only a little
+    assert jp.report.configuration_change_strokes == ()
+
+
+def test_trust_region_holds_a_flipped_seed(paint6):
+    """A pose solved from a flipped-wrist seed stays in the seed's branch."""
+    ik = GunPoseIK(paint6, IKOptions(min_distance_m=None))
+    ik.set_target([0.9, 0.2, 0.7], [0, 0, -1.0])
+    a = ik.solve(paint6.home, None)
+    assert a.ok
+    flipped = a.q + np.array([0, 0, 0, math.pi, 0, math.pi])
+    flipped[4] = -a.q[4]
+    flipped = np.clip(flipped, ik.lower, ik.upper)
+    b = ik.solve(flipped, 0.15)
+    assert b.ok  # the flipped wrist reaches the same pose ...
+    assert np.abs(b.q - flipped).max() <= 0.15 + 1e-6  # ... and the solver stays there
+    assert np.abs(b.q - a.q).max() > 1.0
+
+
+def test_unreachable_pose_is_reported_not_dropped(paint6):
+    pts = np.array([[0.9, 0.0, 0.7], [0.91, 0.0, 0.7], [3.5, 0.0, 0.7], [0.92, 0.0, 0.7]])
+    jp = solve_gun_path(paint6, _single(pts, [[0, 0, -1.0]] * 4), IKOptions(min_distance_m=None))
+    assert list(jp.success) == [True, True, False, True]
+    assert jp.q.shape == (4, 6)
+    (issue,) = jp.report.issues
+    assert issue.index == 2 and issue.stroke == 0
+    assert issue.status in (PoseStatus.POSITION, PoseStatus.JOINT_LIMIT)
+    assert issue.position_error_m > 1.0
+    assert jp.report.failed_strokes == (0,)
+    assert "1 poses" not in jp.report.summary() and "3/4" in jp.report.summary()
+    json.dumps(jp.report.to_dict())
+
+
+def test_joint_limit_reason(tmp_path):
+    text = (ROBOTS_DIR / "paint6" / "robot.yaml").read_text()
+    text = text.replace("urdf: paint6.urdf", f"urdf: {ROBOTS_DIR / 'paint6' / 'paint6.urdf'}")
+    text = text.replace(
+        "joint_1: {velocity_deg_s: 150,", "joint_1: {position_deg: [-10, 10], velocity_deg_s: 150,"
+    )
+    (tmp_path / "robot.yaml").write_text(text)
+    m = build_robot_model(tmp_path / "robot.yaml")
+    jp = solve_gun_path(
+        m, _single([[0.1, 1.2, 0.7]], [[0, 0, -1.0]]), IKOptions(min_distance_m=None, restarts=1)
+    )
+    (issue,) = jp.report.issues
+    assert issue.status == PoseStatus.JOINT_LIMIT
+    assert "joint_1" in issue.limit_joints
+
+
+def test_configuration_change_is_flagged(paint6):
+    pts = np.column_stack([np.full(5, 0.9), np.linspace(0, 0.04, 5), np.full(5, 0.7)])
+    opt = IKOptions(
+        min_distance_m=None,
+        trust_region_rad=1e-5,
+        config_change_rad=1e-4,
+        repair_strokes=False,
+        restarts=0,
+    )
+    jp = solve_gun_path(paint6, _single(pts, [[0, 0, -1.0]] * 5), opt)
+    assert jp.status[0] == PoseStatus.OK
+    assert all(s == PoseStatus.CONFIG_CHANGE for s in jp.status[1:])
+    assert jp.report.configuration_change_strokes == (0,)
+    assert not jp.success[1:].any()
+
+
+def test_collision_constraint_moves_the_arm_away(paint6):
+    gp = _single([[0.9, 0.3, 0.7]], [[0, 0, -1.0]])
+    free = solve_gun_path(paint6, gp, IKOptions(min_distance_m=None))
+    ctx = paint6._ctx()
+    paint6.plant.SetPositions(ctx, free.q[0])
+    wrist = paint6.plant.GetFrameByName("link_5").CalcPoseInWorld(ctx).translation()
+    box = trimesh.creation.box(extents=[0.1, 0.1, 0.1])
+    box.apply_translation(wrist)
+    m = build_robot_model(builtin_robot_yaml("paint6"), obstacles=[box])
+    assert m.clearance(free.q[0])[0] < 0  # the unconstrained solution collides
+    jp = solve_gun_path(m, gp, IKOptions(min_distance_m=0.02))
+    assert jp.success[0]
+    assert m.clearance(jp.q[0])[0] >= 0.02 - 1e-3
+    assert jp.clearance_m[0] >= 0.02 - 1e-3
+
+
+def test_unavoidable_collision_is_reported(paint6):
+    tcp = np.array([0.9, 0.3, 0.7])
+    box = trimesh.creation.box(extents=[0.6, 0.6, 0.6])
+    box.apply_translation(tcp + [0, 0, 0.45])  # engulfs everything behind the nozzle
+    m = build_robot_model(builtin_robot_yaml("paint6"), obstacles=[box])
+    jp = solve_gun_path(m, _single([tcp], [[0, 0, -1.0]]), IKOptions(restarts=1))
+    (issue,) = jp.report.issues
+    assert issue.status == PoseStatus.COLLISION
+    assert issue.clearance_m < 0.02 and "closest pair" in issue.detail
+
+
+def test_second_robot_solves_a_raster():
+    m = build_robot_model(builtin_robot_yaml("orbit6"))
+    gp = synthetic_raster_path(center=(0.55, 0.0, 0.1), size=(0.21, 0.4))
+    jp = solve_gun_path(m, gp, IKOptions(min_distance_m=None))
+    assert jp.report.success_fraction == 1.0
+    pts, axes = m.tcp_points_axes(jp.q)
+    assert np.linalg.norm(pts - gp.points, axis=1).max() < 4e-4
+    assert np.min(np.sum(axes * gp.axes, axis=1)) > math.cos(math.radians(2.05))
