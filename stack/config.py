@@ -181,6 +181,7 @@ class SimConfig(_Section):
     backend: str = "drake-sim"
     time_step_s: float = Field(0.001, gt=0, le=0.01)
     start: Literal["trajectory", "home"] = "trajectory"
+    start_q_deg: list[float] | None = None  # explicit start pose (overrides ``start``)
     meshcat: bool = True
     options: dict[str, Any] = {}  # backend-specific (stack.sim.SimOptions fields)
     faults: list[dict[str, Any]] = []

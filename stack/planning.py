@@ -47,16 +47,13 @@ def paint_flow(time_s: np.ndarray, valve_events, open_delay: float, close_delay:
     valve's opening / closing delay (the planner already advanced the commands by them)."""
     flowing = np.zeros(len(time_s), bool)
     state, since = False, 0.0
-    changes = sorted(
-        (e.time_s + (open_delay if e.open else close_delay), e.open) for e in valve_events
-    )
-    bounds = [(t, o) for t, o in changes]
-    idx = 0
-    for t, is_open in bounds:
-        mask = (time_s >= since) & (time_s < t)
-        flowing[mask] = state
+    changes = []
+    for e in valve_events:  # ValveEvent objects or their dicts (from a trajectory file)
+        t, is_open = (e["time_s"], e["open"]) if isinstance(e, dict) else (e.time_s, e.open)
+        changes.append((t + (open_delay if is_open else close_delay), bool(is_open)))
+    for t, is_open in sorted(changes):
+        flowing[(time_s >= since) & (time_s < t)] = state
         state, since = is_open, t
-        idx += 1
     flowing[time_s >= since] = state
     return flowing
 

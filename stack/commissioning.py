@@ -1,0 +1,268 @@
+"""`spraystack run`: simulation-first commissioning of a cell.
+
+Plan (or load) a trajectory, stream it through the HAL executor to the backend named in
+the cell config (the Drake-simulated cell by default), and report what the simulated arm
+and valve really did: tracking, valve on-time against the plan, the film deposited from the
+*simulated* TCP next to the planned prediction, faults; plus pictures and a Meshcat replay.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stack.coating import SprayProgram, ThicknessStats, predict_thickness
+from stack.config import CellConfig, options_from
+from stack.errors import ConfigError
+from stack.hal.executor import Executor, ExecutorOptions, RunSummary
+from stack.hal.registry import create_backend
+from stack.io import write_json_atomic
+from stack.pipeline import PathsResult, plan_paths
+from stack.planning import cell_identity, paint_flow, plan_cell, robot_yaml, write_plan_outputs
+from stack.trajectory import TrajectoryFile, load_trajectory
+
+
+def sim_faults(specs: list[dict]) -> tuple:
+    """Fault dataclasses from config entries like ``{type: EStop, at_s: 12}``."""
+    from stack.sim import faults as F
+
+    kinds = {name: getattr(F, name) for name in F.__all__ if name != "Fault"}
+    out = []
+    for i, spec in enumerate(specs):
+        spec = dict(spec)
+        kind = spec.pop("type", None)
+        if kind not in kinds:
+            raise ConfigError(f"sim.faults[{i}].type: must be one of {sorted(kinds)}, got {kind!r}")
+        out.append(options_from(kinds[kind], spec, f"sim.faults[{i}]"))
+    return tuple(out)
+
+
+def executor_options(cfg: CellConfig, realtime: bool, approach: bool | None) -> ExecutorOptions:
+    e = cfg.executor
+    return ExecutorOptions(
+        realtime=realtime,
+        following_error_rad=math.radians(e.following_error_deg),
+        start_tolerance_rad=math.radians(e.start_tolerance_deg),
+        approach=e.approach if approach is None else approach,
+        approach_speed_fraction=e.approach_speed_fraction,
+        stop_mode=e.stop_mode,
+        disable_on_stop=e.disable_on_stop,
+        watchdog_periods=e.watchdog_periods,
+    )
+
+
+def _initial_q(sim, traj: TrajectoryFile):
+    """Where the simulated arm stands before the run: the trajectory start, home, or given."""
+    if sim.start_q_deg is not None:
+        if len(sim.start_q_deg) != len(traj.joint_names):
+            raise ConfigError(
+                f"sim.start_q_deg: needs {len(traj.joint_names)} angles, got {len(sim.start_q_deg)}"
+            )
+        return np.radians(sim.start_q_deg)
+    return traj.q[0] if sim.start == "trajectory" else None
+
+
+@dataclass
+class RunResult:
+    summary: RunSummary
+    report: dict
+    out: Path
+
+
+def predicted_film(paths: PathsResult, traj: TrajectoryFile, model, points, normals):
+    """The planner's prediction for ``traj``: coating from the commanded (planned) TCP path."""
+    tcp, axes = model.tcp_points_axes(traj.q)
+    planning = traj.planning
+    flowing = paint_flow(
+        traj.time_s,
+        traj.valve_events,
+        planning.get("valve_open_delay_s", 0.0),
+        planning.get("valve_close_delay_s", 0.0),
+    )
+    program = SprayProgram.from_samples(tcp, axes, traj.time_s, flowing)
+    return predict_thickness(paths.model, program, points, normals, paths.workpiece.mesh)
+
+
+def commission(
+    cfg: CellConfig,
+    base: Path,
+    out: Path,
+    trajectory: Path | None = None,
+    realtime: bool = False,
+    approach: bool | None = None,
+    replay: bool = True,
+    progress: bool = False,
+) -> RunResult:
+    from stack.robot import build_robot_model, load_robot_description
+    from stack.sim.options import SimOptions
+
+    seconds: dict[str, float] = {}
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    desc = load_robot_description(robot_yaml(cfg, base))
+    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
+    if trajectory is None:
+        plan = plan_cell(cfg, base, progress=progress)
+        paths, traj, model = plan.paths, plan.trajectory, plan.robot
+        (out / "plan").mkdir(exist_ok=True)
+        write_plan_outputs(plan, out / "plan")
+    else:
+        traj = load_trajectory(trajectory, robot=desc.robot_id)
+        paths = plan_paths(cfg, base, progress=progress)
+        model = build_robot_model(desc, base_pose=pose)
+    seconds["plan"] = time.perf_counter() - t0
+
+    c = paths.coating
+    mesh = paths.workpiece.mesh
+    n_vertices = len(c.vertex_ids)
+    film_points = np.vstack([mesh.vertices[c.vertex_ids], c.sample_points])
+    film_normals = np.vstack([paths.workpiece.vertex_normals[c.vertex_ids], c.sample_normals])
+
+    t0 = time.perf_counter()
+    planned = predicted_film(paths, traj, model, film_points, film_normals)
+    seconds["prediction"] = time.perf_counter() - t0
+
+    sim = cfg.sim
+    sim_options = options_from(
+        SimOptions,
+        {
+            **sim.options,
+            "time_step_s": sim.time_step_s,
+            "meshcat": bool(sim.meshcat and replay),
+            "faults": sim_faults(sim.faults),
+        },
+        "sim.options",
+    )
+    t0 = time.perf_counter()
+    backend = create_backend(
+        sim.backend,
+        robot=desc,
+        base_pose=pose,
+        workpiece=paths.workpiece,
+        deposition_model=paths.model,
+        film_points=film_points,
+        film_normals=film_normals,
+        options=sim_options,
+        cell_id=cell_identity(cfg),
+        initial_q=_initial_q(sim, traj),
+    )
+    seconds["backend"] = time.perf_counter() - t0
+    try:
+        t0 = time.perf_counter()
+        executor = Executor(backend, traj, executor_options(cfg, realtime, approach), out)
+        summary = executor.run()
+        seconds["execute"] = time.perf_counter() - t0
+        film = backend.film_um()
+        tracking = backend.tracking()
+        spray_time = backend.simulated_spray_time_s()
+        if replay and sim_options.meshcat:
+            t0 = time.perf_counter()
+            vertex_film = np.zeros(len(mesh.vertices))
+            vertex_film[c.vertex_ids] = film[:n_vertices]
+            backend.save_replay(
+                out / "replay.html",
+                film_um=vertex_film,
+                target_um=cfg.paint.target_um,
+                tolerance_um=cfg.paint.tolerance_um,
+            )
+            seconds["replay"] = time.perf_counter() - t0
+    finally:
+        backend.close()
+
+    q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
+    sim_samples = ThicknessStats.of(film[n_vertices:], q_d, tol)
+    plan_samples = ThicknessStats.of(planned[n_vertices:], q_d, tol)
+    sim_vertices = ThicknessStats.of(film[:n_vertices], q_d, tol)
+    plan_vertices = ThicknessStats.of(planned[:n_vertices], q_d, tol)
+    difference = film[:n_vertices] - planned[:n_vertices]
+    report = {
+        "cell": cell_identity(cfg),
+        "robot": desc.robot_id.to_dict(),
+        "backend": sim.backend,
+        "completed": summary.completed,
+        "stop_reason": summary.stop_reason,
+        "faults": summary.faults,
+        "cycle_time_s": summary.duration_s,
+        "planned_cycle_time_s": traj.duration_s,
+        "control_period_s": summary.control_period_s,
+        "cycles": summary.cycles,
+        "wall_s": summary.wall_s,
+        "real_time_factor": summary.cycles * summary.control_period_s / max(summary.wall_s, 1e-9),
+        "max_following_error_rad": dict(
+            zip(traj.joint_names, summary.max_following_error_rad, strict=True)
+        ),
+        "drive_tracking": tracking,
+        "valve_on_time_s": {
+            "planned": summary.valve_planned_open_s,
+            "commanded": summary.valve_commanded_open_s,
+            "reported": summary.valve_reported_open_s,
+            "paint_flowing_simulated": spray_time,
+        },
+        "thickness_um": {
+            "simulated": sim_samples.to_json(),
+            "planned": plan_samples.to_json(),
+            "simulated_vertices": sim_vertices.to_json(),
+            "planned_vertices": plan_vertices.to_json(),
+            "vertex_difference_um": {
+                "mean": float(difference.mean()),
+                "max_abs": float(np.abs(difference).max()),
+            },
+        },
+        "executor": summary.to_json(),
+        "seconds": {k: round(v, 3) for k, v in seconds.items()},
+        "files": sorted(p.name for p in out.iterdir() if not p.name.startswith(".")),
+    }
+    _plot_run(out, traj, paths, film[:n_vertices], c.vertex_ids, q_d, tol, summary)
+    report["files"] = sorted(
+        {*report["files"], "following_error.png", "thickness_simulated.png", "run.json"}
+    )
+    write_json_atomic(out / "run.json", report)
+    return RunResult(summary, report, out)
+
+
+def _plot_run(out, traj, paths, vertex_film, vertex_ids, q_d, tol, summary) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from stack.coating import plot_thickness_map
+    from stack.io import save_figure_atomic
+
+    mesh = paths.workpiece.mesh
+    film = np.zeros(len(mesh.vertices))
+    film[vertex_ids] = vertex_film
+    plot_thickness_map(
+        mesh,
+        np.flatnonzero(paths.patches.face_patch >= 0),
+        film,
+        q_d,
+        tol,
+        out / "thickness_simulated.png",
+        title=f"{paths.workpiece.name}: film deposited by the simulated cell",
+    )
+    log = np.genfromtxt(
+        out / "execution_log.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"
+    )
+    fig, ax = plt.subplots(figsize=(11, 4))
+    if log.size > 1:
+        run = log[log["phase"] == "run"]
+        for name in traj.joint_names:
+            # the measurement read in cycle k answers the set-point written in cycle k - 1
+            err = np.degrees(np.abs(run[f"cmd_{name}"][:-1] - run[f"meas_{name}"][1:]))
+            ax.plot(run["time_s"][1:], np.maximum(err, 1e-6), lw=0.7, label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("|commanded − measured| (deg)")
+    state = "completed" if summary.completed else f"stopped: {summary.stop_reason}"
+    ax.set_title(f"following error per joint ({state})")
+    ax.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    save_figure_atomic(
+        out / "following_error.png", lambda tmp, fmt: fig.savefig(tmp, format=fmt, dpi=100)
+    )
+    plt.close(fig)

@@ -1,0 +1,489 @@
+"""Streaming executor: plays a trajectory through a HAL backend at its control period.
+
+Each cycle: read arm / valve / cell I/O → check (E-stop and interlocks, device faults,
+following error, joint limits, set-point jump, watchdog) → write the next set-point and
+the valve command → ``backend.cycle``. Any failed check, Ctrl-C (SIGINT) or an error from
+the backend ends in the same **safe stop**: valve closed first, motion ramped to a halt at the
+joints' acceleration limits (or held), drives disabled (configurable), reason logged.
+
+The loop runs on an absolute schedule (cycle k is due at t₀ + k·T), so it does not drift;
+in real-time mode a cycle that starts more than ``watchdog_periods`` late is a fault.
+Without real time it runs as fast as the backend steps (a simulator in lock-step).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stack.errors import PlanningError, SprayStackError
+from stack.hal.interfaces import ArmState, Backend, Lifecycle
+from stack.trajectory import TrajectoryFile
+
+
+class PreflightError(SprayStackError):
+    """The run was refused before the first cycle (nothing moved, valve untouched)."""
+
+
+@dataclass(frozen=True)
+class ExecutorOptions:
+    realtime: bool = False
+    following_error_rad: float = 0.05  # per joint, |commanded − measured|
+    start_tolerance_rad: float = 0.01  # robot must be this close to the first sample
+    approach: bool = False  # if not close: move there slowly instead of refusing
+    approach_speed_fraction: float = 0.1  # of each joint's velocity limit
+    setpoint_jump_factor: float = 1.5  # a step > factor · v_max · T is a jump
+    watchdog_periods: float = 2.0  # real time: a cycle this late is a missed cycle
+    stall_timeout_s: float = 5.0  # any mode: one backend cycle taking this long is a hang
+    stop_mode: str = "ramp"  # "ramp" to a halt at the acceleration limits, or "hold"
+    disable_on_stop: bool = True
+    check_robot: bool = True
+    limit_margin_rad: float = 1e-3
+    valve_confirm_timeout_s: float = 0.2  # reported valve state must follow the command
+    valve_close_timeout_s: float = 0.5  # stop: wait this long for the valve to report closed
+
+
+@dataclass
+class RunSummary:
+    completed: bool
+    stop_reason: str | None
+    cycles: int
+    planned_cycles: int
+    control_period_s: float
+    duration_s: float  # trajectory time reached
+    wall_s: float
+    max_following_error_rad: list[float]
+    valve_commanded_open_s: float
+    valve_reported_open_s: float
+    valve_planned_open_s: float
+    faults: list[str] = field(default_factory=list)
+    cycle_period_p50_ms: float | None = None
+    cycle_period_p99_ms: float | None = None
+    cycle_jitter_p99_ms: float | None = None
+    stop_cycles: int = 0
+    final_valve_open: bool = False
+    final_arm_enabled: bool = False
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+class ExecutionLog:
+    """Per-cycle CSV and a JSON-lines event log, each line flushed as it is written."""
+
+    def __init__(self, directory: Path, joint_names: tuple[str, ...]):
+        directory.mkdir(parents=True, exist_ok=True)
+        self.samples = open(directory / "execution_log.csv", "w", buffering=1, encoding="utf-8")
+        self.events = open(directory / "events.jsonl", "w", buffering=1, encoding="utf-8")
+        n = joint_names
+        header = (
+            ["time_s", "cycle", "phase"]
+            + [f"cmd_{j}" for j in n]
+            + [f"meas_{j}" for j in n]
+            + ["valve_cmd", "valve_open"]
+        )
+        self.samples.write(",".join(header) + "\n")
+
+    def sample(self, t, k, phase, q_cmd, q_meas, valve_cmd, valve_open) -> None:
+        values = [f"{t:.6f}", str(k), phase]
+        values += [f"{v:.7f}" for v in q_cmd] + [f"{v:.7f}" for v in q_meas]
+        values += [str(int(valve_cmd)), str(int(valve_open))]
+        self.samples.write(",".join(values) + "\n")
+
+    def event(self, t: float, kind: str, **data) -> None:
+        self.events.write(json.dumps({"time_s": round(t, 6), "event": kind, **data}) + "\n")
+
+    def close(self) -> None:
+        for f in (self.samples, self.events):
+            if not f.closed:
+                f.close()
+
+
+class _Interrupt:
+    """Turns SIGINT into a flag the loop polls (only in the main thread)."""
+
+    def __init__(self):
+        self.raised = False
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.raised = True
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+class Executor:
+    def __init__(
+        self,
+        backend: Backend,
+        trajectory: TrajectoryFile,
+        options: ExecutorOptions | None = None,
+        log_dir: str | Path | None = None,
+    ):
+        if backend.arm is None or backend.valve is None or backend.io is None:
+            raise SprayStackError(f"backend {backend.name}: needs an arm, a valve and cell I/O")
+        self.backend = backend
+        self.traj = trajectory
+        self.opt = options or ExecutorOptions()
+        self.log_dir = Path(log_dir) if log_dir is not None else None
+        self.log: ExecutionLog | None = None
+        self._t = 0.0
+
+    # ------------------------------------------------------------------ preflight
+    def preflight(self) -> np.ndarray | None:
+        """Refuse to start unless the backend is healthy and the trajectory is for it.
+
+        Returns an approach path (K, n) to the first sample when the user allowed one.
+        """
+        be, traj, opt = self.backend, self.traj, self.opt
+        arm = be.arm
+        if opt.check_robot and be.robot_id:
+            planned = traj.robot.to_dict()
+            if planned != be.robot_id:
+                raise PreflightError(
+                    f"trajectory was planned for robot {planned['name']} "
+                    f"(urdf {planned['urdf_sha256'][:12]}), backend {be.name} has "
+                    f"{be.robot_id.get('name')} (urdf {str(be.robot_id.get('urdf_sha256'))[:12]})"
+                )
+        if (
+            opt.check_robot
+            and be.cell_id
+            and traj.cell.get("name")
+            not in (
+                None,
+                be.cell_id.get("name"),
+            )
+        ):
+            raise PreflightError(
+                f"trajectory was planned for cell {traj.cell.get('name')!r}, "
+                f"backend runs cell {be.cell_id.get('name')!r}"
+            )
+        if tuple(traj.joint_names) != tuple(arm.joint_names):
+            raise PreflightError(
+                f"trajectory joints {list(traj.joint_names)} != arm joints {list(arm.joint_names)}"
+            )
+        if len(traj.time_s) < 2:
+            raise PreflightError("trajectory has fewer than 2 samples")
+        if be.state is not Lifecycle.ACTIVE:
+            raise PreflightError(f"backend {be.name} is {be.state}, not active")
+        problem = be.io.read().interlock_problem()
+        if problem:
+            raise PreflightError(f"cell not ready: {problem}")
+        state = arm.read()
+        if state.fault:
+            raise PreflightError(f"arm fault: {state.fault}")
+        valve = be.valve.read()
+        if valve.fault:
+            raise PreflightError(f"valve fault: {valve.fault}")
+        if valve.open or valve.commanded_open:
+            raise PreflightError("spray valve is open before the start")
+        lim = arm.limits
+        m = opt.limit_margin_rad
+        bad = np.flatnonzero((traj.q < lim.lower - m) | (traj.q > lim.upper + m))
+        if len(bad):
+            k, j = np.unravel_index(bad[0], traj.q.shape)
+            raise PreflightError(
+                f"trajectory sample {k} (t = {traj.time_s[k]:.3f} s) puts "
+                f"{traj.joint_names[j]} at {math.degrees(traj.q[k, j]):.2f} deg, outside its limits"
+            )
+        gap = np.abs(state.positions - traj.q[0])
+        if gap.max() <= opt.start_tolerance_rad:
+            return None
+        worst = int(gap.argmax())
+        if not opt.approach:
+            raise PreflightError(
+                f"robot is {math.degrees(gap[worst]):.2f} deg from the trajectory start on "
+                f"{arm.joint_names[worst]} (tolerance "
+                f"{math.degrees(opt.start_tolerance_rad):.2f} deg); move it there or allow "
+                "the slow approach"
+            )
+        return self._approach_path(state.positions, traj.q[0])
+
+    def _approach_path(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Joint-interpolated move at a fraction of the velocity limits, smooth (cosine) ends."""
+        lim = self.backend.arm.limits
+        dt = self.traj.control_period_s
+        speed = self.opt.approach_speed_fraction * lim.velocity
+        duration = max(float(np.max(np.abs(goal - start) / speed)) * math.pi / 2, dt)
+        n = int(math.ceil(duration / dt)) + 1
+        s = 0.5 - 0.5 * np.cos(np.linspace(0.0, math.pi, n))
+        return start + s[:, None] * (goal - start)
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> RunSummary:
+        traj, opt, be = self.traj, self.opt, self.backend
+        dt = traj.control_period_s
+        self.log = ExecutionLog(self.log_dir, traj.joint_names) if self.log_dir else None
+        n = len(traj.joint_names)
+        max_err = np.zeros(n)
+        faults: list[str] = []
+        stop_reason: str | None = None
+        wall0 = time.perf_counter()
+        starts: list[float] = []
+        cmd_open_s = rep_open_s = 0.0
+        k_done = 0
+        last_cmd = None
+        last_vel = np.zeros(n)
+        valve_cmd = False
+        valve_changed_t = 0.0
+        try:
+            approach = self.preflight()
+        except PreflightError as exc:
+            self._event("refused", reason=str(exc))
+            self._close_log()
+            raise
+        result = be.arm.enable()
+        if not result:
+            self._close_log()
+            raise PreflightError(f"cannot enable the arm: {result.error}")
+        self._event("start", samples=len(traj.time_s), period_s=dt, realtime=opt.realtime)
+        program = [
+            ("approach", q, np.zeros(n), False) for q in (approach if approach is not None else [])
+        ]
+        schedule_t0 = time.perf_counter()
+        with _Interrupt() as interrupt:
+            cycle = 0
+            total = len(program) + len(traj.time_s)
+            while cycle < total:
+                if cycle < len(program):
+                    phase, q_cmd, qd_cmd, want_open = program[cycle]
+                    k = None
+                else:
+                    k = cycle - len(program)
+                    phase = "run"
+                    q_cmd, qd_cmd = traj.q[k], traj.qd[k]
+                    want_open = bool(traj.valve_open[k])
+                self._t = cycle * dt
+                # schedule / watchdog
+                due = schedule_t0 + cycle * dt
+                now = time.perf_counter()
+                if opt.realtime:
+                    if now < due:
+                        time.sleep(due - now)
+                        now = time.perf_counter()
+                    late = now - due
+                    if late > opt.watchdog_periods * dt:
+                        stop_reason = f"watchdog: cycle {cycle} started {late * 1e3:.1f} ms late"
+                        break
+                starts.append(now)
+                if interrupt.raised:
+                    stop_reason = "interrupted (SIGINT)"
+                    break
+                arm_state = be.arm.read()
+                valve_state = be.valve.read()
+                inputs = be.io.read()
+                problem = self._check(arm_state, valve_state, inputs, last_cmd, q_cmd, dt, max_err)
+                if problem is None and valve_state.open != valve_cmd:
+                    if self._t - valve_changed_t > opt.valve_confirm_timeout_s:
+                        word = "open" if valve_cmd else "closed"
+                        problem = (
+                            f"valve commanded {word} but not reported {word} after "
+                            f"{opt.valve_confirm_timeout_s:.2f} s"
+                        )
+                if problem:
+                    stop_reason = problem
+                    break
+                r = be.arm.write(q_cmd, qd_cmd)
+                if r and want_open != valve_cmd:
+                    r = be.valve.write(want_open)
+                    if r:
+                        valve_cmd = want_open
+                        valve_changed_t = self._t
+                        self._event("valve", open=want_open, sample=k)
+                if not r:
+                    stop_reason = f"backend write failed: {r.error}"
+                    break
+                t_cycle = time.perf_counter()
+                r = be.cycle(dt)
+                if not r:
+                    stop_reason = f"backend cycle failed: {r.error}"
+                    break
+                if time.perf_counter() - t_cycle > opt.stall_timeout_s:
+                    stop_reason = f"watchdog: backend cycle {cycle} stalled"
+                    break
+                if self.log:
+                    self.log.sample(
+                        self._t,
+                        cycle,
+                        phase,
+                        q_cmd,
+                        arm_state.positions,
+                        valve_cmd,
+                        valve_state.open,
+                    )
+                cmd_open_s += dt * valve_cmd
+                rep_open_s += dt * valve_state.open
+                last_cmd = np.asarray(q_cmd, float)
+                last_vel = np.asarray(qd_cmd, float)
+                cycle += 1
+                if k is not None:
+                    k_done = k + 1
+            stop_cycles = 0
+            if stop_reason is not None:
+                faults.append(stop_reason)
+                self._event("fault", reason=stop_reason)
+                stop_cycles = self._safe_stop(stop_reason, last_cmd, last_vel, interrupt)
+            else:
+                be.valve.write(False)  # the plan ends closed; make sure of it
+                if last_cmd is not None:
+                    self._confirm_valve_closed(last_cmd)
+                self._event("done")
+                if opt.disable_on_stop:
+                    be.arm.disable()
+        final_valve = be.valve.read()
+        final_arm = be.arm.read()
+        periods = np.diff(starts) if len(starts) > 2 else np.array([])
+        summary = RunSummary(
+            completed=stop_reason is None,
+            stop_reason=stop_reason,
+            cycles=len(starts),
+            planned_cycles=len(traj.time_s),
+            control_period_s=dt,
+            duration_s=k_done * dt,
+            wall_s=time.perf_counter() - wall0,
+            max_following_error_rad=max_err.tolist(),
+            valve_commanded_open_s=cmd_open_s,
+            valve_reported_open_s=rep_open_s,
+            valve_planned_open_s=float(np.count_nonzero(traj.valve_open) * dt),
+            faults=faults,
+            cycle_period_p50_ms=float(np.percentile(periods, 50) * 1e3) if len(periods) else None,
+            cycle_period_p99_ms=float(np.percentile(periods, 99) * 1e3) if len(periods) else None,
+            cycle_jitter_p99_ms=(
+                float(np.percentile(np.abs(periods - dt), 99) * 1e3) if len(periods) else None
+            ),
+            stop_cycles=stop_cycles,
+            final_valve_open=bool(final_valve.commanded_open or final_valve.open),
+            final_arm_enabled=bool(final_arm.enabled),
+        )
+        self._event("summary", **{k: v for k, v in summary.to_json().items() if k != "faults"})
+        self._close_log()
+        return summary
+
+    # ------------------------------------------------------------------ checks
+    def _check(self, arm: ArmState, valve, inputs, last_cmd, q_cmd, dt, max_err) -> str | None:
+        opt, lim, names = self.opt, self.backend.arm.limits, self.traj.joint_names
+        problem = inputs.interlock_problem()
+        if problem:
+            return problem
+        if arm.fault:
+            return f"arm fault: {arm.fault}"
+        if not arm.enabled:
+            return "arm: drives disabled during the run"
+        if valve.fault:
+            return f"valve fault: {valve.fault}"
+        if last_cmd is not None:
+            err = np.abs(last_cmd - arm.positions)
+            np.maximum(max_err, err, out=max_err)
+            worst = int(err.argmax())
+            if err[worst] > opt.following_error_rad:
+                return (
+                    f"following error on {names[worst]}: {math.degrees(err[worst]):.2f} deg > "
+                    f"{math.degrees(opt.following_error_rad):.2f} deg"
+                )
+            step = np.abs(np.asarray(q_cmd) - last_cmd)
+            jump = step > opt.setpoint_jump_factor * lim.velocity * dt + 1e-9
+            if jump.any():
+                j = int(np.flatnonzero(jump)[0])
+                return (
+                    f"set-point jump on {names[j]}: {math.degrees(step[j]):.3f} deg in one cycle "
+                    f"(limit {math.degrees(lim.velocity[j] * dt):.3f} deg)"
+                )
+        m = opt.limit_margin_rad
+        out = np.flatnonzero((arm.positions < lim.lower - m) | (arm.positions > lim.upper + m))
+        if len(out):
+            j = int(out[0])
+            return f"joint limit: {names[j]} at {math.degrees(arm.positions[j]):.2f} deg"
+        return None
+
+    # ------------------------------------------------------------------ safe stop
+    def _safe_stop(self, reason: str, last_cmd, last_vel, interrupt) -> int:
+        """Valve closed first, then ramp to a halt (or hold), then disable as configured."""
+        be, opt = self.backend, self.opt
+        dt = self.traj.control_period_s
+        be.valve.write(False)
+        self._event("safe_stop", reason=reason, step="valve closed")
+        cycles = 0
+        state = be.arm.read()
+        q = np.array(state.positions if last_cmd is None else last_cmd, float)
+        v = np.zeros_like(q) if last_cmd is None else np.array(last_vel, float)
+        decel = be.arm.limits.acceleration
+        device_fault = state.fault is not None
+        if opt.stop_mode == "ramp" and not device_fault:
+            # Decelerate every joint at its own limit; at most a few seconds of cycles.
+            for _ in range(int(10.0 / dt)):
+                if not np.any(v):
+                    break
+                dv = np.minimum(np.abs(v), decel * dt)
+                v = v - np.sign(v) * dv
+                q = q + v * dt
+                if not be.arm.write(q, v):
+                    break
+                be.cycle(dt)
+                cycles += 1
+                self._log_stop(q)
+        else:
+            hold = state.positions
+            for _ in range(max(int(0.1 / dt), 1)):
+                if not be.arm.write(hold, np.zeros_like(hold)):
+                    break
+                be.cycle(dt)
+                cycles += 1
+                self._log_stop(hold)
+        self._event("safe_stop", step="motion halted", cycles=cycles)
+        cycles += self._confirm_valve_closed(q if opt.stop_mode == "ramp" else state.positions)
+        if opt.disable_on_stop:
+            be.arm.disable()
+            be.cycle(dt)
+            self._event("safe_stop", step="drives disabled")
+        return cycles
+
+    def _confirm_valve_closed(self, hold: np.ndarray) -> int:
+        """Hold position and keep cycling until the valve reports closed (bounded)."""
+        be, dt = self.backend, self.traj.control_period_s
+        cycles = 0
+        for _ in range(max(int(self.opt.valve_close_timeout_s / dt), 1)):
+            if not be.valve.read().open:
+                self._event("safe_stop", step="valve confirmed closed")
+                return cycles
+            be.arm.write(hold, np.zeros_like(hold))  # a faulted arm refuses: time still passes
+            be.cycle(dt)
+            cycles += 1
+            self._log_stop(hold)
+        if be.valve.read().open:
+            self._event("fault", reason="valve still reported open after the stop")
+        return cycles
+
+    def _log_stop(self, q_cmd) -> None:
+        self._t += self.traj.control_period_s
+        if self.log:
+            meas = self.backend.arm.read().positions
+            valve = self.backend.valve.read()
+            self.log.sample(self._t, -1, "stop", q_cmd, meas, False, valve.open)
+
+    def _event(self, kind: str, **data) -> None:
+        if self.log:
+            self.log.event(self._t, kind, **data)
+
+    def _close_log(self) -> None:
+        if self.log:
+            self.log.close()
+
+
+def check_planned(trajectory: TrajectoryFile) -> None:
+    """Sanity of a loaded trajectory before anything is connected."""
+    if not np.all(np.isfinite(trajectory.q)):
+        raise PlanningError("trajectory has non-finite joint positions")

@@ -1,0 +1,65 @@
+"""`spraystack run [CONFIG.yaml]`: plan and execute on the simulated cell (commissioning)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", type=Path, nargs="?", help="cell YAML (default: the demo hood cell)")
+    p.add_argument("--out", type=Path, default=Path("out/run"), help="output directory")
+    p.add_argument("--trajectory", type=Path, help="execute this trajectory instead of planning")
+    p.add_argument("--realtime", action="store_true", help="pace cycles by the wall clock")
+    p.add_argument(
+        "--approach", action="store_true", help="move slowly to the first sample if not there"
+    )
+    p.add_argument("--no-replay", action="store_true", help="skip the Meshcat HTML replay")
+    p.add_argument("--json", action="store_true", help="print run.json to stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    from stack.commissioning import commission
+    from stack.plan_cli import load_cell
+
+    cfg, base = load_cell(args.config)
+    result = commission(
+        cfg,
+        base,
+        args.out,
+        trajectory=args.trajectory,
+        realtime=args.realtime,
+        approach=True if args.approach else None,
+        replay=not args.no_replay,
+        progress=not args.json,
+    )
+    r = result.report
+    if args.json:
+        print(json.dumps(r))
+    else:
+        state = "completed" if r["completed"] else f"SAFE STOP: {r['stop_reason']}"
+        sim, plan = r["thickness_um"]["simulated"], r["thickness_um"]["planned"]
+        worst = max(r["max_following_error_rad"].values())
+        print(f"run           {state}")
+        print(
+            f"cycles        {r['cycles']} at {r['control_period_s'] * 1e3:.0f} ms, "
+            f"{r['cycle_time_s']:.1f} s of {r['planned_cycle_time_s']:.1f} s planned, "
+            f"real-time factor {r['real_time_factor']:.1f}"
+        )
+        print(f"tracking      max following error {worst * 1e3:.3f} mrad")
+        v = r["valve_on_time_s"]
+        print(
+            f"valve         planned {v['planned']:.2f} s, commanded {v['commanded']:.2f} s, "
+            f"reported open {v['reported']:.2f} s"
+        )
+        print(
+            f"film (sim)    mean {sim['mean']:.1f}  min {sim['min']:.1f}  max {sim['max']:.1f} µm,"
+            f" {100 * sim['within_tolerance_fraction']:.1f} % in tolerance"
+        )
+        print(
+            f"film (plan)   mean {plan['mean']:.1f}  min {plan['min']:.1f}  max {plan['max']:.1f}"
+            f" µm, {100 * plan['within_tolerance_fraction']:.1f} % in tolerance"
+        )
+        print(f"wrote         {args.out}/ ({', '.join(r['files'])})")
+    return 0 if r["completed"] else 1

@@ -1,0 +1,645 @@
+"""The simulated paint cell: a Drake diagram stepped in lock-step with the executor.
+
+Diagram (``SimCell.diagram``)::
+
+    desired_state (2n), desired_acceleration (n)      [exported inputs, set every plant step]
+        └─► InverseDynamicsController ◄── plant robot state
+                └─► Saturation (URDF effort limits)
+                        └─► MultibodyPlant (robot + part) ─► SceneGraph ─► Meshcat (optional)
+
+* ``MultibodyPlant`` is discrete (``SimOptions.time_step_s``, 1 ms) and holds the robot welded
+  at its base pose plus the workpiece as a static visual (optionally collision) body. The
+  URDFs carry no transmissions, so one ``JointActuator`` per revolute joint is added here with
+  the URDF's ``effort`` as its limit; a ``Saturation`` enforces it.
+* ``InverseDynamicsController`` computes τ = M(q)(a_d + kp·e + kd·ė + ki∫e) + C(q, v)v − τ_g(q)
+  on a robot-only control plant (gravity included), i.e. PD on the actuators plus
+  inverse-dynamics feed-forward. The control plant lacks ``unmodelled_payload_kg``, so a
+  payload makes the model imperfect on purpose.
+* Set-points behave like a CiA 402 drive in cyclic synchronous position mode: the target
+  written in cycle k is reached at the end of the cycle (next SYNC); in between, the drive
+  interpolates a cubic Hermite segment from the previous (q, q̇) target, sampled at every plant
+  step, which also gives the acceleration feed-forward. The valve command written in the same
+  cycle takes effect at the same instant, so paint and motion keep the planned alignment.
+* Brakes: a disabled arm has every joint locked (``Joint.Lock``); enabling releases them and
+  the controller holds the position it finds.
+
+Device models (valve, cell inputs) and injected faults (:mod:`stack.sim.faults`) advance
+with the plant clock; the film on the part accumulates from forward kinematics of the
+simulated plant state while the simulated valve reports paint flowing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stack.errors import ConfigError
+from stack.robot import RobotDescription, as_transform, tile_workpiece
+from stack.sim.devices import CellIOModel, ValveModel
+from stack.sim.faults import (
+    DoorOpen,
+    EStop,
+    JointLag,
+    JointStick,
+    PaintPressureLow,
+    ValveStuckClosed,
+)
+from stack.sim.film import FilmAccumulator
+from stack.sim.options import SimOptions
+
+
+def urdf_effort_limits(urdf_path: Path) -> dict[str, float]:
+    """``<limit effort>`` (N·m) of every revolute joint in a URDF (inf where absent)."""
+    root = ET.parse(urdf_path).getroot()
+    out = {}
+    for joint in root.iter("joint"):
+        if joint.get("type") in ("revolute", "continuous"):
+            lim = joint.find("limit")
+            effort = float(lim.get("effort", "inf")) if lim is not None else math.inf
+            out[joint.get("name")] = effort if effort > 0 else math.inf
+    return out
+
+
+def _per_joint(value, n: int, name: str) -> np.ndarray:
+    arr = (
+        np.broadcast_to(np.asarray(value, float), (n,)).copy()
+        if np.ndim(value) == 0
+        else (np.asarray(value, float))
+    )
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ConfigError(f"SimOptions.{name}: need one value >= 0 or {n} of them, got {value!r}")
+    return arr
+
+
+def _obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    return "\n".join(lines) + "\n"
+
+
+def _hermite(p0, v0, p1, v1, T: float, s: np.ndarray):
+    """Cubic Hermite positions, velocities, accelerations (each (len(s), n)) at s = τ/T."""
+    s = np.asarray(s, float)[:, None]
+    s2, s3 = s * s, s * s * s
+    dp, tv0, tv1 = p0 - p1, T * v0, T * v1
+    q = p1 + (2 * s3 - 3 * s2 + 1) * dp + (s3 - 2 * s2 + s) * tv0 + (s3 - s2) * tv1
+    qd = (6 * s2 - 6 * s) * dp + (3 * s2 - 4 * s + 1) * tv0 + (3 * s2 - 2 * s) * tv1
+    qdd = (12 * s - 6) * dp + (6 * s - 4) * tv0 + (6 * s - 2) * tv1
+    return q, qd / T, qdd / (T * T)
+
+
+@dataclass
+class TrackingStats:
+    """Drive-side tracking: |target − measured| at the end of every cycle (rad)."""
+
+    cycles: int = 0
+    max_error_rad: np.ndarray | None = None
+    sum_sq_error: np.ndarray | None = None
+    peak_torque_fraction: np.ndarray | None = None  # max |τ| / effort limit seen
+
+    def rms_error_rad(self) -> np.ndarray:
+        return np.sqrt(self.sum_sq_error / max(self.cycles, 1))
+
+    def to_json(self) -> dict:
+        return {
+            "cycles": self.cycles,
+            "max_error_rad": self.max_error_rad.tolist(),
+            "rms_error_rad": self.rms_error_rad().tolist(),
+            "peak_torque_fraction": self.peak_torque_fraction.tolist(),
+        }
+
+
+class SimCell:
+    """Drake plant + controller + device models of one paint cell (see the module doc)."""
+
+    def __init__(
+        self,
+        description: RobotDescription,
+        base_pose=None,
+        workpiece=None,
+        deposition_model=None,
+        film_points: np.ndarray | None = None,
+        film_normals: np.ndarray | None = None,
+        options: SimOptions | None = None,
+        initial_q: np.ndarray | None = None,
+    ):
+        self.desc = description
+        self.opt = options or SimOptions()
+        self.X_WB = as_transform(base_pose)
+        self.workpiece = workpiece
+        self.h = float(self.opt.time_step_s)
+        self.meshcat = None
+        self.visualizer = None
+        self._build()
+        n = self.n
+        self.io = CellIOModel()
+        gun = description.gun
+        self.valve = ValveModel(
+            open_delay_s=gun.valve_open_delay_s
+            if self.opt.valve_open_delay_s is None
+            else self.opt.valve_open_delay_s,
+            close_delay_s=gun.valve_close_delay_s
+            if self.opt.valve_close_delay_s is None
+            else self.opt.valve_close_delay_s,
+            monitor_margin_s=self.opt.valve_monitor_margin_s,
+        )
+        q0 = self.home if initial_q is None else np.asarray(initial_q, float)
+        if q0.shape != (n,):
+            raise ConfigError(f"initial_q needs {n} joint positions, got shape {q0.shape}")
+        self.initial_q = q0
+        # drive state
+        self.enabled = False
+        self.power = True  # False once the E-stop chain has cut drive power
+        self.drive_fault: str | None = None
+        self._stuck = np.zeros(n, bool)
+        self._lag_tau = np.zeros(n)  # > 0 where a lag fault is active
+        self._lag_y = np.zeros(n)
+        self._lagging = False
+        self._seg = None  # (p0, v0, p1, v1)
+        self._target = (q0.copy(), np.zeros(n))
+        self._pending_target = None
+        self._pending_valve: bool | None = None
+        self._step = 0
+        self._fixed = None
+        self.stats = TrackingStats(0, np.zeros(n), np.zeros(n), np.zeros(n))
+        self._events = self._fault_events()
+        # film
+        self.film: FilmAccumulator | None = None
+        if deposition_model is not None:
+            if film_points is None:
+                if workpiece is None:
+                    raise ConfigError("film accumulation needs film_points or a workpiece")
+                film_points = workpiece.mesh.vertices
+                film_normals = workpiece.vertex_normals
+            if film_normals is None:
+                raise ConfigError("film_points need film_normals")
+            mesh = (
+                workpiece.mesh if workpiece is not None and self.opt.deposition_occlusion else None
+            )
+            self.film = FilmAccumulator(
+                deposition_model, film_points, film_normals, mesh, self.opt.deposition_chunk_s
+            )
+        self._init_context()
+
+    # ------------------------------------------------------------------ building
+    def _build(self) -> None:
+        from pydrake.common import MemoryFile
+        from pydrake.geometry import (
+            CollisionFilterDeclaration,
+            Convex,
+            GeometrySet,
+            InMemoryMesh,
+            Mesh,
+            Meshcat,
+            MeshcatParams,
+            MeshcatVisualizer,
+            MeshcatVisualizerParams,
+        )
+        from pydrake.math import RigidTransform
+        from pydrake.multibody.parsing import Parser
+        from pydrake.multibody.plant import (
+            AddMultibodyPlant,
+            CoulombFriction,
+            MultibodyPlant,
+            MultibodyPlantConfig,
+        )
+        from pydrake.multibody.tree import SpatialInertia
+        from pydrake.systems.analysis import Simulator
+        from pydrake.systems.controllers import InverseDynamicsController
+        from pydrake.systems.framework import DiagramBuilder
+        from pydrake.systems.primitives import Saturation
+
+        desc, opt = self.desc, self.opt
+        efforts = urdf_effort_limits(desc.urdf_path)
+
+        def add_robot(plant):
+            (model,) = Parser(plant).AddModels(str(desc.urdf_path))
+            for frame_name in (desc.base_link, desc.tcp_frame):
+                if not plant.HasFrameNamed(frame_name, model):
+                    raise ConfigError(f"{desc.yaml_path}: frame '{frame_name}' not in the URDF")
+            plant.WeldFrames(
+                plant.world_frame(), plant.GetFrameByName(desc.base_link, model), self.X_WB
+            )
+            for j in plant.GetJointIndices(model):
+                joint = plant.get_joint(j)
+                if joint.num_velocities() == 1:
+                    limit = efforts.get(joint.name(), math.inf) * opt.effort_limit_scale
+                    plant.AddJointActuator(f"{joint.name()}_motor", joint, limit)
+            return model
+
+        builder = DiagramBuilder()
+        config = MultibodyPlantConfig(
+            time_step=self.h, contact_model="point", discrete_contact_approximation="lagged"
+        )
+        plant, scene_graph = AddMultibodyPlant(config, builder)
+        model = add_robot(plant)
+        if opt.unmodelled_payload_kg > 0:
+            body = plant.AddRigidBody(
+                "unmodelled_payload",
+                model,
+                SpatialInertia.SolidSphereWithMass(opt.unmodelled_payload_kg, 0.05),
+            )
+            plant.WeldFrames(plant.GetFrameByName(desc.tcp_frame, model), body.body_frame())
+        if self.workpiece is not None:
+            mesh = self.workpiece.mesh
+            mf = MemoryFile(_obj_text(mesh.vertices, mesh.faces), ".obj", "workpiece.obj")
+            plant.RegisterVisualGeometry(
+                plant.world_body(),
+                RigidTransform(),
+                Mesh(InMemoryMesh(mesh_file=mf)),
+                "workpiece",
+                np.array([0.75, 0.75, 0.78, 1.0]),
+            )
+            if opt.workpiece_collision:
+                import trimesh
+
+                friction = CoulombFriction(0.5, 0.5)
+                for i, pts in enumerate(tile_workpiece(mesh)):
+                    hull = trimesh.convex.convex_hull(pts)
+                    piece = MemoryFile(_obj_text(hull.vertices, hull.faces), ".obj", f"wp{i}.obj")
+                    plant.RegisterCollisionGeometry(
+                        plant.world_body(),
+                        RigidTransform(),
+                        Convex(InMemoryMesh(mesh_file=piece)),
+                        f"workpiece_{i}",
+                        friction,
+                    )
+        plant.Finalize()
+        robot_geoms = [
+            g
+            for b in plant.GetBodyIndices(model)
+            for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
+        ]
+        if robot_geoms:  # the planner checks self-collision; the sim only feels the part
+            scene_graph.collision_filter_manager().Apply(
+                CollisionFilterDeclaration().ExcludeWithin(GeometrySet(robot_geoms))
+            )
+
+        n = plant.num_positions()
+        if plant.num_actuated_dofs() != n or plant.num_velocities() != n:
+            raise ConfigError(f"{desc.urdf_path.name}: only 1-DOF revolute joints are supported")
+        names = [""] * n
+        joints = [None] * n
+        for j in plant.GetJointIndices(model):
+            joint = plant.get_joint(j)
+            if joint.num_positions() == 1:
+                names[joint.position_start()] = joint.name()
+                joints[joint.position_start()] = joint
+        if sorted(names) != sorted(desc.joint_names):
+            raise ConfigError(
+                f"{desc.yaml_path}: joints {list(desc.joint_names)} do not match the URDF's {names}"
+            )
+        order = [desc.joint_names.index(nm) for nm in names]
+        lower = plant.GetPositionLowerLimits().copy()
+        upper = plant.GetPositionUpperLimits().copy()
+        if desc.position_lower is not None:
+            lower = np.maximum(lower, desc.position_lower[order])
+            upper = np.minimum(upper, desc.position_upper[order])
+        effort = np.array(
+            [plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()]
+        )
+        # actuator order == velocity order for this plant (one actuator per joint, added in
+        # joint order); check rather than assume
+        act_joint = [
+            plant.get_joint_actuator(i).joint().velocity_start()
+            for i in plant.GetJointActuatorIndices()
+        ]
+        if act_joint != list(range(n)):
+            raise ConfigError("actuators are not in joint velocity order")
+
+        control_plant = MultibodyPlant(0.0)
+        add_robot(control_plant)
+        control_plant.Finalize()
+        kp = _per_joint(opt.kp, n, "kp")
+        kd = _per_joint(opt.kd, n, "kd")
+        ki = _per_joint(opt.ki, n, "ki")
+        idc = builder.AddSystem(InverseDynamicsController(control_plant, kp, ki, kd, True))
+        idc.set_name("inverse_dynamics_controller")
+        sat = builder.AddSystem(Saturation(-effort, effort))
+        sat.set_name("effort_limits")
+        builder.Connect(plant.get_state_output_port(model), idc.get_input_port_estimated_state())
+        builder.Connect(idc.get_output_port_control(), sat.get_input_port())
+        builder.Connect(sat.get_output_port(), plant.get_actuation_input_port(model))
+        builder.ExportInput(idc.get_input_port_desired_state(), "desired_state")
+        builder.ExportInput(idc.get_input_port_desired_acceleration(), "desired_acceleration")
+        builder.ExportOutput(plant.get_state_output_port(model), "robot_state")
+        builder.ExportOutput(idc.get_output_port_control(), "control_torque")
+
+        if opt.meshcat:
+            # Loopback only: Drake's default host "*" would listen on every interface.
+            self.meshcat = Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
+            self.visualizer = MeshcatVisualizer.AddToBuilder(
+                builder,
+                scene_graph,
+                self.meshcat,
+                MeshcatVisualizerParams(publish_period=1.0 / opt.meshcat_fps),
+            )
+        self.diagram = builder.Build()
+        self.plant, self.scene_graph, self.model = plant, scene_graph, model
+        self.control_plant = control_plant
+        self.controller = idc
+        self.joint_names = tuple(names)
+        self.joints = joints
+        self.n = n
+        self.lower, self.upper = lower, upper
+        self.velocity_limits = desc.velocity_limits[order]
+        self.acceleration_limits = desc.acceleration_limits[order]
+        self.effort_limits = effort
+        self.home = desc.home[order]
+        self.tcp = plant.GetFrameByName(desc.tcp_frame, model)
+        self.simulator = Simulator(self.diagram)
+        self._in_state = self.diagram.GetInputPort("desired_state")
+        self._in_accel = self.diagram.GetInputPort("desired_acceleration")
+        self._out_torque = self.diagram.GetOutputPort("control_torque")
+
+    def _init_context(self) -> None:
+        root = self.simulator.get_mutable_context()
+        self.context = root
+        self.plant_context = self.plant.GetMyMutableContextFromRoot(root)
+        self.plant.SetPositions(self.plant_context, self.model, self.initial_q)
+        self.plant.SetVelocities(self.plant_context, self.model, np.zeros(self.n))
+        self._fix(self.initial_q, np.zeros(self.n), np.zeros(self.n))
+        for joint in self.joints:  # brakes on until the arm is enabled
+            joint.Lock(self.plant_context)
+        if self.visualizer is not None:
+            self.visualizer.StartRecording(False)
+        self.simulator.Initialize()
+
+    def _fault_events(self) -> list[tuple[float, object]]:
+        events = []
+        for fault in self.opt.faults:
+            if isinstance(fault, JointLag | JointStick):
+                self.joint_index(fault.joint)  # validate early
+                if isinstance(fault, JointLag) and not fault.time_constant_s > 0:
+                    raise ConfigError("JointLag.time_constant_s must be > 0")
+            elif not isinstance(fault, ValveStuckClosed | EStop | DoorOpen | PaintPressureLow):
+                raise ConfigError(f"unknown fault {fault!r}")
+            events.append((float(fault.at_s), fault))
+        events.sort(key=lambda e: e[0])
+        return events
+
+    def joint_index(self, joint: str | int) -> int:
+        if isinstance(joint, int) and not isinstance(joint, bool) and 0 <= joint < self.n:
+            return joint
+        if isinstance(joint, str) and joint in self.joint_names:
+            return self.joint_names.index(joint)
+        raise ConfigError(f"no joint {joint!r} (joints: {list(self.joint_names)})")
+
+    # ------------------------------------------------------------------ state
+    @property
+    def time(self) -> float:
+        return self.context.get_time()
+
+    def positions(self) -> np.ndarray:
+        return self.plant.GetPositions(self.plant_context, self.model)
+
+    def velocities(self) -> np.ndarray:
+        return self.plant.GetVelocities(self.plant_context, self.model)
+
+    def tcp_pose(self):
+        """(position (3,), spray axis (3,)) of the simulated TCP in the cell frame."""
+        X = self.plant.CalcRelativeTransform(self.plant_context, self.plant.world_frame(), self.tcp)
+        return X.translation().copy(), X.rotation().matrix() @ self.desc.spray_axis
+
+    # ------------------------------------------------------------------ drive commands
+    def set_target(self, q: np.ndarray, qd: np.ndarray | None) -> None:
+        """Position set-point (+ velocity feed-forward) for the next cycle."""
+        qd = np.zeros(self.n) if qd is None else np.asarray(qd, float)
+        self._pending_target = (np.array(q, float), qd.copy())
+
+    def set_valve(self, open_: bool) -> None:
+        self._pending_valve = bool(open_)
+
+    def enable(self) -> None:
+        q = self.positions()
+        self._target = (q.copy(), np.zeros(self.n))
+        self._seg = None
+        self._pending_target = None
+        self._lag_y = q.copy()
+        for i, joint in enumerate(self.joints):
+            if not self._stuck[i] and joint.is_locked(self.plant_context):
+                joint.Unlock(self.plant_context)
+        self.enabled = True
+
+    def disable(self) -> None:
+        """Brakes on: every joint locked where it is; set-points ignored until enabled."""
+        for joint in self.joints:
+            if not joint.is_locked(self.plant_context):
+                joint.Lock(self.plant_context)
+        self.enabled = False
+        self._seg = None
+        self._pending_target = None
+
+    def _fix(self, q, qd, qdd) -> None:
+        """Set the exported desired-state / acceleration inputs (kept as fixed port values
+        and updated in place: cheaper than a new FixValue every plant step)."""
+        if not self.opt.acceleration_feedforward:
+            qdd = np.zeros(self.n)
+        if self._fixed is None:
+            self._fixed = (
+                self._in_state.FixValue(self.context, np.concatenate([q, qd])),
+                self._in_accel.FixValue(self.context, qdd),
+            )
+        else:
+            self._fixed[0].GetMutableData().get_mutable_value().SetFromVector(
+                np.concatenate([q, qd])
+            )
+            self._fixed[1].GetMutableData().get_mutable_value().SetFromVector(qdd)
+
+    # ------------------------------------------------------------------ stepping
+    def advance(self, period_s: float) -> None:
+        """Step the plant by one control period in ``time_step_s`` steps (lock-step)."""
+        steps = int(round(period_s / self.h))
+        if steps < 1 or abs(steps * self.h - period_s) > 1e-9:
+            raise ValueError(
+                f"control period {period_s} s is not a multiple of the {self.h} s plant step"
+            )
+        if self.enabled and self._pending_target is not None:
+            p0, v0 = self._target
+            p1, v1 = self._pending_target
+            self._seg = (p0, v0, p1, v1)
+            self._target = self._pending_target
+        else:
+            self._seg = None
+        self._pending_target = None
+        t0 = self.time
+        zero = np.zeros(self.n)
+        if self.enabled and self._seg is not None:
+            Q, QD, QDD = _hermite(*self._seg, period_s, np.arange(steps) / steps)
+        for i in range(steps):
+            self._fire_events(t0 + i * self.h)
+            if self.enabled and self._seg is not None:
+                q, qd, qdd = Q[i], QD[i], QDD[i]
+            else:
+                q, qd, qdd = self._target[0], zero, zero
+            if self._lagging and self.enabled:
+                q, qd, qdd = self._lagged(q, qd, qdd)
+            self._fix(q, qd, qdd)
+            self._step += 1
+            self.simulator.AdvanceTo(self._step * self.h)
+            self.valve.update(self.time)
+        t_end = self.time
+        self._fire_events(t_end)
+        if self._pending_valve is not None:  # takes effect at the SYNC ending this cycle
+            self.valve.command(self._pending_valve, t_end)
+            self._pending_valve = None
+        self.valve.update(t_end)
+        self._supervise()
+        if self.film is not None:
+            p, a = self.tcp_pose()
+            self.film.add(t_end, p, a, self.valve.flowing)
+
+    def _lagged(self, q, qd, qdd):
+        on = self._lag_tau > 0
+        tau = np.where(on, self._lag_tau, 1.0)
+        self._lag_y = np.where(on, self._lag_y + (q - self._lag_y) * (1 - np.exp(-self.h / tau)), q)
+        return (
+            np.where(on, self._lag_y, q),
+            np.where(on, (q - self._lag_y) / tau, qd),
+            np.where(on, 0.0, qdd),
+        )
+
+    def _fire_events(self, t: float) -> None:
+        if not self._events or self._events[0][0] > t + 1e-12:
+            return
+        while self._events and self._events[0][0] <= t + 1e-12:
+            at, fault = self._events.pop(0)
+            if isinstance(fault, JointLag):
+                j = self.joint_index(fault.joint)
+                self._lag_y[j] = self.positions()[j]
+                self._lag_tau[j] = fault.time_constant_s
+                self._lagging = True
+            elif isinstance(fault, JointStick):
+                j = self.joint_index(fault.joint)
+                self._stuck[j] = True
+                if not self.joints[j].is_locked(self.plant_context):
+                    self.joints[j].Lock(self.plant_context)
+            elif isinstance(fault, ValveStuckClosed):
+                self.valve.stuck_closed = True
+            elif isinstance(fault, EStop):
+                self.io.estop_pressed = True
+                self.valve.set_power(False, at)  # the safety relay cuts the solenoid
+                self._events.append((at + self.opt.estop_power_off_delay_s, "drive_power_off"))
+                self._events.sort(key=lambda e: e[0])
+            elif fault == "drive_power_off":
+                self.power = False
+                self.disable()
+            elif isinstance(fault, DoorOpen):
+                self.io.door_closed = False
+            elif isinstance(fault, PaintPressureLow):
+                self.io.paint_pressure_ok = False
+
+    def _supervise(self) -> None:
+        q = self.positions()
+        err = np.abs(self._target[0] - q) if self.enabled else np.zeros(self.n)
+        st = self.stats
+        st.cycles += 1
+        np.maximum(st.max_error_rad, err, out=st.max_error_rad)
+        st.sum_sq_error += err * err
+        if self.enabled:
+            tau = self._out_torque.Eval(self.context)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                frac = np.where(
+                    np.isfinite(self.effort_limits), np.abs(tau) / self.effort_limits, 0
+                )
+            np.maximum(st.peak_torque_fraction, frac, out=st.peak_torque_fraction)
+        limit = self.opt.drive_following_error_rad
+        if self.enabled and limit is not None and self.drive_fault is None and err.max() > limit:
+            j = int(err.argmax())
+            self.drive_fault = (
+                f"{self.joint_names[j]}: drive following error {err[j]:.3f} rad > {limit:.3f} rad"
+            )
+            self.disable()  # the drive's own fault reaction: stop and brake
+
+    # ------------------------------------------------------------------ film / replay
+    def film_um(self) -> np.ndarray | None:
+        if self.film is None:
+            return None
+        self.film.flush()
+        return self.film.film_um.copy()
+
+    def save_replay(
+        self,
+        path: str | Path,
+        film_um: np.ndarray | None = None,
+        target_um: float | None = None,
+        tolerance_um: float | None = None,
+    ) -> Path:
+        """Write the Meshcat recording as a self-contained HTML file (atomically).
+
+        The part is overlaid with a mesh coloured by film thickness at the end: ``film_um``
+        per workpiece vertex, or per film point (mapped to the nearest vertex); default: the
+        accumulated film. Colour scale: target ± 2·tolerance if given, else 0 … max.
+        """
+        if self.meshcat is None:
+            raise ConfigError(
+                "no Meshcat recording: build the backend with SimOptions(meshcat=True)"
+            )
+        self.visualizer.StopRecording()
+        self.visualizer.PublishRecording()
+        if film_um is None:
+            film_um = self.film_um()
+        if self.workpiece is not None and film_um is not None:
+            self._show_film(np.asarray(film_um, float), target_um, tolerance_um)
+        html = self.meshcat.StaticHtml()
+        out = Path(path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(html)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, out)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        return out
+
+    def _show_film(self, film: np.ndarray, target_um, tolerance_um) -> None:
+        import matplotlib
+
+        mesh = self.workpiece.mesh
+        verts = np.asarray(mesh.vertices)
+        if len(film) != len(verts):
+            if self.film is None or len(film) != len(self.film.points):
+                raise ConfigError(
+                    f"film_um has {len(film)} values: need one per workpiece vertex "
+                    f"({len(verts)}) or per film point"
+                )
+            from scipy.spatial import cKDTree
+
+            _, nearest = cKDTree(self.film.points).query(verts)
+            film = film[nearest]
+        if target_um is not None and tolerance_um:
+            lo, hi = target_um - 2 * tolerance_um, target_um + 2 * tolerance_um
+        else:
+            lo, hi = 0.0, max(float(film.max()), 1e-9)
+        colors = matplotlib.colormaps["RdYlBu_r"](np.clip((film - lo) / (hi - lo), 0, 1))[:, :3]
+        lifted = verts + 1e-3 * np.asarray(self.workpiece.vertex_normals)  # above the grey part
+        self.meshcat.SetTriangleColorMesh(
+            "/film_thickness",
+            np.asfortranarray(lifted.T),
+            np.asfortranarray(np.asarray(mesh.faces, np.int32).T),
+            np.asfortranarray(colors.T),
+        )
+
+    def close(self) -> None:
+        """Release the simulator, diagram and Meshcat (the film accumulator survives)."""
+        if self.film is not None:
+            self.film.flush()
+        self.visualizer = None
+        self.meshcat = None
+        self.simulator = None
+        self.diagram = None
+        self.controller = None
+        self._fixed = None
+        self.context = None
+        self.plant_context = None

@@ -1,0 +1,63 @@
+"""Options of the simulated cell (all SI: s, rad, m, kg)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from stack.errors import ConfigError
+from stack.sim.faults import Fault
+
+#: Position-loop natural frequency (Hz) of the default gains: ω = 2π·20 rad/s.
+DEFAULT_BANDWIDTH_HZ = 20.0
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How the Drake cell is built and how its devices behave.
+
+    Gains are those of Drake's ``InverseDynamicsController`` (acceleration units: the PD
+    output is multiplied by the mass matrix), the same for every joint unless given per joint.
+    Defaults: critically damped, ω = 2π·20 Hz (``kp`` = ω², ``kd`` = 2ω); see docs/sim.md.
+    """
+
+    time_step_s: float = 0.001  # discrete MultibodyPlant step
+    kp: float | tuple[float, ...] = (2 * math.pi * DEFAULT_BANDWIDTH_HZ) ** 2  # 1/s²
+    kd: float | tuple[float, ...] = 2 * (2 * math.pi * DEFAULT_BANDWIDTH_HZ)  # 1/s
+    ki: float | tuple[float, ...] = 0.0  # 1/s³
+    acceleration_feedforward: bool = True  # a_d from the interpolated set-point stream
+    effort_limit_scale: float = 1.0  # × URDF effort limits (torque saturation)
+    unmodelled_payload_kg: float = 0.0  # point mass at the TCP, absent from the control model
+    # valve: None = the robot description's gun spec
+    valve_open_delay_s: float | None = None
+    valve_close_delay_s: float | None = None
+    valve_monitor_margin_s: float | None = 0.1  # fault if not in position delay + margin after
+    # drives: own following-error window (a CiA 402 drive faults and brakes beyond it)
+    drive_following_error_rad: float | None = 0.2
+    estop_power_off_delay_s: float = 0.5  # category-1 stop: drives lose power after this
+    workpiece_collision: bool = False  # add the part as collision geometry (tiled convex)
+    # deposition
+    deposition_chunk_s: float = 0.25  # accumulate film every this much simulated time
+    deposition_occlusion: bool = True  # the part shadows itself (ray cast)
+    # Meshcat replay (loopback web server only while the backend lives)
+    meshcat: bool = False
+    meshcat_fps: float = 30.0
+    faults: tuple[Fault, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("time_step_s", "effort_limit_scale", "deposition_chunk_s", "meshcat_fps"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"SimOptions.{name} must be > 0, got {value!r}")
+        for name in (
+            "valve_open_delay_s",
+            "valve_close_delay_s",
+            "valve_monitor_margin_s",
+            "drive_following_error_rad",
+        ):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"SimOptions.{name} must be >= 0 or None, got {value!r}")
+        if self.unmodelled_payload_kg < 0 or self.estop_power_off_delay_s < 0:
+            raise ConfigError("SimOptions: payload and E-stop delay must be >= 0")
+        object.__setattr__(self, "faults", tuple(self.faults))

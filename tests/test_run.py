@@ -1,0 +1,173 @@
+"""`spraystack run`: plan + execute on the Drake-simulated cell, faults, Ctrl-C, refusals."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PLATE_CELL = ROOT / "sim_configs" / "plate.yaml"
+
+
+def run_cli(*args, **kwargs):
+    return subprocess.run(
+        [sys.executable, "-m", "stack.cli", "run", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        **kwargs,
+    )
+
+
+@pytest.fixture(scope="module")
+def plate_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "plate"
+    res = run_cli(str(PLATE_CELL), "--out", str(out), "--json")
+    assert res.returncode == 0, res.stderr
+    return out, json.loads(res.stdout)
+
+
+def test_simulated_run_deposits_the_planned_coating(plate_run):
+    out, r = plate_run
+    assert r["completed"] and r["stop_reason"] is None
+    assert r["cycle_time_s"] == pytest.approx(r["planned_cycle_time_s"], abs=0.005)
+    # The simulated TCP follows the plan to a fraction of a milliradian; at ~2 m reach that
+    # is under a millimetre at the gun, against a 60 mm spray radius: the deposited film must
+    # match the prediction to well under a micrometre.
+    assert max(r["max_following_error_rad"].values()) < 1e-3
+    t = r["thickness_um"]
+    assert abs(t["simulated"]["mean"] - t["planned"]["mean"]) < 0.2
+    assert t["vertex_difference_um"]["max_abs"] < 1.0
+    assert t["simulated"]["within_tolerance_fraction"] >= 0.98
+    v = r["valve_on_time_s"]
+    assert v["commanded"] == pytest.approx(v["planned"], abs=0.01)
+    # reported open lags the command by (open − close delay) = 20 ms per stroke
+    strokes = json.loads((out / "plan" / "report.json").read_text())["strokes"]
+    assert v["planned"] - v["reported"] == pytest.approx(0.02 * strokes, abs=0.004 * strokes)
+    for name in (
+        "run.json",
+        "execution_log.csv",
+        "events.jsonl",
+        "following_error.png",
+        "thickness_simulated.png",
+        "replay.html",
+    ):
+        assert (out / name).stat().st_size > 1000, name
+    assert (out / "replay.html").stat().st_size > 100_000
+
+
+def test_valve_is_never_open_outside_strokes(plate_run):
+    out, _ = plate_run
+    log = np.genfromtxt(
+        out / "execution_log.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"
+    )
+    from stack.trajectory import load_trajectory
+
+    traj = load_trajectory(out / "plan")
+    run = log[log["phase"] == "run"]
+    assert len(run) == len(traj.time_s)
+    # commanded valve state is exactly the planned one, and the plan only opens it while the
+    # gun is over a stroke (valve events are per stroke)
+    assert np.array_equal(run["valve_cmd"].astype(bool), traj.valve_open)
+    opened = np.flatnonzero(np.diff(traj.valve_open.astype(int)) == 1)
+    assert len(opened) == len([e for e in traj.valve_events if e["open"]])
+    assert not traj.valve_open[0] and not traj.valve_open[-1]
+    events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+    assert events[0]["event"] == "start" and events[-1]["event"] == "summary"
+
+
+def test_estop_from_the_config_is_a_safe_stop(tmp_path):
+    cfg = tmp_path / "cell.yaml"
+    text = PLATE_CELL.read_text().replace(
+        "sim: {backend: drake-sim, meshcat: true}",
+        "sim: {backend: drake-sim, meshcat: false, faults: [{type: EStop, at_s: 6.0}]}",
+    )
+    cfg.write_text(text)
+    out = tmp_path / "o"
+    res = run_cli(str(cfg), "--out", str(out), "--json")
+    assert res.returncode == 1, res.stderr
+    r = json.loads(res.stdout)
+    assert not r["completed"] and r["stop_reason"] == "E-stop pressed"
+    assert r["cycle_time_s"] == pytest.approx(6.0, abs=0.01)
+    assert r["executor"]["final_valve_open"] is False
+    assert r["executor"]["final_arm_enabled"] is False
+    steps = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+    stop = [e.get("step") for e in steps if e["event"] == "safe_stop"]
+    assert stop[0] == "valve closed" and "drives disabled" in stop
+
+
+def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):
+    out = tmp_path / "o"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "run",
+            str(PLATE_CELL),
+            "--out",
+            str(out),
+            "--realtime",
+            "--no-replay",
+            "--json",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    log = out / "execution_log.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 20_000):
+        time.sleep(0.2)
+    assert log.exists(), "run did not start"
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 1, stderr
+    assert "Traceback" not in stderr
+    r = json.loads(stdout)
+    assert r["stop_reason"] == "interrupted (SIGINT)"
+    assert r["executor"]["final_valve_open"] is False
+    assert r["executor"]["final_arm_enabled"] is False
+    assert 0 < r["cycle_time_s"] < r["planned_cycle_time_s"]
+
+
+def test_trajectory_for_another_robot_is_refused(tmp_path, plate_run):
+    out, _ = plate_run
+    cfg = tmp_path / "cell.yaml"
+    cfg.write_text(PLATE_CELL.read_text().replace("description: paint6", "description: orbit6"))
+    res = run_cli(str(cfg), "--trajectory", str(out / "plan"), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2
+    last = res.stderr.strip().splitlines()[-1]
+    assert "planned for robot 'paint6', not 'orbit6'" in last
+
+
+def test_robot_away_from_the_start_is_refused_unless_approach(tmp_path, plate_run):
+    out, _ = plate_run
+    cfg = tmp_path / "cell.yaml"
+    cfg.write_text(
+        PLATE_CELL.read_text().replace(
+            "sim: {backend: drake-sim, meshcat: true}",
+            "sim: {backend: drake-sim, meshcat: false, start_q_deg: [10, 0, 0, 0, 45, 0]}",
+        )
+    )
+    res = run_cli(str(cfg), "--trajectory", str(out / "plan"), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2
+    assert "from the trajectory start" in res.stderr.strip().splitlines()[-1]
+    res = run_cli(
+        str(cfg),
+        "--trajectory",
+        str(out / "plan"),
+        "--out",
+        str(tmp_path / "o2"),
+        "--approach",
+        "--json",
+    )
+    assert res.returncode == 0, res.stderr
+    r = json.loads(res.stdout)
+    assert r["completed"] and r["cycles"] > r["executor"]["planned_cycles"]
