@@ -40,6 +40,9 @@ def main() -> None:
                 {
                     "mode": "realtime" if realtime else "as fast as possible",
                     "completed": r["completed"],
+                    "stop_reason": r["stop_reason"],
+                    "late_cycles": e["late_cycles"],
+                    "max_lateness_ms": e["max_lateness_ms"] and round(e["max_lateness_ms"], 2),
                     "cycles": r["cycles"],
                     "sim_time_s": round(r["cycle_time_s"], 2),
                     "wall_s": round(r["wall_s"], 2),

@@ -133,6 +133,9 @@ def commission(
             **sim.options,
             "time_step_s": sim.time_step_s,
             "meshcat": bool(sim.meshcat and replay),
+            # In real time the film is computed after the run from the recorded simulated TCP
+            # samples, so its few-millisecond chunks never land inside a 4 ms control cycle.
+            **({"deposition_chunk_s": 1e9} if realtime else {}),
             "faults": sim_faults(sim.faults),
         },
         "sim.options",

@@ -461,3 +461,30 @@ def test_planned_raster_deposits_the_planned_coating():
     assert film[inner].mean() == pytest.approx(plan[inner].mean(), rel=1e-3)
     assert be.simulated_spray_time_s() == pytest.approx(tt.report.spray_time_s, abs=2 * DT)
     be.close()
+
+
+def test_watchdog_trips_on_a_missed_cycle_in_real_time(tmp_path):
+    """A backend cycle that blocks for 50 ms makes the next cycle start late: safe stop."""
+    be = backend(None)
+    step = be.cycle
+    calls = {"n": 0}
+
+    def slow_cycle(period):
+        calls["n"] += 1
+        if calls["n"] == 300:  # 1.2 s in, with the valve about to open
+            time.sleep(0.05)
+        return step(period)
+
+    be.cycle = slow_cycle
+    s = Executor(be, sweep_trajectory(), ExecutorOptions(realtime=True), tmp_path).run()
+    assert_safe_stop(be, s, tmp_path, "watchdog: cycle 300 started", valve_was_open=False)
+    assert s.late_cycles >= 1 and s.max_lateness_ms > 40.0
+
+
+def test_setpoint_jump_is_refused_mid_run(tmp_path):
+    traj = sweep_trajectory()
+    traj.q[500:, 0] += 0.05  # a 2.9 deg step in one 4 ms cycle
+    be = backend(None)
+    s = Executor(be, traj, log_dir=tmp_path).run()
+    assert_safe_stop(be, s, tmp_path, "set-point jump on joint_1")
+    assert s.duration_s == pytest.approx(500 * DT, abs=DT)

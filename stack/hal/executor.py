@@ -13,8 +13,11 @@ Without real time it runs as fast as the backend steps (a simulator in lock-step
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import math
+import os
 import signal
 import threading
 import time
@@ -68,6 +71,8 @@ class RunSummary:
     cycle_period_p99_ms: float | None = None
     cycle_jitter_p99_ms: float | None = None
     stop_cycles: int = 0
+    late_cycles: int = 0  # real time: cycles that started more than one period late
+    max_lateness_ms: float | None = None
     final_valve_open: bool = False
     final_arm_enabled: bool = False
 
@@ -104,6 +109,22 @@ class ExecutionLog:
         for f in (self.samples, self.events):
             if not f.closed:
                 f.close()
+
+
+def _raise_priority():
+    """Real-time scheduling (SCHED_FIFO) for the control loop where the OS allows it."""
+    try:
+        previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        return previous
+    except (AttributeError, OSError):
+        return None
+
+
+def _restore_priority(previous) -> None:
+    if previous is not None:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, previous[0], previous[1])
 
 
 class _Interrupt:
@@ -240,6 +261,7 @@ class Executor:
         last_vel = np.zeros(n)
         valve_cmd = False
         valve_changed_t = 0.0
+        late_cycles, max_late = 0, 0.0
         try:
             approach = self.preflight()
         except PreflightError as exc:
@@ -254,6 +276,14 @@ class Executor:
         program = [
             ("approach", q, np.zeros(n), False) for q in (approach if approach is not None else [])
         ]
+        gc_was_enabled = gc.isenabled()
+        policy = _raise_priority() if opt.realtime else None
+        if opt.realtime:
+            # No collector pauses inside the cycle: the loop's garbage is freed by reference
+            # counting; the collector runs again after the run.
+            gc.collect()
+            gc.freeze()
+            gc.disable()
         schedule_t0 = time.perf_counter()
         with _Interrupt() as interrupt:
             cycle = 0
@@ -276,6 +306,8 @@ class Executor:
                         time.sleep(due - now)
                         now = time.perf_counter()
                     late = now - due
+                    max_late = max(max_late, late)
+                    late_cycles += late > dt
                     if late > opt.watchdog_periods * dt:
                         stop_reason = f"watchdog: cycle {cycle} started {late * 1e3:.1f} ms late"
                         break
@@ -344,6 +376,11 @@ class Executor:
                 self._event("done")
                 if opt.disable_on_stop:
                     be.arm.disable()
+        if opt.realtime:
+            gc.unfreeze()
+            if gc_was_enabled:
+                gc.enable()
+            _restore_priority(policy)
         final_valve = be.valve.read()
         final_arm = be.arm.read()
         periods = np.diff(starts) if len(starts) > 2 else np.array([])
@@ -366,6 +403,8 @@ class Executor:
                 float(np.percentile(np.abs(periods - dt), 99) * 1e3) if len(periods) else None
             ),
             stop_cycles=stop_cycles,
+            late_cycles=int(late_cycles),
+            max_lateness_ms=max_late * 1e3 if opt.realtime else None,
             final_valve_open=bool(final_valve.commanded_open or final_valve.open),
             final_arm_enabled=bool(final_arm.enabled),
         )
