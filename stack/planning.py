@@ -133,31 +133,21 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     obstacle = mesh if tc.avoid_part else None
     retract = tc.retract_mm * MM
     strokes = paths.strokes
+    solver = {
+        "method": tc.method,
+        "retract": retract,
+        "obstacle": obstacle,
+        "home": home_tcp,
+        "seed": tc.seed,
+        "time_limit": tc.time_limit_s,
+    }
     if tc.granularity == "patch":
         rasters = [[s for s in strokes if s.patch == p] for p in range(len(paths.patches))]
         rasters = [r for r in rasters if r]
-        patch_tour = ttoi.order_patches(
-            rasters,
-            method=tc.method,
-            retract=retract,
-            obstacle=obstacle,
-            home=home_tcp,
-            seed=tc.seed,
-            time_limit=tc.time_limit_s,
-        )
-        strokes, tour = ttoi.expand_patch_tour(rasters, patch_tour)
-        tour_for_report = patch_tour
+        tour_for_report = ttoi.order_patches(rasters, **solver)
+        strokes, tour = ttoi.expand_patch_tour(rasters, tour_for_report)
     else:
-        tour = ttoi.order_strokes(
-            strokes,
-            method=tc.method,
-            retract=retract,
-            obstacle=obstacle,
-            home=home_tcp,
-            seed=tc.seed,
-            time_limit=tc.time_limit_s,
-        )
-        tour_for_report = tour
+        tour = tour_for_report = ttoi.order_strokes(strokes, **solver)
     path = ttoi.gun_path(
         strokes,
         tour,

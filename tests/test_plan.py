@@ -106,3 +106,20 @@ def test_bad_cell_configs(tmp_path, content, message):
     lines = res.stderr.strip().splitlines()
     assert message in lines[-1] and lines[-1].startswith("spraystack plan: error:"), res.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_patch_granularity_with_the_paper_aco(tmp_path):
+    """The paper's model: one edge per patch, its ant colony; on the five-patch compound."""
+    cfg = tmp_path / "cell.yaml"
+    text = (ROOT / "sim_configs" / "compound.yaml").read_text()
+    cfg.write_text(
+        text.replace("granularity: stroke", "granularity: patch").replace(
+            "method: aco", "method: paper-aco"
+        )
+    )
+    res = run_cli(str(cfg), "--out", str(tmp_path / "o"), "--json")
+    assert res.returncode == 0, res.stderr
+    r = json.loads(res.stdout)
+    assert r["patches"] == 5 and r["ttoi"]["method"] == "paper-aco"
+    assert r["ik_success_fraction"] == 1.0 and r["joint_limits_ok"]
+    assert len([e for e in load_trajectory(tmp_path / "o").valve_events if e["open"]]) == 19
