@@ -48,7 +48,8 @@ class IKOptions:
     """Tolerances and tuning of :func:`solve_gun_path` (SI units)."""
 
     position_tol_m: float = 2e-4  # half-size of the TCP position box
-    angle_tol_deg: float = 2.0  # max angle between gun axis and target spray direction
+    angle_tol_deg: float = 1.0  # max angle between gun axis and target spray direction (a
+    # 2 deg tilt moves the aim point 3.5 mm at 100 mm standoff and stripes the film)
     joint_limit_margin_rad: float = 0.02  # stay this far inside the position limits (so the
     # timing spline through the solutions cannot overshoot them)
     trust_region_rad: float = 0.15  # max |dq| per joint between neighbouring stroke poses

@@ -131,7 +131,7 @@ def test_configuration_change_is_flagged(paint6):
 
 def test_collision_constraint_moves_the_arm_away(paint6):
     gp = _single([[0.9, 0.3, 0.7]], [[0, 0, -1.0]])
-    free = solve_gun_path(paint6, gp, IKOptions(min_distance_m=None))
+    free = solve_gun_path(paint6, gp, IKOptions(min_distance_m=None, angle_tol_deg=2.0))
     ctx = paint6._ctx()
     paint6.plant.SetPositions(ctx, free.q[0])
     wrist = paint6.plant.GetFrameByName("link_5").CalcPoseInWorld(ctx).translation()
@@ -139,7 +139,7 @@ def test_collision_constraint_moves_the_arm_away(paint6):
     box.apply_translation(wrist)
     m = build_robot_model(builtin_robot_yaml("paint6"), obstacles=[box])
     assert m.clearance(free.q[0])[0] < 0  # the unconstrained solution collides
-    jp = solve_gun_path(m, gp, IKOptions(min_distance_m=0.02))
+    jp = solve_gun_path(m, gp, IKOptions(min_distance_m=0.02, angle_tol_deg=2.0))
     assert jp.success[0]
     assert m.clearance(jp.q[0])[0] >= 0.02 - 1e-3
     assert jp.clearance_m[0] >= 0.02 - 1e-3
