@@ -488,3 +488,20 @@ def test_setpoint_jump_is_refused_mid_run(tmp_path):
     s = Executor(be, traj, log_dir=tmp_path).run()
     assert_safe_stop(be, s, tmp_path, "set-point jump on joint_1")
     assert s.duration_s == pytest.approx(500 * DT, abs=DT)
+
+
+def test_backend_that_raises_mid_run_still_gets_a_safe_stop(tmp_path):
+    """A bug in a backend (an exception, not a Result) must not skip the safe stop."""
+    be = backend(None)
+    read = be.io.read
+    calls = {"n": 0}
+
+    def flaky_read():
+        calls["n"] += 1
+        if calls["n"] == 500:  # 2.0 s in, valve open
+            raise RuntimeError("PLC driver bug")
+        return read()
+
+    be.io.read = flaky_read
+    s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
+    assert_safe_stop(be, s, tmp_path, "executor error: RuntimeError: PLC driver bug")

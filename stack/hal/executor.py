@@ -286,84 +286,91 @@ class Executor:
             gc.disable()
         schedule_t0 = time.perf_counter()
         with _Interrupt() as interrupt:
-            cycle = 0
-            total = len(program) + len(traj.time_s)
-            while cycle < total:
-                if cycle < len(program):
-                    phase, q_cmd, qd_cmd, want_open = program[cycle]
-                    k = None
-                else:
-                    k = cycle - len(program)
-                    phase = "run"
-                    q_cmd, qd_cmd = traj.q[k], traj.qd[k]
-                    want_open = bool(traj.valve_open[k])
-                self._t = cycle * dt
-                # schedule / watchdog
-                due = schedule_t0 + cycle * dt
-                now = time.perf_counter()
-                if opt.realtime:
-                    if now < due:
-                        time.sleep(due - now)
-                        now = time.perf_counter()
-                    late = now - due
-                    max_late = max(max_late, late)
-                    late_cycles += late > dt
-                    if late > opt.watchdog_periods * dt:
-                        stop_reason = f"watchdog: cycle {cycle} started {late * 1e3:.1f} ms late"
+            try:
+                cycle = 0
+                total = len(program) + len(traj.time_s)
+                while cycle < total:
+                    if cycle < len(program):
+                        phase, q_cmd, qd_cmd, want_open = program[cycle]
+                        k = None
+                    else:
+                        k = cycle - len(program)
+                        phase = "run"
+                        q_cmd, qd_cmd = traj.q[k], traj.qd[k]
+                        want_open = bool(traj.valve_open[k])
+                    self._t = cycle * dt
+                    # schedule / watchdog
+                    due = schedule_t0 + cycle * dt
+                    now = time.perf_counter()
+                    if opt.realtime:
+                        if now < due:
+                            time.sleep(due - now)
+                            now = time.perf_counter()
+                        late = now - due
+                        max_late = max(max_late, late)
+                        late_cycles += late > dt
+                        if late > opt.watchdog_periods * dt:
+                            stop_reason = (
+                                f"watchdog: cycle {cycle} started {late * 1e3:.1f} ms late"
+                            )
+                            break
+                    starts.append(now)
+                    if interrupt.raised:
+                        stop_reason = "interrupted (SIGINT)"
                         break
-                starts.append(now)
-                if interrupt.raised:
-                    stop_reason = "interrupted (SIGINT)"
-                    break
-                arm_state = be.arm.read()
-                valve_state = be.valve.read()
-                inputs = be.io.read()
-                problem = self._check(arm_state, valve_state, inputs, last_cmd, q_cmd, dt, max_err)
-                if problem is None and valve_state.open != valve_cmd:
-                    if self._t - valve_changed_t > opt.valve_confirm_timeout_s:
-                        word = "open" if valve_cmd else "closed"
-                        problem = (
-                            f"valve commanded {word} but not reported {word} after "
-                            f"{opt.valve_confirm_timeout_s:.2f} s"
-                        )
-                if problem:
-                    stop_reason = problem
-                    break
-                r = be.arm.write(q_cmd, qd_cmd)
-                if r and want_open != valve_cmd:
-                    r = be.valve.write(want_open)
-                    if r:
-                        valve_cmd = want_open
-                        valve_changed_t = self._t
-                        self._event("valve", open=want_open, sample=k)
-                if not r:
-                    stop_reason = f"backend write failed: {r.error}"
-                    break
-                t_cycle = time.perf_counter()
-                r = be.cycle(dt)
-                if not r:
-                    stop_reason = f"backend cycle failed: {r.error}"
-                    break
-                if time.perf_counter() - t_cycle > opt.stall_timeout_s:
-                    stop_reason = f"watchdog: backend cycle {cycle} stalled"
-                    break
-                if self.log:
-                    self.log.sample(
-                        self._t,
-                        cycle,
-                        phase,
-                        q_cmd,
-                        arm_state.positions,
-                        valve_cmd,
-                        valve_state.open,
+                    arm_state = be.arm.read()
+                    valve_state = be.valve.read()
+                    inputs = be.io.read()
+                    problem = self._check(
+                        arm_state, valve_state, inputs, last_cmd, q_cmd, dt, max_err
                     )
-                cmd_open_s += dt * valve_cmd
-                rep_open_s += dt * valve_state.open
-                last_cmd = np.asarray(q_cmd, float)
-                last_vel = np.asarray(qd_cmd, float)
-                cycle += 1
-                if k is not None:
-                    k_done = k + 1
+                    if problem is None and valve_state.open != valve_cmd:
+                        if self._t - valve_changed_t > opt.valve_confirm_timeout_s:
+                            word = "open" if valve_cmd else "closed"
+                            problem = (
+                                f"valve commanded {word} but not reported {word} after "
+                                f"{opt.valve_confirm_timeout_s:.2f} s"
+                            )
+                    if problem:
+                        stop_reason = problem
+                        break
+                    r = be.arm.write(q_cmd, qd_cmd)
+                    if r and want_open != valve_cmd:
+                        r = be.valve.write(want_open)
+                        if r:
+                            valve_cmd = want_open
+                            valve_changed_t = self._t
+                            self._event("valve", open=want_open, sample=k)
+                    if not r:
+                        stop_reason = f"backend write failed: {r.error}"
+                        break
+                    t_cycle = time.perf_counter()
+                    r = be.cycle(dt)
+                    if not r:
+                        stop_reason = f"backend cycle failed: {r.error}"
+                        break
+                    if time.perf_counter() - t_cycle > opt.stall_timeout_s:
+                        stop_reason = f"watchdog: backend cycle {cycle} stalled"
+                        break
+                    if self.log:
+                        self.log.sample(
+                            self._t,
+                            cycle,
+                            phase,
+                            q_cmd,
+                            arm_state.positions,
+                            valve_cmd,
+                            valve_state.open,
+                        )
+                    cmd_open_s += dt * valve_cmd
+                    rep_open_s += dt * valve_state.open
+                    last_cmd = np.asarray(q_cmd, float)
+                    last_vel = np.asarray(qd_cmd, float)
+                    cycle += 1
+                    if k is not None:
+                        k_done = k + 1
+            except Exception as exc:  # a bug or a backend that raised: still stop safely
+                stop_reason = f"executor error: {type(exc).__name__}: {exc}"
             stop_cycles = 0
             if stop_reason is not None:
                 faults.append(stop_reason)
@@ -453,8 +460,31 @@ class Executor:
         """Valve closed first, then ramp to a halt (or hold), then disable as configured."""
         be, opt = self.backend, self.opt
         dt = self.traj.control_period_s
-        be.valve.write(False)
-        self._event("safe_stop", reason=reason, step="valve closed")
+        cycles = 0
+        # Each step is attempted whatever the previous one did: a backend that raises must
+        # not leave the valve open or the drives powered.
+        try:
+            be.valve.write(False)
+            self._event("safe_stop", reason=reason, step="valve closed")
+        except Exception as exc:
+            self._event("fault", reason=f"valve close failed: {type(exc).__name__}: {exc}")
+        try:
+            cycles = self._halt(last_cmd, last_vel)
+        except Exception as exc:
+            self._event("fault", reason=f"halt failed: {type(exc).__name__}: {exc}")
+        if opt.disable_on_stop:
+            try:
+                be.arm.disable()
+                be.cycle(dt)
+                self._event("safe_stop", step="drives disabled")
+            except Exception as exc:
+                self._event("fault", reason=f"disable failed: {type(exc).__name__}: {exc}")
+        return cycles
+
+    def _halt(self, last_cmd, last_vel) -> int:
+        """Ramp (or hold) to standstill, then wait for the valve to report closed."""
+        be, opt = self.backend, self.opt
+        dt = self.traj.control_period_s
         cycles = 0
         state = be.arm.read()
         q = np.array(state.positions if last_cmd is None else last_cmd, float)
@@ -484,10 +514,6 @@ class Executor:
                 self._log_stop(hold)
         self._event("safe_stop", step="motion halted", cycles=cycles)
         cycles += self._confirm_valve_closed(q if opt.stop_mode == "ramp" else state.positions)
-        if opt.disable_on_stop:
-            be.arm.disable()
-            be.cycle(dt)
-            self._event("safe_stop", step="drives disabled")
         return cycles
 
     def _confirm_valve_closed(self, hold: np.ndarray) -> int:
