@@ -161,6 +161,22 @@ def _resample(points: np.ndarray, step: float) -> np.ndarray:
     return np.column_stack([np.interp(t, s, points[:, k]) for k in range(3)])
 
 
+def _convex_seams(patches: Patches, index: int) -> dict[int, bool]:
+    """For each neighbour of patch ``index``: is the crease between them convex (ridge)?"""
+    mesh = patches.workpiece.mesh
+    fp = patches.face_patch
+    pairs = mesh.face_adjacency
+    a, b = fp[pairs[:, 0]], fp[pairs[:, 1]]
+    mine = (a == index) ^ (b == index)
+    other = np.where(a == index, b, a)
+    keep = mine & (other >= 0)
+    convex = mesh.face_adjacency_convex[keep]
+    out = {}
+    for nb in np.unique(other[keep]):
+        out[int(nb)] = bool(convex[other[keep] == nb].mean() > 0.5)
+    return out
+
+
 class _PatchSurface:
     """A patch's mesh with normal interpolation and boundary classification."""
 
@@ -177,6 +193,7 @@ class _PatchSurface:
                 other = seam.patches[1] if seam.patches[0] == index else seam.patches[0]
                 neighbour[np.unique(seam.edges)] = other
         self.index = index
+        self.convex_seam = _convex_seams(patches, index)
         self.boundary_points = self.sub.vertices[boundary]
         self.boundary_neighbour = neighbour[vid[boundary]]
         self.boundary_is_seam = self.boundary_neighbour >= 0
@@ -185,7 +202,13 @@ class _PatchSurface:
         self.blended_normals = patches.workpiece.vertex_normals[vid]
 
     def side_kind(self, points: np.ndarray) -> str:
-        """'free' edge, seam 'owned' (we paint the stroke on it) or 'foreign' (they do)."""
+        """'free' edge, seam 'owned' (we paint the stroke on it) or 'foreign' (they do).
+
+        Convex seams (ridges) are painted like free edges from both sides: the far face turns
+        away from this patch's gun, so the overspray past the ridge adds little there, while
+        a single stroke on the ridge would starve it. Concave seams (valleys) would be flooded
+        that way and get the shared seam stroke instead.
+        """
         if self.boundary_tree is None or len(points) == 0:
             return "free"
         _, nearest = self.boundary_tree.query(points)
@@ -193,6 +216,8 @@ class _PatchSurface:
         if (nb >= 0).mean() <= 0.5:
             return "free"
         other = int(np.bincount(nb[nb >= 0]).argmax())
+        if self.convex_seam.get(other, False):
+            return "free"  # a ridge: overspray past it lands on the far face at a grazing angle
         return "owned" if other > self.index else "foreign"
 
     def normals_at(self, points: np.ndarray, blended: bool = False) -> np.ndarray:

@@ -122,4 +122,5 @@ def test_patch_granularity_with_the_paper_aco(tmp_path):
     r = json.loads(res.stdout)
     assert r["patches"] == 5 and r["ttoi"]["method"] == "paper-aco"
     assert r["ik_success_fraction"] == 1.0 and r["joint_limits_ok"]
-    assert len([e for e in load_trajectory(tmp_path / "o").valve_events if e["open"]]) == 19
+    opens = [e for e in load_trajectory(tmp_path / "o").valve_events if e["open"]]
+    assert len(opens) == r["strokes"]
