@@ -340,6 +340,15 @@ def test_trajectory_for_another_cell_is_refused():
         Executor(backend(), traj).run()
 
 
+def test_trajectory_with_nan_is_refused_before_moving():
+    traj = sweep_trajectory()
+    traj.q[700, 2] = np.nan  # NaN compares false against every limit: must be caught apart
+    be = backend()
+    with pytest.raises(PreflightError, match="non-finite"):
+        Executor(be, traj).run()
+    assert not be.arm.read().enabled and not be.valve.read().commanded_open
+
+
 def test_robot_away_from_the_start_is_refused():
     be = create_backend(builtin_robot_yaml("paint6"), initial_q=PAINT6.home + 0.05)
     with pytest.raises(PreflightError, match="from the trajectory start"):

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.errors import PlanningError, SprayStackError
+from stack.errors import SprayStackError
 from stack.hal.interfaces import ArmState, Backend, Lifecycle
 from stack.trajectory import TrajectoryFile
 
@@ -199,6 +199,8 @@ class Executor:
             )
         if len(traj.time_s) < 2:
             raise PreflightError("trajectory has fewer than 2 samples")
+        if not (np.all(np.isfinite(traj.q)) and np.all(np.isfinite(traj.qd))):
+            raise PreflightError("trajectory has non-finite joint positions or velocities")
         if be.state is not Lifecycle.ACTIVE:
             raise PreflightError(f"backend {be.name} is {be.state}, not active")
         problem = be.io.read().interlock_problem()
@@ -375,7 +377,7 @@ class Executor:
             if stop_reason is not None:
                 faults.append(stop_reason)
                 self._event("fault", reason=stop_reason)
-                stop_cycles = self._safe_stop(stop_reason, last_cmd, last_vel, interrupt)
+                stop_cycles = self._safe_stop(stop_reason, last_cmd, last_vel)
             else:
                 be.valve.write(False)  # the plan ends closed; make sure of it
                 if last_cmd is not None:
@@ -456,7 +458,7 @@ class Executor:
         return None
 
     # ------------------------------------------------------------------ safe stop
-    def _safe_stop(self, reason: str, last_cmd, last_vel, interrupt) -> int:
+    def _safe_stop(self, reason: str, last_cmd, last_vel) -> int:
         """Valve closed first, then ramp to a halt (or hold), then disable as configured."""
         be, opt = self.backend, self.opt
         dt = self.traj.control_period_s
@@ -546,9 +548,3 @@ class Executor:
     def _close_log(self) -> None:
         if self.log:
             self.log.close()
-
-
-def check_planned(trajectory: TrajectoryFile) -> None:
-    """Sanity of a loaded trajectory before anything is connected."""
-    if not np.all(np.isfinite(trajectory.q)):
-        raise PlanningError("trajectory has non-finite joint positions")
