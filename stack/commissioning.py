@@ -15,14 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.coating import SprayProgram, ThicknessStats, predict_thickness
+from stack.coating import ThicknessStats
 from stack.config import CellConfig, options_from
 from stack.errors import ConfigError
 from stack.hal.executor import Executor, ExecutorOptions, RunSummary
 from stack.hal.registry import create_backend
 from stack.io import write_json_atomic
-from stack.pipeline import PathsResult, plan_paths
-from stack.planning import cell_identity, paint_flow, plan_cell, robot_yaml, write_plan_outputs
+from stack.pipeline import PathsResult, check_coating, plan_paths
+from stack.planning import (
+    cell_identity,
+    plan_cell,
+    planned_spray_program,
+    robot_yaml,
+    write_plan_outputs,
+)
 from stack.trajectory import TrajectoryFile, load_trajectory
 
 
@@ -73,18 +79,19 @@ class RunResult:
     out: Path
 
 
-def predicted_film(paths: PathsResult, traj: TrajectoryFile, model, points, normals):
-    """The planner's prediction for ``traj``: coating from the commanded (planned) TCP path."""
-    tcp, axes = model.tcp_points_axes(traj.q)
-    planning = traj.planning
-    flowing = paint_flow(
+def predicted_film(paths: PathsResult, traj: TrajectoryFile, model) -> np.ndarray:
+    """The planner's prediction for ``traj`` (commanded TCP path) at the part's painted
+    vertices, then its gauge points: the layout of the simulator's film points."""
+    program = planned_spray_program(
+        model,
         traj.time_s,
+        traj.q,
         traj.valve_events,
-        planning.get("valve_open_delay_s", 0.0),
-        planning.get("valve_close_delay_s", 0.0),
+        traj.planning.get("valve_open_delay_s", 0.0),
+        traj.planning.get("valve_close_delay_s", 0.0),
     )
-    program = SprayProgram.from_samples(tcp, axes, traj.time_s, flowing)
-    return predict_thickness(paths.model, program, points, normals, paths.workpiece.mesh)
+    check = check_coating(paths, program)
+    return np.concatenate([check.vertex_film_um, check.sample_film_um])
 
 
 def commission(
@@ -105,6 +112,7 @@ def commission(
     t0 = time.perf_counter()
     desc = load_robot_description(robot_yaml(cfg, base))
     pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
+    plan = None
     if trajectory is None:
         plan = plan_cell(cfg, base, progress=progress)
         paths, traj, model = plan.paths, plan.trajectory, plan.robot
@@ -122,9 +130,12 @@ def commission(
     film_points = np.vstack([mesh.vertices[c.vertex_ids], c.sample_points])
     film_normals = np.vstack([paths.workpiece.vertex_normals[c.vertex_ids], c.sample_normals])
 
-    t0 = time.perf_counter()
-    planned = predicted_film(paths, traj, model, film_points, film_normals)
-    seconds["prediction"] = time.perf_counter() - t0
+    if plan is not None:  # the plan already predicted these very points from its trajectory
+        planned = np.concatenate([plan.coating.vertex_film_um, plan.coating.sample_film_um])
+    else:
+        t0 = time.perf_counter()
+        planned = predicted_film(paths, traj, model)
+        seconds["prediction"] = time.perf_counter() - t0
 
     sim = cfg.sim
     sim_options = options_from(
@@ -217,12 +228,10 @@ def commission(
         },
         "executor": summary.to_json(),
         "seconds": {k: round(v, 3) for k, v in seconds.items()},
-        "files": sorted(p.name for p in out.iterdir() if not p.name.startswith(".")),
     }
     _plot_run(out, traj, paths, film[:n_vertices], c.vertex_ids, q_d, tol, summary)
-    report["files"] = sorted(
-        {*report["files"], "following_error.png", "thickness_simulated.png", "run.json"}
-    )
+    written = {p.name for p in out.iterdir() if not p.name.startswith(".")}
+    report["files"] = sorted(written | {"run.json"})
     write_json_atomic(out / "run.json", report)
     return RunResult(summary, report, out)
 

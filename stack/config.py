@@ -13,6 +13,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from stack.errors import ConfigError
+from stack.io import read_text
 
 
 class _Section(BaseModel):
@@ -112,12 +113,7 @@ def parse_config(data: dict | None, model: type[BaseModel], source: str = "<conf
 def load_yaml(path: str | Path) -> dict:
     """Read a YAML mapping; one-line ConfigError for missing files and bad YAML."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc})") from None
+    text = read_text(path, "config file")
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -8,6 +8,9 @@ import tempfile
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
+from typing import BinaryIO
+
+from stack.errors import ConfigError
 
 
 @contextmanager
@@ -28,6 +31,25 @@ def atomic_path(path: str | Path):
         raise
 
 
+def read_text(path: str | Path, what: str) -> str:
+    """A text file's contents; one-line ConfigError naming the file when it is missing or
+    unreadable (``what`` says what the file is for: "config file", "stripe file")."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: {what} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read {what} ({exc})") from None
+
+
+def write_stream_atomic(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
+    """``write(fileobj)`` into a temp file beside ``path``, synced to disk, then renamed."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        write(fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
 def write_text_atomic(path: str | Path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
@@ -37,7 +59,7 @@ def write_json_atomic(path: str | Path, data: object) -> None:
     write_text_atomic(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
 
 
-def save_figure_atomic(path: str | Path, save: Callable[[Path], None]) -> None:
+def save_figure_atomic(path: str | Path, save: Callable[[Path, str], None]) -> None:
     """``save(tmp_path)`` writes the picture (e.g. ``fig.savefig``) in the format of ``path``."""
     path = Path(path)
     with atomic_path(path) as tmp:

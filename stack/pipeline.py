@@ -235,17 +235,25 @@ def _load_workpiece(*args, **kwargs) -> Workpiece:
 
 
 def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
-    """Predict the film laid by ``program`` at painted vertices and 200-style gauge points."""
+    """Predict the film laid by ``program`` at painted vertices and 200-style gauge points.
+
+    Once ``result`` has a coating check, later checks (e.g. of the timed trajectory) reuse its
+    vertices and gauge points, so every prediction of one part is read at the same places.
+    """
     cfg, wp, patches = result.config, result.workpiece, result.patches
     mesh = wp.mesh
-    painted_faces = np.flatnonzero(patches.face_patch >= 0)
-    vertex_ids = np.unique(mesh.faces[painted_faces])
     occluder = mesh if cfg.coating.occlusion else None
+    if result.coating is not None:
+        vertex_ids = result.coating.vertex_ids
+        points, normals = result.coating.sample_points, result.coating.sample_normals
+    else:
+        painted_faces = np.flatnonzero(patches.face_patch >= 0)
+        vertex_ids = np.unique(mesh.faces[painted_faces])
+        points, normals = even_surface_samples(
+            mesh, wp.vertex_normals, painted_faces, cfg.coating.samples, cfg.coating.seed
+        )
     film = predict_thickness(
         result.model, program, mesh.vertices[vertex_ids], wp.vertex_normals[vertex_ids], occluder
-    )
-    points, normals = even_surface_samples(
-        mesh, wp.vertex_normals, painted_faces, cfg.coating.samples, cfg.coating.seed
     )
     sample_film = predict_thickness(result.model, program, points, normals, occluder)
     q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um

@@ -58,6 +58,16 @@ def paint_flow(time_s: np.ndarray, valve_events, open_delay: float, close_delay:
     return flowing
 
 
+def planned_spray_program(
+    model, time_s: np.ndarray, q: np.ndarray, valve_events, open_delay: float, close_delay: float
+) -> SprayProgram:
+    """The gun as planned: TCP by forward kinematics of ``q``, paint flowing per the valve
+    events and delays. Both the plan's report and a run's comparison predict from this."""
+    tcp, axes = model.tcp_points_axes(q)
+    flowing = paint_flow(time_s, valve_events, open_delay, close_delay)
+    return SprayProgram.from_samples(tcp, axes, time_s, flowing)
+
+
 @dataclass
 class PlanResult:
     paths: PathsResult
@@ -178,9 +188,9 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     close_delay = timing_options.valve_close_delay_s
     open_delay = gun.valve_open_delay_s if open_delay is None else open_delay
     close_delay = gun.valve_close_delay_s if close_delay is None else close_delay
-    tcp, axes = model.tcp_points_axes(timed.q)
-    flowing = paint_flow(timed.time_s, timed.valve_events, open_delay, close_delay)
-    program = SprayProgram.from_samples(tcp, axes, timed.time_s, flowing)
+    program = planned_spray_program(
+        model, timed.time_s, timed.q, timed.valve_events, open_delay, close_delay
+    )
     coating = check_coating(paths, program)
     seconds["coating_timed"] = time.perf_counter() - t0
 

@@ -454,26 +454,8 @@ def build_robot_model(
             cfm.Apply(CollisionFilterDeclaration().AllowBetween(GeometrySet(ga), GeometrySet(gb)))
     diagram = builder.Build()
 
-    # Joint order: plant position order; YAML arrays are re-ordered to it by joint name.
-    n = plant.num_positions()
-    plant_names = [""] * n
-    for j in plant.GetJointIndices(model):
-        joint = plant.get_joint(j)
-        if joint.num_positions() == 1:
-            plant_names[joint.position_start()] = joint.name()
-        elif joint.num_positions() > 1:
-            raise ConfigError(f"{desc.urdf_path.name}: joint '{joint.name()}' is not 1-DOF")
-    if sorted(plant_names) != sorted(desc.joint_names):
-        raise ConfigError(
-            f"{desc.yaml_path}: joints {list(desc.joint_names)} do not match the URDF's "
-            f"movable joints {plant_names}"
-        )
-    order = [desc.joint_names.index(nm) for nm in plant_names]
-    lower = plant.GetPositionLowerLimits().copy()
-    upper = plant.GetPositionUpperLimits().copy()
-    if desc.position_lower is not None:
-        lower = np.maximum(lower, desc.position_lower[order])
-        upper = np.minimum(upper, desc.position_upper[order])
+    _, plant_names, order = plant_joints(plant, model, desc)
+    lower, upper = position_limits(plant, desc, order)
     if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
         raise ConfigError(f"{desc.urdf_path.name}: every joint needs finite position limits")
     home = desc.home[order]
@@ -499,6 +481,37 @@ def build_robot_model(
 
 #: Folder holding the robots shipped with spray-stack.
 ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
+
+
+def plant_joints(plant, model, desc: RobotDescription):
+    """Movable joints of ``model`` in plant position order, their names, and for each the
+    index of that joint in ``desc.joint_names`` (YAML arrays are re-ordered by it)."""
+    n = plant.num_positions()
+    names = [""] * n
+    joints = [None] * n
+    for j in plant.GetJointIndices(model):
+        joint = plant.get_joint(j)
+        if joint.num_positions() == 1:
+            names[joint.position_start()] = joint.name()
+            joints[joint.position_start()] = joint
+        elif joint.num_positions() > 1:
+            raise ConfigError(f"{desc.urdf_path.name}: joint '{joint.name()}' is not 1-DOF")
+    if sorted(names) != sorted(desc.joint_names):
+        raise ConfigError(
+            f"{desc.yaml_path}: joints {list(desc.joint_names)} do not match the URDF's "
+            f"movable joints {names}"
+        )
+    return joints, names, [desc.joint_names.index(nm) for nm in names]
+
+
+def position_limits(plant, desc: RobotDescription, order) -> tuple[np.ndarray, np.ndarray]:
+    """URDF position limits, narrowed by the YAML's ``position_deg`` where given."""
+    lower = plant.GetPositionLowerLimits().copy()
+    upper = plant.GetPositionUpperLimits().copy()
+    if desc.position_lower is not None:
+        lower = np.maximum(lower, desc.position_lower[order])
+        upper = np.minimum(upper, desc.position_upper[order])
+    return lower, upper
 
 
 def builtin_robot_yaml(name: str) -> Path:

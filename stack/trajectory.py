@@ -23,12 +23,9 @@ hash).
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import io
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from stack.errors import SprayStackError
+from stack.io import write_stream_atomic
 from stack.robot import RobotId
 
 FORMAT_NAME = "spray-stack-trajectory"
@@ -80,25 +78,6 @@ class TrajectoryFile:
             "created_utc": self.created_utc,
             "units": {"time": "s", "q": "rad", "qd": "rad/s", "valve_open": "0/1"},
         }
-
-
-def _atomic_write(path: Path, write) -> None:
-    """Write via ``write(fileobj)`` to a temp file beside ``path``, then rename over it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _jsonable(obj: Any) -> Any:
@@ -166,8 +145,8 @@ def write_trajectory(out_dir: str | Path, traj: TrajectoryFile) -> tuple[Path, P
         fh.write(buf.getvalue().encode())
 
     npz_path, csv_path = out / NPZ_NAME, out / CSV_NAME
-    _atomic_write(npz_path, write_npz)
-    _atomic_write(csv_path, write_csv)
+    write_stream_atomic(npz_path, write_npz)
+    write_stream_atomic(csv_path, write_csv)
     return npz_path, csv_path
 
 

@@ -29,6 +29,7 @@ from stack.deposition.models import (
     model_from_name,
 )
 from stack.errors import ConfigError
+from stack.io import read_text
 
 MM = 1e-3
 
@@ -51,12 +52,7 @@ def read_stripe_csv(path: str | Path, speed_m_s: float, standoff_m: float = 0.1)
         raise ConfigError(f"stripe speed must be > 0, got {speed_m_s * 1e3:g} mm/s")
     if not (np.isfinite(standoff_m) and standoff_m > 0):
         raise ConfigError(f"stripe standoff must be > 0, got {standoff_m * 1e3:g} mm")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: stripe file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read stripe file ({exc})") from None
+    text = read_text(path, "stripe file")
     rows = [
         (number, line)
         for number, line in enumerate(text.splitlines(), start=1)

@@ -41,7 +41,13 @@ from pathlib import Path
 import numpy as np
 
 from stack.errors import ConfigError
-from stack.robot import RobotDescription, as_transform, tile_workpiece
+from stack.robot import (
+    RobotDescription,
+    as_transform,
+    plant_joints,
+    position_limits,
+    tile_workpiece,
+)
 from stack.sim.devices import CellIOModel, ValveModel
 from stack.sim.faults import (
     DoorOpen,
@@ -285,23 +291,8 @@ class SimCell:
         n = plant.num_positions()
         if plant.num_actuated_dofs() != n or plant.num_velocities() != n:
             raise ConfigError(f"{desc.urdf_path.name}: only 1-DOF revolute joints are supported")
-        names = [""] * n
-        joints = [None] * n
-        for j in plant.GetJointIndices(model):
-            joint = plant.get_joint(j)
-            if joint.num_positions() == 1:
-                names[joint.position_start()] = joint.name()
-                joints[joint.position_start()] = joint
-        if sorted(names) != sorted(desc.joint_names):
-            raise ConfigError(
-                f"{desc.yaml_path}: joints {list(desc.joint_names)} do not match the URDF's {names}"
-            )
-        order = [desc.joint_names.index(nm) for nm in names]
-        lower = plant.GetPositionLowerLimits().copy()
-        upper = plant.GetPositionUpperLimits().copy()
-        if desc.position_lower is not None:
-            lower = np.maximum(lower, desc.position_lower[order])
-            upper = np.minimum(upper, desc.position_upper[order])
+        joints, names, order = plant_joints(plant, model, desc)
+        lower, upper = position_limits(plant, desc, order)
         effort = np.array(
             [plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()]
         )
