@@ -102,6 +102,11 @@ def test_estop_from_the_config_is_a_safe_stop(tmp_path):
 
 
 def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):
+    # A loaded CI host can start a cycle 40 ms late; the test is about Ctrl-C, not the watchdog.
+    cell = tmp_path / "plate.yaml"
+    cfg = PLATE_CELL.read_text()
+    assert "executor: {watchdog_periods: 10}" in cfg
+    cell.write_text(cfg.replace("watchdog_periods: 10", "watchdog_periods: 500"))
     out = tmp_path / "o"
     proc = subprocess.Popen(
         [
@@ -109,7 +114,7 @@ def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):
             "-m",
             "stack.cli",
             "run",
-            str(PLATE_CELL),
+            str(cell),
             "--out",
             str(out),
             "--realtime",

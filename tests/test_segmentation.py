@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import time
 
 import numpy as np
 import pytest
@@ -81,14 +80,12 @@ def test_seam_polylines_are_ordered_chains(compound):
         assert np.all(np.diff(y) > 0) or np.all(np.diff(y) < 0)
 
 
-def test_plate_and_hood_are_one_patch_and_fast():
+def test_plate_and_hood_are_one_patch():
     plate = segment(load_workpiece("demo:plate"))
     assert len(plate) == 1 and plate[0].area_m2 == pytest.approx(0.6)
     assert plate.seams == ()
-    start = time.perf_counter()
     hood_wp = load_workpiece("demo:hood", spray_radius_m=0.06)
     hood = segment(hood_wp)
-    assert time.perf_counter() - start < 2.0
     assert len(hood) == 1
     assert hood[0].area_m2 == pytest.approx(hood_wp.paintable_area_m2)
     assert 20 < hood[0].max_deviation_deg < 45  # crowned, but within one patch

@@ -17,7 +17,7 @@ import pytest
 
 from stack.coating import SprayProgram, predict_thickness
 from stack.deposition.models import ParabolicModel
-from stack.hal.executor import Executor, ExecutorOptions, PreflightError
+from stack.hal.executor import Clock, Executor, ExecutorOptions, PreflightError
 from stack.hal.interfaces import Lifecycle
 from stack.robot import builtin_robot_yaml, load_robot_description
 from stack.sim import (
@@ -472,22 +472,65 @@ def test_planned_raster_deposits_the_planned_coating():
     be.close()
 
 
+class StepClock:
+    """A host clock that only moves when the executor sleeps or a cycle is made slow."""
+
+    def __init__(self):
+        self.t = 100.0
+
+    def now(self):
+        return self.t
+
+    def sleep(self, s):
+        self.t += s
+
+
 def test_watchdog_trips_on_a_missed_cycle_in_real_time(tmp_path):
-    """A backend cycle that blocks for 50 ms makes the next cycle start late: safe stop."""
+    """A backend cycle that blocks for 50 ms makes the next cycle start late: safe stop.
+
+    The host clock is injected so the test does not depend on how real-time the CI host is.
+    """
     be = backend(None)
     step = be.cycle
     calls = {"n": 0}
+    host = StepClock()
 
     def slow_cycle(period):
         calls["n"] += 1
+        host.t += 0.001  # every cycle costs 1 ms of the 4 ms period
         if calls["n"] == 300:  # 1.2 s in, with the valve about to open
-            time.sleep(0.05)
+            host.t += 0.05
         return step(period)
 
     be.cycle = slow_cycle
-    s = Executor(be, sweep_trajectory(), ExecutorOptions(realtime=True), tmp_path).run()
-    assert_safe_stop(be, s, tmp_path, "watchdog: cycle 300 started", valve_was_open=False)
-    assert s.late_cycles >= 1 and s.max_lateness_ms > 40.0
+    clock = Clock(now=host.now, sleep=host.sleep)
+    s = Executor(be, sweep_trajectory(), ExecutorOptions(realtime=True), tmp_path, clock).run()
+    assert_safe_stop(be, s, tmp_path, "watchdog: cycle 300 started 47.0 ms late", False)
+    assert s.late_cycles == 1 and s.max_lateness_ms == pytest.approx(47.0)
+    assert s.cycles == 300
+    # the stop's ramp, valve confirmation and disable are paced at the control period too
+    assert s.stop_cycles > 1
+    assert host.t - 100.0 >= (300 + s.stop_cycles) * DT + 0.047 - 1e-9
+
+
+def test_realtime_schedule_does_not_drift(tmp_path):
+    """Cycle k starts at t0 + k*T however long each cycle took (absolute schedule)."""
+    be = backend(None)
+    step = be.cycle
+    host = StepClock()
+    rng = np.random.default_rng(3)
+
+    def jittery_cycle(period):
+        host.t += rng.uniform(0.0, 0.0035)
+        return step(period)
+
+    be.cycle = jittery_cycle
+    clock = Clock(now=host.now, sleep=host.sleep)
+    traj = sweep_trajectory()
+    s = Executor(be, traj, ExecutorOptions(realtime=True), tmp_path, clock).run()
+    assert s.completed and s.late_cycles == 0
+    assert host.t - 100.0 == pytest.approx(len(traj.time_s) * DT, abs=DT)
+    be.close()
 
 
 def test_setpoint_jump_is_refused_mid_run(tmp_path):

@@ -21,6 +21,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -147,6 +148,17 @@ class _Interrupt:
             signal.signal(signal.SIGINT, self._previous)
 
 
+@dataclass(frozen=True)
+class Clock:
+    """The executor's time source: a monotonic ``now()`` in seconds and a ``sleep``.
+
+    Injected so the schedule and watchdog can be tested on a host that is not real-time.
+    """
+
+    now: Callable[[], float] = time.perf_counter
+    sleep: Callable[[float], None] = time.sleep
+
+
 class Executor:
     def __init__(
         self,
@@ -154,6 +166,7 @@ class Executor:
         trajectory: TrajectoryFile,
         options: ExecutorOptions | None = None,
         log_dir: str | Path | None = None,
+        clock: Clock | None = None,
     ):
         if backend.arm is None or backend.valve is None or backend.io is None:
             raise SprayStackError(f"backend {backend.name}: needs an arm, a valve and cell I/O")
@@ -162,7 +175,9 @@ class Executor:
         self.opt = options or ExecutorOptions()
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.log: ExecutionLog | None = None
+        self.clock = clock or Clock()
         self._t = 0.0
+        self._stop_due = 0.0
 
     # ------------------------------------------------------------------ preflight
     def preflight(self) -> np.ndarray | None:
@@ -248,14 +263,14 @@ class Executor:
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunSummary:
-        traj, opt, be = self.traj, self.opt, self.backend
+        traj, opt, be, clock = self.traj, self.opt, self.backend, self.clock
         dt = traj.control_period_s
         self.log = ExecutionLog(self.log_dir, traj.joint_names) if self.log_dir else None
         n = len(traj.joint_names)
         max_err = np.zeros(n)
         faults: list[str] = []
         stop_reason: str | None = None
-        wall0 = time.perf_counter()
+        wall0 = clock.now()
         starts: list[float] = []
         cmd_open_s = rep_open_s = 0.0
         k_done = 0
@@ -286,7 +301,7 @@ class Executor:
             gc.collect()
             gc.freeze()
             gc.disable()
-        schedule_t0 = time.perf_counter()
+        schedule_t0 = clock.now()
         with _Interrupt() as interrupt:
             try:
                 cycle = 0
@@ -303,11 +318,11 @@ class Executor:
                     self._t = cycle * dt
                     # schedule / watchdog
                     due = schedule_t0 + cycle * dt
-                    now = time.perf_counter()
+                    now = clock.now()
                     if opt.realtime:
                         if now < due:
-                            time.sleep(due - now)
-                            now = time.perf_counter()
+                            clock.sleep(due - now)
+                            now = clock.now()
                         late = now - due
                         max_late = max(max_late, late)
                         late_cycles += late > dt
@@ -346,12 +361,12 @@ class Executor:
                     if not r:
                         stop_reason = f"backend write failed: {r.error}"
                         break
-                    t_cycle = time.perf_counter()
+                    t_cycle = clock.now()
                     r = be.cycle(dt)
                     if not r:
                         stop_reason = f"backend cycle failed: {r.error}"
                         break
-                    if time.perf_counter() - t_cycle > opt.stall_timeout_s:
+                    if clock.now() - t_cycle > opt.stall_timeout_s:
                         stop_reason = f"watchdog: backend cycle {cycle} stalled"
                         break
                     if self.log:
@@ -400,7 +415,7 @@ class Executor:
             planned_cycles=len(traj.time_s),
             control_period_s=dt,
             duration_s=k_done * dt,
-            wall_s=time.perf_counter() - wall0,
+            wall_s=clock.now() - wall0,
             max_following_error_rad=max_err.tolist(),
             valve_commanded_open_s=cmd_open_s,
             valve_reported_open_s=rep_open_s,
@@ -461,8 +476,8 @@ class Executor:
     def _safe_stop(self, reason: str, last_cmd, last_vel) -> int:
         """Valve closed first, then ramp to a halt (or hold), then disable as configured."""
         be, opt = self.backend, self.opt
-        dt = self.traj.control_period_s
         cycles = 0
+        self._stop_due = self.clock.now()
         # Each step is attempted whatever the previous one did: a backend that raises must
         # not leave the valve open or the drives powered.
         try:
@@ -477,7 +492,7 @@ class Executor:
         if opt.disable_on_stop:
             try:
                 be.arm.disable()
-                be.cycle(dt)
+                self._stop_cycle()
                 self._event("safe_stop", step="drives disabled")
             except Exception as exc:
                 self._event("fault", reason=f"disable failed: {type(exc).__name__}: {exc}")
@@ -503,7 +518,7 @@ class Executor:
                 q = q + v * dt
                 if not be.arm.write(q, v):
                     break
-                be.cycle(dt)
+                self._stop_cycle()
                 cycles += 1
                 self._log_stop(q)
         else:
@@ -511,7 +526,7 @@ class Executor:
             for _ in range(max(int(0.1 / dt), 1)):
                 if not be.arm.write(hold, np.zeros_like(hold)):
                     break
-                be.cycle(dt)
+                self._stop_cycle()
                 cycles += 1
                 self._log_stop(hold)
         self._event("safe_stop", step="motion halted", cycles=cycles)
@@ -527,12 +542,25 @@ class Executor:
                 self._event("safe_stop", step="valve confirmed closed")
                 return cycles
             be.arm.write(hold, np.zeros_like(hold))  # a faulted arm refuses: time still passes
-            be.cycle(dt)
+            self._stop_cycle()
             cycles += 1
             self._log_stop(hold)
         if be.valve.read().open:
             self._event("fault", reason="valve still reported open after the stop")
         return cycles
+
+    def _stop_cycle(self) -> None:
+        """One cycle of the stop; paced at the control period in real time (drives see the
+        ramp at the rate it was planned for), as fast as the backend steps otherwise."""
+        dt = self.traj.control_period_s
+        if self.opt.realtime:
+            self._stop_due += dt
+            wait = self._stop_due - self.clock.now()
+            if wait > 0:
+                self.clock.sleep(wait)
+            else:
+                self._stop_due -= wait  # late: restart the schedule, never catch up in a burst
+        self.backend.cycle(dt)
 
     def _log_stop(self, q_cmd) -> None:
         self._t += self.traj.control_period_s
