@@ -159,6 +159,8 @@ class TTOIConfig(_Section):
 class PlannerConfig(_Section):
     ttoi: TTOIConfig = TTOIConfig()
     air_step_mm: float = Field(10.0, gt=0)
+    # the timed trajectory must keep this clearance to the part/obstacles between poses too
+    swept_clearance_mm: float = Field(5.0, ge=0)
     ik: dict[str, Any] = {}  # stack.kinematics.IKOptions fields
     timing: dict[str, Any] = {}  # stack.timing.TimingOptions fields
 

@@ -14,6 +14,8 @@ solution (and every stroke end and air-move pose) is checked with a signed-dista
 only poses that come closer than ``min_distance_m`` are re-solved with Drake's
 ``MinimumDistanceLowerBoundConstraint`` (a second program), which keeps the common case fast.
 
+:func:`swept_clearance` checks a timed joint trajectory between the poses too.
+
 No pose is dropped: every pose gets a :class:`PoseStatus` and unsolved poses appear in the
 :class:`ReachabilityReport` with the reason and the residual errors.
 """
@@ -622,6 +624,60 @@ def solve_gun_path(
         stroke_id=s.sid.copy(),
         report=report,
     )
+
+
+@dataclass(frozen=True)
+class SweptClearance:
+    """Smallest clearance between the robot (and gun) and the part/obstacles along a joint
+    trajectory, checked between the IK poses as well as at them."""
+
+    min_clearance_m: float  # inf: nothing came within ``max_distance_m``
+    time_s: float  # where the minimum is (nan if none)
+    pair: tuple[str, str] | None  # the two bodies at the minimum
+    checked_configurations: int
+    max_distance_m: float
+
+    def to_dict(self) -> dict:
+        finite = math.isfinite(self.min_clearance_m)
+        return {
+            "min_clearance_m": self.min_clearance_m if finite else None,
+            "time_s": self.time_s if finite else None,
+            "pair": list(self.pair) if self.pair else None,
+            "checked_configurations": self.checked_configurations,
+            "max_distance_m": self.max_distance_m,
+        }
+
+
+def swept_clearance(
+    model: RobotModel,
+    time_s: np.ndarray,
+    q: np.ndarray,
+    max_joint_step_rad: float = 0.002,
+    max_distance_m: float = 0.1,
+) -> SweptClearance:
+    """Signed-distance query at every trajectory sample, and at linearly interpolated
+    configurations wherever consecutive samples are more than ``max_joint_step_rad`` apart
+    in any joint (0.002 rad is 4 mm of sweep at 2 m reach), so a joint curve that dips
+    into the part between two collision-free IK poses is found."""
+    time_s = np.asarray(time_s, float)
+    q = np.asarray(q, float)
+    steps = np.abs(np.diff(q, axis=0)).max(axis=1) if len(q) > 1 else np.zeros(0)
+    sub = np.maximum(1, np.ceil(steps / max_joint_step_rad).astype(int))
+    # configuration k of interval i: q[i] + (k / sub[i]) (q[i+1] - q[i]), k = 0..sub[i]-1
+    interval = np.repeat(np.arange(len(steps)), sub)
+    frac = np.arange(len(interval)) - np.repeat(np.cumsum(sub) - sub, sub)
+    frac = frac / np.repeat(sub, sub)
+    qs = np.vstack([q[interval] + frac[:, None] * (q[interval + 1] - q[interval]), q[-1:]])
+    ts = np.concatenate(
+        [time_s[interval] + frac * (time_s[interval + 1] - time_s[interval]), time_s[-1:]]
+    )
+    _, ctx = model.create_context()
+    best, best_t, best_pair = math.inf, math.nan, None
+    for qk, tk in zip(qs, ts, strict=True):
+        d, pair = model.clearance(qk, ctx, max_distance_m)
+        if d < best:
+            best, best_t, best_pair = d, float(tk), pair
+    return SweptClearance(float(best), best_t, best_pair, len(qs), max_distance_m)
 
 
 def synthetic_raster_path(

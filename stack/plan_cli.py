@@ -54,6 +54,15 @@ def run(args: argparse.Namespace) -> int:
         f"film          {t['samples']} points: mean {t['mean']:.1f}  min {t['min']:.1f}  "
         f"max {t['max']:.1f} µm, {100 * t['within_tolerance_fraction']:.1f} % in tolerance"
     )
+    c = report["swept_clearance"]
+    if c is not None:
+        near = (
+            f"min {1e3 * c['min_clearance_m']:.1f} mm ({' – '.join(c['pair'])}) "
+            f"at t = {c['time_s']:.2f} s"
+            if c["min_clearance_m"] is not None
+            else f"nothing within {1e3 * c['max_distance_m']:.0f} mm"
+        )
+        print(f"clearance     {near}, {c['checked_configurations']} configurations checked")
     for issue in report["timing"].get("speed_issues", [])[:5]:
         print(f"speed issue   {issue.get('message', issue)}")
     print(

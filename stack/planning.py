@@ -78,6 +78,7 @@ class PlanResult:
     timed: object
     trajectory: object
     coating: CoatingCheck
+    clearance: object = None  # kinematics.SweptClearance, None without collision geometry
     seconds: dict[str, float] = field(default_factory=dict)
 
     def report(self) -> dict:
@@ -97,6 +98,7 @@ class PlanResult:
             "path_length_m": {k: float(v) for k, v in t.path_length_m.items()},
             "tool_speed_within_2pct_fraction": float(t.tool_speed_within_2pct_fraction),
             "joint_limits_ok": bool(t.joint_limits_ok),
+            "swept_clearance": self.clearance.to_dict() if self.clearance else None,
             "thickness_um": c.samples.to_json(),
             "thickness_um_vertices": c.vertices.to_json(),
             "thickness_um_ideal_path": self.paths.coating.samples.to_json(),
@@ -119,7 +121,7 @@ class PlanResult:
 
 def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False) -> PlanResult:
     from stack import ttoi
-    from stack.kinematics import IKOptions, solve_gun_path
+    from stack.kinematics import IKOptions, solve_gun_path, swept_clearance
     from stack.robot import build_robot_model, load_robot_description
     from stack.timing import TimingOptions, time_joint_path
     from stack.trajectory import from_timed
@@ -182,6 +184,20 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     timed = time_joint_path(model, path, joint_path, timing_options)
     seconds["timing"] = time.perf_counter() - t0
 
+    clearance = None
+    if model.has_collision_environment:
+        t0 = time.perf_counter()
+        need = cfg.planner.swept_clearance_mm * MM
+        clearance = swept_clearance(model, timed.time_s, timed.q, max_distance_m=max(0.1, 2 * need))
+        seconds["swept_clearance"] = time.perf_counter() - t0
+        if clearance.min_clearance_m < need:
+            a, b = clearance.pair
+            raise PlanningError(
+                f"the timed trajectory brings {a} within {clearance.min_clearance_m / MM:.1f} "
+                f"mm of {b} at t = {clearance.time_s:.2f} s; "
+                f"planner.swept_clearance_mm is {cfg.planner.swept_clearance_mm:g}"
+            )
+
     t0 = time.perf_counter()
     gun = model.description.gun
     open_delay = timing_options.valve_open_delay_s
@@ -207,7 +223,16 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     }
     trajectory = from_timed(timed, model.robot_id, cell=cell_identity(cfg), planning=planning)
     return PlanResult(
-        paths, tour_for_report, path, model, joint_path, timed, trajectory, coating, seconds
+        paths,
+        tour_for_report,
+        path,
+        model,
+        joint_path,
+        timed,
+        trajectory,
+        coating,
+        clearance,
+        seconds,
     )
 
 

@@ -345,11 +345,16 @@ class RobotModel:
             return math.inf, None
         best = min(pairs, key=lambda p: p.distance)
         inspector = query.inspector()
-        names = tuple(
-            self.plant.GetBodyFromFrameId(inspector.GetFrameId(g)).name()
-            for g in (best.id_A, best.id_B)
+        return float(best.distance), tuple(
+            self._geometry_owner(inspector, g) for g in (best.id_A, best.id_B)
         )
-        return float(best.distance), names
+
+    def _geometry_owner(self, inspector, geometry_id) -> str:
+        """A robot body's name, or "workpiece" / "obstacle" for the cell's geometry."""
+        body = self.plant.GetBodyFromFrameId(inspector.GetFrameId(geometry_id))
+        if body.index() != self.plant.world_body().index():
+            return body.name()
+        return inspector.GetName(geometry_id).rsplit("::", 1)[-1].rsplit("_", 1)[0]
 
 
 def build_robot_model(

@@ -14,6 +14,7 @@ from stack.kinematics import (
     IKOptions,
     PoseStatus,
     solve_gun_path,
+    swept_clearance,
     synthetic_raster_path,
 )
 from stack.raster import GunPath
@@ -154,6 +155,24 @@ def test_unavoidable_collision_is_reported(paint6):
     (issue,) = jp.report.issues
     assert issue.status == PoseStatus.COLLISION
     assert issue.clearance_m < 0.02 and "closest pair" in issue.detail
+
+
+def test_swept_clearance_finds_a_collision_between_free_poses(paint6):
+    """Both ends clear of a box, the straight joint move between them sweeps the gun through it."""
+    q_a = paint6.home.copy()
+    q_b = q_a.copy()
+    q_b[0] += 0.6
+    q_mid = (q_a + q_b) / 2
+    box = trimesh.creation.box(extents=[0.12, 0.12, 0.12])
+    box.apply_translation(paint6.fk(q_mid).translation())
+    m = build_robot_model(builtin_robot_yaml("paint6"), obstacles=[box])
+    assert m.clearance(q_a)[0] > 0.05 and m.clearance(q_b)[0] > 0.05
+    c = swept_clearance(m, np.array([0.0, 1.0]), np.vstack([q_a, q_b]))
+    assert c.min_clearance_m < 0 and "obstacle" in c.pair
+    assert 0.3 < c.time_s < 0.7
+    assert c.checked_configurations == 301  # 0.6 rad in 0.002 rad steps, and the end
+    free = swept_clearance(paint6, np.array([0.0, 1.0]), np.vstack([q_a, q_b]))
+    assert free.min_clearance_m > 0.05
 
 
 def test_second_robot_solves_a_raster():

@@ -108,6 +108,23 @@ def test_bad_cell_configs(tmp_path, content, message):
     assert not (tmp_path / "o").exists()
 
 
+def test_trajectory_too_close_to_the_part_is_refused(tmp_path, plate_plan):
+    """The timed trajectory is checked between the IK poses; too little clearance: no plan."""
+    _, report = plate_plan
+    c = report["swept_clearance"]
+    assert c["checked_configurations"] > report["samples"]
+    cfg = tmp_path / "cell.yaml"
+    text = PLATE_CELL.read_text()
+    assert "\nplanner:\n" in text
+    cfg.write_text(text.replace("\nplanner:\n", "\nplanner:\n  swept_clearance_mm: 150\n"))
+    res = run_cli(str(cfg), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2, res.stderr
+    line = res.stderr.strip().splitlines()[-1]
+    assert "the timed trajectory brings" in line and "of workpiece at t =" in line, line
+    assert "planner.swept_clearance_mm is 150" in line
+    assert not (tmp_path / "o").exists()
+
+
 def test_patch_granularity_with_the_paper_aco(tmp_path):
     """The paper's model: one edge per patch, its ant colony; on the five-patch compound."""
     cfg = tmp_path / "cell.yaml"

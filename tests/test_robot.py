@@ -167,10 +167,10 @@ def test_clearance_sees_workpiece_and_obstacles(paint6):
     m = build_robot_model(builtin_robot_yaml("paint6"), workpiece=synthetic_panel_mesh())
     assert m.workpiece_geometry > 0
     d, pair = m.clearance(m.home, max_distance=2.0)
-    assert 0.05 < d < 1.0 and "world" in pair
+    assert 0.05 < d < 1.0 and "workpiece" in pair
     tcp = paint6.fk(paint6.home).translation()
     box = trimesh.creation.box(extents=[0.3, 0.3, 0.3])
     box.apply_translation(tcp)
     m2 = build_robot_model(builtin_robot_yaml("paint6"), obstacles=[box])
     d2, pair2 = m2.clearance(m2.home)
-    assert d2 < 0 and "gun_link" in pair2
+    assert d2 < 0 and set(pair2) == {"gun_link", "obstacle"}
