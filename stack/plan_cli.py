@@ -6,9 +6,10 @@ import argparse
 import json
 from pathlib import Path
 
+import sim_configs
 from stack.config import CellConfig, load_yaml, parse_config
 
-DEMO_CELL = Path(__file__).resolve().parents[1] / "sim_configs" / "hood.yaml"
+DEMO_CELL = Path(sim_configs.__file__).resolve().parent / "hood.yaml"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+import robots
 from stack.errors import ConfigError
 
 #: Name of the movable IK target frame the model adds to the plant (see kinematics).
@@ -485,7 +486,7 @@ def build_robot_model(
 
 
 #: Folder holding the robots shipped with spray-stack.
-ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
+ROBOTS_DIR = Path(robots.__file__).resolve().parent
 
 
 def plant_joints(plant, model, desc: RobotDescription):

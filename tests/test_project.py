@@ -33,3 +33,25 @@ def test_ruff_clean():
         text=True,
     )
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_robots_and_demo_cells_ship_in_the_wheel():
+    """A non-editable install must find robots/ and sim_configs/: every file is package data."""
+    import fnmatch
+    import tomllib
+
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert {"robots*", "sim_configs"} <= set(setuptools["packages"]["find"]["include"])
+    patterns = setuptools["package-data"]["*"]
+    for folder in ("robots", "sim_configs"):
+        files = [
+            p
+            for p in (ROOT / folder).rglob("*")
+            if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".py"
+        ]
+        assert files, folder
+        for p in files:
+            assert any(fnmatch.fnmatch(p.name, pat) for pat in patterns), p
+    for folder in (ROOT / "robots").iterdir():
+        if folder.is_dir() and folder.name != "__pycache__":
+            assert (folder / "robot.yaml").is_file(), folder
