@@ -8,7 +8,9 @@ and valve really did: tracking, valve on-time against the plan, the film deposit
 
 from __future__ import annotations
 
+import contextlib
 import math
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from stack.coating import ThicknessStats
-from stack.config import CellConfig, options_from
+from stack.config import CellConfig, options_from, sim_faults
 from stack.errors import ConfigError
 from stack.hal.executor import Executor, ExecutorOptions, RunSummary
 from stack.hal.registry import create_backend
@@ -30,21 +32,6 @@ from stack.planning import (
     write_plan_outputs,
 )
 from stack.trajectory import TrajectoryFile, load_trajectory
-
-
-def sim_faults(specs: list[dict]) -> tuple:
-    """Fault dataclasses from config entries like ``{type: EStop, at_s: 12}``."""
-    from stack.sim import faults as F
-
-    kinds = {name: getattr(F, name) for name in F.__all__ if name != "Fault"}
-    out = []
-    for i, spec in enumerate(specs):
-        spec = dict(spec)
-        kind = spec.pop("type", None)
-        if kind not in kinds:
-            raise ConfigError(f"sim.faults[{i}].type: must be one of {sorted(kinds)}, got {kind!r}")
-        out.append(options_from(kinds[kind], spec, f"sim.faults[{i}]"))
-    return tuple(out)
 
 
 def executor_options(cfg: CellConfig, realtime: bool, approach: bool | None) -> ExecutorOptions:
@@ -108,35 +95,7 @@ def commission(
     from stack.sim.options import SimOptions
 
     seconds: dict[str, float] = {}
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    desc = load_robot_description(robot_yaml(cfg, base))
-    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
-    plan = None
-    if trajectory is None:
-        plan = plan_cell(cfg, base, progress=progress)
-        paths, traj, model = plan.paths, plan.trajectory, plan.robot
-        (out / "plan").mkdir(exist_ok=True)
-        write_plan_outputs(plan, out / "plan")
-    else:
-        traj = load_trajectory(trajectory, robot=desc.robot_id)
-        paths = plan_paths(cfg, base, progress=progress)
-        model = build_robot_model(desc, base_pose=pose)
-    seconds["plan"] = time.perf_counter() - t0
-
-    c = paths.coating
-    mesh = paths.workpiece.mesh
-    n_vertices = len(c.vertex_ids)
-    film_points = np.vstack([mesh.vertices[c.vertex_ids], c.sample_points])
-    film_normals = np.vstack([paths.workpiece.vertex_normals[c.vertex_ids], c.sample_normals])
-
-    if plan is not None:  # the plan already predicted these very points from its trajectory
-        planned = np.concatenate([plan.coating.vertex_film_um, plan.coating.sample_film_um])
-    else:
-        t0 = time.perf_counter()
-        planned = predicted_film(paths, traj, model)
-        seconds["prediction"] = time.perf_counter() - t0
-
+    # sim options and faults are checked before the plan: a typo must not cost a plan first
     sim = cfg.sim
     sim_options = options_from(
         SimOptions,
@@ -152,88 +111,152 @@ def commission(
         "sim.options",
     )
     t0 = time.perf_counter()
-    backend = create_backend(
-        sim.backend,
-        robot=desc,
-        base_pose=pose,
-        workpiece=paths.workpiece,
-        deposition_model=paths.model,
-        film_points=film_points,
-        film_normals=film_normals,
-        options=sim_options,
-        cell_id=cell_identity(cfg),
-        initial_q=_initial_q(sim, traj),
-    )
-    seconds["backend"] = time.perf_counter() - t0
-    try:
-        t0 = time.perf_counter()
-        executor = Executor(backend, traj, executor_options(cfg, realtime, approach), out)
-        summary = executor.run()
-        seconds["execute"] = time.perf_counter() - t0
-        film = backend.film_um()
-        tracking = backend.tracking()
-        spray_time = backend.simulated_spray_time_s()
-        if replay and sim_options.meshcat:
-            t0 = time.perf_counter()
-            vertex_film = np.zeros(len(mesh.vertices))
-            vertex_film[c.vertex_ids] = film[:n_vertices]
-            backend.save_replay(
-                out / "replay.html",
-                film_um=vertex_film,
-                target_um=cfg.paint.target_um,
-                tolerance_um=cfg.paint.tolerance_um,
-            )
-            seconds["replay"] = time.perf_counter() - t0
-    finally:
-        backend.close()
+    desc = load_robot_description(robot_yaml(cfg, base))
+    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
+    plan = None
+    if trajectory is None:
+        plan = plan_cell(cfg, base, progress=progress)
+        paths, traj, model = plan.paths, plan.trajectory, plan.robot
+    else:
+        traj = load_trajectory(trajectory, robot=desc)
+        paths = plan_paths(cfg, base, progress=progress)
+        model = build_robot_model(desc, base_pose=pose)
+    seconds["plan"] = time.perf_counter() - t0
+    sim = cfg.sim
+    with _run_directory(out):
+        if plan is not None:
+            (out / "plan").mkdir()
+            write_plan_outputs(plan, out / "plan")
 
-    q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
-    sim_samples = ThicknessStats.of(film[n_vertices:], q_d, tol)
-    plan_samples = ThicknessStats.of(planned[n_vertices:], q_d, tol)
-    sim_vertices = ThicknessStats.of(film[:n_vertices], q_d, tol)
-    plan_vertices = ThicknessStats.of(planned[:n_vertices], q_d, tol)
-    difference = film[:n_vertices] - planned[:n_vertices]
-    report = {
-        "cell": cell_identity(cfg),
-        "robot": desc.robot_id.to_dict(),
-        "backend": sim.backend,
-        "completed": summary.completed,
-        "stop_reason": summary.stop_reason,
-        "faults": summary.faults,
-        "cycle_time_s": summary.duration_s,
-        "planned_cycle_time_s": traj.duration_s,
-        "control_period_s": summary.control_period_s,
-        "cycles": summary.cycles,
-        "wall_s": summary.wall_s,
-        "real_time_factor": summary.cycles * summary.control_period_s / max(summary.wall_s, 1e-9),
-        "max_following_error_rad": dict(
-            zip(traj.joint_names, summary.max_following_error_rad, strict=True)
-        ),
-        "drive_tracking": tracking,
-        "valve_on_time_s": {
-            "planned": summary.valve_planned_open_s,
-            "commanded": summary.valve_commanded_open_s,
-            "reported": summary.valve_reported_open_s,
-            "paint_flowing_simulated": spray_time,
-        },
-        "thickness_um": {
-            "simulated": sim_samples.to_json(),
-            "planned": plan_samples.to_json(),
-            "simulated_vertices": sim_vertices.to_json(),
-            "planned_vertices": plan_vertices.to_json(),
-            "vertex_difference_um": {
-                "mean": float(difference.mean()),
-                "max_abs": float(np.abs(difference).max()),
+        c = paths.coating
+        mesh = paths.workpiece.mesh
+        n_vertices = len(c.vertex_ids)
+        film_points = np.vstack([mesh.vertices[c.vertex_ids], c.sample_points])
+        film_normals = np.vstack([paths.workpiece.vertex_normals[c.vertex_ids], c.sample_normals])
+
+        if plan is not None:  # the plan already predicted these very points from its trajectory
+            planned = np.concatenate([plan.coating.vertex_film_um, plan.coating.sample_film_um])
+        else:
+            t0 = time.perf_counter()
+            planned = predicted_film(paths, traj, model)
+            seconds["prediction"] = time.perf_counter() - t0
+
+        steps = traj.control_period_s / sim.time_step_s
+        if sim.backend == "drake-sim" and abs(steps - round(steps)) > 1e-6:
+            raise ConfigError(
+                f"trajectory control period {traj.control_period_s} s is not an integer "
+                f"multiple of sim.time_step_s ({sim.time_step_s} s)"
+            )
+        t0 = time.perf_counter()
+        backend = create_backend(
+            sim.backend,
+            robot=desc,
+            base_pose=pose,
+            workpiece=paths.workpiece,
+            deposition_model=paths.model,
+            film_points=film_points,
+            film_normals=film_normals,
+            options=sim_options,
+            cell_id=cell_identity(cfg),
+            initial_q=_initial_q(sim, traj),
+        )
+        seconds["backend"] = time.perf_counter() - t0
+        try:
+            t0 = time.perf_counter()
+            executor = Executor(backend, traj, executor_options(cfg, realtime, approach), out)
+            summary = executor.run()
+            seconds["execute"] = time.perf_counter() - t0
+            film = backend.film_um()
+            tracking = backend.tracking()
+            spray_time = backend.simulated_spray_time_s()
+            if replay and sim_options.meshcat:
+                t0 = time.perf_counter()
+                vertex_film = np.zeros(len(mesh.vertices))
+                vertex_film[c.vertex_ids] = film[:n_vertices]
+                backend.save_replay(
+                    out / "replay.html",
+                    film_um=vertex_film,
+                    target_um=cfg.paint.target_um,
+                    tolerance_um=cfg.paint.tolerance_um,
+                )
+                seconds["replay"] = time.perf_counter() - t0
+        finally:
+            backend.close()
+
+        q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
+        sim_samples = ThicknessStats.of(film[n_vertices:], q_d, tol)
+        plan_samples = ThicknessStats.of(planned[n_vertices:], q_d, tol)
+        sim_vertices = ThicknessStats.of(film[:n_vertices], q_d, tol)
+        plan_vertices = ThicknessStats.of(planned[:n_vertices], q_d, tol)
+        difference = film[:n_vertices] - planned[:n_vertices]
+        simulated_s = summary.cycles * summary.control_period_s
+        report = {
+            "cell": cell_identity(cfg),
+            "robot": desc.robot_id.to_dict(),
+            "backend": sim.backend,
+            "completed": summary.completed,
+            "stop_reason": summary.stop_reason,
+            "faults": summary.faults,
+            "cycle_time_s": summary.duration_s,
+            "planned_cycle_time_s": traj.duration_s,
+            "control_period_s": summary.control_period_s,
+            "cycles": summary.cycles,
+            "wall_s": summary.wall_s,
+            "real_time_factor": simulated_s / max(summary.wall_s, 1e-9),
+            "max_following_error_rad": dict(
+                zip(traj.joint_names, summary.max_following_error_rad, strict=True)
+            ),
+            "drive_tracking": tracking,
+            "valve_on_time_s": {
+                "planned": summary.valve_planned_open_s,
+                "commanded": summary.valve_commanded_open_s,
+                "reported": summary.valve_reported_open_s,
+                "paint_flowing_simulated": spray_time,
             },
-        },
-        "executor": summary.to_json(),
-        "seconds": {k: round(v, 3) for k, v in seconds.items()},
-    }
-    _plot_run(out, traj, paths, film[:n_vertices], c.vertex_ids, q_d, tol, summary)
-    written = {p.name for p in out.iterdir() if not p.name.startswith(".")}
-    report["files"] = sorted(written | {"run.json"})
-    write_json_atomic(out / "run.json", report)
+            "thickness_um": {
+                "simulated": sim_samples.to_json(),
+                "planned": plan_samples.to_json(),
+                "simulated_vertices": sim_vertices.to_json(),
+                "planned_vertices": plan_vertices.to_json(),
+                "vertex_difference_um": {
+                    "mean": float(difference.mean()),
+                    "max_abs": float(np.abs(difference).max()),
+                },
+            },
+            "executor": summary.to_json(),
+            "seconds": {k: round(v, 3) for k, v in seconds.items()},
+        }
+        _plot_run(out, traj, paths, film[:n_vertices], c.vertex_ids, q_d, tol, summary)
+        written = {p.name for p in out.iterdir() if not p.name.startswith(".")}
+        report["files"] = sorted(written | {"run.json"})
+        write_json_atomic(out / "run.json", report)
     return RunResult(summary, report, out)
+
+
+@contextlib.contextmanager
+def _run_directory(out: Path):
+    """A run writes its log into ``out`` as it goes (a crash keeps what was written), so it
+    is not staged; an earlier run's directory is moved aside to ``.<name>.previous`` and
+    deleted when this run ends. If this run fails before its log exists, the earlier run is
+    put back."""
+    previous = None
+    if out.exists():
+        if not out.is_dir():
+            raise ConfigError(f"--out {out} exists and is not a directory")
+        previous = out.with_name(f".{out.name}.previous")
+        shutil.rmtree(previous, ignore_errors=True)
+        out.rename(previous)
+    out.mkdir(parents=True)
+    try:
+        yield out
+    except BaseException:
+        if not (out / "execution_log.csv").exists():
+            shutil.rmtree(out, ignore_errors=True)
+            if previous is not None:
+                previous.rename(out)
+        raise
+    if previous is not None:
+        shutil.rmtree(previous, ignore_errors=True)
 
 
 def _plot_run(out, traj, paths, vertex_film, vertex_ids, q_d, tol, summary) -> None:

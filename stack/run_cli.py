@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 
@@ -35,6 +36,20 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.json,
     )
     r = result.report
+    ex = r["executor"]
+    for fault in r["faults"][1:]:  # the first is the stop reason
+        print(f"spraystack run: fault: {fault}", file=sys.stderr)
+    drives_on = "drives still enabled after the run" in r["faults"]  # only if asked to disable
+    if ex["final_valve_open"] or drives_on:
+        left = [
+            w
+            for w, bad in (
+                ("the spray valve is not confirmed closed", ex["final_valve_open"]),
+                ("the drives are still enabled", drives_on),
+            )
+            if bad
+        ]
+        print(f"spraystack run: WARNING: {' and '.join(left)}; check the cell", file=sys.stderr)
     if args.json:
         print(json.dumps(r))
     else:

@@ -77,6 +77,21 @@ def test_valve_is_never_open_outside_strokes(plate_run):
     opened = np.flatnonzero(np.diff(traj.valve_open.astype(int)) == 1)
     assert len(opened) == len([e for e in traj.valve_events if e["open"]])
     assert not traj.valve_open[0] and not traj.valve_open[-1]
+    # geometry, independent of the timing code: wherever the valve is open the gun is at the
+    # 100 mm standoff over the plate (z = 0, painted from +z) and aims straight down; the air
+    # moves between strokes retract 50 mm and never spray
+    from stack.robot import build_robot_model, builtin_robot_yaml
+
+    model = build_robot_model(
+        builtin_robot_yaml("paint6"), base_pose={"xyz": [-1.2, 0, -0.35], "rpy_deg": [0, 0, 0]}
+    )
+    tcp, axis = model.tcp_points_axes(traj.q[traj.valve_open])
+    assert np.abs(tcp[:, 2] - 0.100).max() < 0.002
+    assert (axis @ [0, 0, -1.0]).min() > np.cos(np.radians(1.5))
+    half = np.array([0.5, 0.3]) + 0.06 + 0.08  # plate half-size + spray radius + lead
+    assert np.all(np.abs(tcp[:, :2]) <= half)
+    tcp_air, _ = model.tcp_points_axes(traj.q[~traj.valve_open])
+    assert tcp_air[:, 2].max() > 0.14  # the retract is there, and it is not painted
     events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
     assert events[0]["event"] == "start" and events[-1]["event"] == "summary"
 
@@ -106,7 +121,7 @@ def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):
     cell = tmp_path / "plate.yaml"
     cfg = PLATE_CELL.read_text()
     assert "executor: {watchdog_periods: 10}" in cfg
-    cell.write_text(cfg.replace("watchdog_periods: 10", "watchdog_periods: 500"))
+    cell.write_text(cfg.replace("watchdog_periods: 10", "watchdog_periods: 50"))
     out = tmp_path / "o"
     proc = subprocess.Popen(
         [
@@ -129,6 +144,7 @@ def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):
     log = out / "execution_log.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 20_000):
+        assert proc.poll() is None, proc.communicate()[1]
         time.sleep(0.2)
     assert log.exists(), "run did not start"
     proc.send_signal(signal.SIGINT)
@@ -176,3 +192,43 @@ def test_robot_away_from_the_start_is_refused_unless_approach(tmp_path, plate_ru
     assert res.returncode == 0, res.stderr
     r = json.loads(res.stdout)
     assert r["completed"] and r["cycles"] > r["executor"]["planned_cycles"]
+
+
+def test_bad_sim_options_are_refused_before_planning(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "run.json").write_text("{}")  # an earlier run's report stays untouched
+    cfg = tmp_path / "cell.yaml"
+    cfg.write_text(
+        PLATE_CELL.read_text().replace(
+            "sim: {backend: drake-sim, meshcat: true}",
+            "sim: {backend: drake-sim, meshcat: true, options: {kp_typo: 1}}",
+        )
+    )
+    res = run_cli(str(cfg), "--out", str(out))
+    assert res.returncode == 2, res.stderr
+    assert "sim.options: unknown keys ['kp_typo']" in res.stderr.strip().splitlines()[-1]
+    assert "IK" not in res.stderr  # refused before the plan started
+    assert sorted(p.name for p in out.iterdir()) == ["run.json"]
+
+
+def test_a_new_run_replaces_the_previous_one(tmp_path, plate_run):
+    """run.json lists only this run's files; an earlier run's leftovers are gone."""
+    plan, _ = plate_run
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "replay.html").write_text("an earlier run")
+    res = run_cli(
+        str(PLATE_CELL),
+        "--trajectory",
+        str(plan / "plan"),
+        "--out",
+        str(out),
+        "--no-replay",
+        "--json",
+    )
+    assert res.returncode == 0, res.stderr
+    r = json.loads(res.stdout)
+    assert "replay.html" not in r["files"] and not (out / "replay.html").exists()
+    assert sorted(p.name for p in out.iterdir()) == r["files"]
+    assert [p.name for p in tmp_path.iterdir()] == ["o"]  # nothing hidden left behind

@@ -9,8 +9,6 @@ import math
 import os
 import re
 import signal
-import threading
-import time
 
 import numpy as np
 import pytest
@@ -111,11 +109,13 @@ def test_nominal_run_completes_and_tracks(painted_run):
     be, traj, s, log_dir = painted_run
     assert s.completed and s.stop_reason is None
     assert s.cycles == len(traj.time_s)
-    assert be.simulated_time_s == pytest.approx(len(traj.time_s) * DT, abs=1e-9)
+    # every sample, then one cycle that carries the drives' disable
+    assert be.simulated_time_s == pytest.approx((len(traj.time_s) + 1) * DT, abs=1e-9)
+    assert not be.arm.read().enabled
     # following error (command vs measured one cycle later, as the executor checks it)
     assert max(s.max_following_error_rad) < 1e-4
     tr = be.tracking()
-    assert tr["cycles"] == s.cycles and max(tr["max_error_rad"]) < 1e-4
+    assert tr["cycles"] == s.cycles + 1 and max(tr["max_error_rad"]) < 1e-4
     assert max(tr["peak_torque_fraction"]) < 1.0  # never saturated
     assert not s.final_valve_open and not s.final_arm_enabled
     st = be.arm.read()
@@ -356,20 +356,23 @@ def test_robot_away_from_the_start_is_refused():
 
 
 def test_sigint_mid_run_is_a_safe_stop(tmp_path):
+    """A real SIGINT to this process at 1 s of simulated time (sent from inside a cycle, so
+    it always lands while the executor's handler is installed)."""
     be = backend()
+    step = be.cycle
+    calls = {"n": 0}
 
-    def interrupt_at_one_second():
-        deadline = time.monotonic() + 30
-        while (be.simulated_time_s or 0.0) < 1.0 and time.monotonic() < deadline:
-            time.sleep(0.001)
-        os.kill(os.getpid(), signal.SIGINT)
+    def interrupted_cycle(period):
+        calls["n"] += 1
+        if calls["n"] == 250:
+            os.kill(os.getpid(), signal.SIGINT)
+        return step(period)
 
-    thread = threading.Thread(target=interrupt_at_one_second, daemon=True)
-    thread.start()
+    be.cycle = interrupted_cycle
     s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
-    thread.join(5)
     assert_safe_stop(be, s, tmp_path, "interrupted (SIGINT)")
-    assert 1.0 <= s.duration_s < DURATION_S
+    assert s.duration_s == pytest.approx(250 * DT, abs=2 * DT)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
 
 
 # ---------------------------------------------------------------------------- units
@@ -533,10 +536,47 @@ def test_realtime_schedule_does_not_drift(tmp_path):
     be.close()
 
 
-def test_setpoint_jump_is_refused_mid_run(tmp_path):
+def test_setpoint_jump_in_the_file_is_refused_before_moving():
     traj = sweep_trajectory()
     traj.q[500:, 0] += 0.05  # a 2.9 deg step in one 4 ms cycle
     be = backend(None)
+    with pytest.raises(PreflightError, match=r"steps joint_1 by 2\.\d+ deg between samples 499"):
+        Executor(be, traj).run()
+    assert be.simulated_time_s == 0.0 and not be.arm.read().enabled
+
+
+@pytest.mark.parametrize(
+    ("tamper", "message"),
+    [
+        (lambda t: t.valve_open.__setitem__(-1, True), "valve open at its last sample"),
+        (lambda t: t.valve_open.__setitem__(0, True), "valve open at its first sample"),
+        (lambda t: t.qd.__setitem__((700, 3), 50.0), "asks joint_4 for 2864.8 deg/s"),
+        (lambda t: t.time_s.__setitem__(slice(None), t.time_s / 2), "not 0.004000 s"),
+    ],
+)
+def test_inconsistent_trajectory_is_refused_before_moving(tamper, message):
+    traj = sweep_trajectory()
+    tamper(traj)
+    be = backend(None)
+    with pytest.raises(PreflightError, match=re.escape(message)):
+        Executor(be, traj).run()
+    assert be.simulated_time_s == 0.0 and not be.arm.read().enabled
+
+
+def test_setpoint_jump_is_still_caught_mid_run(tmp_path):
+    """Defence in depth: a stream that changes under the executor (a bug) trips the check."""
+    traj = sweep_trajectory()
+    be = backend(None)
+    step = be.cycle
+    calls = {"n": 0}
+
+    def corrupting_cycle(period):
+        calls["n"] += 1
+        if calls["n"] == 500:
+            traj.q[500:, 0] += 0.05
+        return step(period)
+
+    be.cycle = corrupting_cycle
     s = Executor(be, traj, log_dir=tmp_path).run()
     assert_safe_stop(be, s, tmp_path, "set-point jump on joint_1")
     assert s.duration_s == pytest.approx(500 * DT, abs=DT)
@@ -557,3 +597,128 @@ def test_backend_that_raises_mid_run_still_gets_a_safe_stop(tmp_path):
     be.io.read = flaky_read
     s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
     assert_safe_stop(be, s, tmp_path, "executor error: RuntimeError: PLC driver bug")
+
+
+def test_log_that_cannot_be_written_stops_the_run_safely(tmp_path, monkeypatch):
+    """Disk full mid-stroke: the run stops (nothing unrecorded), valve closed, drives off."""
+    import errno
+
+    import stack.hal.executor as executor_module
+
+    class DiskFull:
+        def __init__(self, f, after):
+            self.f, self.left = f, after
+
+        def write(self, line):
+            self.left -= 1
+            if self.left < 0:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return self.f.write(line)
+
+        def close(self):
+            self.f.close()
+
+    class FillingLog(executor_module.ExecutionLog):
+        def __init__(self, *a):
+            super().__init__(*a)
+            self.samples = DiskFull(self.samples, 500)  # 2.0 s in, valve open
+
+    monkeypatch.setattr(executor_module, "ExecutionLog", FillingLog)
+    be = backend(None)
+    s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
+    assert not s.completed
+    assert (
+        s.stop_reason
+        == "execution log cannot be written: OSError: [Errno 28] No space left on device"
+    )
+    assert s.duration_s == pytest.approx(500 * DT, abs=DT)
+    assert s.final_valve_open is False and s.final_arm_enabled is False
+    assert not be.valve.read().commanded_open and not be.arm.read().enabled
+
+
+def test_simulator_failure_mid_stroke_closes_the_valve(tmp_path):
+    """The backend cannot cycle any more (solver failure) with the valve open: the cell
+    fails safe (solenoid de-energised, drives off) and the summary says so truthfully."""
+    be = backend(None)
+    advance = be.cell.advance
+    calls = {"n": 0}
+
+    def failing_advance(period):
+        calls["n"] += 1
+        if calls["n"] == 500:
+            raise RuntimeError("solver diverged")
+        return advance(period)
+
+    be.cell.advance = failing_advance
+    s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
+    assert s.stop_reason == "backend cycle failed: drake-sim: solver diverged"
+    assert be.cell.valve.flowing is False and be.valve.read().open is False
+    assert s.final_valve_open is False and s.final_arm_enabled is False
+    reasons = [e.get("reason", "") for e in events(tmp_path) if e["event"] == "fault"]
+    assert any(r.startswith("backend cannot cycle during the stop") for r in reasons)
+    steps = [e.get("step") for e in events(tmp_path) if e["event"] == "safe_stop"]
+    assert steps[0] == "valve closed" and "valve confirmed closed" in steps
+
+
+def test_valve_close_refused_at_the_end_is_a_fault(tmp_path):
+    """The program ran to its end but the final close is not taken: not completed."""
+    from stack.hal.interfaces import Result
+
+    be = backend(None)
+    write = be.valve.write
+    writes = []
+
+    def write_once_each(open_):
+        writes.append(open_)
+        return write(open_) if len(writes) <= 2 else Result.fail("PLC write timeout")
+
+    be.valve.write = write_once_each
+    s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
+    assert writes[:3] == [True, False, False]  # open, close in the stream, the final close
+    assert not s.completed
+    assert s.stop_reason == "valve close at the end of the run failed: PLC write timeout"
+    assert s.final_arm_enabled is False
+
+
+def test_valve_reported_open_at_the_end_is_a_fault(tmp_path):
+    """The valve's feedback still says open after the program: a fault, reported."""
+    from dataclasses import replace
+
+    be = backend(None)
+    read = be.valve.read
+    done = {"program": False}
+    be.valve.read = lambda: replace(read(), open=True) if done["program"] else read()
+    step = be.cycle
+    n = len(sweep_trajectory().time_s)
+    calls = {"n": 0}
+
+    def cycle(period):
+        calls["n"] += 1
+        done["program"] = calls["n"] >= n
+        return step(period)
+
+    be.cycle = cycle
+    s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
+    assert not s.completed
+    assert s.stop_reason == "spray valve not reported closed at the end of the run"
+    assert "spray valve not confirmed closed after the run" in s.faults
+    assert s.final_valve_open is True and s.final_arm_enabled is False
+
+
+def test_system_exit_inside_a_cycle_still_stops_safely(tmp_path):
+    be = backend(None)
+    step = be.cycle
+    calls = {"n": 0}
+
+    def exiting_cycle(period):
+        calls["n"] += 1
+        if calls["n"] == 500:
+            raise SystemExit(3)
+        return step(period)
+
+    be.cycle = exiting_cycle
+    with pytest.raises(SystemExit):
+        Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
+    assert not be.valve.read().commanded_open and not be.arm.read().enabled
+    steps = [e.get("step") for e in events(tmp_path) if e["event"] == "safe_stop"]
+    assert steps[0] == "valve closed" and "drives disabled" in steps

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from stack.errors import SprayStackError
-from stack.hal.interfaces import ArmState, Backend, Lifecycle
+from stack.hal.interfaces import ArmState, Backend, Lifecycle, Result
 from stack.trajectory import TrajectoryFile
 
 
@@ -82,9 +82,14 @@ class RunSummary:
 
 
 class ExecutionLog:
-    """Per-cycle CSV and a JSON-lines event log, each line flushed as it is written."""
+    """Per-cycle CSV and a JSON-lines event log, each line flushed as it is written.
+
+    Writing never raises into the control loop: the first failure (disk full, lost mount)
+    is kept in ``error``, later writes are dropped, and the executor stops on it.
+    """
 
     def __init__(self, directory: Path, joint_names: tuple[str, ...]):
+        self.error: str | None = None
         directory.mkdir(parents=True, exist_ok=True)
         self.samples = open(directory / "execution_log.csv", "w", buffering=1, encoding="utf-8")
         self.events = open(directory / "events.jsonl", "w", buffering=1, encoding="utf-8")
@@ -101,14 +106,23 @@ class ExecutionLog:
         values = [f"{t:.6f}", str(k), phase]
         values += [f"{v:.7f}" for v in q_cmd] + [f"{v:.7f}" for v in q_meas]
         values += [str(int(valve_cmd)), str(int(valve_open))]
-        self.samples.write(",".join(values) + "\n")
+        self._write(self.samples, ",".join(values) + "\n")
 
     def event(self, t: float, kind: str, **data) -> None:
-        self.events.write(json.dumps({"time_s": round(t, 6), "event": kind, **data}) + "\n")
+        line = json.dumps({"time_s": round(t, 6), "event": kind, **data}) + "\n"
+        self._write(self.events, line)
+
+    def _write(self, f, line: str) -> None:
+        if self.error is not None:
+            return
+        try:
+            f.write(line)
+        except (OSError, ValueError) as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
 
     def close(self) -> None:
         for f in (self.samples, self.events):
-            if not f.closed:
+            with contextlib.suppress(OSError):
                 f.close()
 
 
@@ -238,6 +252,7 @@ class Executor:
                 f"trajectory sample {k} (t = {traj.time_s[k]:.3f} s) puts "
                 f"{traj.joint_names[j]} at {math.degrees(traj.q[k, j]):.2f} deg, outside its limits"
             )
+        self._check_file(traj, lim)
         gap = np.abs(state.positions - traj.q[0])
         if gap.max() <= opt.start_tolerance_rad:
             return None
@@ -250,6 +265,42 @@ class Executor:
                 "the slow approach"
             )
         return self._approach_path(state.positions, traj.q[0])
+
+    def _check_file(self, traj: TrajectoryFile, lim) -> None:
+        """The whole file against the clock and the arm: samples every period, valve shut
+        at both ends, velocities and per-cycle steps within the limits (a step baked into
+        the file is refused here, before anything moves, not found mid-stroke)."""
+        dt = traj.control_period_s
+        names = traj.joint_names
+        if not (math.isfinite(dt) and dt > 0):
+            raise PreflightError(f"trajectory control period {dt} s is not a positive time")
+        k = np.arange(len(traj.time_s))
+        off = np.flatnonzero(np.abs(traj.time_s - k * dt) > 1e-9 + 1e-6 * dt)
+        if len(off):
+            i = int(off[0])
+            raise PreflightError(
+                f"trajectory sample {i} is at t = {traj.time_s[i]:.6f} s, not {i * dt:.6f} s: "
+                f"samples must be one control period ({dt * 1e3:g} ms) apart"
+            )
+        if traj.valve_open[0] or traj.valve_open[-1]:
+            end = "first" if traj.valve_open[0] else "last"
+            raise PreflightError(f"trajectory has the spray valve open at its {end} sample")
+        fast = np.flatnonzero(np.abs(traj.qd) > lim.velocity * 1.01)
+        if len(fast):
+            i, j = np.unravel_index(fast[0], traj.qd.shape)
+            raise PreflightError(
+                f"trajectory sample {i} (t = {traj.time_s[i]:.3f} s) asks {names[j]} for "
+                f"{math.degrees(abs(traj.qd[i, j])):.1f} deg/s, over its "
+                f"{math.degrees(lim.velocity[j]):.1f} deg/s limit"
+            )
+        step = np.abs(np.diff(traj.q, axis=0))
+        jump = np.flatnonzero(step > self.opt.setpoint_jump_factor * lim.velocity * dt)
+        if len(jump):
+            i, j = np.unravel_index(jump[0], step.shape)
+            raise PreflightError(
+                f"trajectory steps {names[j]} by {math.degrees(step[i, j]):.2f} deg between "
+                f"samples {i} and {i + 1} (t = {traj.time_s[i + 1]:.3f} s): a set-point jump"
+            )
 
     def _approach_path(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Joint-interpolated move at a fraction of the velocity limits, smooth (cosine) ends."""
@@ -265,7 +316,12 @@ class Executor:
     def run(self) -> RunSummary:
         traj, opt, be, clock = self.traj, self.opt, self.backend, self.clock
         dt = traj.control_period_s
-        self.log = ExecutionLog(self.log_dir, traj.joint_names) if self.log_dir else None
+        try:
+            self.log = ExecutionLog(self.log_dir, traj.joint_names) if self.log_dir else None
+        except OSError as exc:
+            raise PreflightError(
+                f"cannot write the execution log in {self.log_dir}: {exc}"
+            ) from exc
         n = len(traj.joint_names)
         max_err = np.zeros(n)
         faults: list[str] = []
@@ -369,6 +425,10 @@ class Executor:
                     if clock.now() - t_cycle > opt.stall_timeout_s:
                         stop_reason = f"watchdog: backend cycle {cycle} stalled"
                         break
+                    cmd_open_s += dt * valve_cmd
+                    rep_open_s += dt * valve_state.open
+                    last_cmd = np.asarray(q_cmd, float)
+                    last_vel = np.asarray(qd_cmd, float)
                     if self.log:
                         self.log.sample(
                             self._t,
@@ -379,37 +439,41 @@ class Executor:
                             valve_cmd,
                             valve_state.open,
                         )
-                    cmd_open_s += dt * valve_cmd
-                    rep_open_s += dt * valve_state.open
-                    last_cmd = np.asarray(q_cmd, float)
-                    last_vel = np.asarray(qd_cmd, float)
+                        if self.log.error:
+                            stop_reason = f"execution log cannot be written: {self.log.error}"
+                            break
                     cycle += 1
                     if k is not None:
                         k_done = k + 1
+                if stop_reason is None:
+                    stop_reason = self._finish(last_cmd)
             except Exception as exc:  # a bug or a backend that raised: still stop safely
                 stop_reason = f"executor error: {type(exc).__name__}: {exc}"
-            stop_cycles = 0
-            if stop_reason is not None:
-                faults.append(stop_reason)
-                self._event("fault", reason=stop_reason)
-                stop_cycles = self._safe_stop(stop_reason, last_cmd, last_vel)
-            else:
-                be.valve.write(False)  # the plan ends closed; make sure of it
-                if last_cmd is not None:
-                    self._confirm_valve_closed(last_cmd)
-                self._event("done")
-                if opt.disable_on_stop:
-                    be.arm.disable()
-        if opt.realtime:
-            gc.unfreeze()
-            if gc_was_enabled:
-                gc.enable()
-            _restore_priority(policy)
+            except BaseException as exc:  # SystemExit and the like: stop safely, then go on
+                stop_reason = f"executor interrupted: {type(exc).__name__}"
+                raise
+            finally:
+                stop_cycles = 0
+                if stop_reason is not None:
+                    faults.append(stop_reason)
+                    self._event("fault", reason=stop_reason)
+                    stop_cycles = self._safe_stop(stop_reason, last_cmd, last_vel)
+                if opt.realtime:
+                    gc.unfreeze()
+                    if gc_was_enabled:
+                        gc.enable()
+                    _restore_priority(policy)
         final_valve = be.valve.read()
         final_arm = be.arm.read()
+        if final_valve.open or final_valve.commanded_open:
+            faults.append("spray valve not confirmed closed after the run")
+            self._event("fault", reason=faults[-1])
+        if opt.disable_on_stop and final_arm.enabled:
+            faults.append("drives still enabled after the run")
+            self._event("fault", reason=faults[-1])
         periods = np.diff(starts) if len(starts) > 2 else np.array([])
         summary = RunSummary(
-            completed=stop_reason is None,
+            completed=stop_reason is None and len(faults) == 0,
             stop_reason=stop_reason,
             cycles=len(starts),
             planned_cycles=len(traj.time_s),
@@ -473,6 +537,26 @@ class Executor:
         return None
 
     # ------------------------------------------------------------------ safe stop
+    def _finish(self, last_cmd) -> str | None:
+        """The program ran to its end: valve closed and confirmed, drives disabled as
+        configured. Returns a stop reason if any of that did not happen."""
+        be, opt = self.backend, self.opt
+        self._stop_due = self.clock.now()
+        r = be.valve.write(False)  # the plan ends closed; make sure of it
+        if not r:
+            return f"valve close at the end of the run failed: {r.error}"
+        hold = be.arm.read().positions if last_cmd is None else last_cmd
+        if not self._confirm_valve_closed(hold)[1]:
+            return "spray valve not reported closed at the end of the run"
+        self._event("done")
+        if opt.disable_on_stop:
+            r = be.arm.disable()
+            if r:
+                r = self._stop_cycle()
+            if not r:
+                return f"drives not disabled at the end of the run: {r.error}"
+        return None
+
     def _safe_stop(self, reason: str, last_cmd, last_vel) -> int:
         """Valve closed first, then ramp to a halt (or hold), then disable as configured."""
         be, opt = self.backend, self.opt
@@ -481,8 +565,11 @@ class Executor:
         # Each step is attempted whatever the previous one did: a backend that raises must
         # not leave the valve open or the drives powered.
         try:
-            be.valve.write(False)
-            self._event("safe_stop", reason=reason, step="valve closed")
+            r = be.valve.write(False)
+            if r:
+                self._event("safe_stop", reason=reason, step="valve closed")
+            else:
+                self._event("fault", reason=f"valve close command failed: {r.error}")
         except Exception as exc:
             self._event("fault", reason=f"valve close failed: {type(exc).__name__}: {exc}")
         try:
@@ -491,9 +578,14 @@ class Executor:
             self._event("fault", reason=f"halt failed: {type(exc).__name__}: {exc}")
         if opt.disable_on_stop:
             try:
-                be.arm.disable()
-                self._stop_cycle()
-                self._event("safe_stop", step="drives disabled")
+                r = be.arm.disable()
+                if r:
+                    self._stop_cycle()
+                if not be.arm.read().enabled:
+                    self._event("safe_stop", step="drives disabled")
+                else:
+                    why = r.error if not r else "still reported enabled"
+                    self._event("fault", reason=f"drive disable failed: {why}")
             except Exception as exc:
                 self._event("fault", reason=f"disable failed: {type(exc).__name__}: {exc}")
         return cycles
@@ -508,6 +600,7 @@ class Executor:
         v = np.zeros_like(q) if last_cmd is None else np.array(last_vel, float)
         decel = be.arm.limits.acceleration
         device_fault = state.fault is not None
+        ok = True
         if opt.stop_mode == "ramp" and not device_fault:
             # Decelerate every joint at its own limit; at most a few seconds of cycles.
             for _ in range(int(10.0 / dt)):
@@ -516,40 +609,48 @@ class Executor:
                 dv = np.minimum(np.abs(v), decel * dt)
                 v = v - np.sign(v) * dv
                 q = q + v * dt
-                if not be.arm.write(q, v):
+                ok = bool(be.arm.write(q, v)) and bool(self._stop_cycle())
+                if not ok:
                     break
-                self._stop_cycle()
                 cycles += 1
                 self._log_stop(q)
+            hold = q
         else:
             hold = state.positions
             for _ in range(max(int(0.1 / dt), 1)):
-                if not be.arm.write(hold, np.zeros_like(hold)):
+                ok = bool(be.arm.write(hold, np.zeros_like(hold))) and bool(self._stop_cycle())
+                if not ok:
                     break
-                self._stop_cycle()
                 cycles += 1
                 self._log_stop(hold)
-        self._event("safe_stop", step="motion halted", cycles=cycles)
-        cycles += self._confirm_valve_closed(q if opt.stop_mode == "ramp" else state.positions)
-        return cycles
+        if ok:
+            self._event("safe_stop", step="motion halted", cycles=cycles)
+        else:
+            self._event("fault", reason=f"halt incomplete after {cycles} cycles")
+        more, _ = self._confirm_valve_closed(hold)
+        return cycles + more
 
-    def _confirm_valve_closed(self, hold: np.ndarray) -> int:
-        """Hold position and keep cycling until the valve reports closed (bounded)."""
+    def _confirm_valve_closed(self, hold: np.ndarray) -> tuple[int, bool]:
+        """Hold position and keep cycling until the valve reports closed (bounded).
+        Returns (cycles, confirmed)."""
         be, dt = self.backend, self.traj.control_period_s
         cycles = 0
         for _ in range(max(int(self.opt.valve_close_timeout_s / dt), 1)):
             if not be.valve.read().open:
                 self._event("safe_stop", step="valve confirmed closed")
-                return cycles
+                return cycles, True
             be.arm.write(hold, np.zeros_like(hold))  # a faulted arm refuses: time still passes
-            self._stop_cycle()
+            if not self._stop_cycle():
+                break
             cycles += 1
             self._log_stop(hold)
         if be.valve.read().open:
             self._event("fault", reason="valve still reported open after the stop")
-        return cycles
+            return cycles, False
+        self._event("safe_stop", step="valve confirmed closed")
+        return cycles, True
 
-    def _stop_cycle(self) -> None:
+    def _stop_cycle(self) -> Result:
         """One cycle of the stop; paced at the control period in real time (drives see the
         ramp at the rate it was planned for), as fast as the backend steps otherwise."""
         dt = self.traj.control_period_s
@@ -560,18 +661,27 @@ class Executor:
                 self.clock.sleep(wait)
             else:
                 self._stop_due -= wait  # late: restart the schedule, never catch up in a burst
-        self.backend.cycle(dt)
+        r = self.backend.cycle(dt)
+        if not r:
+            self._event("fault", reason=f"backend cannot cycle during the stop: {r.error}")
+        return r
 
     def _log_stop(self, q_cmd) -> None:
         self._t += self.traj.control_period_s
         if self.log:
             meas = self.backend.arm.read().positions
             valve = self.backend.valve.read()
-            self.log.sample(self._t, -1, "stop", q_cmd, meas, False, valve.open)
+            try:
+                self.log.sample(self._t, -1, "stop", q_cmd, meas, False, valve.open)
+            except Exception as exc:
+                self.log.error = self.log.error or f"{type(exc).__name__}: {exc}"
 
     def _event(self, kind: str, **data) -> None:
         if self.log:
-            self.log.event(self._t, kind, **data)
+            try:
+                self.log.event(self._t, kind, **data)
+            except Exception as exc:  # the stop must go on whatever the log does
+                self.log.error = self.log.error or f"{type(exc).__name__}: {exc}"
 
     def _close_log(self) -> None:
         if self.log:

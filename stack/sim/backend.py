@@ -14,6 +14,7 @@ The simulated drives fault on their own following-error window
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import numpy as np
@@ -139,7 +140,7 @@ class SimValve(ValveInterface):
         if open_ and self.state is not Lifecycle.ACTIVE:
             return Result.fail(f"sim valve: cannot open while {self.state}")
         cell.set_valve(bool(open_))
-        if not open_ and self.state is not Lifecycle.ACTIVE:
+        if not open_ and not (self.state is self._be.state is Lifecycle.ACTIVE):
             # outside the loop nobody cycles: close at once so 'closed' is really closed
             cell.valve.command(False, cell.time)
             cell._pending_valve = None
@@ -262,8 +263,21 @@ class DrakeSimBackend(Backend):
             self.cell.advance(period_s)
         except Exception as exc:  # a solver failure must not fly through the control loop
             self.state = Lifecycle.FAULT
+            self._fail_safe()
             return Result.fail(f"drake-sim: {_first_line(exc)}")
         return OK
+
+    def _fail_safe(self) -> None:
+        """A simulator that cannot step any more is a cell whose controller died: the
+        safety chain de-energises the valve solenoid (it closes after its close delay) and
+        the drives drop out with brakes on, as a real cell would without a controller."""
+        cell = self.cell
+        with contextlib.suppress(Exception):
+            cell._pending_valve = None
+            cell.valve.set_power(False, cell.time)
+            cell.valve.update(cell.time + cell.valve.close_delay_s)
+        with contextlib.suppress(Exception):
+            cell.disable()
 
     def close(self) -> None:
         """Drop the simulator and Meshcat (its web server stops); the film stays readable."""
