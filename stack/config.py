@@ -6,18 +6,30 @@ Units at this edge are the trade's (mm, µm, degrees) and say so in the key name
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import typing
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from stack.errors import ConfigError
 from stack.io import read_text
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: `.inf` must not pass `gt=0` and silently disable a check
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Pose(_Section):
@@ -108,14 +120,38 @@ def parse_config(data: dict | None, model: type[BaseModel], source: str = "<conf
         return model.model_validate(data or {})
     except ValidationError as exc:
         raise ConfigError(_format(exc, source)) from None
+    except ConfigError as exc:  # cross-field checks name their key themselves
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a key given twice in one mapping (the later would win)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue  # `<<: *anchor` keys may be overridden, that is what they are for
+            key = self.construct_object(key_node, deep=True)
+            if not isinstance(key, typing.Hashable):
+                continue  # SafeLoader reports unhashable keys itself
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None,
+                    None,
+                    f"duplicate key {key!r} (first at line {seen[key] + 1})",
+                    key_node.start_mark,
+                )
+            seen[key] = key_node.start_mark.line
+        return super().construct_mapping(node, deep)
 
 
 def load_yaml(path: str | Path) -> dict:
-    """Read a YAML mapping; one-line ConfigError for missing files and bad YAML."""
+    """Read a YAML mapping; one-line ConfigError for missing files, bad YAML, duplicate keys."""
     path = Path(path)
     text = read_text(path, "config file")
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f":{mark.line + 1}" if mark is not None else ""
@@ -164,15 +200,31 @@ class PlannerConfig(_Section):
     ik: dict[str, Any] = {}  # stack.kinematics.IKOptions fields
     timing: dict[str, Any] = {}  # stack.timing.TimingOptions fields
 
+    @model_validator(mode="after")
+    def _check_options(self) -> PlannerConfig:
+        if self.ik:
+            from stack.kinematics import IKOptions
+
+            options_from(IKOptions, self.ik, "planner.ik")
+        if self.timing:
+            from stack.timing import TimingOptions
+
+            options_from(TimingOptions, self.timing, "planner.timing")
+        return self
+
 
 class ExecutorConfig(_Section):
-    following_error_deg: float = Field(3.0, gt=0)
-    start_tolerance_deg: float = Field(0.5, gt=0)
+    # Upper bounds: beyond them the check is as good as off. A 30 deg following-error window
+    # lets the arm swing well off its path (drives use a few degrees); a start 5 deg off is a
+    # set-point jump, not a start tolerance; 50 missed periods (0.2 s at 4 ms) is blind
+    # streaming, not a watchdog.
+    following_error_deg: float = Field(3.0, gt=0, le=30)
+    start_tolerance_deg: float = Field(0.5, gt=0, le=5)
     approach: bool = False
     approach_speed_fraction: float = Field(0.1, gt=0, le=1)
     stop_mode: Literal["ramp", "hold"] = "ramp"
     disable_on_stop: bool = True
-    watchdog_periods: float = Field(2.0, ge=1)
+    watchdog_periods: float = Field(2.0, ge=1, le=50)
 
 
 class SimConfig(_Section):
@@ -184,26 +236,109 @@ class SimConfig(_Section):
     options: dict[str, Any] = {}  # backend-specific (stack.sim.SimOptions fields)
     faults: list[dict[str, Any]] = []
 
+    @model_validator(mode="after")
+    def _check_backend(self) -> SimConfig:
+        """Refuse what the backend would refuse, before a plan is spent on it."""
+        from stack.hal.registry import BACKENDS
+
+        if self.backend not in BACKENDS:
+            known = ", ".join(sorted(BACKENDS))
+            raise ConfigError(f"sim.backend: unknown backend {self.backend!r} (known: {known})")
+        if self.backend == "drake-sim" and (self.options or self.faults):
+            from stack.sim.options import SimOptions
+
+            for key in ("time_step_s", "meshcat", "faults"):  # set from sim.* by `run`
+                if key in self.options:
+                    raise ConfigError(f"sim.options.{key}: set sim.{key} instead")
+            values = {**self.options, "time_step_s": self.time_step_s}
+            options_from(SimOptions, {**values, "faults": sim_faults(self.faults)}, "sim.options")
+        return self
+
 
 class CellConfig(PathsConfig):
     """A paint cell: `spraystack plan` / `run` read this (see sim_configs/)."""
 
     cell: CellInfo = CellInfo()
     robot: RobotConfig = RobotConfig()
-    planner: PlannerConfig = PlannerConfig()
+    # factories: their validators import the stages, so not at import time of this module
+    planner: PlannerConfig = Field(default_factory=PlannerConfig)
     executor: ExecutorConfig = ExecutorConfig()
-    sim: SimConfig = SimConfig()
+    sim: SimConfig = Field(default_factory=SimConfig)
+
+    @model_validator(mode="after")
+    def _period_fits_sim_step(self) -> CellConfig:
+        if self.sim.backend != "drake-sim":
+            return self
+        from stack.timing import TimingOptions
+
+        period = options_from(TimingOptions, self.planner.timing, "planner.timing").control_period_s
+        step = self.sim.time_step_s
+        steps = round(period / step)
+        if steps < 1 or abs(steps * step - period) > 1e-9:  # as stack.sim.cell.SimCell.advance
+            raise ConfigError(
+                f"planner.timing.control_period_s: {period} s is not an integer multiple of "
+                f"sim.time_step_s ({step} s)"
+            )
+        return self
+
+
+_STRICT = ConfigDict(strict=True, allow_inf_nan=False)
+
+
+@functools.cache
+def _adapter(tp) -> TypeAdapter:
+    return TypeAdapter(tp, config=_STRICT)
+
+
+def _tuples(value: Any) -> Any:
+    """YAML lists as tuples (the options dataclasses take tuples; strict mode wants them)."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list | tuple) else value
+
+
+def _problem(exc: ValidationError) -> str:
+    """The first error of the union branch that got furthest: ``.index: message, got x``."""
+    err = max(exc.errors(), key=lambda e: sum(isinstance(p, int) for p in e["loc"]))
+    index = "".join(f".{p}" for p in err["loc"] if isinstance(p, int))
+    return f"{index}: {err['msg']}, got {err['input']!r}"
 
 
 def options_from(cls, values: dict[str, Any], where: str):
-    """Build an options dataclass from a config mapping; one-line error for unknown keys."""
-    import dataclasses
-
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - known)
+    """Build an options dataclass from a config mapping, each value checked against its field's
+    type (strict: no strings for numbers, finite floats only); one-line ConfigError naming
+    ``where.<field>``."""
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(values) - set(fields))
     if unknown:
-        raise ConfigError(f"{where}: unknown keys {unknown} (known: {sorted(known)})")
+        raise ConfigError(f"{where}: unknown keys {unknown} (known: {sorted(fields)})")
+    for name, f in fields.items():
+        missing = f.default is f.default_factory is dataclasses.MISSING
+        if name not in values and missing:
+            raise ConfigError(f"{where}.{name}: required")
+    hints = typing.get_type_hints(cls)
+    checked = {}
+    for name, value in values.items():
+        try:
+            checked[name] = _adapter(hints[name]).validate_python(_tuples(value))
+        except ValidationError as exc:
+            raise ConfigError(f"{where}.{name}{_problem(exc)}") from None
     try:
-        return cls(**values)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+        return cls(**checked)
+    except (ConfigError, TypeError, ValueError) as exc:  # the dataclass's own checks
+        text, own = str(exc), f"{cls.__name__}."
+        text = f".{text[len(own) :]}" if text.startswith(own) else f": {text}"
+        raise ConfigError(f"{where}{text}") from None
+
+
+def sim_faults(specs: list[dict]) -> tuple:
+    """Fault dataclasses (stack.sim.faults) from config entries like ``{type: EStop, at_s: 12}``."""
+    from stack.sim import faults as F
+
+    kinds = {name: getattr(F, name) for name in F.__all__ if name != "Fault"}
+    out = []
+    for i, spec in enumerate(specs):
+        spec = dict(spec)
+        kind = spec.pop("type", None)
+        if not isinstance(kind, str) or kind not in kinds:
+            raise ConfigError(f"sim.faults.{i}.type: must be one of {sorted(kinds)}, got {kind!r}")
+        out.append(options_from(kinds[kind], spec, f"sim.faults.{i}"))
+    return tuple(out)

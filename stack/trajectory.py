@@ -26,6 +26,9 @@ from __future__ import annotations
 import datetime as _dt
 import io
 import json
+import math
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -153,23 +156,26 @@ def write_trajectory(out_dir: str | Path, traj: TrajectoryFile) -> tuple[Path, P
 def load_trajectory(
     path: str | Path, robot: Any = None, cell: dict | None = None
 ) -> TrajectoryFile:
-    """Load an artefact (the ``.npz`` or its folder).
+    """Load and validate an artefact (the ``.npz`` or its folder).
+
+    The file is not trusted: header entries (``robot``, ``joint_names``, ``control_period_s``
+    required; ``cell``, ``planning``, ``valve_events``, ``samples``, ``created_utc`` typed if
+    present), array dtypes and shapes (``time_s`` (N,), ``q`` / ``qd`` (N, n), ``valve_open``
+    (N,) 0/1, N >= 2, n = len(joint_names)), the time grid (sample k at k * control_period_s),
+    finite q / qd and a closed valve at the first and last sample are checked.
 
     ``robot`` (a RobotId, RobotModel or RobotDescription): refuse a file planned for another
-    robot. ``cell``: if given, every key in it must match the file's cell entry. Errors are
-    one-line :class:`SprayStackError`.
+    robot; with a RobotModel / RobotDescription also refuse other joints, |qd| over the
+    velocity limits (+1 %) and set-point jumps (|q[k+1] - q[k]| > 1.5 x v_max x period).
+    ``cell``: if given, every key in it must match the file's cell entry. Errors are
+    one-line :class:`SprayStackError` naming the file.
     """
     p = Path(path)
     if p.is_dir():
         p = p / NPZ_NAME
     if not p.is_file():
         raise SprayStackError(f"trajectory file not found: {p}")
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            header = json.loads(str(z["header"]))
-            arrays = {k: z[k] for k in ("time_s", "q", "qd", "valve_open")}
-    except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
-        raise SprayStackError(f"{p}: not a spray-stack trajectory file ({exc})") from exc
+    header, arrays = _read_npz(p)
     if header.get("format") != FORMAT_NAME:
         raise SprayStackError(
             f"{p}: not a spray-stack trajectory file (format {header.get('format')!r})"
@@ -180,6 +186,7 @@ def load_trajectory(
             f"{p}: trajectory format version {version} is newer than this spray-stack "
             f"supports ({FORMAT_VERSION}); upgrade spray-stack"
         )
+    _check_header(p, header)
     file_robot = RobotId(header["robot"]["name"], header["robot"]["urdf_sha256"])
     if robot is not None:
         want = robot if isinstance(robot, RobotId) else robot.robot_id
@@ -195,13 +202,14 @@ def load_trajectory(
         for k, v in cell.items():
             if file_cell.get(k) != v:
                 raise SprayStackError(f"{p}: planned for cell {k}={file_cell.get(k)!r}, not {v!r}")
-    return TrajectoryFile(
+    _check_arrays(p, header, arrays)
+    traj = TrajectoryFile(
         robot=file_robot,
         joint_names=tuple(header["joint_names"]),
         control_period_s=float(header["control_period_s"]),
-        time_s=arrays["time_s"],
-        q=arrays["q"],
-        qd=arrays["qd"],
+        time_s=np.asarray(arrays["time_s"], float),
+        q=np.asarray(arrays["q"], float),
+        qd=np.asarray(arrays["qd"], float),
         valve_open=arrays["valve_open"].astype(bool),
         valve_events=list(header.get("valve_events", [])),
         cell=dict(header.get("cell", {})),
@@ -209,3 +217,234 @@ def load_trajectory(
         format_version=version,
         created_utc=str(header.get("created_utc", "")),
     )
+    if robot is not None and getattr(robot, "velocity_limits", None) is not None:
+        _check_limits(p, traj, robot)
+    return traj
+
+
+_ARRAYS = ("time_s", "q", "qd", "valve_open")
+_ARRAY_KINDS = "biuf"  # bool, signed / unsigned integer, float
+_VELOCITY_MARGIN = 1.01  # |qd| may exceed the robot's limit by 1 % (rounding, re-timing)
+_JUMP_FACTOR = 1.5  # |q[k+1] - q[k]| may reach 1.5 x v_max x period before it is a jump
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _read_npz(p: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """Header and arrays of ``p``; any damage is a one-line error naming the file."""
+    try:
+        z = np.load(p, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise SprayStackError(
+                f"{p}: not a spray-stack trajectory file (a single .npy array, not .npz)"
+            )
+        with z:
+            missing = [k for k in ("header", *_ARRAYS) if k not in z.files]
+            if missing:
+                raise SprayStackError(
+                    f"{p}: not a complete spray-stack trajectory file (missing "
+                    f"{', '.join(missing)}; has {', '.join(sorted(z.files)) or 'nothing'})"
+                )
+            raw = z["header"]
+            arrays = {k: z[k] for k in _ARRAYS}
+    except SprayStackError:
+        raise
+    except (  # damaged zip / member: each library raises its own kind
+        OSError,
+        ValueError,
+        EOFError,
+        KeyError,
+        RuntimeError,
+        MemoryError,
+        zipfile.BadZipFile,
+        zlib.error,
+    ) as exc:
+        raise SprayStackError(
+            f"{p}: not a spray-stack trajectory file or damaged "
+            f"({type(exc).__name__}: {_one_line(exc)})"
+        ) from exc
+    if raw.shape != () or raw.dtype.kind != "U":
+        raise SprayStackError(
+            f"{p}: trajectory header must be a JSON string, got a {raw.dtype} array "
+            f"of shape {raw.shape}"
+        )
+    try:
+        header = json.loads(str(raw))
+    except ValueError as exc:
+        raise SprayStackError(
+            f"{p}: trajectory header is not valid JSON ({_one_line(exc)})"
+        ) from exc
+    if not isinstance(header, dict):
+        raise SprayStackError(f"{p}: trajectory header must be a JSON object")
+    return header, arrays
+
+
+def _check_header(p: Path, header: dict) -> None:
+    """Types of the header entries the loader and its callers use (format and version are
+    checked before)."""
+
+    def bad(key: str, want: str) -> SprayStackError:
+        if key not in header:
+            return SprayStackError(f"{p}: trajectory header has no '{key}' ({want})")
+        got = _one_line(repr(header[key]))
+        got = got if len(got) <= 60 else got[:57] + "..."
+        return SprayStackError(f"{p}: trajectory header '{key}' must be {want}, got {got}")
+
+    rob = header.get("robot")
+    if not (
+        isinstance(rob, dict)
+        and isinstance(rob.get("name"), str)
+        and rob["name"].isprintable()
+        and rob["name"]
+        and isinstance(rob.get("urdf_sha256"), str)
+    ):
+        raise bad("robot", "a mapping with string 'name' and 'urdf_sha256'")
+    names = header.get("joint_names")
+    if not (
+        isinstance(names, list)
+        and names
+        and all(isinstance(n, str) and n and n.isprintable() for n in names)
+        and len(set(names)) == len(names)
+    ):
+        raise bad("joint_names", "a non-empty list of distinct joint names")
+    period = header.get("control_period_s")
+    if not (_is_number(period) and math.isfinite(period) and period > 0):
+        raise bad("control_period_s", "a finite number > 0 (seconds)")
+    for key in ("cell", "planning"):
+        if key in header and not isinstance(header[key], dict):
+            raise bad(key, "a mapping")
+    for key in ("valve_open_delay_s", "valve_close_delay_s"):
+        v = header.get("planning", {}).get(key, 0.0)
+        if not (_is_number(v) and math.isfinite(v)):
+            raise SprayStackError(
+                f"{p}: trajectory header 'planning.{key}' must be a finite number, got {v!r}"
+            )
+    if "created_utc" in header and not isinstance(header["created_utc"], str):
+        raise bad("created_utc", "a string")
+    if "samples" in header and not (
+        isinstance(header["samples"], int) and not isinstance(header["samples"], bool)
+    ):
+        raise bad("samples", "an integer")
+    events = header.get("valve_events", [])
+    if not isinstance(events, list):
+        raise bad("valve_events", "a list of {time_s, open, stroke, paint_edge_time_s}")
+    for i, e in enumerate(events):
+        if not (
+            isinstance(e, dict)
+            and _is_number(e.get("time_s"))
+            and math.isfinite(e["time_s"])
+            and isinstance(e.get("open"), bool)
+        ):
+            got = _one_line(repr(e))
+            got = got if len(got) <= 60 else got[:57] + "..."
+            raise SprayStackError(
+                f"{p}: trajectory header valve_events[{i}] must have a finite number "
+                f"'time_s' and a true/false 'open', got {got}"
+            )
+
+
+def _check_arrays(p: Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
+    """Dtypes, shapes, time grid, finiteness and valve state of the samples."""
+    names = header["joint_names"]
+    n = len(names)
+    for key, a in arrays.items():
+        if a.dtype.kind not in _ARRAY_KINDS:
+            raise SprayStackError(
+                f"{p}: trajectory array '{key}' must be numeric or bool, got dtype {a.dtype}"
+            )
+    N = arrays["time_s"].shape[0] if arrays["time_s"].ndim == 1 else None
+    if N is None:
+        raise SprayStackError(
+            f"{p}: trajectory array 'time_s' must be 1-D (samples,), got shape "
+            f"{arrays['time_s'].shape}"
+        )
+    for key, want in (("q", (N, n)), ("qd", (N, n)), ("valve_open", (N,))):
+        if arrays[key].shape != want:
+            raise SprayStackError(
+                f"{p}: trajectory array '{key}' has shape {arrays[key].shape}, expected {want} "
+                f"({N} samples of time_s, {n} joint_names)"
+            )
+    if N < 2:
+        raise SprayStackError(f"{p}: trajectory has {N} sample(s); at least 2 are needed")
+    if "samples" in header and header["samples"] != N:
+        raise SprayStackError(
+            f"{p}: trajectory header says {header['samples']} samples, arrays hold {N}"
+        )
+    period = float(header["control_period_s"])
+    t = arrays["time_s"].astype(float)
+    if not (math.isfinite(t[0]) and t[0] == 0.0):
+        raise SprayStackError(
+            f"{p}: trajectory time_s must start at 0, starts at {float(t[0])!r} s"
+        )
+    expected = np.arange(N) * period
+    off = ~(np.abs(t - expected) <= 1e-9 + 1e-6 * period)  # also catches NaN
+    if off.any():
+        k = int(np.argmax(off))
+        raise SprayStackError(
+            f"{p}: trajectory time_s[{k}] = {float(t[k])!r} s, but sample {k} must be at "
+            f"{k} x control_period_s = {expected[k]:.9g} s (control_period_s "
+            f"{period:.9g} s in the header does not match the samples)"
+        )
+    for key, unit in (("q", "rad"), ("qd", "rad/s")):
+        bad = ~np.isfinite(arrays[key].astype(float))
+        if bad.any():
+            k, j = (int(x) for x in np.argwhere(bad)[0])
+            raise SprayStackError(
+                f"{p}: trajectory {key} of joint '{names[j]}' is {arrays[key][k, j]} {unit} "
+                f"at sample {k} (t = {t[k]:.4f} s); all q and qd must be finite"
+            )
+    valve = arrays["valve_open"]
+    if not np.all((valve == 0) | (valve == 1)):
+        k = int(np.argmax(~((valve == 0) | (valve == 1))))
+        raise SprayStackError(
+            f"{p}: trajectory valve_open must be 0 or 1, is {valve[k]} at sample {k} "
+            f"(t = {t[k]:.4f} s)"
+        )
+    for k, where in ((0, "first"), (N - 1, "last")):
+        if valve[k]:
+            raise SprayStackError(
+                f"{p}: trajectory valve is open at the {where} sample (t = {t[k]:.4f} s); "
+                "a trajectory must start and end with the valve closed"
+            )
+
+
+def _check_limits(p: Path, traj: TrajectoryFile, robot: Any) -> None:
+    """|qd| within the robot's velocity limits (+1 %) and no set-point jumps between samples
+    (|dq| <= 1.5 x v_max x period per joint)."""
+    model_names = tuple(getattr(robot, "joint_names", ()) or ())
+    vmax = np.asarray(robot.velocity_limits, float)
+    if model_names and model_names != traj.joint_names:
+        raise SprayStackError(
+            f"{p}: trajectory joints {list(traj.joint_names)} do not match robot "
+            f"'{traj.robot.name}' joints {list(model_names)}"
+        )
+    if vmax.shape != (len(traj.joint_names),):
+        raise SprayStackError(
+            f"{p}: robot '{traj.robot.name}' has {vmax.size} velocity limits for "
+            f"{len(traj.joint_names)} trajectory joints"
+        )
+    t, names = traj.time_s, traj.joint_names
+    over = np.abs(traj.qd) > vmax * _VELOCITY_MARGIN
+    if over.any():
+        k, j = (int(x) for x in np.argwhere(over)[0])
+        raise SprayStackError(
+            f"{p}: trajectory qd of joint '{names[j]}' is {traj.qd[k, j]:.4f} rad/s at sample "
+            f"{k} (t = {t[k]:.4f} s), over its velocity limit {vmax[j]:.4f} rad/s (+1 %)"
+        )
+    step = np.abs(np.diff(traj.q, axis=0))
+    allowed = _JUMP_FACTOR * vmax * traj.control_period_s
+    jump = step > allowed
+    if jump.any():
+        k, j = (int(x) for x in np.argwhere(jump)[0])
+        raise SprayStackError(
+            f"{p}: trajectory q of joint '{names[j]}' jumps {step[k, j]:.4f} rad between "
+            f"samples {k} and {k + 1} (t = {t[k]:.4f}-{t[k + 1]:.4f} s), more than "
+            f"{_JUMP_FACTOR:g} x velocity limit x control period = {allowed[j]:.4f} rad "
+            "(a set-point jump)"
+        )

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from stack.errors import SprayStackError
 from stack.planning import paint_flow
@@ -100,7 +101,10 @@ def test_paint_flow_follows_valve_delays():
 )
 def test_bad_cell_configs(tmp_path, content, message):
     cfg = tmp_path / "cell.yaml"
-    cfg.write_text(PLATE_CELL.read_text() + content)
+    data = yaml.safe_load(PLATE_CELL.read_text())
+    for section, values in yaml.safe_load(content).items():  # merged: no duplicate keys
+        data[section] = {**data.get(section, {}), **values}
+    cfg.write_text(yaml.safe_dump(data))
     res = run_cli(str(cfg), "--out", str(tmp_path / "o"))
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
