@@ -34,8 +34,19 @@ from stack.planning import (
 from stack.trajectory import TrajectoryFile, load_trajectory
 
 
-def executor_options(cfg: CellConfig, realtime: bool, approach: bool | None) -> ExecutorOptions:
+def executor_options(
+    cfg: CellConfig, realtime: bool, approach: bool | None, gun=None
+) -> ExecutorOptions:
+    """Executor settings from the cell config; the valve confirmation windows follow the
+    gun's declared valve delays (``gun``: the robot description's GunSpec)."""
     e = cfg.executor
+    valve = {}
+    if gun is not None:
+        slowest = max(gun.valve_open_delay_s, gun.valve_close_delay_s)
+        valve = {
+            "valve_confirm_timeout_s": slowest + e.valve_confirm_margin_s,
+            "valve_close_timeout_s": max(0.5, gun.valve_close_delay_s + e.valve_confirm_margin_s),
+        }
     return ExecutorOptions(
         realtime=realtime,
         following_error_rad=math.radians(e.following_error_deg),
@@ -45,6 +56,7 @@ def executor_options(cfg: CellConfig, realtime: bool, approach: bool | None) -> 
         stop_mode=e.stop_mode,
         disable_on_stop=e.disable_on_stop,
         watchdog_periods=e.watchdog_periods,
+        **valve,
     )
 
 
@@ -120,7 +132,7 @@ def commission(
     else:
         traj = load_trajectory(trajectory, robot=desc)
         paths = plan_paths(cfg, base, progress=progress)
-        model = build_robot_model(desc, base_pose=pose)
+        model = build_robot_model(desc, base_pose=pose, workpiece=paths.workpiece.mesh)
     seconds["plan"] = time.perf_counter() - t0
     sim = cfg.sim
     with _run_directory(out):
@@ -163,7 +175,13 @@ def commission(
         seconds["backend"] = time.perf_counter() - t0
         try:
             t0 = time.perf_counter()
-            executor = Executor(backend, traj, executor_options(cfg, realtime, approach), out)
+            executor = Executor(
+                backend,
+                traj,
+                executor_options(cfg, realtime, approach, desc.gun),
+                out,
+                approach_check=_approach_check(model, cfg.planner.swept_clearance_mm * 1e-3),
+            )
             summary = executor.run()
             seconds["execute"] = time.perf_counter() - t0
             film = backend.film_um()
@@ -231,6 +249,20 @@ def commission(
         report["files"] = sorted(written | {"run.json"})
         write_json_atomic(out / "run.json", report)
     return RunResult(summary, report, out)
+
+
+def _approach_check(model, clearance_m: float):
+    """The slow approach move gets the same swept-clearance check as a planned trajectory."""
+    from stack.kinematics import swept_clearance
+
+    def check(path: np.ndarray) -> str | None:
+        c = swept_clearance(model, np.arange(len(path), dtype=float), path)
+        if c.min_clearance_m >= clearance_m:
+            return None
+        a, b = c.pair
+        return f"it brings {a} within {c.min_clearance_m * 1e3:.1f} mm of {b}"
+
+    return check
 
 
 @contextlib.contextmanager

@@ -225,6 +225,8 @@ class ExecutorConfig(_Section):
     stop_mode: Literal["ramp", "hold"] = "ramp"
     disable_on_stop: bool = True
     watchdog_periods: float = Field(2.0, ge=1, le=50)
+    # the valve must report the commanded state within the gun's own delay plus this margin
+    valve_confirm_margin_s: float = Field(0.15, gt=0, le=2)
 
 
 class SimConfig(_Section):

@@ -355,9 +355,11 @@ def test_robot_away_from_the_start_is_refused():
         Executor(be, sweep_trajectory()).run()
 
 
-def test_sigint_mid_run_is_a_safe_stop(tmp_path):
-    """A real SIGINT to this process at 1 s of simulated time (sent from inside a cycle, so
-    it always lands while the executor's handler is installed)."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_mid_run_is_a_safe_stop(tmp_path, sig):
+    """A real SIGINT / SIGTERM to this process at 1 s of simulated time (sent from inside a
+    cycle, so it always lands while the executor's handler is installed)."""
+    before = signal.getsignal(sig)
     be = backend()
     step = be.cycle
     calls = {"n": 0}
@@ -365,14 +367,14 @@ def test_sigint_mid_run_is_a_safe_stop(tmp_path):
     def interrupted_cycle(period):
         calls["n"] += 1
         if calls["n"] == 250:
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), sig)
         return step(period)
 
     be.cycle = interrupted_cycle
     s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
-    assert_safe_stop(be, s, tmp_path, "interrupted (SIGINT)")
+    assert_safe_stop(be, s, tmp_path, f"interrupted ({signal.Signals(sig).name})")
     assert s.duration_s == pytest.approx(250 * DT, abs=2 * DT)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+    assert signal.getsignal(sig) is before  # handler restored
 
 
 # ---------------------------------------------------------------------------- units
@@ -722,3 +724,46 @@ def test_system_exit_inside_a_cycle_still_stops_safely(tmp_path):
     assert not be.valve.read().commanded_open and not be.arm.read().enabled
     steps = [e.get("step") for e in events(tmp_path) if e["event"] == "safe_stop"]
     assert steps[0] == "valve closed" and "drives disabled" in steps
+
+
+def test_valve_confirmation_follows_the_guns_declared_delays():
+    """A gun declared with a 0.2 s open delay is not a valve fault; one slower than declared is."""
+    from stack.commissioning import executor_options
+    from stack.plan_cli import load_cell
+    from stack.robot import GunSpec
+
+    cfg, _ = load_cell(None)
+    slow_gun = GunSpec(valve_open_delay_s=0.2, valve_close_delay_s=0.05)
+    opt = executor_options(cfg, False, None, slow_gun)
+    assert opt.valve_confirm_timeout_s == pytest.approx(0.35)
+    be = backend(None, valve_open_delay_s=0.2, valve_monitor_margin_s=None)
+    assert Executor(be, sweep_trajectory(), opt).run().completed
+    be = backend(None, valve_open_delay_s=0.4, valve_monitor_margin_s=None)
+    s = Executor(be, sweep_trajectory(), opt).run()
+    assert s.stop_reason == "valve commanded open but not reported open after 0.35 s"
+
+
+def test_approach_through_an_obstacle_is_refused_before_moving():
+    """--approach: the slow joint move to the start is swept-checked like a planned one."""
+    import trimesh
+
+    from stack.commissioning import _approach_check
+    from stack.robot import build_robot_model
+
+    start = PAINT6.home.copy()
+    start[0] -= 0.6  # the straight move back to home swings the gun through the box
+    mid = (start + PAINT6.home) / 2
+    box = trimesh.creation.box(extents=[0.12, 0.12, 0.12])
+    box.apply_translation(build_robot_model(builtin_robot_yaml("paint6")).fk(mid).translation())
+    model = build_robot_model(builtin_robot_yaml("paint6"), obstacles=[box])
+    be = create_backend(builtin_robot_yaml("paint6"), initial_q=start)
+    opt = ExecutorOptions(approach=True)
+    check = _approach_check(model, 0.005)
+    with pytest.raises(PreflightError, match="approach to the trajectory start refused: it brings"):
+        Executor(be, sweep_trajectory(), opt, approach_check=check).run()
+    assert be.simulated_time_s == 0.0 and not be.arm.read().enabled
+    # the same approach with the box out of the way is taken
+    clear = _approach_check(build_robot_model(builtin_robot_yaml("paint6")), 0.005)
+    be = create_backend(builtin_robot_yaml("paint6"), initial_q=start)
+    s = Executor(be, sweep_trajectory(), opt, approach_check=clear).run()
+    assert s.completed and s.cycles > len(sweep_trajectory().time_s)

@@ -2,8 +2,8 @@
 
 Each cycle: read arm / valve / cell I/O → check (E-stop and interlocks, device faults,
 following error, joint limits, set-point jump, watchdog) → write the next set-point and
-the valve command → ``backend.cycle``. Any failed check, Ctrl-C (SIGINT) or an error from
-the backend ends in the same **safe stop**: valve closed first, motion ramped to a halt at the
+the valve command → ``backend.cycle``. Any failed check, Ctrl-C (SIGINT), SIGTERM or an error
+from the backend ends in the same **safe stop**: valve closed first, motion ramped to a halt at the
 joints' acceleration limits (or held), drives disabled (configurable), reason logged.
 
 The loop runs on an absolute schedule (cycle k is due at t₀ + k·T), so it does not drift;
@@ -143,23 +143,27 @@ def _restore_priority(previous) -> None:
 
 
 class _Interrupt:
-    """Turns SIGINT into a flag the loop polls (only in the main thread)."""
+    """Turns SIGINT (Ctrl-C) and SIGTERM (a service manager stopping us) into a flag the
+    loop polls (only in the main thread); the name of the signal is the stop reason."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
-        self.raised = False
-        self._previous = None
+        self.raised: str | None = None
+        self._previous: dict = {}
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum, frame):
-        self.raised = True
+        self.raised = self.raised or signal.Signals(signum).name
 
     def __exit__(self, *exc):
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
 
 
 @dataclass(frozen=True)
@@ -181,7 +185,11 @@ class Executor:
         options: ExecutorOptions | None = None,
         log_dir: str | Path | None = None,
         clock: Clock | None = None,
+        approach_check: Callable[[np.ndarray], str | None] | None = None,
     ):
+        """``approach_check``: given the approach path (K, n), a reason to refuse it (e.g. a
+        collision the planner would have caught), or None. Without it the approach is only
+        checked against the joint limits."""
         if backend.arm is None or backend.valve is None or backend.io is None:
             raise SprayStackError(f"backend {backend.name}: needs an arm, a valve and cell I/O")
         self.backend = backend
@@ -190,6 +198,7 @@ class Executor:
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.log: ExecutionLog | None = None
         self.clock = clock or Clock()
+        self.approach_check = approach_check
         self._t = 0.0
         self._stop_due = 0.0
 
@@ -264,7 +273,11 @@ class Executor:
                 f"{math.degrees(opt.start_tolerance_rad):.2f} deg); move it there or allow "
                 "the slow approach"
             )
-        return self._approach_path(state.positions, traj.q[0])
+        path = self._approach_path(state.positions, traj.q[0])
+        problem = self.approach_check(path) if self.approach_check else None
+        if problem:
+            raise PreflightError(f"approach to the trajectory start refused: {problem}")
+        return path
 
     def _check_file(self, traj: TrajectoryFile, lim) -> None:
         """The whole file against the clock and the arm: samples every period, valve shut
@@ -389,7 +402,7 @@ class Executor:
                             break
                     starts.append(now)
                     if interrupt.raised:
-                        stop_reason = "interrupted (SIGINT)"
+                        stop_reason = f"interrupted ({interrupt.raised})"
                         break
                     arm_state = be.arm.read()
                     valve_state = be.valve.read()
