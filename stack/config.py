@@ -70,7 +70,7 @@ class PaintConfig(_Section):
 
 class RasterConfig(_Section):
     standoff_mm: float = Field(100.0, gt=0)
-    step_mm: float = Field(10.0, gt=0)
+    step_mm: float = Field(10.0, ge=0.1)  # pose spacing along a stroke
     lead_mm: float = Field(80.0, ge=0)
     edge_overspray_mm: float | None = Field(None, ge=0)
     direction: tuple[float, float, float] | None = None
@@ -194,7 +194,7 @@ class TTOIConfig(_Section):
 
 class PlannerConfig(_Section):
     ttoi: TTOIConfig = TTOIConfig()
-    air_step_mm: float = Field(10.0, gt=0)
+    air_step_mm: float = Field(10.0, ge=0.1)
     # the timed trajectory must keep this clearance to the part/obstacles between poses too
     swept_clearance_mm: float = Field(5.0, ge=0)
     ik: dict[str, Any] = {}  # stack.kinematics.IKOptions fields

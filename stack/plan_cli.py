@@ -4,18 +4,35 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import sim_configs
 from stack.config import CellConfig, load_yaml, parse_config
+from stack.errors import ConfigError, PlanningError
 
 DEMO_CELL = Path(sim_configs.__file__).resolve().parent / "hood.yaml"
+#: below this share of gauge points in tolerance the plan is flagged (--min-in-tolerance)
+MIN_IN_TOLERANCE_PERCENT = 90.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, nargs="?", help=f"cell YAML (default {DEMO_CELL.name})")
     p.add_argument("--out", type=Path, default=Path("out/plan"), help="output directory")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
+    p.add_argument(
+        "--min-in-tolerance",
+        type=float,
+        default=MIN_IN_TOLERANCE_PERCENT,
+        metavar="PERCENT",
+        help="warn when less of the predicted film (timed path) is within paint.target_um ± "
+        f"paint.tolerance_um (default {MIN_IN_TOLERANCE_PERCENT:g})",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="make those warnings an error: exit 2 and write nothing",
+    )
 
 
 def load_cell(path: Path | None) -> tuple[CellConfig, Path]:
@@ -24,17 +41,89 @@ def load_cell(path: Path | None) -> tuple[CellConfig, Path]:
     return cfg, path.resolve().parent
 
 
+def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> list[str]:
+    """One line per way the plan misses what was asked of it (empty: none).
+
+    The film check reads the film predicted from the *timed* path; when strokes were re-timed
+    slower than the raster needs (the robot cannot reach that gun speed) it says so, since the
+    film is then thicker by the same factor and the remedy is the paint spec, not the robot.
+    """
+    out = []
+    t, ideal = report["thickness_um"], report["thickness_um_ideal_path"]
+    q, tol = cfg.paint.target_um, cfg.paint.tolerance_um
+    share = 100 * t["within_tolerance_fraction"]
+    if share < min_in_tolerance:
+        text = (
+            f"film: only {share:.1f} % of {t['samples']} points within {q:g} ± {tol:g} µm "
+            f"(mean {t['mean']:.1f}, min {t['min']:.1f}, max {t['max']:.1f} µm; "
+            f"--min-in-tolerance {min_in_tolerance:g} %)"
+        )
+        # plan times with on_unreachable_speed "reduce" ("raise" stops it): every issue's
+        # stroke was slowed down
+        slowed = report["timing"].get("speed_issues", [])
+        if slowed:
+            want = max(i["target_speed_m_s"] for i in slowed)
+            lo, hi = (f(i["reachable_speed_m_s"] for i in slowed) for f in (min, max))
+            reach = (
+                f"{1e3 * lo:.0f}"
+                if round(1e3 * lo) == round(1e3 * hi)
+                else (f"{1e3 * lo:.0f}-{1e3 * hi:.0f}")
+            )
+            # a longer lead-in helps an acceleration-limited stroke that is a little short
+            lead = want / lo < 1.5 and any("lead-in" in i.get("limiting", "") for i in slowed)
+            text += (
+                f": {len(slowed)} of {report['strokes']} strokes were painted slower than the "
+                f"{1e3 * want:.0f} mm/s this film needs (reachable {reach} mm/s), so their "
+                f"film is up to {want / lo:.2g}x thicker; "
+                + ("lengthen raster.lead_mm, " if lead else "")
+                + "lower the flow (paint.params.peak_rate_um_s) or raise paint.target_um so "
+                "the gun speed is reachable"
+            )
+        elif 100 * ideal["within_tolerance_fraction"] < min_in_tolerance:
+            text += (
+                f": the strokes miss it before timing too "
+                f"({100 * ideal['within_tolerance_fraction']:.1f} % on the ideal path); check "
+                "paint.*, raster.* and the part"
+            )
+        else:
+            text += (
+                f": the ideal path gives {100 * ideal['within_tolerance_fraction']:.1f} %, so "
+                "timing loses it (speed ramps, valve delays): see tcp_speed.png"
+            )
+        out.append(text)
+    if not report["joint_limits_ok"]:
+        out.append("the timed trajectory violates joint limits (see joints.png)")
+    out += [f"timing: {w}" for w in report["timing"].get("warnings", [])]
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
+    from stack.io import write_json_atomic
     from stack.pipeline import staged_directory
     from stack.planning import plan_cell, write_plan_outputs
 
+    if not 0 <= args.min_in_tolerance <= 100:
+        raise ConfigError(f"--min-in-tolerance must be in [0, 100] %, got {args.min_in_tolerance}")
     cfg, base = load_cell(args.config)
     result = plan_cell(cfg, base, progress=not args.json)
+    warnings = plan_warnings(result.report(), cfg, args.min_in_tolerance)
+    if args.strict and warnings:
+        more = f" (and {len(warnings) - 1} more)" if len(warnings) > 1 else ""
+        raise PlanningError(f"{warnings[0]}{more}; --strict: nothing written to {args.out}")
     with staged_directory(args.out) as tmp:
         report = write_plan_outputs(result, tmp)
+        report["warnings"] = warnings
+        write_json_atomic(tmp / "report.json", report)
     if args.json:
         print(json.dumps(report))
-        return 0
+    else:
+        print_summary(report, args.out)
+    for w in warnings:  # last, so they are what the user sees
+        print(f"spraystack plan: WARNING: {w}", file=sys.stderr)
+    return 0
+
+
+def print_summary(report: dict, out: Path) -> None:
     t = report["thickness_um"]
     print(f"cell          {report['cell']['name']}  robot {report['robot']['name']}")
     print(
@@ -64,11 +153,13 @@ def run(args: argparse.Namespace) -> int:
             else f"nothing within {1e3 * c['max_distance_m']:.0f} mm"
         )
         print(f"clearance     {near}, {c['checked_configurations']} configurations checked")
-    for issue in report["timing"].get("speed_issues", [])[:5]:
-        print(f"speed issue   {issue.get('message', issue)}")
+    issues = report["timing"].get("speed_issues", [])
+    for issue in issues[:5]:
+        print(f"speed issue   {issue['message']}")
+    if len(issues) > 5:
+        print(f"speed issue   ... and {len(issues) - 5} more (report.json timing.speed_issues)")
     print(
         "seconds       "
         + ", ".join(f"{k} {v:.2f}" for k, v in report["seconds"].items() if "." not in k)
     )
-    print(f"wrote         {args.out}/")
-    return 0
+    print(f"wrote         {out}/", flush=True)

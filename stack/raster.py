@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 import networkx as nx
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from stack.deposition.models import DepositionModel
 from stack.errors import ConfigError, PlanningError
@@ -67,6 +67,13 @@ class GunPath:
     strokes: list[Stroke] = field(default_factory=list)
 
 
+#: smallest raster step: poses closer than this add nothing (the control period samples finer)
+MIN_STEP_M = 1e-4
+#: most gun poses one patch's raster may have: a large part at a fine step has tens of
+#: thousands; millions mean a typo (step in m instead of mm, a wrong lead, wrong units)
+MAX_POSES = 2_000_000
+
+
 @dataclass(frozen=True)
 class RasterOptions:
     """How strokes are laid on a patch (SI units).
@@ -76,7 +83,8 @@ class RasterOptions:
     stays open (None: the footprint's along-stroke radius, so the edge gets full film); at a
     seam with another patch the valve shuts as the gun centre reaches the seam and the seam
     speeds are tuned instead. ``direction``: stroke direction in the cell frame (projected
-    onto each patch), None = the direction needing the fewest strokes.
+    onto each patch), None = the direction needing the fewest strokes. ``max_poses``: refuse
+    a patch whose raster would have more gun poses than this (estimated before allocating).
     """
 
     standoff_m: float = 0.100
@@ -86,12 +94,22 @@ class RasterOptions:
     direction: tuple[float, float, float] | None = None
     angle_step_deg: float = 5.0
     min_stroke_m: float = 0.02
+    max_poses: int = MAX_POSES
 
     def __post_init__(self) -> None:
         for key in ("standoff_m", "step_m", "angle_step_deg", "min_stroke_m"):
             value = getattr(self, key)
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"raster {key} must be > 0, got {value}")
+        if self.step_m < MIN_STEP_M:
+            raise ConfigError(
+                f"raster step_m must be >= {MIN_STEP_M:g} m ({MIN_STEP_M * 1e3:g} mm), "
+                f"got {self.step_m:g} m ({self.step_m * 1e3:g} mm)"
+            )
+        if self.angle_step_deg < 0.1:
+            raise ConfigError(f"raster angle_step_deg must be >= 0.1, got {self.angle_step_deg}")
+        if not self.max_poses >= 1:
+            raise ConfigError(f"raster max_poses must be >= 1, got {self.max_poses}")
         if not (np.isfinite(self.lead_m) and self.lead_m >= 0):
             raise ConfigError(f"raster lead_m must be >= 0, got {self.lead_m}")
         if self.edge_overspray_m is not None and not self.edge_overspray_m >= 0:
@@ -248,6 +266,10 @@ def _stroke_direction(patch, vertices: np.ndarray, options: RasterOptions) -> np
             )
         return d / np.linalg.norm(d)
     local = (vertices - patch.centroid) @ np.column_stack([e1, e2])
+    try:  # widths are those of the convex hull: a few points instead of every vertex
+        local = local[ConvexHull(local).vertices]
+    except (QhullError, ValueError):  # degenerate (collinear) patch: keep every point
+        pass
     angles = np.radians(np.arange(0.0, 180.0, options.angle_step_deg))
     cross = np.column_stack([-np.sin(angles), np.cos(angles)])
     widths = np.ptp(local @ cross.T, axis=0)
@@ -339,6 +361,10 @@ def raster_patch(
     o_vertices = (vertices - patch.centroid) @ cross
     lo, hi = o_vertices.min(), o_vertices.max()
     sigma_lo, sigma_hi = _extend(o_section, sigma_section, np.array([lo, hi]), True)
+    overspray = model.extent_m[1] if options.edge_overspray_m is None else options.edge_overspray_m
+    _check_pose_count(
+        index, vertices, direction, float(sigma_hi - sigma_lo), spacing_m, overspray, options
+    )
     band = 0.3 * spacing_m
     seam_sides = tuple(
         surface.side_kind(vertices[side])
@@ -358,7 +384,6 @@ def raster_patch(
     if seam_sides[1] == "owned":
         on_seam |= np.isclose(sigma_k, sigma_hi)
         o_k = np.where(np.isclose(sigma_k, sigma_hi), hi - inset, o_k)
-    overspray = model.extent_m[1] if options.edge_overspray_m is None else options.edge_overspray_m
 
     paths: list[tuple[np.ndarray | None, float, bool]] = []
     for o, sig, seam_stroke in zip(o_k, sigma_k, on_seam, strict=True):
@@ -407,6 +432,33 @@ def raster_patch(
         float(sigma_hi - sigma_lo),
         seam_sides,
     )
+
+
+def _check_pose_count(
+    index: int,
+    vertices: np.ndarray,
+    direction: np.ndarray,
+    width_m: float,
+    spacing_m: float,
+    overspray_m: float,
+    options: RasterOptions,
+) -> None:
+    """Refuse, before anything is allocated, a raster with more than ``max_poses`` poses.
+
+    Estimate: strokes across the surface width, each as long as the patch along the stroke
+    direction plus overspray and lead at both ends, sampled at the step.
+    """
+    strokes = width_m / spacing_m + 2.0
+    along = float(np.ptp(vertices @ direction)) + 2.0 * (overspray_m + options.lead_m)
+    poses = strokes * (along / options.step_m + 1.0)
+    if poses > options.max_poses:
+        raise ConfigError(
+            f"patch {index}: about {poses:.3g} gun poses ({strokes:.0f} strokes "
+            f"{spacing_m * 1e3:.4g} mm apart, {along:.3g} m long including lead, at a "
+            f"{options.step_m * 1e3:g} mm step) exceed the limit of {options.max_poses:,} "
+            "(RasterOptions.max_poses); check raster.step_mm and raster.lead_mm, the spray "
+            "radius (it sets the spacing) and the part's units"
+        )
 
 
 def _length(points: np.ndarray) -> float:

@@ -33,12 +33,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stack.errors import PlanningError
+from stack.errors import ConfigError, PlanningError
 from stack.kinematics import JointPath
 from stack.raster import GunPath
 from stack.robot import RobotModel
 
 logging.getLogger("toppra").setLevel(logging.ERROR)
+
+#: smallest control period accepted (real controllers run at 0.5-12 ms)
+MIN_CONTROL_PERIOD_S = 1e-4
+#: most control-period samples a program may have (2.2 h at 4 ms): more means a typo
+#: (a control period in s instead of ms, a gun speed or joint limit off by orders of magnitude)
+MAX_SAMPLES = 2_000_000
+_CHUNK = 100_000  # samples per block in the dense checks (bounds their memory)
 
 
 @dataclass(frozen=True)
@@ -55,6 +62,29 @@ class TimingOptions:
     on_unreachable_speed: str = "reduce"  # "reduce": re-time at the reachable speed; "raise"
     speed_margin: float = 0.995  # reduced speed = margin * reachable speed
     allow_failed_poses: bool = False  # skip IK failures (reported) instead of raising
+
+    def __post_init__(self) -> None:
+        def bad(name: str, rule: str) -> ConfigError:
+            return ConfigError(f"TimingOptions.{name} must be {rule}, got {getattr(self, name)!r}")
+
+        period = self.control_period_s
+        if not (math.isfinite(period) and period >= MIN_CONTROL_PERIOD_S):
+            raise bad("control_period_s", f">= {MIN_CONTROL_PERIOD_S:g} s (0.004 is 4 ms)")
+        for name in ("valve_open_delay_s", "valve_close_delay_s"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise bad(name, ">= 0 or None")
+        for name in ("limit_margin", "speed_margin"):
+            if not 0 < getattr(self, name) <= 1:
+                raise bad(name, "in (0, 1]")
+        if not 0 < self.speed_tolerance < 1:
+            raise bad("speed_tolerance", "in (0, 1)")
+        if not 2 <= self.grid_per_knot <= 50:
+            raise bad("grid_per_knot", "in [2, 50]")
+        if self.air_tcp_speed_m_s is not None and not self.air_tcp_speed_m_s > 0:
+            raise bad("air_tcp_speed_m_s", "> 0 or None")
+        if self.on_unreachable_speed not in ("reduce", "raise"):
+            raise bad("on_unreachable_speed", "'reduce' or 'raise'")
 
 
 @dataclass(frozen=True)
@@ -90,15 +120,26 @@ class SpeedIssue:
     retimed: bool  # stroke was re-timed at the reachable speed
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out["message"] = self.message()
+        return out
 
     def message(self) -> str:
-        return (
-            f"stroke {self.stroke} (patch {self.patch}): {self.target_speed_m_s:.3f} m/s "
-            f"not reachable at {self.arc_position_m:.3f} m into the painted part "
-            f"(got {self.achieved_speed_m_s:.3f} m/s, -{100 * self.shortfall_fraction:.1f} %,"
-            f" {self.limiting}); reachable: {self.reachable_speed_m_s:.3f} m/s"
+        """One line for people, speeds in mm/s, e.g. ``stroke 12 (patch 0): 711 mm/s wanted,
+        583 mm/s reachable (velocity limit of joint_4); ...``."""
+        want, reach = 1e3 * self.target_speed_m_s, 1e3 * self.reachable_speed_m_s
+        text = (
+            f"stroke {self.stroke} (patch {self.patch}): {want:.0f} mm/s wanted, "
+            f"{reach:.0f} mm/s reachable ({self.limiting}); worst "
+            f"{1e3 * self.arc_position_m:.0f} mm into the painted part, where it got "
+            f"{1e3 * self.achieved_speed_m_s:.0f} mm/s (-{100 * self.shortfall_fraction:.1f} %)"
         )
+        if self.retimed:
+            text += (
+                f"; re-timed at {reach:.0f} mm/s, so its film is about "
+                f"{self.target_speed_m_s / self.reachable_speed_m_s:.2g}x the planned"
+            )
+        return text
 
 
 @dataclass(frozen=True)
@@ -301,14 +342,39 @@ def _time_segment(seg: _Seg, model: RobotModel, opt: TimingOptions, vel, acc) ->
     seg.duration = float(seg.ts[-1])
 
 
+def _check_duration(seg: _Seg, dt: float) -> None:
+    """Refuse a segment too long to sample at the control period (before sampling it)."""
+    n = seg.duration / dt
+    if n > MAX_SAMPLES:
+        where = f"stroke {seg.stroke}" if seg.kind == "stroke" else "an air move"
+        raise PlanningError(
+            f"{where} (poses {int(seg.idx[0])}-{int(seg.idx[-1])}) takes {seg.duration:.4g} s: "
+            f"{n:.3g} samples at the {1e3 * dt:g} ms control period exceed the limit of "
+            f"{MAX_SAMPLES:,} (stack.timing.MAX_SAMPLES); check the gun speed, the robot's "
+            "joint limits and planner.timing.control_period_s (in s)"
+        )
+
+
+def _dense_times(duration: float, n: int):
+    """``np.linspace(0, duration, n)`` in blocks of at most ``_CHUNK`` samples."""
+    if n <= _CHUNK:
+        yield np.linspace(0.0, duration, n)
+        return
+    for a in range(0, n, _CHUNK):
+        yield np.minimum(duration * np.arange(a, min(n, a + _CHUNK)) / (n - 1), duration)
+
+
 def _limit_ratios(seg: _Seg, vel: np.ndarray, acc: np.ndarray, dt: float):
     """Max |qd|/vel and |qdd|/acc over a dense sampling of the timed segment."""
     n = max(50, int(math.ceil(seg.duration / (dt / 4))))
-    s, sd, u = _s_at_t(seg, np.linspace(0.0, seg.duration, n))
-    qs, qss = seg.path(s, 1), seg.path(s, 2)
-    qd = np.abs(qs * sd[:, None])
-    qdd = np.abs(qss * (sd**2)[:, None] + qs * u[:, None])
-    return float(np.max(qd / vel)), float(np.max(qdd / acc))
+    rv = ra = 0.0
+    for t in _dense_times(seg.duration, n):
+        s, sd, u = _s_at_t(seg, t)
+        qs, qss = seg.path(s, 1), seg.path(s, 2)
+        qd = np.abs(qs * sd[:, None])
+        qdd = np.abs(qss * (sd**2)[:, None] + qs * u[:, None])
+        rv, ra = max(rv, float(np.max(qd / vel))), max(ra, float(np.max(qdd / acc)))
+    return rv, ra
 
 
 def _time_segment_checked(seg: _Seg, model: RobotModel, opt: TimingOptions) -> None:
@@ -318,6 +384,7 @@ def _time_segment_checked(seg: _Seg, model: RobotModel, opt: TimingOptions) -> N
     kv = ka = opt.limit_margin
     for _ in range(5):
         _time_segment(seg, model, opt, vel_true * kv, acc_true * ka)
+        _check_duration(seg, opt.control_period_s)
         rv, ra = _limit_ratios(seg, vel_true, acc_true, opt.control_period_s)
         if rv <= opt.limit_margin + 0.02 and ra <= opt.limit_margin + 0.02:
             return
@@ -337,17 +404,20 @@ def _painted_mask(seg: _Seg, s: np.ndarray) -> np.ndarray:
 def _check_stroke_speed(seg: _Seg, model: RobotModel, dt: float):
     """Sample a stroke; return (min ratio, s at min, achieved, target) on the painted part."""
     n = max(50, int(math.ceil(seg.duration / (dt / 2))))
-    t = np.linspace(0.0, seg.duration, n)
-    s, sd, _ = _s_at_t(seg, t)
-    mask = _painted_mask(seg, s)
-    if not mask.any():
-        return 1.0, 0.0, math.nan, math.nan
-    s, sd = s[mask], sd[mask]
-    speed = _tcp_ps_norm(model, seg.path, s) * sd
-    target = np.interp(s, seg.grid, seg.v_target) * seg.scale
-    ratio = speed / target
-    i = int(np.argmin(ratio))
-    return float(ratio[i]), float(s[i]), float(speed[i]), float(target[i])
+    worst = None
+    for t in _dense_times(seg.duration, n):
+        s, sd, _ = _s_at_t(seg, t)
+        mask = _painted_mask(seg, s)
+        if not mask.any():
+            continue
+        s, sd = s[mask], sd[mask]
+        speed = _tcp_ps_norm(model, seg.path, s) * sd
+        target = np.interp(s, seg.grid, seg.v_target) * seg.scale
+        ratio = speed / target
+        i = int(np.argmin(ratio))
+        if worst is None or ratio[i] < worst[0]:
+            worst = (float(ratio[i]), float(s[i]), float(speed[i]), float(target[i]))
+    return worst if worst is not None else (1.0, 0.0, math.nan, math.nan)
 
 
 def _limiting(seg: _Seg, s: float, vel: np.ndarray, names) -> str:
@@ -358,7 +428,7 @@ def _limiting(seg: _Seg, s: float, vel: np.ndarray, names) -> str:
         j = int(np.argmin(np.where(qs > 1e-12, vel / qs, np.inf)))
     if sd[0] >= 0.97 * sd_max:
         return f"velocity limit of {names[j]}"
-    return "joint acceleration limits (lead-in/lead-out too short or path too curved)"
+    return "joint acceleration limits: lead-in/lead-out too short or path too curved"
 
 
 def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> list[_Seg]:
@@ -435,10 +505,6 @@ def time_joint_path(
     opt = options or TimingOptions()
     t_start = time.perf_counter()
     dt = float(opt.control_period_s)
-    if not dt > 0:
-        raise PlanningError("control_period_s must be > 0")
-    if opt.on_unreachable_speed not in ("reduce", "raise"):
-        raise PlanningError("on_unreachable_speed must be 'reduce' or 'raise'")
     n_poses = len(gun.points)
     if joint_path.q.shape[0] != n_poses:
         raise PlanningError("joint path and gun path have different numbers of poses")
@@ -466,17 +532,19 @@ def time_joint_path(
             continue
         paint0 = min(a for a, _ in seg.paint_spans)
         limiting = _limiting(seg, s_bad, vel, model.joint_names)
+        # The reachable speed: re-time at a reduced speed until it holds (in both modes, so
+        # "raise" reports the speed that can be held, not the target).
         scale = ratio * opt.speed_margin
-        retimed = False
-        if opt.on_unreachable_speed == "reduce":
-            for _ in range(4):
-                seg.scale = scale
-                _time_segment_checked(seg, model, opt)
-                r2, *_ = _check_stroke_speed(seg, model, dt)
-                if r2 >= 1.0 - opt.speed_tolerance / 2:
-                    retimed = True
-                    break
-                scale *= r2 * opt.speed_margin
+        held = False
+        for _ in range(4):
+            seg.scale = scale
+            _time_segment_checked(seg, model, opt)
+            r2, *_ = _check_stroke_speed(seg, model, dt)
+            if r2 >= 1.0 - opt.speed_tolerance / 2:
+                held = True
+                break
+            scale *= r2 * opt.speed_margin
+        retimed = held and opt.on_unreachable_speed == "reduce"
         issue = SpeedIssue(
             stroke=seg.stroke,
             patch=patches.get(seg.stroke, -1),
@@ -489,7 +557,10 @@ def time_joint_path(
             retimed=retimed,
         )
         if opt.on_unreachable_speed == "raise":
-            raise PlanningError(issue.message())
+            raise PlanningError(
+                f"{issue.message()} (on_unreachable_speed is 'raise'; 'reduce' re-times the "
+                "stroke at the reachable speed)"
+            )
         issues.append(issue)
 
     # Global time axis and sampling.
@@ -498,6 +569,13 @@ def time_joint_path(
         seg.t0 = t
         t += seg.duration
     total = t
+    if total / dt > MAX_SAMPLES:
+        raise PlanningError(
+            f"the timed program takes {total:.4g} s: {total / dt:.3g} samples at the "
+            f"{1e3 * dt:g} ms control period exceed the limit of {MAX_SAMPLES:,} "
+            "(stack.timing.MAX_SAMPLES); check the gun speed, the robot's joint limits and "
+            "planner.timing.control_period_s (in s)"
+        )
     n_samples = int(math.floor(total / dt + 1e-9)) + 1
     times = np.arange(n_samples) * dt
     if times[-1] < total - 1e-12:

@@ -36,6 +36,10 @@ _TRIMESH_UNITS = {"meters": "m", "millimeters": "mm", "centimeters": "cm", "inch
 GUESS_MM_ABOVE = 20.0
 #: edges of paintable faces must be at most this fraction of the spray radius
 MAX_EDGE_FRACTION = 0.5
+#: refuse to subdivide into more faces than this: a real part refined to half the spray radius
+#: has thousands to a few hundred thousand; millions mean wrong units or a tiny spray radius
+MAX_SUBDIVIDED_FACES = 5_000_000
+_ESTIMATE_MAX_TRIANGLES = 1_000_000  # memory bound of estimate_refined_faces' simulation
 DEFAULT_MAX_SPRAY_ANGLE_DEG = 80.0
 
 
@@ -99,6 +103,7 @@ def load_workpiece(
     spray_radius_m: float | None = None,
     subdivide: bool = False,
     occlusion: bool = False,
+    max_faces: int = MAX_SUBDIVIDED_FACES,
 ) -> Workpiece:
     """Load ``spec`` (a mesh file trimesh reads, or ``demo:NAME``) as a :class:`Workpiece`.
 
@@ -107,7 +112,8 @@ def load_workpiece(
     ``pose``: see :func:`pose_matrix`; applied after conversion to metres.
     ``spray_side``: (3,) or (k, 3) directions, in the cell frame, from the part to the gun.
     ``spray_radius_m``: if given, paintable edges longer than ``MAX_EDGE_FRACTION`` of it
-    are refused, or refined until short enough when ``subdivide`` is True.
+    are refused, or refined until short enough when ``subdivide`` is True (refused if that
+    would make more than ``max_faces`` faces).
     ``occlusion``: also drop faces whose centroid cannot see the gun along any spray-side
     direction (ray cast; for undercuts and parts shadowing each other).
     """
@@ -135,6 +141,7 @@ def load_workpiece(
         spray_radius_m=spray_radius_m,
         subdivide=subdivide,
         occlusion=occlusion,
+        max_faces=max_faces,
         name=name,
         source=spec,
         notes=notes,
@@ -150,6 +157,7 @@ def workpiece_from_mesh(
     spray_radius_m: float | None = None,
     subdivide: bool = False,
     occlusion: bool = False,
+    max_faces: int = MAX_SUBDIVIDED_FACES,
     name: str = "mesh",
     source: str = "<memory>",
     notes: Sequence[str] = (),
@@ -195,7 +203,11 @@ def workpiece_from_mesh(
                     "pass subdivide=True to refine it"
                 )
             n_before = len(mesh.faces)
-            mesh, parent = refine_long_edges(mesh, max_edge, paintable)
+            _check_subdivision_size(mesh, paintable, max_edge, max_faces, units, source)
+            try:
+                mesh, parent = refine_long_edges(mesh, max_edge, paintable, max_faces=max_faces)
+            except MeshError as exc:
+                raise MeshError(f"{source}: {exc}{_units_hint(mesh, units)}") from None
             paintable = paintable[parent]
             repairs["subdivided_faces"] = len(mesh.faces) - n_before
             notes.append(
@@ -271,18 +283,26 @@ def angle_weighted_vertex_normals(mesh: trimesh.Trimesh, face_mask=None) -> np.n
     return np.where(touched[:, None], masked, all_faces)
 
 
-def refine_long_edges(mesh: trimesh.Trimesh, max_edge_m: float, face_mask=None, max_iter=16):
+def refine_long_edges(
+    mesh: trimesh.Trimesh,
+    max_edge_m: float,
+    face_mask=None,
+    max_iter=16,
+    max_faces: int | None = MAX_SUBDIVIDED_FACES,
+):
     """Split every edge longer than ``max_edge_m`` (of faces in ``face_mask``) at its midpoint.
 
     Conforming (both faces on a split edge are split: 1, 2 or 3 marked edges give 2, 3 or 4
     children), so watertight meshes stay watertight; ``trimesh.remesh.subdivide_to_size``
-    leaves T-junctions. Returns (new mesh, parent face index per new face).
+    leaves T-junctions. Returns (new mesh, parent face index per new face). A round that
+    would make more than ``max_faces`` faces (None: no limit) raises :class:`MeshError`
+    before allocating them.
     """
     vertices = np.array(mesh.vertices)
     faces = np.array(mesh.faces)
     parent = np.arange(len(faces))
     mask = np.ones(len(faces), bool) if face_mask is None else np.asarray(face_mask, bool)
-    for _ in range(max_iter):
+    for round_ in range(max_iter):
         corners = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2)
         edges, inverse = np.unique(
             np.sort(corners.reshape(-1, 2), axis=1), axis=0, return_inverse=True
@@ -294,11 +314,18 @@ def refine_long_edges(mesh: trimesh.Trimesh, max_edge_m: float, face_mask=None, 
         split = wanted & (length > max_edge_m)
         if not split.any():
             break
+        marked = split[inverse]  # (F, 3): edge j joins corner j and j+1
+        count = marked.sum(axis=1)
+        n_next = len(faces) + int(count.sum())
+        if max_faces is not None and n_next > max_faces:
+            raise MeshError(
+                f"subdividing to edges <= {max_edge_m * 1e3:.1f} mm needs more than "
+                f"{max_faces:,} faces (the limit): {n_next:,} after round {round_ + 1} of up to "
+                f"{max_iter}, longest edge still {length[split].max() * 1e3:.1f} mm"
+            )
         mid_index = np.full(len(edges), -1)
         mid_index[split] = len(vertices) + np.arange(split.sum())
         vertices = np.vstack([vertices, vertices[edges[split]].mean(axis=1)])
-        marked = split[inverse]  # (F, 3): edge j joins corner j and j+1
-        count = marked.sum(axis=1)
         # roll each face so its pattern is canonical: 1 mark -> edge 0; 2 marks -> edge 2 free
         roll = np.where(count == 1, np.argmax(marked, axis=1), 0)
         roll = np.where(count == 2, (np.argmin(marked, axis=1) + 1) % 3, roll)
@@ -338,6 +365,73 @@ def refine_long_edges(mesh: trimesh.Trimesh, max_edge_m: float, face_mask=None, 
         parent = np.concatenate(new_parent)
         mask = np.concatenate(new_mask)
     return trimesh.Trimesh(vertices, faces, process=False), parent
+
+
+def estimate_refined_faces(
+    mesh: trimesh.Trimesh,
+    max_edge_m: float,
+    face_mask=None,
+    max_iter: int = 16,
+    stop_above: float | None = MAX_SUBDIVIDED_FACES,
+) -> tuple[float, bool]:
+    """How many faces :func:`refine_long_edges` would make, without building the mesh.
+
+    An edge is split iff it is longer than ``max_edge_m``, so a marked face's children depend
+    on its shape alone: while even its shortest edge is too long it splits into four similar
+    halves (counted as a power of 4), and only the rest is simulated, per face, on triangle
+    coordinates. Exact for faces in ``face_mask``; other faces count once (they also split
+    where they share an edge with a marked face, so this is a slight underestimate there).
+    Returns (faces, complete); counting stops, incomplete (a lower bound), once that bound
+    passes ``stop_above`` or the simulation would hold too many triangles in memory.
+    """
+    mask = np.ones(len(mesh.faces), bool) if face_mask is None else np.asarray(face_mask, bool)
+    done = float(len(mesh.faces) - mask.sum())
+    tri = np.asarray(mesh.triangles, float)[mask]
+    tri = tri - tri.mean(axis=1, keepdims=True)  # only the shape matters
+    shortest = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).min(axis=1)
+    with np.errstate(divide="ignore"):
+        k0 = np.where(shortest > max_edge_m, np.ceil(np.log2(shortest / max_edge_m)), 0.0)
+    k0 = np.minimum(k0, max_iter)
+    weight = 4.0**k0
+    depth = k0.astype(int)
+    tri = tri / (2.0**k0)[:, None, None]
+    while len(tri):
+        length = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2)  # edge j: j -> j+1
+        marked = (length > max_edge_m) & (depth < max_iter)[:, None]
+        count = marked.sum(axis=1)
+        leaf = count == 0
+        done += float(weight[leaf].sum())
+        at_least = done + float((weight * (count + 1))[~leaf].sum())
+        if stop_above is not None and at_least > stop_above:
+            return at_least, False
+        if int((count + 1)[~leaf].sum()) > _ESTIMATE_MAX_TRIANGLES:
+            return at_least, False  # bound the memory; refine_long_edges checks as it goes
+        if leaf.all():
+            break
+        tri, marked, count = tri[~leaf], marked[~leaf], count[~leaf]
+        weight, depth = weight[~leaf], depth[~leaf] + 1
+        roll = np.where(count == 1, np.argmax(marked, axis=1), 0)
+        roll = np.where(count == 2, (np.argmin(marked, axis=1) + 1) % 3, roll)
+        idx = (np.arange(3)[None, :] + roll[:, None]) % 3
+        t = np.take_along_axis(tri, idx[:, :, None], axis=1)
+        a, b, c = t[:, 0], t[:, 1], t[:, 2]
+        mab, mbc, mca = (a + b) / 2, (b + c) / 2, (c + a) / 2
+        children = {
+            1: [(a, mab, c), (mab, b, c)],
+            2: [(mab, b, mbc), (a, mab, mbc), (a, mbc, c)],
+            3: [(a, mab, mca), (mab, b, mbc), (mca, mbc, c), (mab, mbc, mca)],
+        }
+        new_tri, new_weight, new_depth = [], [], []
+        for n, pieces in children.items():
+            sel = count == n
+            for corners in pieces:
+                new_tri.append(np.stack([p[sel] for p in corners], axis=1))
+                new_weight.append(weight[sel])
+                new_depth.append(depth[sel])
+        tri = np.concatenate(new_tri)
+        weight = np.concatenate(new_weight)
+        depth = np.concatenate(new_depth)
+    return done, True
 
 
 # ----------------------------------------------------------------------------- internals
@@ -460,6 +554,29 @@ def _visible(mesh: trimesh.Trimesh, sides: np.ndarray, max_angle_deg: float) -> 
             hit = mesh.ray.intersects_any(origins, np.tile(side, (len(cand), 1)))
             seen[cand[~hit]] = True
     return seen
+
+
+def _check_subdivision_size(
+    mesh: trimesh.Trimesh, face_mask, max_edge: float, max_faces: int, units: str, source: str
+) -> None:
+    """Refuse, before allocating anything, a subdivision that would exceed ``max_faces``."""
+    # count on past the limit (the memory bound still applies) to say how far off it is
+    estimate, complete = estimate_refined_faces(mesh, max_edge, face_mask, stop_above=None)
+    estimate = max(estimate, len(mesh.faces))
+    if estimate > max_faces:
+        size = f"about {estimate:.3g}" if complete else f"more than {estimate:.3g}"
+        raise MeshError(
+            f"{source}: subdividing to edges <= {max_edge * 1e3:.1f} mm would make {size} "
+            f"faces (limit {max_faces:,}){_units_hint(mesh, units)}"
+        )
+
+
+def _units_hint(mesh: trimesh.Trimesh, units: str) -> str:
+    extents = " x ".join(f"{e:.3g}" for e in mesh.extents)
+    return (
+        f"; the part measures {extents} m with the file read in {units}: check the units "
+        "(workpiece.units / --units) and the spray radius"
+    )
 
 
 def _longest_edge(mesh: trimesh.Trimesh, face_mask: np.ndarray) -> float:

@@ -74,6 +74,58 @@ def test_bad_raster_options():
         RasterOptions(step_m=0)
     with pytest.raises(ConfigError, match="direction"):
         RasterOptions(direction=(0.0, 0.0, 0.0))
+    with pytest.raises(ConfigError) as exc:  # step_mm: 1e-6 planned 1e9 poses a stroke
+        RasterOptions(step_m=1e-9)
+    assert str(exc.value) == "raster step_m must be >= 0.0001 m (0.1 mm), got 1e-09 m (1e-06 mm)"
+    with pytest.raises(ConfigError, match=r"angle_step_deg must be >= 0.1, got 1e-09"):
+        RasterOptions(angle_step_deg=1e-9)
+
+
+def test_pose_count_is_capped_before_allocating(plate_patches):
+    # the plate raster has 1299 poses; the estimate is close, and refused above the cap
+    with pytest.raises(ConfigError) as exc:
+        raster_patch(
+            plate_patches, 0, OPT.spacing_m, OPT.speed_m_s, MODEL, RasterOptions(max_poses=1000)
+        )
+    assert str(exc.value) == (
+        "patch 0: about 1.32e+03 gun poses (10 strokes 73 mm apart, 1.28 m long including lead, "
+        "at a 10 mm step) exceed the limit of 1,000 (RasterOptions.max_poses); check "
+        "raster.step_mm and raster.lead_mm, the spray radius (it sets the spacing) and the "
+        "part's units"
+    )
+    # a lead typed in µm: 10 m each side, 20 m a stroke, at the default cap
+    with pytest.raises(ConfigError, match=r"about 2.04e\+07 gun poses .* limit of 2,000,000"):
+        raster_patch(
+            plate_patches, 0, OPT.spacing_m, OPT.speed_m_s, MODEL, RasterOptions(lead_m=1e4)
+        )
+    # a spacing off by orders of magnitude is refused before its strokes are laid
+    with pytest.raises(ConfigError, match=r"about 7.74e\+10 gun poses \(600000002 strokes"):
+        raster_patch(plate_patches, 0, 1e-9, OPT.speed_m_s, MODEL)
+    raster = raster_patch(
+        plate_patches, 0, OPT.spacing_m, OPT.speed_m_s, MODEL, RasterOptions(max_poses=1400)
+    )
+    assert sum(len(s.points) for s in raster.strokes) == 1299
+
+
+def test_plan_cli_refuses_a_step_typo_in_one_line(tmp_path):
+    # raster.step_mm: 1e-6 had `spraystack plan` killed for memory at 24 GB
+    text = (ROOT / "sim_configs" / "plate.yaml").read_text()
+    assert "step_mm: 10," in text
+    (tmp_path / "cell.yaml").write_text(text.replace("step_mm: 10,", "step_mm: 1e-6,"))
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "plan", str(tmp_path / "cell.yaml"), "--json"]
+        + ["--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert res.returncode == 2
+    line = res.stderr.strip().splitlines()[-1]
+    assert line.startswith("spraystack plan: error: ") and line.endswith(
+        "cell.yaml: raster.step_mm: Input should be greater than or equal to 0.1"
+    ), line
+    assert not (tmp_path / "o").exists()
 
 
 def test_hood_strokes_are_evenly_spaced_on_the_surface():

@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
+import json
 import re
+import subprocess
+import sys
+from pathlib import Path
+from subprocess import PIPE
 
 import numpy as np
 import pytest
 
-from stack.errors import PlanningError
+from stack import timing
+from stack.errors import ConfigError, PlanningError
 from stack.kinematics import IKOptions, solve_gun_path, synthetic_raster_path
 from stack.robot import ROBOTS_DIR, build_robot_model, builtin_robot_yaml
 from stack.timing import TimingOptions, time_joint_path
 
 V = 0.2563
+ROOT = Path(__file__).resolve().parents[1]
+PLATE_CELL = ROOT / "sim_configs" / "plate.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +118,19 @@ def test_unreachable_speed_reported_with_reachable_speed(paint6):
     assert np.all(np.abs(v / issue.reachable_speed_m_s - 1) <= 0.02)
     assert tt.report.tool_speed_within_2pct_fraction == 0.0
     assert tt.report.joint_limits_ok
-    with pytest.raises(PlanningError, match="reachable"):
+    # a readable line, in the report dict too (the plan CLI prints it)
+    reach = 1e3 * issue.reachable_speed_m_s
+    msg = issue.message()
+    assert msg.startswith(f"stroke 0 (patch 0): 2000 mm/s wanted, {reach:.0f} mm/s reachable (")
+    assert "re-timed at" in msg and f"about {2.0 / issue.reachable_speed_m_s:.2g}x" in msg
+    assert issue.to_dict()["message"] == msg and "\n" not in msg
+    with pytest.raises(PlanningError) as exc:
         time_joint_path(paint6, gp, jp, TimingOptions(on_unreachable_speed="raise"))
+    # "raise" reports the speed that can be held, not the target (it used to say 2.000 m/s)
+    text = str(exc.value)
+    said = float(re.search(r"wanted, (\d+) mm/s reachable", text).group(1))
+    assert said == pytest.approx(reach, rel=0.03) and said < 0.9 * 2000
+    assert "re-timed" not in text and "on_unreachable_speed is 'raise'" in text
 
 
 def test_velocity_limited_speed(tmp_path):
@@ -155,3 +174,143 @@ def test_hood_sized_program_end_to_end(paint6, tmp_path):
     assert tt.report.joint_limits_ok and tt.report.tool_speed_within_2pct_fraction >= 0.99
     write_trajectory(tmp_path, from_timed(tt, m.robot_id, {"name": "synthetic"}))
     assert len(load_trajectory(tmp_path, robot=m).time_s) == tt.report.samples
+
+
+# ------------------------------------------------------------------ option bounds, size caps
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ({"control_period_s": 4.0e-6}, "control_period_s must be >= 0.0001 s (0.004 is 4 ms)"),
+        ({"control_period_s": 0.0}, "control_period_s must be >= 0.0001 s"),
+        ({"grid_per_knot": 10**9}, "grid_per_knot must be in [2, 50], got 1000000000"),
+        ({"speed_margin": 0.0}, "speed_margin must be in (0, 1], got 0.0"),
+        ({"speed_tolerance": 2.0}, "speed_tolerance must be in (0, 1), got 2.0"),
+        ({"valve_open_delay_s": -1.0}, "valve_open_delay_s must be >= 0 or None"),
+        ({"on_unreachable_speed": "ignore"}, "on_unreachable_speed must be 'reduce' or 'raise'"),
+    ],
+)
+def test_timing_options_are_bounded(values, message):
+    with pytest.raises(ConfigError) as exc:
+        TimingOptions(**values)
+    assert str(exc.value).startswith(f"TimingOptions.{message}"), str(exc.value)
+
+
+def test_too_many_samples_refused_before_sampling(paint6, planned, monkeypatch):
+    gp, jp, tt = planned
+    monkeypatch.setattr(timing, "MAX_SAMPLES", tt.report.samples - 10)
+    with pytest.raises(PlanningError) as exc:
+        time_joint_path(paint6, gp, jp)
+    msg = str(exc.value)
+    assert msg.startswith(f"the timed program takes {tt.report.cycle_time_s:.4g} s: ")
+    assert f"at the 4 ms control period exceed the limit of {tt.report.samples - 10:,}" in msg
+    assert msg.endswith("planner.timing.control_period_s (in s)")
+    # one segment longer than the limit is refused before its dense checks allocate
+    monkeypatch.setattr(timing, "MAX_SAMPLES", 50)
+    with pytest.raises(PlanningError, match=r"^(stroke \d+|an air move) \(poses \d+-\d+\) takes"):
+        time_joint_path(paint6, gp, jp)
+
+
+# ------------------------------------------------------------------ plan CLI: speed and film
+def test_plan_warnings_name_the_cause():
+    from stack.config import CellConfig
+    from stack.plan_cli import plan_warnings
+
+    cfg = CellConfig()  # 50 ± 10 µm
+    film = {"mean": 80.0, "min": 70.0, "max": 90.0, "within_tolerance_fraction": 0.2}
+    good = {**film, "within_tolerance_fraction": 1.0}
+    issue = {
+        "retimed": True,
+        "target_speed_m_s": 0.9,
+        "reachable_speed_m_s": 0.45,
+        "limiting": "velocity limit of joint_2",
+    }
+    report = {
+        "thickness_um": {**film, "samples": 200},
+        "thickness_um_ideal_path": good,
+        "strokes": 10,
+        "joint_limits_ok": True,
+        "timing": {"speed_issues": [issue], "warnings": []},
+    }
+    (w,) = plan_warnings(report, cfg, 90.0)
+    assert w.startswith(
+        "film: only 20.0 % of 200 points within 50 ± 10 µm (mean 80.0, min 70.0, max 90.0 µm; "
+        "--min-in-tolerance 90 %): 1 of 10 strokes were painted slower than the 900 mm/s this "
+        "film needs (reachable 450 mm/s), so their film is up to 2x thicker; lower the flow "
+        "(paint.params.peak_rate_um_s) or raise paint.target_um so the gun speed is reachable"
+    )
+    assert plan_warnings(report, cfg, 15.0) == []
+    issue.update(reachable_speed_m_s=0.8, limiting="joint acceleration limits: lead-in/lead-out")
+    assert (
+        ", so their film is up to 1.1x thicker; lengthen raster.lead_mm, lower the flow"
+        in (plan_warnings(report, cfg, 90.0)[0])
+    )
+    report["timing"] = {"speed_issues": [], "warnings": ["stroke 3: valve opens 0.1 s early"]}
+    film_w, timing_w = plan_warnings(report, cfg, 90.0)
+    assert film_w.endswith("so timing loses it (speed ramps, valve delays): see tcp_speed.png")
+    assert timing_w == "timing: stroke 3: valve opens 0.1 s early"
+    report["thickness_um_ideal_path"] = film
+    report["joint_limits_ok"] = False
+    film_w, limits_w, _ = plan_warnings(report, cfg, 90.0)
+    assert "the strokes miss it before timing too (20.0 % on the ideal path)" in film_w
+    assert limits_w == "the timed trajectory violates joint limits (see joints.png)"
+
+
+THIN_FILM = {  # plate.yaml with a 2 µm film: its 9.3 m/s gun speed is far out of reach
+    "target_um: 50, tolerance_um: 10": "target_um: 2, tolerance_um: 1",
+    "time_limit_s: 2": "time_limit_s: 0.2",
+}
+
+
+@pytest.fixture(scope="module")
+def thin_film_plans(tmp_path_factory):
+    """`spraystack plan` on the thin-film cell, plain and --strict, run side by side."""
+    tmp = tmp_path_factory.mktemp("thin")
+    text = PLATE_CELL.read_text()
+    for old, new in THIN_FILM.items():
+        assert old in text
+        text = text.replace(old, new)
+    (tmp / "thin.yaml").write_text(text)
+    runs = {}
+    for name, extra in (("plain", []), ("strict", ["--strict"])):
+        cmd = [sys.executable, "-m", "stack.cli", "plan", str(tmp / "thin.yaml")]
+        cmd += ["--out", str(tmp / name), *extra]
+        runs[name] = subprocess.Popen(cmd, stdout=PIPE, stderr=PIPE, text=True, cwd=ROOT)
+    out = {}
+    for name, proc in runs.items():
+        stdout, stderr = proc.communicate(timeout=600)
+        out[name] = (proc.returncode, stdout, stderr, tmp / name)
+    return out
+
+
+def test_plan_prints_speed_issues_as_lines(thin_film_plans):
+    rc, stdout, stderr, out = thin_film_plans["plain"]
+    assert rc == 0, stderr
+    lines = [ln for ln in stdout.splitlines() if ln.startswith("speed issue")]
+    assert len(lines) == 6 and "{" not in stdout  # used to print the raw dicts
+    for ln in lines[:5]:
+        assert re.match(
+            r"speed issue   stroke \d+ \(patch 0\): 9269 mm/s wanted, \d{3} mm/s reachable \(", ln
+        ), ln
+        assert "so its film is about" in ln
+    assert lines[5] == "speed issue   ... and 5 more (report.json timing.speed_issues)"
+
+
+def test_infeasible_paint_spec_is_loud(thin_film_plans):
+    rc, stdout, stderr, out = thin_film_plans["plain"]
+    assert rc == 0  # a warning by default
+    warning = stderr.strip().splitlines()[-1]
+    assert warning.startswith(
+        "spraystack plan: WARNING: film: only 0.0 % of 200 points within 2 ± 1 µm (mean "
+    )
+    assert "10 of 10 strokes were painted slower than the 9269 mm/s this film needs" in warning
+    assert warning.endswith(
+        "x thicker; lower the flow (paint.params.peak_rate_um_s) or raise paint.target_um so "
+        "the gun speed is reachable"
+    )
+    report = json.loads((out / "report.json").read_text())
+    assert report["warnings"] == [warning.removeprefix("spraystack plan: WARNING: ")]
+    rc, stdout, stderr, out = thin_film_plans["strict"]
+    assert rc == 2 and stdout == "" and not out.exists()
+    (line,) = stderr.strip().splitlines()[-1:]
+    assert line.startswith("spraystack plan: error: film: only 0.0 % of 200 points within 2 ± 1")
+    assert line.endswith(f"; --strict: nothing written to {out}")

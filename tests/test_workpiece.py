@@ -14,6 +14,7 @@ from stack.errors import ConfigError, MeshError
 from stack.workpiece import (
     UnitsGuessWarning,
     angle_weighted_vertex_normals,
+    estimate_refined_faces,
     load_workpiece,
     pose_matrix,
     refine_long_edges,
@@ -304,6 +305,51 @@ def test_refine_long_edges_is_conforming():
     np.testing.assert_allclose(
         np.bincount(parent, fine.area_faces, minlength=12), box.area_faces, rtol=1e-12
     )
+
+
+def test_subdivision_face_count_is_estimated_exactly():
+    box = trimesh.creation.box((1.0, 0.5, 0.2))
+    for h in (0.1, 0.07, 0.03):
+        fine, _ = refine_long_edges(box, h)
+        assert estimate_refined_faces(box, h) == (len(fine.faces), True)
+    # masked: exact for the masked faces, their unmasked neighbours are counted once
+    coarse = load_workpiece(BLOCK, units="mm")
+    fine = load_workpiece(BLOCK, units="mm", spray_radius_m=0.06, subdivide=True)
+    estimate, complete = estimate_refined_faces(coarse.mesh, 0.03, coarse.paintable_faces)
+    assert complete and 0.97 * len(fine.mesh.faces) <= estimate <= len(fine.mesh.faces)
+
+
+def test_subdividing_a_part_in_the_wrong_units_is_refused_at_once():
+    # a 50 m sheet (a drawing in mm read as m): --subdivide used to die in numpy's
+    # _ArrayMemoryError; now refused before allocating, naming the estimate, limit and units
+    sheet = trimesh.Trimesh(
+        [[0, 0, 0], [50, 0, 0], [50, 30, 0], [0, 30, 0]], [[0, 1, 2], [0, 2, 3]]
+    )
+    with pytest.raises(MeshError) as e:
+        workpiece_from_mesh(sheet, spray_radius_m=0.06, subdivide=True, source="sheet.stl")
+    assert _one_line(e) == (
+        "sheet.stl: subdividing to edges <= 30.0 mm would make about 1.05e+07 faces (limit "
+        "5,000,000); the part measures 50 x 30 x 0 m with the file read in m: check the units "
+        "(workpiece.units / --units) and the spray radius"
+    )
+    with pytest.raises(MeshError, match=r"would make about 4.09e\+08 faces \(limit 5,000,000\)"):
+        load_workpiece(BLOCK, units="m", spray_radius_m=0.06, subdivide=True)
+    fine = workpiece_from_mesh(sheet, units="mm", spray_radius_m=0.06, subdivide=True)
+    assert fine.mesh.extents[0] == pytest.approx(0.05)  # the same file in mm is fine
+    with pytest.raises(
+        MeshError, match=r"^<memory>: .* would make about 1.02e\+04 faces \(limit 1,000\)"
+    ):
+        workpiece_from_mesh(sheet, units="mm", spray_radius_m=0.002, subdivide=True, max_faces=1000)
+
+
+def test_refine_long_edges_stops_at_the_face_limit():
+    box = trimesh.creation.box((1.0, 0.5, 0.2))
+    with pytest.raises(MeshError) as e:
+        refine_long_edges(box, 0.03, max_faces=5000)
+    assert _one_line(e).startswith(
+        "subdividing to edges <= 30.0 mm needs more than 5,000 faces (the limit): "
+    )
+    assert len(refine_long_edges(box, 0.03, max_faces=None)[0].faces) == 21504
 
 
 # ----------------------------------------------------------------------------- normals
