@@ -495,6 +495,20 @@ def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> lis
     return segs
 
 
+def valve_open_delay_s(model, opt: TimingOptions) -> float:
+    gun = model.description.gun
+    return gun.valve_open_delay_s if opt.valve_open_delay_s is None else opt.valve_open_delay_s
+
+
+def _start_dwell(first, open_delay_s: float, dt: float) -> float:
+    """Rest (a whole number of periods) before the first segment so that its valve opens at
+    the second sample at the earliest."""
+    if first.kind != "stroke" or not first.paint_spans:
+        return 0.0
+    open_t = _t_at_s(first, first.paint_spans[0][0]) - open_delay_s
+    return float(max(0, math.ceil((dt - open_t) / dt - 1e-9)) * dt)
+
+
 def time_joint_path(
     model: RobotModel,
     gun: GunPath,
@@ -563,8 +577,10 @@ def time_joint_path(
             )
         issues.append(issue)
 
-    # Global time axis and sampling.
-    t = 0.0
+    # Global time axis and sampling. A program that starts on a stroke whose valve would open
+    # before the first control sample (short lead-in, valve delay) starts with a dwell at the
+    # first pose instead: a trajectory always begins with the valve shut.
+    t = _start_dwell(segs[0], valve_open_delay_s(model, opt), dt)
     for seg in segs:
         seg.t0 = t
         t += seg.duration
@@ -613,11 +629,7 @@ def time_joint_path(
     V = np.linalg.norm(PD, axis=1)
 
     # Valve commands.
-    od = (
-        model.description.gun.valve_open_delay_s
-        if opt.valve_open_delay_s is None
-        else opt.valve_open_delay_s
-    )
+    od = valve_open_delay_s(model, opt)
     cd = (
         model.description.gun.valve_close_delay_s
         if opt.valve_close_delay_s is None

@@ -104,6 +104,22 @@ def test_custom_valve_delays(paint6, planned):
     assert e1.paint_edge_time_s == pytest.approx(e1.time_s)
 
 
+def test_program_starting_on_a_stroke_begins_with_the_valve_shut(paint6, planned):
+    """A 0.5 s valve delay on the first stroke's lead-in: the program starts with a dwell at
+    the first pose, so the valve opens at the second sample at the earliest, never at t = 0."""
+    gp, jp, tt = planned
+    assert gp.stroke_id[0] >= 0  # the synthetic raster starts on a stroke
+    slow = time_joint_path(paint6, gp, jp, TimingOptions(valve_open_delay_s=0.5))
+    first = slow.valve_events[0]
+    dt = slow.control_period_s
+    assert first.open and dt - 1e-9 <= first.time_s < 2 * dt + 1e-9
+    assert first.paint_edge_time_s - first.time_s == pytest.approx(0.5)
+    assert not slow.valve_open[0] and slow.valve_open[2]
+    dwell = int(round((slow.report.cycle_time_s - tt.report.cycle_time_s) / dt))
+    assert dwell > 0 and np.allclose(slow.q[: dwell + 1], slow.q[0])
+    assert np.allclose(slow.qd[: dwell + 1], 0.0)
+
+
 def test_unreachable_speed_reported_with_reachable_speed(paint6):
     gp = synthetic_raster_path(size=(0.07, 0.5), speed_m_s=2.0)  # 2 m/s after a 60 mm lead-in
     jp = solve_gun_path(paint6, gp, IKOptions(min_distance_m=None))
