@@ -244,6 +244,20 @@ def run_with_faults(tmp_path, plate, *faults, **opts):
     return be, s
 
 
+def at_cycle(be, n: int, action) -> None:
+    """Make ``be.cycle`` call ``action()`` on its n-th call, before stepping."""
+    step = be.cycle
+    calls = {"n": 0}
+
+    def cycle(period):
+        calls["n"] += 1
+        if calls["n"] == n:
+            action()
+        return step(period)
+
+    be.cycle = cycle
+
+
 def test_summary_valve_closed_after_a_stop_mid_stroke(tmp_path):
     _, s = run_with_faults(tmp_path, None, JointLag("joint_1", time_constant_s=0.5, at_s=1.0))
     assert not s.completed and s.final_valve_open is False
@@ -361,16 +375,7 @@ def test_signal_mid_run_is_a_safe_stop(tmp_path, sig):
     cycle, so it always lands while the executor's handler is installed)."""
     before = signal.getsignal(sig)
     be = backend()
-    step = be.cycle
-    calls = {"n": 0}
-
-    def interrupted_cycle(period):
-        calls["n"] += 1
-        if calls["n"] == 250:
-            os.kill(os.getpid(), sig)
-        return step(period)
-
-    be.cycle = interrupted_cycle
+    at_cycle(be, 250, lambda: os.kill(os.getpid(), sig))
     s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
     assert_safe_stop(be, s, tmp_path, f"interrupted ({signal.Signals(sig).name})")
     assert s.duration_s == pytest.approx(250 * DT, abs=2 * DT)
@@ -569,16 +574,11 @@ def test_setpoint_jump_is_still_caught_mid_run(tmp_path):
     """Defence in depth: a stream that changes under the executor (a bug) trips the check."""
     traj = sweep_trajectory()
     be = backend(None)
-    step = be.cycle
-    calls = {"n": 0}
 
-    def corrupting_cycle(period):
-        calls["n"] += 1
-        if calls["n"] == 500:
-            traj.q[500:, 0] += 0.05
-        return step(period)
+    def corrupt():
+        traj.q[500:, 0] += 0.05
 
-    be.cycle = corrupting_cycle
+    at_cycle(be, 500, corrupt)
     s = Executor(be, traj, log_dir=tmp_path).run()
     assert_safe_stop(be, s, tmp_path, "set-point jump on joint_1")
     assert s.duration_s == pytest.approx(500 * DT, abs=DT)
@@ -709,16 +709,11 @@ def test_valve_reported_open_at_the_end_is_a_fault(tmp_path):
 
 def test_system_exit_inside_a_cycle_still_stops_safely(tmp_path):
     be = backend(None)
-    step = be.cycle
-    calls = {"n": 0}
 
-    def exiting_cycle(period):
-        calls["n"] += 1
-        if calls["n"] == 500:
-            raise SystemExit(3)
-        return step(period)
+    def leave():
+        raise SystemExit(3)
 
-    be.cycle = exiting_cycle
+    at_cycle(be, 500, leave)
     with pytest.raises(SystemExit):
         Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
     assert not be.valve.read().commanded_open and not be.arm.read().enabled
