@@ -2,9 +2,16 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_ttoi.py              # full run (~10 min)
-    .venv/bin/python benchmarks/bench_ttoi.py --quick      # smaller, fewer reference runs
+    .venv/bin/python benchmarks/bench_ttoi.py              # full run (~9 min)
+    .venv/bin/python benchmarks/bench_ttoi.py --quick      # smaller, fewer reference runs (~2 min)
+    .venv/bin/python benchmarks/bench_ttoi.py --quick --stroke-sizes 100,500,2000  # ~3 min
     .venv/bin/python benchmarks/bench_ttoi.py --out DIR    # where the PNGs / JSON go
+
+Every solver runs on an iteration budget (``aco``: its default, the other iterative
+methods the budgets in ``PATCH_BUDGETS`` / ``STROKE_BUDGETS``), so the tour lengths are
+the same on any machine and under any load; only the times vary.  The wall-clock cap
+(``CAP_S``) is a safety net: a row whose search it cut short says ``time_limit`` in the
+"stop" column and is not reproducible.
 
 Instances (generator below, deterministic): planar patches on the faces of a box
 (1.0 x 0.6 x 0.5 m) and of a car-like part (body 4.0 x 1.8 x 0.8 m + cabin), rastered
@@ -44,6 +51,27 @@ from stack.ttoi.solvers.exact import MAX_SEGMENTS  # noqa: E402
 STANDOFF = 0.10
 SAMPLE = 0.01
 SPEED = 0.2563  # m/s, the paper's optimised gun speed
+CAP_S = 600.0  # wall-clock safety cap of every iterative run (s)
+
+# method -> iteration budget (None: the solver's default; ga: generations, paper-aco:
+# N_max).  Iterations, not seconds: the benchmark gives the same tours on any machine.
+PATCH_BUDGETS: dict[str, int | None] = {
+    "index": None,
+    "greedy": None,
+    "ga": 500,
+    "paper-aco": 100,
+    "aco": None,
+}
+STROKE_BUDGETS: dict[str, int | None] = {
+    "index": None,
+    "greedy": None,
+    "ga": 500,
+    "paper-aco": 100,  # 500 strokes: see PAPER_ACO_STROKE_ITERATIONS
+    "aco": None,
+}
+PAPER_ACO_STROKE_ITERATIONS = {100: 100, 500: 2}  # m = |V| ants: ~5-10 s per iteration at 500
+# long reference runs of aco (seeds 100, 101, ...): iterations, without a stall stop
+REFERENCE_ITERATIONS = {100: 200, 500: 600, 2000: 1000}
 
 
 # ---------------------------------------------------------------- instance generator
@@ -194,11 +222,11 @@ def lower_bound(P: Problem) -> float:
     return float(P.L[:, 0].sum() + 0.5 * D[r, c].sum())
 
 
-def run_methods(P: Problem, methods: dict[str, float | None], seed: int = 0) -> dict:
+def run_methods(P: Problem, methods: dict[str, int | None], seed: int = 0) -> dict:
+    """method -> Tour; ``methods`` maps each method to its iteration budget (None: default)."""
     out = {}
-    for m, tl in methods.items():
-        t = solve_problem(P, m, seed=seed, time_limit=tl)
-        out[m] = t
+    for m, iters in methods.items():
+        out[m] = solve_problem(P, m, seed=seed, time_limit=CAP_S, iterations=iters)
     return out
 
 
@@ -216,15 +244,14 @@ def bench_patch_level(quick: bool, out_dir: Path) -> list[dict]:
             P = Problem.build(inst, C)
             inst2, _ = patch_instance(rasters, cost, any_corner=False)
             P2 = Problem.build(inst2, cost_matrix(cost, inst2.points, inst2.axes))
-            methods = {"index": None, "greedy": None, "ga": 5.0, "paper-aco": 20.0, "aco": 1.0}
-            res = run_methods(P, methods)
+            res = run_methods(P, PATCH_BUDGETS)
             exact = None
             if len(rasters) <= MAX_SEGMENTS:
                 exact = solve_problem(P, "exact")
                 res["exact"] = exact
                 fixed = solve_problem(P2, "exact").total_length
             else:
-                fixed = solve_problem(P2, "aco", time_limit=5.0).total_length
+                fixed = solve_problem(P2, "aco", iterations=100, time_limit=CAP_S).total_length
             best_t = min(res.values(), key=lambda t: t.total_length)
             best = best_t.total_length
             for m, t in res.items():
@@ -242,6 +269,8 @@ def bench_patch_level(quick: bool, out_dir: Path) -> list[dict]:
                         "best_is_exact": exact is not None,
                         "fixed_corner_best_m": fixed,
                         "cost_seconds": t_cost,
+                        "stopped_by": t.stopped_by,
+                        "iterations": t.iterations,
                     }
                 )
             if kind == "box" and len(rasters) == 5:
@@ -253,10 +282,9 @@ def bench_patch_level(quick: bool, out_dir: Path) -> list[dict]:
     return rows
 
 
-def bench_stroke_level(quick: bool, out_dir: Path) -> list[dict]:
+def bench_stroke_level(quick: bool, out_dir: Path, sizes: list[int] | None = None) -> list[dict]:
     rows = []
-    sizes = [100, 500, 2000] if not quick else [100, 500]
-    limits = {100: 1.0, 500: 1.8, 2000: 4.5}
+    sizes = sizes or ([100, 500, 2000] if not quick else [100, 500])
     for kind in ("box", "car"):
         for n in sizes:
             strokes, mesh = stroke_level(kind, n)
@@ -266,20 +294,18 @@ def bench_stroke_level(quick: bool, out_dir: Path) -> list[dict]:
             C = cost_matrix(cost, inst.points, inst.axes)
             t_cost = time.perf_counter() - t0
             P = Problem.build(inst, C)
-            methods = {
-                "index": None,
-                "greedy": None,
-                "ga": 10.0,
-                "paper-aco": 10.0,
-                "aco": limits[n],
-            }
-            if n > 500:  # m = |V| = 4000 ants: one iteration alone takes minutes
+            methods = dict(STROKE_BUDGETS)
+            if n in PAPER_ACO_STROKE_ITERATIONS:
+                methods["paper-aco"] = PAPER_ACO_STROKE_ITERATIONS[n]
+            else:  # m = |V| = 4000 ants: one iteration alone takes minutes
                 methods.pop("paper-aco")
             res = run_methods(P, methods)
             ref_runs = 1 if quick else 3
-            ref_t = {100: 10.0, 500: 30.0, 2000: 60.0}[n] / (3 if quick else 1)
+            ref_it = REFERENCE_ITERATIONS.get(n, 600) // (3 if quick else 1)
             refs = [
-                solve_problem(P, "aco", seed=100 + s, time_limit=ref_t, stall=10**9)
+                solve_problem(
+                    P, "aco", seed=100 + s, iterations=ref_it, stall=10**9, time_limit=CAP_S
+                )
                 for s in range(ref_runs)
             ]
             best = min([t.total_length for t in res.values()] + [t.total_length for t in refs])
@@ -300,6 +326,10 @@ def bench_stroke_level(quick: bool, out_dir: Path) -> list[dict]:
                         "best_m": best,
                         "lower_bound_m": lb,
                         "cost_seconds": t_cost,
+                        "stopped_by": t.stopped_by,
+                        "iterations": t.iterations,
+                        "reference_iterations": ref_it,
+                        "reference_stopped_by": [t.stopped_by for t in refs],
                     }
                 )
             if kind == "car" and n == 500:
@@ -344,7 +374,7 @@ def table1(out: list[str]) -> None:
     out.append("|---|---|---|---|---|")
     base = None
     for m in ("index", "ga", "paper-aco", "aco", "exact"):
-        t = solve_problem(P, m, time_limit=10.0)
+        t = solve_problem(P, m, time_limit=CAP_S)
         base = base or t.total_length
         out.append(
             f"| {m} | {t.total_length:.3f} | {t.transition_length:.3f} |"
@@ -390,22 +420,40 @@ def convergence_figures(out_dir: Path, out: list[str]) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="patch sizes 5, 10; strokes 100, 500; one reference run of a third the length",
+    )
+    ap.add_argument(
+        "--stroke-sizes",
+        metavar="N,N,...",
+        help="stroke-level sizes to run (default 100,500,2000; --quick: 100,500)",
+    )
     ap.add_argument("--out", default="benchmarks/out")
     args = ap.parse_args(argv)
+    sizes = None
+    if args.stroke_sizes:
+        try:
+            sizes = [int(x) for x in args.stroke_sizes.split(",")]
+        except ValueError:
+            ap.error(f"--stroke-sizes: expected comma-separated integers, got {args.stroke_sizes}")
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = bench_patch_level(args.quick, out_dir) + bench_stroke_level(args.quick, out_dir)
+    t_start = time.perf_counter()
+    rows = bench_patch_level(args.quick, out_dir) + bench_stroke_level(args.quick, out_dir, sizes)
     (out_dir / "bench_ttoi.json").write_text(json.dumps(rows, indent=1))
     lines = [
-        "| level | part | size | method | total / m | air / m | gap total | gap air | time / s |"
+        "| level | part | size | method | total / m | air / m | gap total | gap air | time / s"
+        " | iterations | stop |"
     ]
-    lines.append("|---|---|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
+        its = "" if r["iterations"] is None else r["iterations"]
         lines.append(
             f"| {r['level']} | {r['part']} | {r['size']} | {r['method']} | {r['total_m']:.3f} |"
             f" {r['air_m']:.3f} | {r['gap_pct']:.2f} % | {r['air_gap_pct']:.2f} % |"
-            f" {r['seconds']:.3f} |"
+            f" {r['seconds']:.3f} | {its} | {r['stopped_by']} |"
         )
     seen = set()
     for r in rows:
@@ -424,10 +472,13 @@ def main(argv=None) -> int:
             lines.append(
                 f"{key}: best known {r['best_m']:.3f} m, lower bound {r['lower_bound_m']:.3f} m"
                 f" ({100 * (r['best_m'] / r['lower_bound_m'] - 1):.1f} % above);"
-                f" cost matrix {r['cost_seconds']:.2f} s"
+                f" cost matrix {r['cost_seconds']:.2f} s; reference runs"
+                f" {r['reference_iterations']} iterations"
+                f" ({', '.join(r['reference_stopped_by'])})"
             )
     convergence_figures(out_dir, lines)
     table1(lines)
+    lines.append(f"\nbenchmark wall time {time.perf_counter() - t_start:.0f} s")
     text = "\n".join(lines)
     (out_dir / "bench_ttoi.md").write_text(text + "\n")
     print(text)

@@ -10,7 +10,7 @@ robot:
 paint: {model: parabolic, radius_mm: 60, target_um: 50, tolerance_um: 10}
 raster: {standoff_mm: 100, step_mm: 10, lead_mm: 80}
 planner:
-  ttoi: {method: aco, granularity: stroke, seed: 0, time_limit_s: 2, retract_mm: 50}
+  ttoi: {method: aco, granularity: stroke, seed: 0, retract_mm: 50}
   ik: {angle_tol_deg: 1.0}
   timing: {control_period_s: 0.004}
 # watchdog: this demo runs on ordinary (non real-time) hosts, where a cycle can start

@@ -186,7 +186,10 @@ class TTOIConfig(_Section):
     method: Literal["aco", "paper-aco", "exact", "greedy", "ga", "index", "lkh"] = "aco"
     granularity: Literal["stroke", "patch"] = "stroke"
     seed: int = 0
-    time_limit_s: float | None = Field(2.0, gt=0)
+    # the search budget: same seed + iterations = same tour on any machine (None: solver
+    # default); time_limit_s is only a safety cap (None: 10 s + 10 ms per segment, <= 120 s)
+    iterations: int | None = Field(None, ge=1)
+    time_limit_s: float | None = Field(None, gt=0)
     retract_mm: float = Field(50.0, ge=0)
     avoid_part: bool = True
     start_at_home: bool = True

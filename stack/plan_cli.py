@@ -94,6 +94,11 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
     if not report["joint_limits_ok"]:
         out.append("the timed trajectory violates joint limits (see joints.png)")
     out += [f"timing: {w}" for w in report["timing"].get("warnings", [])]
+    if report.get("ttoi", {}).get("stopped_by") == "time_limit":
+        out.append(
+            "ttoi: the search was cut short by planner.ttoi.time_limit_s, so the tour depends "
+            "on the machine's load; raise the limit or lower planner.ttoi.iterations"
+        )
     return out
 
 

@@ -109,6 +109,8 @@ class PlanResult:
                 "transition_length_m": float(self.tour.transition_length),
                 "total_length_m": float(self.tour.total_length),
                 "seconds": float(self.tour.seconds),
+                "stopped_by": self.tour.stopped_by,
+                "iterations": self.tour.iterations,
             },
             "reachability": jp.to_dict(),
             "timing": t.to_dict(),
@@ -151,6 +153,7 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
         "obstacle": obstacle,
         "home": home_tcp,
         "seed": tc.seed,
+        "iterations": tc.iterations,
         "time_limit": tc.time_limit_s,
     }
     if tc.granularity == "patch":

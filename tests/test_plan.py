@@ -49,6 +49,7 @@ def test_plan_report_contract(plate_plan):
         assert key in report, key
     assert report["ik_success_fraction"] == 1.0
     assert report["joint_limits_ok"] is True
+    assert report["ttoi"]["stopped_by"] in ("iterations", "stall", "complete")  # reproducible
     assert report["tool_speed_within_2pct_fraction"] >= 0.99
     assert set(report["path_length_m"]) == {"spray", "transition"}
     assert 0 < report["spray_time_s"] < report["cycle_time_s"]
@@ -145,3 +146,20 @@ def test_patch_granularity_with_the_paper_aco(tmp_path):
     assert r["ik_success_fraction"] == 1.0 and r["joint_limits_ok"]
     opens = [e for e in load_trajectory(tmp_path / "o").valve_events if e["open"]]
     assert len(opens) == r["strokes"]
+
+
+def test_tour_cut_short_by_the_time_cap_is_flagged():
+    from stack.plan_cli import load_cell, plan_warnings
+
+    cfg, _ = load_cell(PLATE_CELL)
+    report = {
+        "thickness_um": {"within_tolerance_fraction": 1.0},
+        "thickness_um_ideal_path": {"within_tolerance_fraction": 1.0},
+        "joint_limits_ok": True,
+        "timing": {},
+        "ttoi": {"stopped_by": "time_limit"},
+    }
+    (w,) = plan_warnings(report, cfg, 90.0)
+    assert w.startswith("ttoi: the search was cut short by planner.ttoi.time_limit_s")
+    report["ttoi"]["stopped_by"] = "iterations"
+    assert plan_warnings(report, cfg, 90.0) == []

@@ -273,7 +273,6 @@ def test_plan_warnings_name_the_cause():
 
 THIN_FILM = {  # plate.yaml with a 2 µm film: its 9.3 m/s gun speed is far out of reach
     "target_um: 50, tolerance_um: 10": "target_um: 2, tolerance_um: 1",
-    "time_limit_s: 2": "time_limit_s: 0.2",
 }
 
 

@@ -38,9 +38,13 @@ def _run_json(capsys, path, *extra):
 @pytest.mark.parametrize("method", ["aco", "paper-aco", "exact", "greedy", "ga", "index"])
 def test_json_contract(tmp_path, capsys, method):
     inst = _instance(7)
-    res = _run_json(capsys, _write(tmp_path, inst), "--method", method, "--time-limit", "0.5")
-    assert set(res) >= {"tour", "transition_length", "total_length", "method", "seconds"}
+    res = _run_json(capsys, _write(tmp_path, inst), "--method", method, "--iterations", "5")
+    keys = {"tour", "transition_length", "total_length", "method", "seconds", "stopped_by"}
+    assert set(res) >= keys | {"iterations"}
     assert res["method"] == method
+    iterative = method in ("aco", "paper-aco", "ga")
+    assert res["stopped_by"] == ("iterations" if iterative else "complete")
+    assert res["iterations"] == (5 if iterative else None)
     assert sorted(t["segment"] for t in res["tour"]) == list(range(7))
     assert all(isinstance(t["reversed"], bool) for t in res["tour"])
     # recompute the closing-tour air moves in the instance's units (mm)
@@ -84,7 +88,25 @@ def test_convergence_png_and_text_output(tmp_path, capsys):
     )
     assert rc == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "total length" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "total length" in out
+    assert "stopped by:        iterations after 100 iterations" in out
+
+
+def test_convergence_path_without_suffix_is_kept(tmp_path, capsys):
+    target = tmp_path / "conv"
+    rc = main(["order", _write(tmp_path, _instance(6)), "--convergence", str(target)])
+    assert rc == 0
+    assert target.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # exactly that name, as PNG
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["conv", "inst.json"]
+
+
+def test_same_seed_same_tour_from_the_cli(tmp_path, capsys):
+    path = _write(tmp_path, _instance(30, seed=4))
+    a = _run_json(capsys, path, "--seed", "7", "--iterations", "6", "--time-limit", "5")
+    b = _run_json(capsys, path, "--seed", "7", "--iterations", "6", "--time-limit", "50")
+    assert a["tour"] == b["tour"] and a["transition_length"] == b["transition_length"]
+    assert a["stopped_by"] == b["stopped_by"] == "iterations"
 
 
 BAD = {
@@ -126,6 +148,8 @@ def test_bad_instances_exit_2_with_one_line(tmp_path, capsys, case):
     [
         ["--time-limit", "0"],
         ["--time-limit", "-1"],
+        ["--iterations", "0"],
+        ["--convergence", "x.txt"],
         ["--method", "lkh"],
         ["--method", "exact", "--convergence", "x.png"],
     ],

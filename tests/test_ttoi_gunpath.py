@@ -96,3 +96,11 @@ def test_patch_tour_expands_to_strokes():
     # the optimum with free corners is never worse than the paper's fixed corner
     fixed = order_patches(rasters, method="exact", retract=0.05, any_corner=False)
     assert tour.total_length <= fixed.total_length + 1e-12
+
+
+def test_patch_tour_expansion_keeps_the_stop_reason():
+    rasters = patch_grid(5, seed=1, strokes=3)
+    tour = order_patches(rasters, method="aco", retract=0.05, iterations=4, seed=2)
+    assert (tour.stopped_by, tour.iterations) == ("iterations", 4)
+    _, stour = expand_patch_tour(rasters, tour)
+    assert (stour.stopped_by, stour.iterations) == ("iterations", 4)

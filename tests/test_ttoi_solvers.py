@@ -7,15 +7,19 @@ import types
 
 import numpy as np
 import pytest
-from ttoi_helpers import brute_force, patch_grid, random_problem
+from ttoi_helpers import brute_force, patch_grid, random_problem, stroke_problem
 
 from stack.errors import ConfigError, SprayStackError
-from stack.ttoi import AirMoveCost, cost_matrix, patch_instance, stroke_instance
-from stack.ttoi.solvers import METHODS, Problem, solve_problem
+from stack.ttoi import AirMoveCost, cost_matrix, patch_instance
+from stack.ttoi.solvers import METHODS, Problem, default_iterations, solve_problem
 from stack.ttoi.solvers.exact import MAX_SEGMENTS, solve_exact
 from stack.ttoi.solvers.paper_aco import paper_aco
 
 SOLVERS = [m for m in METHODS if m != "lkh"]
+# deterministic search budgets for the iterative methods (aco: iterations, ga: generations,
+# paper-aco: N_max); the wall-clock cap is far away so it never decides a result
+BUDGET = {"aco": 20, "ga": 60, "paper-aco": 20}
+CAP_S = 60.0
 
 
 def _recompute(P: Problem, tour) -> float:
@@ -66,7 +70,8 @@ def test_exact_rejects_large_instances():
 @pytest.mark.parametrize("home", [False, True])
 def test_every_solver_returns_valid_tour(method, home):
     P = random_problem(9, 11, home)
-    tour = solve_problem(P, method, seed=1, time_limit=0.5)
+    tour = solve_problem(P, method, seed=1, time_limit=CAP_S, iterations=BUDGET.get(method))
+    assert tour.stopped_by != "time_limit"
     assert sorted(v.segment for v in tour.visits) == list(range(9))
     assert tour.total_length == pytest.approx(_recompute(P, tour), rel=1e-12)
     assert tour.segment_length == pytest.approx(P.L[: P.n_real, 0].sum(), rel=1e-12)
@@ -82,7 +87,8 @@ def test_every_solver_on_patch_corners(method):
     cost = AirMoveCost(retract=0.05)
     inst, _ = patch_instance(rasters, cost)
     P = Problem.build(inst, cost_matrix(cost, inst.points, inst.axes))
-    tour = solve_problem(P, method, seed=0, time_limit=0.5)
+    tour = solve_problem(P, method, seed=0, time_limit=CAP_S, iterations=BUDGET.get(method))
+    assert tour.stopped_by != "time_limit"
     assert sorted(v.segment for v in tour.visits) == list(range(6))
     assert tour.total_length == pytest.approx(_recompute(P, tour), rel=1e-12)
 
@@ -115,27 +121,17 @@ def test_paper_aco_ant_lengths_are_tour_lengths():
     assert len(res.iteration_mean) == 3
 
 
-def _stroke_problem():
-    from ttoi_helpers import raster_patch
-
-    strokes = []
-    rng = np.random.default_rng(5)
-    for p in range(8):
-        o = [rng.random() * 2, rng.random() * 2, 0.0]
-        strokes += raster_patch(o, 0.3, 0.2, 10, patch=p)
-    inst = stroke_instance(strokes)
-    cost = AirMoveCost(retract=0.05)
-    return Problem.build(inst, cost_matrix(cost, inst.points, inst.axes))
-
-
 def test_default_beats_greedy_and_index():
-    P = _stroke_problem()
-    default = solve_problem(P, "aco", time_limit=1.0)
+    P = stroke_problem()
+    default = solve_problem(P, "aco")  # the default iteration budget; default safety cap
+    assert default.stopped_by in ("iterations", "stall")
+    assert default.iterations == default_iterations(P.n) == len(default.history) - 1
     greedy = solve_problem(P, "greedy")
     index = solve_problem(P, "index")
     assert default.transition_length < greedy.transition_length - 1e-9
     assert default.transition_length < index.transition_length
     assert len(default.history) >= 1 and np.all(np.diff(default.history) <= 1e-12)
+    assert greedy.stopped_by == index.stopped_by == "complete" and greedy.iterations is None
 
 
 def test_ga_is_seeded():

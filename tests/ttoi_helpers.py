@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 
 from stack.raster import Stroke
-from stack.ttoi import EuclideanCost, cost_matrix, endpoint_instance
+from stack.ttoi import AirMoveCost, EuclideanCost, cost_matrix, endpoint_instance, stroke_instance
 from stack.ttoi.solvers import Problem
 
 
@@ -58,3 +58,15 @@ def patch_grid(n_patches: int, seed: int = 0, strokes: int = 4) -> list[list[Str
         o = [p % 3 * 0.6 + rng.random() * 0.1, p // 3 * 0.5 + rng.random() * 0.1, 0.0]
         rasters.append(raster_patch(o, 0.4 + 0.1 * rng.random(), 0.3, strokes, patch=p))
     return rasters
+
+
+def stroke_problem(n_patches: int = 8, strokes: int = 10, seed: int = 5) -> Problem:
+    """Stroke level: ``n_patches`` rasters of ``strokes`` strokes scattered on a plane."""
+    rng = np.random.default_rng(seed)
+    all_strokes = []
+    for p in range(n_patches):
+        o = [rng.random() * 2, rng.random() * 2, 0.0]
+        all_strokes += raster_patch(o, 0.3, 0.2, strokes, patch=p)
+    inst = stroke_instance(all_strokes)
+    cost = AirMoveCost(retract=0.05)
+    return Problem.build(inst, cost_matrix(cost, inst.points, inst.axes))

@@ -44,20 +44,25 @@ def solve(
     *,
     seed: int = 0,
     time_limit: float | None = None,
+    iterations: int | None = None,
     **options,
 ) -> Tour:
     """Order the segments of ``instance``.
 
     ``cost``: a TransitionCost / callable ``(points, axes) -> (M, M)``, or a precomputed
     (M, M) matrix; default :class:`AirMoveCost` with 50 mm retract.  Tour lengths are in
-    the cost's unit.
+    the cost's unit.  ``iterations`` is the iterative methods' search budget and
+    ``time_limit`` (s) only a wall-clock safety cap - see :func:`solve_problem`; with a
+    fixed ``seed`` the tour is reproducible unless ``Tour.stopped_by == "time_limit"``.
     """
     if isinstance(cost, np.ndarray):
         C = cost_matrix(lambda p, a: cost, instance.points, instance.axes)
     else:
         C = cost_matrix(cost or AirMoveCost(), instance.points, instance.axes)
     P = Problem.build(instance, C)
-    return solve_problem(P, method, seed=seed, time_limit=time_limit, **options)
+    return solve_problem(
+        P, method, seed=seed, time_limit=time_limit, iterations=iterations, **options
+    )
 
 
 def order_strokes(
@@ -70,6 +75,7 @@ def order_strokes(
     home: Sequence[float] | None = None,
     seed: int = 0,
     time_limit: float | None = None,
+    iterations: int | None = None,
     **options,
 ) -> Tour:
     """Stroke granularity: every :class:`stack.raster.Stroke` is an edge, either direction.
@@ -79,7 +85,9 @@ def order_strokes(
     """
     inst = stroke_instance(strokes, home=home)
     cost = cost or AirMoveCost(retract=retract, obstacle=obstacle)
-    return solve(inst, cost, method, seed=seed, time_limit=time_limit, **options)
+    return solve(
+        inst, cost, method, seed=seed, time_limit=time_limit, iterations=iterations, **options
+    )
 
 
 def order_patches(
@@ -93,6 +101,7 @@ def order_patches(
     any_corner: bool = True,
     seed: int = 0,
     time_limit: float | None = None,
+    iterations: int | None = None,
     **options,
 ) -> Tour:
     """Patch granularity (the paper's): each raster (list of strokes) is one edge.
@@ -103,7 +112,9 @@ def order_patches(
     """
     cost = cost or AirMoveCost(retract=retract, obstacle=obstacle)
     inst, _ = patch_instance(rasters, cost, any_corner=any_corner, home=home)
-    return solve(inst, cost, method, seed=seed, time_limit=time_limit, **options)
+    return solve(
+        inst, cost, method, seed=seed, time_limit=time_limit, iterations=iterations, **options
+    )
 
 
 __all__ = [

@@ -83,14 +83,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument(
+        "--iterations",
+        type=int,
+        default=None,
+        metavar="N",
+        help="search budget of aco / paper-aco / ga (aco: iterations, default by instance"
+        " size; paper-aco: N_max, default 100; ga: generations, default 500): the same"
+        " seed gives the same tour on any machine",
+    )
+    parser.add_argument(
         "--time-limit",
         type=float,
         default=None,
         metavar="S",
-        help="wall-clock budget in seconds for aco / paper-aco / ga",
+        help="wall-clock safety cap in seconds for aco / paper-aco / ga (aco default: by"
+        " instance size); if it cuts the search short the tour depends on machine load"
+        " and 'stopped by' says time_limit",
     )
     parser.add_argument(
-        "--convergence", metavar="FILE.png", help="plot best tour length per iteration"
+        "--convergence",
+        metavar="FILE.png",
+        help="plot best tour length per iteration (format from the suffix; no suffix: PNG"
+        " under exactly that name)",
     )
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
@@ -98,12 +112,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.time_limit is not None and not (math.isfinite(args.time_limit) and args.time_limit > 0):
         raise ConfigError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
+    if args.iterations is not None and args.iterations < 1:
+        raise ConfigError(f"--iterations must be >= 1, got {args.iterations}")
     if args.convergence and args.method not in ("aco", "paper-aco", "ga"):
         raise ConfigError("--convergence needs an iterative method (aco, paper-aco or ga)")
+    if args.convergence:
+        from stack.ttoi.convergence import figure_format
+
+        figure_format(args.convergence)  # refuse a bad suffix before solving
     inst, units, scale = load_instance(args.instance)
     C = cost_matrix(EuclideanCost(), inst.points)
     P = Problem.build(inst, C)
-    tour = solve_problem(P, args.method, seed=args.seed, time_limit=args.time_limit)
+    tour = solve_problem(
+        P, args.method, seed=args.seed, time_limit=args.time_limit, iterations=args.iterations
+    )
     trans, total = tour.transition_length / scale, tour.total_length / scale
     if args.convergence:
         from stack.ttoi.convergence import plot_convergence
@@ -121,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
             "total_length": total,
             "method": args.method,
             "seconds": tour.seconds,
+            "stopped_by": tour.stopped_by,
+            "iterations": tour.iterations,
             "units": units,
         }
         print(json.dumps(out))
@@ -131,5 +155,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"air-move length:   {trans:.6g} {units}")
         print(f"total length:      {total:.6g} {units}")
         print(f"solver time:       {tour.seconds:.3f} s")
+        stop = tour.stopped_by
+        if tour.iterations is not None:
+            stop += f" after {tour.iterations} iterations"
+        if tour.stopped_by == "time_limit":
+            stop += " (cut short by the wall clock: not reproducible)"
+        print(f"stopped by:        {stop}")
         print(f"order (r=reversed): {order}")
     return 0

@@ -50,6 +50,13 @@ class Tour:
     the instance's units for the CLI).  ``transition_length`` includes the closing move
     (back to ``home`` if there is one, else from the last exit to the first entry).
     ``history`` is the best-so-far tour length per iteration for iterative solvers.
+
+    ``stopped_by`` says why the solver ended: ``"iterations"`` (its iteration budget),
+    ``"stall"`` (that many iterations without improvement), ``"complete"`` (a one-shot
+    method, or an instance too small to iterate on) - in these cases the tour depends
+    only on the instance, method, options and seed - or ``"time_limit"``: the wall-clock
+    safety cap cut the search short, so the tour depends on machine speed and load.
+    ``iterations`` is the number of iterations run (None for one-shot methods).
     """
 
     visits: tuple[Visit, ...]
@@ -58,6 +65,8 @@ class Tour:
     method: str = ""
     seconds: float = 0.0
     history: np.ndarray | None = field(default=None, repr=False, compare=False)
+    stopped_by: str = field(default="complete", compare=False)
+    iterations: int | None = field(default=None, compare=False)
 
     @property
     def total_length(self) -> float:

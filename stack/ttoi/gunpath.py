@@ -152,7 +152,17 @@ def expand_patch_tour(rasters: Sequence[Sequence[Stroke]], tour: Tour) -> tuple[
             flat.append(r[i])
     seg_len = float(sum(s.length_m for s in flat))
     trans = tour.total_length - seg_len
-    return flat, Tour(tuple(visits), trans, seg_len, tour.method, tour.seconds, tour.history)
+    stroke_tour = Tour(
+        tuple(visits),
+        trans,
+        seg_len,
+        tour.method,
+        tour.seconds,
+        tour.history,
+        tour.stopped_by,
+        tour.iterations,
+    )
+    return flat, stroke_tour
 
 
 __all__ = ["expand_patch_tour", "gun_path", "raster_run", "raster_variant", "sample_polyline"]

@@ -8,9 +8,15 @@ import numpy as np
 
 from stack.errors import ConfigError
 from stack.ttoi.graph import Tour
-from stack.ttoi.solvers.aco import aco, default_time_limit
+from stack.ttoi.solvers.aco import (
+    aco,
+    check_iterations,
+    default_iterations,
+    default_stall,
+    default_time_limit,
+)
 from stack.ttoi.solvers.baselines import genetic, greedy, index_order
-from stack.ttoi.solvers.common import Deadline, LocalSearch, Problem
+from stack.ttoi.solvers.common import STOP_REASONS, Deadline, LocalSearch, Problem
 from stack.ttoi.solvers.exact import MAX_SEGMENTS, solve_exact
 from stack.ttoi.solvers.lkh import solve_lkh
 from stack.ttoi.solvers.paper_aco import paper_aco
@@ -33,44 +39,80 @@ def solve_problem(
     *,
     seed: int = 0,
     time_limit: float | None = None,
+    iterations: int | None = None,
     **options,
 ) -> Tour:
     """Run one solver on a compiled problem; returns a :class:`Tour` in the cost's units.
 
-    ``time_limit`` (s) bounds the iterative methods (aco, paper-aco, ga); aco uses
-    :func:`default_time_limit` when it is None.  ``options`` go to the solver function.
+    The iterative methods stop on *counts*, so the same seed gives the same tour on any
+    machine: ``iterations`` is aco's iteration budget (default
+    :func:`default_iterations`; it also stops after ``stall`` iterations without
+    improvement), ga's ``generations`` (default 500) and paper-aco's ``n_max`` (default
+    100); the one-shot methods ignore it.  ``time_limit`` (s) is only a wall-clock safety
+    cap for aco, paper-aco and ga (aco: :func:`default_time_limit` when None; the others
+    are uncapped); ``Tour.stopped_by == "time_limit"`` tells that it cut the search short
+    and the tour then depends on machine load.  ``options`` go to the solver function.
     """
     if method not in METHODS:
         raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
         raise ConfigError(f"time limit must be > 0 s, got {time_limit}")
+    if iterations is not None:
+        iterations = check_iterations(iterations)
     t0 = time.perf_counter()
-    history = None
+    history, info = None, {"iterations": None, "stopped_by": "complete"}
     if method == "aco":
         dl = Deadline(default_time_limit(P.n) if time_limit is None else time_limit)
-        seq, var, history = aco(P, seed=seed, deadline=dl, **options)
+        seq, var, history, info = aco(
+            P, seed=seed, deadline=dl, iterations=iterations, return_info=True, **options
+        )
     elif method == "paper-aco":
+        _budget(options, "n_max", iterations)
         res = paper_aco(P, seed=seed, deadline=Deadline(time_limit), **options)
         seq, var, history = res.seq, res.var, res.best_per_iteration
+        info = {"iterations": len(history), "stopped_by": res.stopped_by}
     elif method == "exact":
         seq, var, _ = solve_exact(P)
     elif method == "greedy":
         seq, var = greedy(P)
     elif method == "ga":
-        seq, var, history = genetic(P, seed=seed, deadline=Deadline(time_limit), **options)
+        _budget(options, "generations", iterations)
+        seq, var, history, info = genetic(
+            P, seed=seed, deadline=Deadline(time_limit), return_info=True, **options
+        )
     elif method == "index":
         seq, var = index_order(P)
     else:
         seq, var = solve_lkh(P, **options)
-    return P.tour(seq, var, method, time.perf_counter() - t0, history)
+    return P.tour(
+        seq,
+        var,
+        method,
+        time.perf_counter() - t0,
+        history,
+        stopped_by=info["stopped_by"],
+        iterations=info["iterations"],
+    )
+
+
+def _budget(options: dict, name: str, iterations: int | None) -> None:
+    """Map the generic ``iterations`` onto the solver's own budget keyword."""
+    if iterations is None:
+        return
+    if name in options:
+        raise ConfigError(f"give either iterations or {name}, not both")
+    options[name] = iterations
 
 
 __all__ = [
     "METHODS",
+    "STOP_REASONS",
     "Deadline",
     "LocalSearch",
     "Problem",
     "aco",
+    "default_iterations",
+    "default_stall",
     "default_time_limit",
     "genetic",
     "greedy",

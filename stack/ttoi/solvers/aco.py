@@ -12,20 +12,52 @@ Hoos, MAX-MIN Ant System, 2000):
   the result starting from the touched segments only (don't-look bits);
 * MMAS pheromone: global-best deposit 1/L*, evaporation ρ, bounds [τ_min, τ_max]
   (stored lazily: one scale factor instead of decaying the whole matrix);
-* stops at the time limit or after ``stall`` iterations without improvement.
+* stops after ``iterations`` iterations or ``stall`` iterations without improvement,
+  whichever comes first - both counts, so a seed gives the same tour on any machine and
+  under any load.  The wall-clock ``deadline`` is only a safety cap; if it cuts the search
+  short the result is reported as ``stopped_by = "time_limit"`` (not reproducible).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from stack.errors import ConfigError
 from stack.ttoi.solvers.baselines import greedy
 from stack.ttoi.solvers.common import Deadline, LocalSearch, Problem
 
 
+def default_iterations(n_segments: int) -> int:
+    """Iteration budget used when the caller gives none: 20 + n // 16, at most 60.
+
+    Each iteration costs about the same at any size (ants rebuild windows of at most 60
+    segments): ~25-45 ms on the 2-core reference machine, so this is ~0.3-0.6 s for a few
+    dozen segments, ~1 s at 100 strokes, ~1.8 s at 500 and ~3 s at 2000 (where the tour
+    has settled after ~30 iterations).  See docs/ttoi.md for the quality per budget.
+    """
+    return int(min(60, 20 + n_segments // 16))
+
+
+def default_stall(n_segments: int) -> int:
+    """Iterations without improvement after which the colony stops: max(100, 4 n)."""
+    return max(100, 4 * n_segments)
+
+
 def default_time_limit(n_segments: int) -> float:
-    """Budget used when the caller gives none: 0.3 s + 2 ms per segment, at most 30 s."""
-    return float(min(30.0, 0.3 + 0.002 * n_segments))
+    """Wall-clock safety cap used when the caller gives none: 10 s + 10 ms per segment.
+
+    Several times what :func:`default_iterations` needs (15 s cap vs ~1.8 s at 500
+    strokes, 30 s vs ~3 s at 2000), so it only ends a search on a badly overloaded host;
+    at most 120 s.
+    """
+    return float(min(120.0, 10.0 + 0.01 * n_segments))
+
+
+def check_iterations(value, what: str = "iterations") -> int:
+    """A positive whole number of iterations, else a one-line ConfigError."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ConfigError(f"{what} must be a whole number >= 1, got {value!r}")
+    return int(value)
 
 
 def aco(
@@ -33,6 +65,7 @@ def aco(
     *,
     seed: int = 0,
     deadline: Deadline | None = None,
+    iterations: int | None = None,
     n_ants: int = 4,
     alpha: float = 1.0,
     beta: float = 3.0,
@@ -40,19 +73,33 @@ def aco(
     window: tuple[int, int] = (8, 60),
     stall: int | None = None,
     neighbours: int = 10,
-) -> tuple[np.ndarray, np.ndarray, list[float]]:
-    """Returns the best (seq, var) and the best-so-far length per iteration."""
+    return_info: bool = False,
+):
+    """Returns the best (seq, var) and the best-so-far length per iteration.
+
+    ``iterations`` (default :func:`default_iterations`) and ``stall`` (default
+    :func:`default_stall`) bound the search; ``deadline`` (default
+    :func:`default_time_limit`) is a wall-clock safety cap.  With ``return_info`` a
+    fourth element ``{"iterations": run, "stopped_by": reason}`` is returned, reason one
+    of ``"iterations"``, ``"stall"``, ``"complete"`` (n <= 3) or ``"time_limit"``.
+    """
     rng = np.random.default_rng(seed)
     dl = deadline or Deadline(default_time_limit(P.n))
     n, V = P.n, P.V
+    budget = default_iterations(n) if iterations is None else check_iterations(iterations)
+    stall = default_stall(n) if stall is None else check_iterations(stall, "stall")
     ls = LocalSearch(P, k=neighbours)
     ls.load(*greedy(P))
     best_c = ls.optimise(deadline=dl)
     best_s, best_v = ls.seq.copy(), ls.var.copy()
     history = [best_c]
+
+    def result(reason: str):
+        info = {"iterations": len(history) - 1, "stopped_by": "time_limit" if dl.hit else reason}
+        return (best_s, best_v, history, info) if return_info else (best_s, best_v, history)
+
     if n <= 3:
-        return best_s, best_v, history
-    stall = stall if stall is not None else max(100, 4 * n)
+        return result("complete")
     M = P.C.shape[0]
     scale_d = float(np.median(P.C[P.C > 0])) if np.any(P.C > 0) else 1.0
     tau = np.ones((M, M), np.float32)  # effective pheromone = clip(tau * s, lo, hi)
@@ -67,7 +114,17 @@ def aco(
     valid = np.arange(V)[None, :] < P.nvar[:, None]
     free_full = n - 1 <= window[1]
     since = 0
-    while not dl.over() and since < stall:
+    while True:
+        # the deterministic budgets first: the clock is consulted only if it can cut work
+        if len(history) - 1 >= budget:
+            reason = "iterations"
+            break
+        if since >= stall:
+            reason = "stall"
+            break
+        if dl.over():
+            reason = "time_limit"
+            break
         it_best = (np.inf, None, None)
         for _ in range(n_ants):
             if dl.over():
@@ -116,4 +173,4 @@ def aco(
         add = np.float32(1.0 / (best_c * s))
         tau[fr, to] += add
         tau[to, fr] += add
-    return best_s, best_v, history
+    return result(reason)

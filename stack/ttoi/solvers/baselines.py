@@ -75,15 +75,23 @@ def genetic(
     tournament: int = 3,
     elite: int = 2,
     deadline: Deadline | None = None,
-) -> tuple[np.ndarray, np.ndarray, list[float]]:
-    """Plain GA; returns the best (seq, var) and the best-so-far length per generation."""
+    return_info: bool = False,
+):
+    """Plain GA; returns the best (seq, var) and the best-so-far length per generation.
+
+    ``generations`` is the (deterministic) budget, ``deadline`` an optional wall-clock
+    safety cap.  With ``return_info`` a fourth element ``{"iterations": generations run,
+    "stopped_by": "iterations" | "complete" | "time_limit"}`` is returned.
+    """
     rng = np.random.default_rng(seed)
     n = P.n
     free = np.array([k for k in range(n) if k != P.fixed], np.int64)
     m = len(free)
     if m < 2:
         seq, var = greedy(P)
-        return seq, var, [P.cost(seq, var)]
+        history = [P.cost(seq, var)]
+        info = {"iterations": 0, "stopped_by": "complete"}
+        return (seq, var, history, info) if return_info else (seq, var, history)
     perms = np.array([rng.permutation(free) for _ in range(pop_size)])
     vars_ = rng.integers(0, 4, size=(pop_size, n)) % P.nvar[None, :]
 
@@ -122,4 +130,8 @@ def genetic(
         history.append(min(history[-1], float(fit.min())))
     i = int(np.argmin(fit))
     seq = np.r_[P.fixed, perms[i]]
-    return seq, vars_[i][seq], history
+    if not return_info:
+        return seq, vars_[i][seq], history
+    hit = deadline is not None and deadline.hit
+    info = {"iterations": len(history) - 1, "stopped_by": "time_limit" if hit else "iterations"}
+    return seq, vars_[i][seq], history, info

@@ -71,7 +71,17 @@ class Problem:
         seq, var = np.roll(seq, -r), np.roll(var, -r)
         return seq, var % self.nvar[seq]
 
-    def tour(self, seq, var, method: str, seconds: float, history=None) -> Tour:
+    def tour(
+        self,
+        seq,
+        var,
+        method: str,
+        seconds: float,
+        history=None,
+        *,
+        stopped_by: str = "complete",
+        iterations: int | None = None,
+    ) -> Tour:
         seq, var = self.canonical(seq, var)
         a, b = self.ent[seq, var], self.ext[seq, var]
         trans = float(self.C[b, np.roll(a, -1)].sum())
@@ -82,7 +92,7 @@ class Problem:
             if k < self.n_real
         )
         hist = None if history is None else np.asarray(history, float)
-        return Tour(visits, trans, seg, method, seconds, hist)
+        return Tour(visits, trans, seg, method, seconds, hist, stopped_by, iterations)
 
 
 def check_solution(P: Problem, seq, var) -> None:
@@ -92,15 +102,28 @@ def check_solution(P: Problem, seq, var) -> None:
     assert np.all((var >= 0) & (var < P.V)), "variant out of range"
 
 
+#: why an iterative solver ended (``Tour.stopped_by``); all but "time_limit" are reproducible
+STOP_REASONS = ("iterations", "stall", "complete", "time_limit")
+
+
 class Deadline:
-    """Wall-clock budget; ``None`` means unlimited."""
+    """Wall-clock safety cap; ``None`` means unlimited.
+
+    The solvers' search budgets are iteration counts, so that a seed gives the same tour
+    on any machine; this cap only stops a search that runs far longer than expected.
+    Solvers call :meth:`over` only where a True answer cuts work short, so ``hit`` tells
+    afterwards whether the cap changed the result.
+    """
 
     def __init__(self, seconds: float | None):
         self.t0 = time.perf_counter()
         self.end = None if seconds is None else self.t0 + float(seconds)
+        self.hit = False
 
     def over(self) -> bool:
-        return self.end is not None and time.perf_counter() >= self.end
+        if not self.hit and self.end is not None and time.perf_counter() >= self.end:
+            self.hit = True
+        return self.hit
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0

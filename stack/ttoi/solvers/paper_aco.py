@@ -8,7 +8,8 @@
 * after all ants finished (Step 5), ant-cycle update τ ← (1-ρ)·τ + Σ_k Q/TL_k on the
   transitions ant k used (symmetric, including the closing move);
 * defaults α = 1, β = 5, ρ = 0.5, Q = 100, N_max = 100 as in the paper; τ0 = 1 (the paper
-  does not state it); TL is in the cost's unit (metres in the library).
+  does not state it); TL is in the cost's unit (metres in the library).  N_max is the
+  (deterministic) budget; an optional ``deadline`` is only a wall-clock safety cap.
 
 All ants step in lock-step, vectorised with numpy; the lists are boolean / index arrays
 with one row per ant.  With a patch raster that may be entered at any corner, each corner
@@ -74,6 +75,8 @@ class PaperACOResult:
     iteration_best: np.ndarray  # best TL found within each iteration
     iteration_mean: np.ndarray
     ants: AntLists
+    # "iterations" after n_max iterations, "time_limit" if the deadline cut them short
+    stopped_by: str = "iterations"
 
 
 def paper_aco(
@@ -121,7 +124,7 @@ def paper_aco(
     hist_best, hist_iter, hist_mean = [], [], []
     lists = None
     for _ in range(n_max):
-        if deadline is not None and deadline.over() and hist_best:
+        if hist_best and deadline is not None and deadline.over():
             break
         # Step 1/6: (re)initialise the individual information
         lists = AntLists(A, m, n)
@@ -164,4 +167,5 @@ def paper_aco(
         np.array(hist_iter),
         np.array(hist_mean),
         lists,
+        "time_limit" if deadline is not None and deadline.hit else "iterations",
     )
