@@ -8,7 +8,6 @@ and valve really did: tracking, valve on-time against the plan, the film deposit
 
 from __future__ import annotations
 
-import contextlib
 import math
 import shutil
 import time
@@ -122,6 +121,7 @@ def commission(
         },
         "sim.options",
     )
+    out = check_run_directory(out)  # before the plan: a bad --out must not cost a plan first
     t0 = time.perf_counter()
     desc = load_robot_description(robot_yaml(cfg, base))
     pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
@@ -135,7 +135,7 @@ def commission(
         model = build_robot_model(desc, base_pose=pose, workpiece=paths.workpiece.mesh)
     seconds["plan"] = time.perf_counter() - t0
     sim = cfg.sim
-    with _run_directory(out):
+    with _RunDirectory(out) as run_dir:
         if plan is not None:
             (out / "plan").mkdir()
             write_plan_outputs(plan, out / "plan")
@@ -182,7 +182,10 @@ def commission(
                 out,
                 approach_check=_approach_check(model, cfg.planner.swept_clearance_mm * 1e-3),
             )
-            summary = executor.run()
+            try:
+                summary = executor.run()
+            finally:
+                run_dir.executed = executor.started
             seconds["execute"] = time.perf_counter() - t0
             film = backend.film_um()
             tracking = backend.tracking()
@@ -256,7 +259,8 @@ def _approach_check(model, clearance_m: float):
     from stack.kinematics import swept_clearance
 
     def check(path: np.ndarray) -> str | None:
-        c = swept_clearance(model, np.arange(len(path), dtype=float), path)
+        reach = max(0.1, 2 * clearance_m)  # as planning: a clearance beyond reach is no pass
+        c = swept_clearance(model, np.arange(len(path), dtype=float), path, max_distance_m=reach)
         if c.min_clearance_m >= clearance_m:
             return None
         a, b = c.pair
@@ -265,30 +269,59 @@ def _approach_check(model, clearance_m: float):
     return check
 
 
-@contextlib.contextmanager
-def _run_directory(out: Path):
-    """A run writes its log into ``out`` as it goes (a crash keeps what was written), so it
-    is not staged; an earlier run's directory is moved aside to ``.<name>.previous`` and
-    deleted when this run ends. If this run fails before its log exists, the earlier run is
-    put back."""
-    previous = None
+#: files that mark a directory as an earlier spray-stack run (safe to replace)
+RUN_MARKERS = ("run.json", "execution_log.csv", "events.jsonl")
+
+
+def check_run_directory(out: Path) -> Path:
+    """``out`` resolved; refused (one line) unless it is new, empty or an earlier run — a
+    run never replaces a folder it did not write."""
+    out = Path(out).resolve()
+    if out == Path.cwd() or out.parent == out:
+        raise ConfigError(f"--out {out}: name a directory for the run, not this one or /")
     if out.exists():
         if not out.is_dir():
             raise ConfigError(f"--out {out} exists and is not a directory")
-        previous = out.with_name(f".{out.name}.previous")
-        shutil.rmtree(previous, ignore_errors=True)
-        out.rename(previous)
-    out.mkdir(parents=True)
-    try:
-        yield out
-    except BaseException:
-        if not (out / "execution_log.csv").exists():
-            shutil.rmtree(out, ignore_errors=True)
-            if previous is not None:
-                previous.rename(out)
-        raise
-    if previous is not None:
-        shutil.rmtree(previous, ignore_errors=True)
+        entries = [p for p in out.iterdir() if not p.name.startswith(".")]
+        if entries and not any((out / m).exists() for m in RUN_MARKERS):
+            raise ConfigError(
+                f"--out {out} holds files that are not a spray-stack run "
+                f"({', '.join(sorted(p.name for p in entries)[:3])}...); choose another directory"
+            )
+    return out
+
+
+class _RunDirectory:
+    """Where a run writes as it goes (a crash keeps what was written, so it is not staged).
+    An earlier run in it is moved aside to ``.<name>.previous`` and deleted when this run
+    ends; if this run never started moving (refused, failed before), the earlier one is put
+    back. Set ``executed`` once the executor has started."""
+
+    def __init__(self, out: Path):
+        self.out = check_run_directory(out)
+        self.previous: Path | None = None
+        self.executed = False
+
+    def __enter__(self) -> _RunDirectory:
+        out = self.out
+        if out.exists():
+            previous = out.with_name(f".{out.name}.previous")
+            if previous.is_dir():
+                shutil.rmtree(previous)
+            elif previous.exists():
+                previous.unlink()
+            out.rename(previous)
+            self.previous = previous
+        out.mkdir(parents=True)
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is not None and not self.executed:
+            shutil.rmtree(self.out, ignore_errors=True)
+            if self.previous is not None:
+                self.previous.rename(self.out)
+        elif self.previous is not None:
+            shutil.rmtree(self.previous, ignore_errors=True)
 
 
 def _plot_run(out, traj, paths, vertex_film, vertex_ids, q_d, tol, summary) -> None:

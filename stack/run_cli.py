@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     )
     r = result.report
     ex = r["executor"]
-    for fault in r["faults"][1:]:  # the first is the stop reason
+    for fault in r["faults"][1 if r["stop_reason"] else 0 :]:  # the first is the stop reason
         print(f"spraystack run: fault: {fault}", file=sys.stderr)
     drives_on = "drives still enabled after the run" in r["faults"]  # only if asked to disable
     if ex["final_valve_open"] or drives_on:
@@ -53,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(r))
     else:
-        state = "completed" if r["completed"] else f"SAFE STOP: {r['stop_reason']}"
+        why = r["stop_reason"] or "; ".join(r["faults"])
+        state = "completed" if r["completed"] else f"SAFE STOP: {why}"
         sim, plan = r["thickness_um"]["simulated"], r["thickness_um"]["planned"]
         worst = max(r["max_following_error_rad"].values())
         print(f"run           {state}")

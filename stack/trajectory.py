@@ -419,11 +419,15 @@ def _check_limits(p: Path, traj: TrajectoryFile, robot: Any) -> None:
     (|dq| <= 1.5 x v_max x period per joint)."""
     model_names = tuple(getattr(robot, "joint_names", ()) or ())
     vmax = np.asarray(robot.velocity_limits, float)
-    if model_names and model_names != traj.joint_names:
+    if model_names and sorted(model_names) != sorted(traj.joint_names):
         raise SprayStackError(
             f"{p}: trajectory joints {list(traj.joint_names)} do not match robot "
             f"'{traj.robot.name}' joints {list(model_names)}"
         )
+    if model_names and vmax.shape == (len(model_names),):
+        # a robot.yaml may list its joints in another order than the plant (and the file)
+        by_name = dict(zip(model_names, vmax, strict=True))
+        vmax = np.array([by_name[n] for n in traj.joint_names])
     if vmax.shape != (len(traj.joint_names),):
         raise SprayStackError(
             f"{p}: robot '{traj.robot.name}' has {vmax.size} velocity limits for "

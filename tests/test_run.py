@@ -14,12 +14,12 @@ ROOT = Path(__file__).resolve().parents[1]
 PLATE_CELL = ROOT / "sim_configs" / "plate.yaml"
 
 
-def run_cli(*args, **kwargs):
+def run_cli(*args, cwd=ROOT, **kwargs):
     return subprocess.run(
         [sys.executable, "-m", "stack.cli", "run", *args],
         capture_output=True,
         text=True,
-        cwd=ROOT,
+        cwd=cwd,
         **kwargs,
     )
 
@@ -217,6 +217,7 @@ def test_a_new_run_replaces_the_previous_one(tmp_path, plate_run):
     plan, _ = plate_run
     out = tmp_path / "o"
     out.mkdir()
+    (out / "run.json").write_text("{}")  # an earlier run
     (out / "replay.html").write_text("an earlier run")
     res = run_cli(
         str(PLATE_CELL),
@@ -232,3 +233,36 @@ def test_a_new_run_replaces_the_previous_one(tmp_path, plate_run):
     assert "replay.html" not in r["files"] and not (out / "replay.html").exists()
     assert sorted(p.name for p in out.iterdir()) == r["files"]
     assert [p.name for p in tmp_path.iterdir()] == ["o"]  # nothing hidden left behind
+
+
+def test_out_that_is_not_a_run_directory_is_refused_before_planning(tmp_path):
+    project = tmp_path / "project"
+    (project / "src").mkdir(parents=True)
+    (project / "src" / "notes.txt").write_text("keep me")
+    res = run_cli(str(PLATE_CELL), "--out", str(project))
+    assert res.returncode == 2, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert "holds files that are not a spray-stack run (src...)" in last, last
+    assert "IK" not in res.stderr
+    assert (project / "src" / "notes.txt").read_text() == "keep me"
+    res = run_cli(str(PLATE_CELL), "--out", ".", cwd=tmp_path)
+    assert res.returncode == 2 and "not this one or /" in res.stderr.strip().splitlines()[-1]
+
+
+def test_a_refused_run_puts_the_previous_one_back(tmp_path, plate_run):
+    plan, _ = plate_run
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "run.json").write_text('{"earlier": true}')
+    cfg = tmp_path / "cell.yaml"
+    cfg.write_text(
+        PLATE_CELL.read_text().replace(
+            "sim: {backend: drake-sim, meshcat: true}",
+            "sim: {backend: drake-sim, meshcat: false, start_q_deg: [10, 0, 0, 0, 45, 0]}",
+        )
+    )
+    res = run_cli(str(cfg), "--trajectory", str(plan / "plan"), "--out", str(out))
+    assert res.returncode == 2 and "from the trajectory start" in res.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["run.json"]
+    assert json.loads((out / "run.json").read_text()) == {"earlier": True}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.yaml", "o"]

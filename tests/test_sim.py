@@ -757,6 +757,14 @@ def test_approach_through_an_obstacle_is_refused_before_moving():
     with pytest.raises(PreflightError, match="approach to the trajectory start refused: it brings"):
         Executor(be, sweep_trajectory(), opt, approach_check=check).run()
     assert be.simulated_time_s == 0.0 and not be.arm.read().enabled
+    # a required clearance beyond the default 0.1 m query range is still enforced
+    far = trimesh.creation.box(extents=[0.12, 0.12, 0.12])
+    far.apply_translation(build_robot_model(builtin_robot_yaml("paint6")).fk(mid).translation())
+    far.apply_translation([0, 0, -0.25])  # 0.21 m below the nozzle's sweep
+    far_model = build_robot_model(builtin_robot_yaml("paint6"), obstacles=[far])
+    path = np.linspace(start, PAINT6.home, 50)
+    assert _approach_check(far_model, 0.005)(path) is None
+    assert "within" in _approach_check(far_model, 0.5)(path)
     # the same approach with the box out of the way is taken
     clear = _approach_check(build_robot_model(builtin_robot_yaml("paint6")), 0.005)
     be = create_backend(builtin_robot_yaml("paint6"), initial_q=start)

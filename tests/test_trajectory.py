@@ -512,8 +512,22 @@ def test_model_with_other_joints_is_refused(tmp_path, paint6_desc):
     import dataclasses
 
     write_trajectory(tmp_path, _robot_traj(paint6_desc))
-    other = dataclasses.replace(paint6_desc, joint_names=tuple(reversed(paint6_desc.joint_names)))
+    names = paint6_desc.joint_names
+    other = dataclasses.replace(paint6_desc, joint_names=("axis_1", *names[1:]))
     _refused(tmp_path, r"trajectory joints \['joint_1', .*\] do not match robot 'paint6'", other)
+    # the same joints listed in another order (robot.yaml vs plant order) are matched by name
+    reordered = dataclasses.replace(
+        paint6_desc,
+        joint_names=tuple(reversed(names)),
+        velocity_limits=np.asarray(paint6_desc.velocity_limits)[::-1].copy(),
+    )
+    load_trajectory(tmp_path, robot=reordered)
+    slow_first = np.asarray(paint6_desc.velocity_limits, float).copy()
+    slow_first[0] = 1e-3  # joint_1's limit, found by name even in reversed order
+    slowed = dataclasses.replace(
+        paint6_desc, joint_names=tuple(reversed(names)), velocity_limits=slow_first[::-1].copy()
+    )
+    _refused(tmp_path, r"trajectory qd of joint 'joint_1'", slowed)
 
 
 def test_model_like_object_is_checked(tmp_path, paint6_desc):

@@ -199,6 +199,7 @@ class Executor:
         self.log: ExecutionLog | None = None
         self.clock = clock or Clock()
         self.approach_check = approach_check
+        self.started = False  # preflight passed and the drives were enabled
         self._t = 0.0
         self._stop_due = 0.0
 
@@ -358,6 +359,7 @@ class Executor:
         if not result:
             self._close_log()
             raise PreflightError(f"cannot enable the arm: {result.error}")
+        self.started = True
         self._event("start", samples=len(traj.time_s), period_s=dt, realtime=opt.realtime)
         program = [
             ("approach", q, np.zeros(n), False) for q in (approach if approach is not None else [])
