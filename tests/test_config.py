@@ -211,3 +211,12 @@ def test_cli_refuses_bad_cells_before_planning(tmp_path, old, new, message):
     assert len(lines) == 1 and lines[0].startswith("spraystack plan: error:"), res.stderr
     assert str(cfg) in lines[0] and message in lines[0], res.stderr
     assert not out.exists()
+
+
+def test_exponent_floats_without_a_dot_are_numbers(tmp_path):
+    """PyYAML (YAML 1.1) reads `4e-3` as a string; an engineer means 0.004 s."""
+    c = cell(tmp_path, "planner: {timing: {control_period_s: 4e-3}}\n")
+    assert options_from(TimingOptions, c.planner.timing, "planner.timing").control_period_s == 0.004
+    p = tmp_path / "x.yaml"
+    p.write_text("a: 1e5\nb: 12\nc: abc\nd: -2.5E-2\n")
+    assert load_yaml(p) == {"a": 1e5, "b": 12, "c": "abc", "d": -0.025}
