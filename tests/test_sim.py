@@ -770,3 +770,31 @@ def test_approach_through_an_obstacle_is_refused_before_moving():
     be = create_backend(builtin_robot_yaml("paint6"), initial_q=start)
     s = Executor(be, sweep_trajectory(), opt, approach_check=clear).run()
     assert s.completed and s.cycles > len(sweep_trajectory().time_s)
+
+
+def test_a_refused_valve_close_is_resent_during_the_stop(tmp_path):
+    """A close command lost on the bus (write timeout) is sent again until it is taken."""
+    from stack.hal.interfaces import Result
+
+    traj = sweep_trajectory()
+    be = backend(None)
+    write = be.valve.write
+    refused = {"left": 3}
+
+    def flaky_write(open_):
+        if not open_ and refused["left"] > 0:
+            refused["left"] -= 1
+            return Result.fail("PLC write timeout")
+        return write(open_)
+
+    be.valve.write = flaky_write
+
+    def corrupt():
+        traj.q[500:, 0] += 0.05
+
+    at_cycle(be, 500, corrupt)  # 2.0 s in, valve open: a set-point jump stops the run
+    s = Executor(be, traj, log_dir=tmp_path).run()
+    assert "set-point jump" in s.stop_reason and refused["left"] == 0
+    assert s.final_valve_open is False and not be.valve.read().commanded_open
+    steps = [e.get("step") for e in events(tmp_path) if e["event"] == "safe_stop"]
+    assert "valve confirmed closed" in steps

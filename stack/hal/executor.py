@@ -651,15 +651,19 @@ class Executor:
         be, dt = self.backend, self.traj.control_period_s
         cycles = 0
         for _ in range(max(int(self.opt.valve_close_timeout_s / dt), 1)):
-            if not be.valve.read().open:
+            valve = be.valve.read()
+            if not valve.open and not valve.commanded_open:
                 self._event("safe_stop", step="valve confirmed closed")
                 return cycles, True
+            if valve.commanded_open:  # the close was not taken (e.g. a write timeout): resend
+                be.valve.write(False)
             be.arm.write(hold, np.zeros_like(hold))  # a faulted arm refuses: time still passes
             if not self._stop_cycle():
                 break
             cycles += 1
             self._log_stop(hold)
-        if be.valve.read().open:
+        valve = be.valve.read()
+        if valve.open or valve.commanded_open:
             self._event("fault", reason="valve still reported open after the stop")
             return cycles, False
         self._event("safe_stop", step="valve confirmed closed")
