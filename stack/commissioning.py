@@ -134,7 +134,12 @@ def commission(
         paths = plan_paths(cfg, base, progress=progress)
         model = build_robot_model(desc, base_pose=pose, workpiece=paths.workpiece.mesh)
     seconds["plan"] = time.perf_counter() - t0
-    sim = cfg.sim
+    steps = traj.control_period_s / sim.time_step_s
+    if sim.backend == "drake-sim" and abs(steps - round(steps)) > 1e-6:
+        raise ConfigError(
+            f"trajectory control period {traj.control_period_s} s is not an integer "
+            f"multiple of sim.time_step_s ({sim.time_step_s} s)"
+        )
     with _RunDirectory(out) as run_dir:
         if plan is not None:
             (out / "plan").mkdir()
@@ -153,12 +158,6 @@ def commission(
             planned = predicted_film(paths, traj, model)
             seconds["prediction"] = time.perf_counter() - t0
 
-        steps = traj.control_period_s / sim.time_step_s
-        if sim.backend == "drake-sim" and abs(steps - round(steps)) > 1e-6:
-            raise ConfigError(
-                f"trajectory control period {traj.control_period_s} s is not an integer "
-                f"multiple of sim.time_step_s ({sim.time_step_s} s)"
-            )
         t0 = time.perf_counter()
         backend = create_backend(
             sim.backend,
