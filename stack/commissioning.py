@@ -103,7 +103,7 @@ def commission(
     progress: bool = False,
 ) -> RunResult:
     from stack.robot import build_robot_model, load_robot_description
-    from stack.sim.options import SimOptions
+    from stack.sim.options import SimOptions, period_fits_step
 
     seconds: dict[str, float] = {}
     # sim options and faults are checked before the plan: a typo must not cost a plan first
@@ -134,8 +134,7 @@ def commission(
         paths = plan_paths(cfg, base, progress=progress)
         model = build_robot_model(desc, base_pose=pose, workpiece=paths.workpiece.mesh)
     seconds["plan"] = time.perf_counter() - t0
-    steps = traj.control_period_s / sim.time_step_s
-    if sim.backend == "drake-sim" and abs(steps - round(steps)) > 1e-6:
+    if sim.backend == "drake-sim" and not period_fits_step(traj.control_period_s, sim.time_step_s):
         raise ConfigError(
             f"trajectory control period {traj.control_period_s} s is not an integer "
             f"multiple of sim.time_step_s ({sim.time_step_s} s)"

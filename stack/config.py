@@ -290,12 +290,12 @@ class CellConfig(PathsConfig):
     def _period_fits_sim_step(self) -> CellConfig:
         if self.sim.backend != "drake-sim":
             return self
+        from stack.sim.options import period_fits_step
         from stack.timing import TimingOptions
 
         period = options_from(TimingOptions, self.planner.timing, "planner.timing").control_period_s
         step = self.sim.time_step_s
-        steps = round(period / step)
-        if steps < 1 or abs(steps * step - period) > 1e-9:  # as stack.sim.cell.SimCell.advance
+        if not period_fits_step(period, step):
             raise ConfigError(
                 f"planner.timing.control_period_s: {period} s is not an integer multiple of "
                 f"sim.time_step_s ({step} s)"

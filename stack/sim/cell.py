@@ -58,7 +58,7 @@ from stack.sim.faults import (
     ValveStuckClosed,
 )
 from stack.sim.film import FilmAccumulator
-from stack.sim.options import SimOptions
+from stack.sim.options import SimOptions, period_fits_step
 
 
 def urdf_effort_limits(urdf_path: Path) -> dict[str, float]:
@@ -447,11 +447,11 @@ class SimCell:
     # ------------------------------------------------------------------ stepping
     def advance(self, period_s: float) -> None:
         """Step the plant by one control period in ``time_step_s`` steps (lock-step)."""
-        steps = int(round(period_s / self.h))
-        if steps < 1 or abs(steps * self.h - period_s) > 1e-9:
+        if not period_fits_step(period_s, self.h):
             raise ValueError(
                 f"control period {period_s} s is not a multiple of the {self.h} s plant step"
             )
+        steps = int(round(period_s / self.h))
         if self.enabled and self._pending_target is not None:
             p0, v0 = self._target
             p1, v1 = self._pending_target

@@ -12,6 +12,13 @@ from stack.sim.faults import Fault
 DEFAULT_BANDWIDTH_HZ = 20.0
 
 
+def period_fits_step(period_s: float, step_s: float) -> bool:
+    """True if a control period is a whole number (>= 1) of plant steps: the simulator steps
+    in lock-step with the executor and cannot cycle otherwise."""
+    steps = round(period_s / step_s)
+    return steps >= 1 and abs(steps * step_s - period_s) <= 1e-9
+
+
 @dataclass(frozen=True)
 class SimOptions:
     """How the Drake cell is built and how its devices behave.
