@@ -103,7 +103,6 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
 
 
 def run(args: argparse.Namespace) -> int:
-    from stack.io import write_json_atomic
     from stack.pipeline import staged_directory
     from stack.planning import plan_cell, write_plan_outputs
 
@@ -116,9 +115,7 @@ def run(args: argparse.Namespace) -> int:
         more = f" (and {len(warnings) - 1} more)" if len(warnings) > 1 else ""
         raise PlanningError(f"{warnings[0]}{more}; --strict: nothing written to {args.out}")
     with staged_directory(args.out) as tmp:
-        report = write_plan_outputs(result, tmp)
-        report["warnings"] = warnings
-        write_json_atomic(tmp / "report.json", report)
+        report = write_plan_outputs(result, tmp, warnings)
     if args.json:
         print(json.dumps(report))
     else:

@@ -239,8 +239,9 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     )
 
 
-def write_plan_outputs(result: PlanResult, out: Path) -> dict:
-    """trajectory.npz + trajectory.csv, report.json, pictures; returns the report."""
+def write_plan_outputs(result: PlanResult, out: Path, warnings: list[str] | None = None) -> dict:
+    """trajectory.npz + trajectory.csv, report.json (with ``warnings`` if given), pictures;
+    returns the report."""
     from stack.coating import plot_thickness_map
     from stack.io import write_json_atomic
     from stack.trajectory import write_trajectory
@@ -275,6 +276,8 @@ def write_plan_outputs(result: PlanResult, out: Path) -> dict:
             title=f"TTOI convergence ({result.tour.method})",
         )
     report = result.report()
+    if warnings is not None:
+        report["warnings"] = warnings
     write_json_atomic(out / "report.json", report)
     return report
 
