@@ -257,8 +257,7 @@ def _approach_check(model, clearance_m: float):
     from stack.kinematics import swept_clearance
 
     def check(path: np.ndarray) -> str | None:
-        reach = max(0.1, 2 * clearance_m)  # as planning: a clearance beyond reach is no pass
-        c = swept_clearance(model, np.arange(len(path), dtype=float), path, max_distance_m=reach)
+        c = swept_clearance(model, np.arange(len(path), dtype=float), path, required_m=clearance_m)
         if c.min_clearance_m >= clearance_m:
             return None
         a, b = c.pair

@@ -654,11 +654,16 @@ def swept_clearance(
     q: np.ndarray,
     max_joint_step_rad: float = 0.002,
     max_distance_m: float = 0.1,
+    required_m: float = 0.0,
 ) -> SweptClearance:
     """Signed-distance query at every trajectory sample, and at linearly interpolated
     configurations wherever consecutive samples are more than ``max_joint_step_rad`` apart
     in any joint (0.002 rad is 4 mm of sweep at 2 m reach), so a joint curve that dips
-    into the part between two collision-free IK poses is found."""
+    into the part between two collision-free IK poses is found.
+
+    ``required_m``: the clearance the caller will demand; the query reaches at least twice
+    that, so a minimum beyond ``max_distance_m`` is not reported as "nothing near"."""
+    max_distance_m = max(max_distance_m, 2 * required_m)
     time_s = np.asarray(time_s, float)
     q = np.asarray(q, float)
     steps = np.abs(np.diff(q, axis=0)).max(axis=1) if len(q) > 1 else np.zeros(0)

@@ -191,7 +191,7 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     if model.has_collision_environment:
         t0 = time.perf_counter()
         need = cfg.planner.swept_clearance_mm * MM
-        clearance = swept_clearance(model, timed.time_s, timed.q, max_distance_m=max(0.1, 2 * need))
+        clearance = swept_clearance(model, timed.time_s, timed.q, required_m=need)
         seconds["swept_clearance"] = time.perf_counter() - t0
         if clearance.min_clearance_m < need:
             a, b = clearance.pair
