@@ -15,8 +15,13 @@ import argparse
 import json
 import time
 
-from stack.kinematics import IKOptions, solve_gun_path, synthetic_panel_mesh, synthetic_raster_path
-from stack.robot import build_robot_model, builtin_robot_yaml
+from stack.motion.kinematics import (
+    IKOptions,
+    solve_gun_path,
+    synthetic_panel_mesh,
+    synthetic_raster_path,
+)
+from stack.motion.robot import build_robot_model, builtin_robot_yaml
 
 
 def main() -> int:

@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-from stack.coating import predict_thickness
 from stack.config import PathsConfig
-from stack.pipeline import plan_paths
-from stack.raster import program_from_strokes
+from stack.jobs.paths import plan_paths
+from stack.surface.coating import predict_thickness
+from stack.surface.raster import program_from_strokes
 
 
 def bench(part: str) -> dict:

@@ -11,8 +11,8 @@ import json
 import time
 from pathlib import Path
 
-from stack.plan_cli import load_cell
-from stack.planning import plan_cell
+from stack.cli.plan import load_cell
+from stack.jobs.plan import plan_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -11,8 +11,8 @@ import json
 import tempfile
 from pathlib import Path
 
-from stack.commissioning import commission
-from stack.plan_cli import load_cell
+from stack.cli.plan import load_cell
+from stack.jobs.run import commission
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -20,12 +20,17 @@ import numpy as np
 
 from stack.deposition.models import ParabolicModel
 from stack.hal.executor import Executor
-from stack.kinematics import IKOptions, solve_gun_path, synthetic_panel_mesh, synthetic_raster_path
-from stack.robot import build_robot_model, builtin_robot_yaml
+from stack.motion.kinematics import (
+    IKOptions,
+    solve_gun_path,
+    synthetic_panel_mesh,
+    synthetic_raster_path,
+)
+from stack.motion.robot import build_robot_model, builtin_robot_yaml
+from stack.motion.timing import time_joint_path
+from stack.motion.trajectory import from_timed
 from stack.sim import SimOptions, create_backend
-from stack.timing import time_joint_path
-from stack.trajectory import from_timed
-from stack.workpiece import workpiece_from_mesh
+from stack.surface.workpiece import workpiece_from_mesh
 
 SIZE = (0.49, 0.9)  # 7 strokes of 0.9 m: > 30 s of trajectory
 

@@ -9,10 +9,10 @@ import argparse
 import json
 import time
 
-from stack.kinematics import IKOptions, solve_gun_path, synthetic_raster_path
-from stack.robot import build_robot_model, builtin_robot_yaml
-from stack.timing import TimingOptions, time_joint_path
-from stack.trajectory import from_timed, write_trajectory
+from stack.motion.kinematics import IKOptions, solve_gun_path, synthetic_raster_path
+from stack.motion.robot import build_robot_model, builtin_robot_yaml
+from stack.motion.timing import TimingOptions, time_joint_path
+from stack.motion.trajectory import from_timed, write_trajectory
 
 
 def main() -> int:

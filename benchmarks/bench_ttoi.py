@@ -25,7 +25,7 @@ patch level and up to 500 strokes, straight retract-move-approach at 2000 stroke
 runs here including long reference runs of ``aco`` with several seeds.  A lower bound
 (segment lengths + half an assignment-problem relaxation of the transitions, valid for
 symmetric costs) is printed for stroke-level instances to show how far "best known" could
-still be from optimal.  If ``stack.raster`` can produce strokes for ``demo:compound``, a
+still be from optimal.  If ``stack.surface.raster`` can produce strokes for ``demo:compound``, a
 Table-1-style comparison is printed too; otherwise the script says so.
 """
 
@@ -42,7 +42,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stack.raster import Stroke  # noqa: E402
+from stack.surface.raster import Stroke  # noqa: E402
 from stack.ttoi import AirMoveCost, cost_matrix, patch_instance, stroke_instance  # noqa: E402
 from stack.ttoi.convergence import plot_convergence  # noqa: E402
 from stack.ttoi.solvers import Problem, solve_problem  # noqa: E402
@@ -351,7 +351,7 @@ def table1(out: list[str]) -> None:
     """
     try:
         from stack.config import PathsConfig
-        from stack.pipeline import plan_paths
+        from stack.jobs.paths import plan_paths
 
         res = plan_paths(PathsConfig(), part="demo:compound")
     except Exception as exc:  # the workpiece / raster stages are written elsewhere

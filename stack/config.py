@@ -216,17 +216,17 @@ class PlannerConfig(_Section):
     air_step_mm: float = Field(10.0, ge=0.1)
     # the timed trajectory must keep this clearance to the part/obstacles between poses too
     swept_clearance_mm: float = Field(5.0, ge=0)
-    ik: dict[str, Any] = {}  # stack.kinematics.IKOptions fields
-    timing: dict[str, Any] = {}  # stack.timing.TimingOptions fields
+    ik: dict[str, Any] = {}  # stack.motion.kinematics.IKOptions fields
+    timing: dict[str, Any] = {}  # stack.motion.timing.TimingOptions fields
 
     @model_validator(mode="after")
     def _check_options(self) -> PlannerConfig:
         if self.ik:
-            from stack.kinematics import IKOptions
+            from stack.motion.kinematics import IKOptions
 
             options_from(IKOptions, self.ik, "planner.ik")
         if self.timing:
-            from stack.timing import TimingOptions
+            from stack.motion.timing import TimingOptions
 
             options_from(TimingOptions, self.timing, "planner.timing")
         return self
@@ -290,8 +290,8 @@ class CellConfig(PathsConfig):
     def _period_fits_sim_step(self) -> CellConfig:
         if self.sim.backend != "drake-sim":
             return self
+        from stack.motion.timing import TimingOptions
         from stack.sim.options import period_fits_step
-        from stack.timing import TimingOptions
 
         period = options_from(TimingOptions, self.planner.timing, "planner.timing").control_period_s
         step = self.sim.time_step_s

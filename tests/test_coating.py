@@ -4,15 +4,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from stack.coating import (
+from stack.deposition import EllipticalBetaModel, ParabolicModel, optimise_overlap
+from stack.errors import ConfigError
+from stack.surface.coating import (
     SprayProgram,
     ThicknessStats,
     even_surface_samples,
     footprint_rate,
     predict_thickness,
 )
-from stack.deposition import EllipticalBetaModel, ParabolicModel, optimise_overlap
-from stack.errors import ConfigError
 
 
 def plate_mesh(size=(1.0, 0.6), step=0.005):

@@ -9,10 +9,10 @@ import pytest
 
 from stack.config import CellConfig, load_yaml, options_from, parse_config
 from stack.errors import ConfigError
-from stack.kinematics import IKOptions
+from stack.motion.kinematics import IKOptions
+from stack.motion.timing import TimingOptions
 from stack.sim.faults import EStop, JointLag
 from stack.sim.options import SimOptions
-from stack.timing import TimingOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 PLATE_CELL = ROOT / "sim_configs" / "plate.yaml"

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from stack.kinematics import (
+from stack.motion.kinematics import (
     GunPoseIK,
     IKOptions,
     PoseStatus,
@@ -17,8 +17,8 @@ from stack.kinematics import (
     swept_clearance,
     synthetic_raster_path,
 )
-from stack.raster import GunPath
-from stack.robot import ROBOTS_DIR, build_robot_model, builtin_robot_yaml
+from stack.motion.robot import ROBOTS_DIR, build_robot_model, builtin_robot_yaml
+from stack.surface.raster import GunPath
 
 
 @pytest.fixture(scope="module")

@@ -11,10 +11,10 @@ import pytest
 from stack.config import PathsConfig, parse_config
 from stack.deposition import ParabolicModel, optimise_overlap
 from stack.errors import ConfigError
-from stack.pipeline import load_strokes, plan_paths
-from stack.raster import RasterOptions, raster_patch
-from stack.segmentation import segment
-from stack.workpiece import load_workpiece
+from stack.jobs.paths import load_strokes, plan_paths
+from stack.surface.raster import RasterOptions, raster_patch
+from stack.surface.segmentation import segment
+from stack.surface.workpiece import load_workpiece
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"

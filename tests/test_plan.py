@@ -10,10 +10,10 @@ import pytest
 import yaml
 
 from stack.errors import SprayStackError
-from stack.planning import paint_flow
-from stack.robot import builtin_robot_yaml, load_robot_description
-from stack.timing import ValveEvent
-from stack.trajectory import load_trajectory
+from stack.jobs.plan import paint_flow
+from stack.motion.robot import builtin_robot_yaml, load_robot_description
+from stack.motion.timing import ValveEvent
+from stack.motion.trajectory import load_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 PLATE_CELL = ROOT / "sim_configs" / "plate.yaml"
@@ -149,7 +149,7 @@ def test_patch_granularity_with_the_paper_aco(tmp_path):
 
 
 def test_tour_cut_short_by_the_time_cap_is_flagged():
-    from stack.plan_cli import load_cell, plan_warnings
+    from stack.cli.plan import load_cell, plan_warnings
 
     cfg, _ = load_cell(PLATE_CELL)
     report = {

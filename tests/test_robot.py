@@ -10,8 +10,8 @@ import pytest
 import trimesh
 
 from stack.errors import ConfigError
-from stack.kinematics import synthetic_panel_mesh
-from stack.robot import (
+from stack.motion.kinematics import synthetic_panel_mesh
+from stack.motion.robot import (
     ROBOTS_DIR,
     build_robot_model,
     builtin_robot_yaml,

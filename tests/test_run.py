@@ -66,7 +66,7 @@ def test_valve_is_never_open_outside_strokes(plate_run):
     log = np.genfromtxt(
         out / "execution_log.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"
     )
-    from stack.trajectory import load_trajectory
+    from stack.motion.trajectory import load_trajectory
 
     traj = load_trajectory(out / "plan")
     run = log[log["phase"] == "run"]
@@ -80,7 +80,7 @@ def test_valve_is_never_open_outside_strokes(plate_run):
     # geometry, independent of the timing code: wherever the valve is open the gun is at the
     # 100 mm standoff over the plate (z = 0, painted from +z) and aims straight down; the air
     # moves between strokes retract 50 mm and never spray
-    from stack.robot import build_robot_model, builtin_robot_yaml
+    from stack.motion.robot import build_robot_model, builtin_robot_yaml
 
     model = build_robot_model(
         builtin_robot_yaml("paint6"), base_pose={"xyz": [-1.2, 0, -0.35], "rpy_deg": [0, 0, 0]}

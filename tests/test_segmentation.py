@@ -9,8 +9,8 @@ import pytest
 import trimesh
 
 from stack.errors import ConfigError
-from stack.segmentation import SegmentationOptions, segment
-from stack.workpiece import load_workpiece, workpiece_from_mesh
+from stack.surface.segmentation import SegmentationOptions, segment
+from stack.surface.workpiece import load_workpiece, workpiece_from_mesh
 
 DATA = os.path.join(os.path.dirname(__file__), "data")
 R_TROUGH = 0.11 / np.sin(np.radians(40))

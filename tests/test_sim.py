@@ -13,11 +13,11 @@ import signal
 import numpy as np
 import pytest
 
-from stack.coating import SprayProgram, predict_thickness
 from stack.deposition.models import ParabolicModel
 from stack.hal.executor import Clock, Executor, ExecutorOptions, PreflightError
 from stack.hal.interfaces import Lifecycle
-from stack.robot import builtin_robot_yaml, load_robot_description
+from stack.motion.robot import builtin_robot_yaml, load_robot_description
+from stack.motion.trajectory import TrajectoryFile
 from stack.sim import (
     DoorOpen,
     EStop,
@@ -29,8 +29,8 @@ from stack.sim import (
     create_backend,
 )
 from stack.sim.devices import ValveModel
-from stack.trajectory import TrajectoryFile
-from stack.workpiece import load_workpiece
+from stack.surface.coating import SprayProgram, predict_thickness
+from stack.surface.workpiece import load_workpiece
 
 DT = 0.004
 PAINT6 = load_robot_description(builtin_robot_yaml("paint6"))
@@ -194,7 +194,7 @@ def test_film_only_where_the_simulated_gun_sprayed(painted_run, plate):
     assert band.sum() > 20 and film[band].min() > 20.0
     # equals the film the *ideal* gun would lay with the same valve timing, within 2 %
     mask = traj.time_s <= VALVE_S[1] + 0.2
-    from stack.robot import build_robot_model
+    from stack.motion.robot import build_robot_model
 
     model = build_robot_model(builtin_robot_yaml("paint6"))
     P, A = model.tcp_points_axes(traj.q[mask])
@@ -438,16 +438,16 @@ def test_planned_raster_deposits_the_planned_coating():
     """Plan → IK → TOPP-RA → executor → simulated cell: the film the simulated gun lays equals
     the plan's prediction (same deposition model) to well under 1 % - the arm tracks to
     < 0.1 mrad and the valve delays are exactly those the planner led the events by."""
-    from stack.kinematics import (
+    from stack.motion.kinematics import (
         IKOptions,
         solve_gun_path,
         synthetic_panel_mesh,
         synthetic_raster_path,
     )
-    from stack.robot import build_robot_model
-    from stack.timing import time_joint_path
-    from stack.trajectory import from_timed
-    from stack.workpiece import workpiece_from_mesh
+    from stack.motion.robot import build_robot_model
+    from stack.motion.timing import time_joint_path
+    from stack.motion.trajectory import from_timed
+    from stack.surface.workpiece import workpiece_from_mesh
 
     robot = build_robot_model(builtin_robot_yaml("paint6"))
     gun = synthetic_raster_path(size=(0.21, 0.5))
@@ -723,9 +723,9 @@ def test_system_exit_inside_a_cycle_still_stops_safely(tmp_path):
 
 def test_valve_confirmation_follows_the_guns_declared_delays():
     """A gun declared with a 0.2 s open delay is not a valve fault; one slower than declared is."""
-    from stack.commissioning import executor_options
-    from stack.plan_cli import load_cell
-    from stack.robot import GunSpec
+    from stack.cli.plan import load_cell
+    from stack.jobs.run import executor_options
+    from stack.motion.robot import GunSpec
 
     cfg, _ = load_cell(None)
     slow_gun = GunSpec(valve_open_delay_s=0.2, valve_close_delay_s=0.05)
@@ -742,8 +742,8 @@ def test_approach_through_an_obstacle_is_refused_before_moving():
     """--approach: the slow joint move to the start is swept-checked like a planned one."""
     import trimesh
 
-    from stack.commissioning import _approach_check
-    from stack.robot import build_robot_model
+    from stack.jobs.run import _approach_check
+    from stack.motion.robot import build_robot_model
 
     start = PAINT6.home.copy()
     start[0] -= 0.6  # the straight move back to home swings the gun through the box

@@ -12,11 +12,11 @@ from subprocess import PIPE
 import numpy as np
 import pytest
 
-from stack import timing
 from stack.errors import ConfigError, PlanningError
-from stack.kinematics import IKOptions, solve_gun_path, synthetic_raster_path
-from stack.robot import ROBOTS_DIR, build_robot_model, builtin_robot_yaml
-from stack.timing import TimingOptions, time_joint_path
+from stack.motion import timing
+from stack.motion.kinematics import IKOptions, solve_gun_path, synthetic_raster_path
+from stack.motion.robot import ROBOTS_DIR, build_robot_model, builtin_robot_yaml
+from stack.motion.timing import TimingOptions, time_joint_path
 
 V = 0.2563
 ROOT = Path(__file__).resolve().parents[1]
@@ -179,8 +179,8 @@ def test_failed_poses_need_explicit_skip(paint6, planned):
 
 @pytest.mark.slow
 def test_hood_sized_program_end_to_end(paint6, tmp_path):
-    from stack.kinematics import synthetic_panel_mesh
-    from stack.trajectory import from_timed, load_trajectory, write_trajectory
+    from stack.motion.kinematics import synthetic_panel_mesh
+    from stack.motion.trajectory import from_timed, load_trajectory, write_trajectory
 
     m = build_robot_model(builtin_robot_yaml("paint6"), workpiece=synthetic_panel_mesh())
     gp = synthetic_raster_path()
@@ -228,8 +228,8 @@ def test_too_many_samples_refused_before_sampling(paint6, planned, monkeypatch):
 
 # ------------------------------------------------------------------ plan CLI: speed and film
 def test_plan_warnings_name_the_cause():
+    from stack.cli.plan import plan_warnings
     from stack.config import CellConfig
-    from stack.plan_cli import plan_warnings
 
     cfg = CellConfig()  # 50 ± 10 µm
     film = {"mean": 80.0, "min": 70.0, "max": 90.0, "within_tolerance_fraction": 0.2}

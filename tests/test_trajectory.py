@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-import stack.trajectory as trajectory
+import stack.motion.trajectory as trajectory
 from stack.errors import SprayStackError
-from stack.robot import RobotId
-from stack.trajectory import (
+from stack.motion.robot import RobotId
+from stack.motion.trajectory import (
     FORMAT_VERSION,
     TrajectoryFile,
     load_trajectory,
@@ -120,7 +120,7 @@ def test_shape_mismatch_is_refused(tmp_path):
 def test_from_timed(tmp_path):
     from types import SimpleNamespace
 
-    from stack.timing import ValveEvent
+    from stack.motion.timing import ValveEvent
 
     tr = _traj(50)  # valve closed again at the end
     timed = SimpleNamespace(
@@ -441,7 +441,7 @@ def test_pickled_member_is_refused(tmp_path):
 
 @pytest.fixture(scope="module")
 def paint6_desc():
-    from stack.robot import builtin_robot_yaml, load_robot_description
+    from stack.motion.robot import builtin_robot_yaml, load_robot_description
 
     return load_robot_description(builtin_robot_yaml("paint6"))
 

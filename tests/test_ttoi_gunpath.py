@@ -7,7 +7,7 @@ import pytest
 from ttoi_helpers import make_stroke, patch_grid
 
 from stack.errors import ConfigError
-from stack.raster import GunPath
+from stack.surface.raster import GunPath
 from stack.ttoi import Tour, Visit, expand_patch_tour, gun_path, order_patches, order_strokes
 
 

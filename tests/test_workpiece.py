@@ -1,4 +1,4 @@
-"""Workpiece loading, units, pose, repair, errors and normals (stack/workpiece.py)."""
+"""Workpiece loading, units, pose, repair, errors and normals (stack/surface/workpiece.py)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from stack import demo_parts
 from stack.errors import ConfigError, MeshError
-from stack.workpiece import (
+from stack.surface import demo_parts
+from stack.surface.workpiece import (
     UnitsGuessWarning,
     angle_weighted_vertex_normals,
     estimate_refined_faces,

@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 
-from stack.raster import Stroke
+from stack.surface.raster import Stroke
 from stack.ttoi import AirMoveCost, EuclideanCost, cost_matrix, endpoint_instance, stroke_instance
 from stack.ttoi.solvers import Problem
 

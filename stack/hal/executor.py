@@ -29,7 +29,7 @@ import numpy as np
 
 from stack.errors import SprayStackError
 from stack.hal.interfaces import ArmState, Backend, Lifecycle, Result
-from stack.trajectory import TrajectoryFile
+from stack.motion.trajectory import TrajectoryFile
 
 
 class PreflightError(SprayStackError):

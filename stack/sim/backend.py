@@ -33,7 +33,7 @@ from stack.hal.interfaces import (
     ValveInterface,
     ValveState,
 )
-from stack.robot import RobotDescription, load_robot_description
+from stack.motion.robot import RobotDescription, load_robot_description
 from stack.sim.cell import SimCell
 from stack.sim.options import SimOptions
 
@@ -368,8 +368,8 @@ def create_backend(
     """The ``drake-sim`` backend, configured and activated unless told otherwise.
 
     ``robot``: a ``robot.yaml`` path or a :class:`RobotDescription`. ``base_pose``: robot
-    base in the cell frame (see :func:`stack.robot.as_transform`). ``workpiece``: a
-    :class:`stack.workpiece.Workpiece` (visual body; collision with
+    base in the cell frame (see :func:`stack.motion.robot.as_transform`). ``workpiece``: a
+    :class:`stack.surface.workpiece.Workpiece` (visual body; collision with
     ``options.workpiece_collision``). ``deposition_model`` + ``film_points`` /
     ``film_normals``: where film accumulates (default: all workpiece vertices with their
     normals). ``cell_id``: a mapping (or just a name) preflight compares with the

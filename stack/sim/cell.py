@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from stack.errors import ConfigError
-from stack.robot import (
+from stack.motion.robot import (
     RobotDescription,
     as_transform,
     plant_joints,

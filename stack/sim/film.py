@@ -3,8 +3,8 @@
 The simulated cell hands in one sample per control cycle: the TCP position and spray axis
 from forward kinematics of the *simulated* plant state, the simulated time, and whether the
 simulated valve reports paint flowing. Every ``chunk_s`` of simulated time the samples are
-turned into a :class:`stack.coating.SprayProgram` and the film they lay is added with
-:func:`stack.coating.predict_thickness`. The last sample of a chunk is kept as the first of
+turned into a :class:`stack.surface.coating.SprayProgram` and the film they lay is added with
+:func:`stack.surface.coating.predict_thickness`. The last sample of a chunk is kept as the first of
 the next, so no time slice is lost or counted twice at a chunk boundary.
 """
 
@@ -15,14 +15,14 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from stack.coating import (
+from stack.deposition.models import DepositionModel
+from stack.surface.coating import (
     MAX_STEP_M,
     REACH_RADII,
     REACH_STANDOFFS,
     SprayProgram,
     predict_thickness,
 )
-from stack.deposition.models import DepositionModel
 
 
 class FilmAccumulator:

@@ -78,7 +78,7 @@ def order_strokes(
     iterations: int | None = None,
     **options,
 ) -> Tour:
-    """Stroke granularity: every :class:`stack.raster.Stroke` is an edge, either direction.
+    """Stroke granularity: every :class:`stack.surface.raster.Stroke` is an edge, either direction.
 
     Default cost: air move with ``retract`` (m) along the stroke-end normals, around
     ``obstacle`` (a trimesh.Trimesh, e.g. the workpiece) if given.

@@ -27,7 +27,7 @@ import numpy as np
 from stack.errors import ConfigError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from stack.raster import Stroke
+    from stack.surface.raster import Stroke
 
 
 class Visit(NamedTuple):

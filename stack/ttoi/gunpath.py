@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from stack.errors import ConfigError
-from stack.raster import GunPath, Stroke
+from stack.surface.raster import GunPath, Stroke
 from stack.ttoi.costs import AirMoveCost
 from stack.ttoi.graph import Tour, Visit, raster_variant, zigzag
 

@@ -29,8 +29,8 @@ from enum import StrEnum
 
 import numpy as np
 
-from stack.raster import GunPath
-from stack.robot import IK_TARGET_FRAME, RobotModel
+from stack.motion.robot import IK_TARGET_FRAME, RobotModel
+from stack.surface.raster import GunPath
 
 
 class PoseStatus(StrEnum):
@@ -703,7 +703,7 @@ def synthetic_raster_path(
     each stroke has ``lead_m`` valve-off lead-in/lead-out past the panel edge, neighbouring
     strokes are joined by ``air_poses`` air-move poses lifted by ``air_lift_m``.
     """
-    from stack.raster import Stroke
+    from stack.surface.raster import Stroke
 
     c = np.asarray(center, float)
     R = crown_radius_m

@@ -21,8 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from stack.commissioning import commission
-    from stack.plan_cli import load_cell
+    from stack.cli.plan import load_cell
+    from stack.jobs.run import commission
 
     cfg, base = load_cell(args.config)
     result = commission(

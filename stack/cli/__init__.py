@@ -17,13 +17,16 @@ from stack.errors import SprayStackError
 #: subcommand name -> (module path, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "deposition": (
-        "stack.deposition.cli",
+        "stack.cli.deposition",
         "deposition model and optimal stroke overlap / gun speed (reference §1)",
     ),
-    "paths": ("stack.paths_cli", "workpiece -> patches -> strokes and gun poses -> coating"),
-    "order": ("stack.ttoi.cli", "order trajectories into the shortest tour (TTOI, reference §2-3)"),
-    "plan": ("stack.plan_cli", "whole chain to a timed joint trajectory (IK + TOPP-RA)"),
-    "run": ("stack.run_cli", "execute a trajectory on the simulated cell"),
+    "paths": ("stack.cli.paths", "workpiece -> patches -> strokes and gun poses -> coating"),
+    "order": (
+        "stack.cli.order",
+        "order trajectories into the shortest tour (TTOI, reference §2-3)",
+    ),
+    "plan": ("stack.cli.plan", "whole chain to a timed joint trajectory (IK + TOPP-RA)"),
+    "run": ("stack.cli.run", "execute a trajectory on the simulated cell"),
 }
 
 

@@ -17,14 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.coating import (
-    SprayProgram,
-    ThicknessStats,
-    even_surface_samples,
-    plot_thickness_histogram,
-    plot_thickness_map,
-    predict_thickness,
-)
 from stack.config import PathsConfig, resolve_path
 from stack.deposition import (
     DepositionModel,
@@ -37,7 +29,15 @@ from stack.deposition import (
 from stack.deposition.models import at_standoff
 from stack.errors import ConfigError, MeshError
 from stack.io import save_figure_atomic, write_json_atomic
-from stack.raster import (
+from stack.surface.coating import (
+    SprayProgram,
+    ThicknessStats,
+    even_surface_samples,
+    plot_thickness_histogram,
+    plot_thickness_map,
+    predict_thickness,
+)
+from stack.surface.raster import (
     RasterOptions,
     SeamTuning,
     Stroke,
@@ -45,8 +45,8 @@ from stack.raster import (
     raster_patch,
     tune_seam_speeds,
 )
-from stack.segmentation import Patches, SegmentationOptions, segment
-from stack.workpiece import Workpiece, load_workpiece
+from stack.surface.segmentation import Patches, SegmentationOptions, segment
+from stack.surface.workpiece import Workpiece, load_workpiece
 
 MM = 1e-3
 STROKES_FORMAT = "spray-stack/strokes"

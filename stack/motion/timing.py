@@ -34,9 +34,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stack.errors import ConfigError, PlanningError
-from stack.kinematics import JointPath
-from stack.raster import GunPath
-from stack.robot import RobotModel
+from stack.motion.kinematics import JointPath
+from stack.motion.robot import RobotModel
+from stack.surface.raster import GunPath
 
 logging.getLogger("toppra").setLevel(logging.ERROR)
 
@@ -350,7 +350,7 @@ def _check_duration(seg: _Seg, dt: float) -> None:
         raise PlanningError(
             f"{where} (poses {int(seg.idx[0])}-{int(seg.idx[-1])}) takes {seg.duration:.4g} s: "
             f"{n:.3g} samples at the {1e3 * dt:g} ms control period exceed the limit of "
-            f"{MAX_SAMPLES:,} (stack.timing.MAX_SAMPLES); check the gun speed, the robot's "
+            f"{MAX_SAMPLES:,} (stack.motion.timing.MAX_SAMPLES); check the gun speed, the robot's "
             "joint limits and planner.timing.control_period_s (in s)"
         )
 
@@ -589,7 +589,7 @@ def time_joint_path(
         raise PlanningError(
             f"the timed program takes {total:.4g} s: {total / dt:.3g} samples at the "
             f"{1e3 * dt:g} ms control period exceed the limit of {MAX_SAMPLES:,} "
-            "(stack.timing.MAX_SAMPLES); check the gun speed, the robot's joint limits and "
+            "(stack.motion.timing.MAX_SAMPLES); check the gun speed, the robot's joint limits and "
             "planner.timing.control_period_s (in s)"
         )
     n_samples = int(math.floor(total / dt + 1e-9)) + 1

@@ -25,8 +25,8 @@ import numpy as np
 import trimesh
 from trimesh.geometry import weighted_vertex_normals
 
-from stack.demo_parts import DEMO_PARTS
 from stack.errors import ConfigError, MeshError
+from stack.surface.demo_parts import DEMO_PARTS
 
 #: file unit name -> metres
 UNITS_TO_M: dict[str, float] = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "in": 0.0254}

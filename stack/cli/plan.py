@@ -103,8 +103,8 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
 
 
 def run(args: argparse.Namespace) -> int:
-    from stack.pipeline import staged_directory
-    from stack.planning import plan_cell, write_plan_outputs
+    from stack.jobs.paths import staged_directory
+    from stack.jobs.plan import plan_cell, write_plan_outputs
 
     if not 0 <= args.min_in_tolerance <= 100:
         raise ConfigError(f"--min-in-tolerance must be in [0, 100] %, got {args.min_in_tolerance}")

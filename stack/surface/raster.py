@@ -15,7 +15,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from stack.deposition.models import DepositionModel
 from stack.errors import ConfigError, PlanningError
-from stack.segmentation import Patches
+from stack.surface.segmentation import Patches
 
 
 @dataclass(frozen=True)
@@ -526,7 +526,7 @@ def _finish_stroke(
 
 def program_from_strokes(strokes: list[Stroke]):
     """The gun following ``strokes`` ideally at their speeds, valve shut between strokes."""
-    from stack.coating import SprayProgram
+    from stack.surface.coating import SprayProgram
 
     if not strokes:
         raise PlanningError("no strokes to spray")
@@ -575,7 +575,7 @@ def tune_seam_speeds(
     ``speed_limits`` × the patch speed and are smoothed along each stroke; poses away from the
     seams keep the optimised speed.
     """
-    from stack.coating import deposition_pairs, predict_thickness
+    from stack.surface.coating import deposition_pairs, predict_thickness
 
     if scope not in ("seams", "all"):
         raise ConfigError(f"seam tuning scope must be 'seams' or 'all', got {scope!r}")

@@ -32,7 +32,7 @@ import trimesh
 from scipy.sparse.csgraph import connected_components
 
 from stack.errors import ConfigError
-from stack.workpiece import Workpiece, angle_weighted_vertex_normals
+from stack.surface.workpiece import Workpiece, angle_weighted_vertex_normals
 
 
 @dataclass(frozen=True)

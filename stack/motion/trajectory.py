@@ -37,7 +37,7 @@ import numpy as np
 
 from stack.errors import SprayStackError
 from stack.io import write_stream_atomic
-from stack.robot import RobotId
+from stack.motion.robot import RobotId
 
 FORMAT_NAME = "spray-stack-trajectory"
 FORMAT_VERSION = 1
@@ -100,7 +100,7 @@ def _jsonable(obj: Any) -> Any:
 def from_timed(
     timed, robot_id: RobotId, cell: dict | None = None, planning: dict | None = None
 ) -> TrajectoryFile:
-    """Artefact from a :class:`stack.timing.TimedTrajectory`."""
+    """Artefact from a :class:`stack.motion.timing.TimedTrajectory`."""
     return TrajectoryFile(
         robot=robot_id,
         joint_names=tuple(timed.joint_names),

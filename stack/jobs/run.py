@@ -16,21 +16,21 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.coating import ThicknessStats
 from stack.config import CellConfig, options_from, sim_faults
 from stack.errors import ConfigError
 from stack.hal.executor import Executor, ExecutorOptions, RunSummary
 from stack.hal.registry import create_backend
 from stack.io import write_json_atomic
-from stack.pipeline import PathsResult, check_coating, plan_paths
-from stack.planning import (
+from stack.jobs.paths import PathsResult, check_coating, plan_paths
+from stack.jobs.plan import (
     cell_identity,
     plan_cell,
     planned_spray_program,
     robot_yaml,
     write_plan_outputs,
 )
-from stack.trajectory import TrajectoryFile, load_trajectory
+from stack.motion.trajectory import TrajectoryFile, load_trajectory
+from stack.surface.coating import ThicknessStats
 
 
 def executor_options(
@@ -102,7 +102,7 @@ def commission(
     replay: bool = True,
     progress: bool = False,
 ) -> RunResult:
-    from stack.robot import build_robot_model, load_robot_description
+    from stack.motion.robot import build_robot_model, load_robot_description
     from stack.sim.options import SimOptions, period_fits_step
 
     seconds: dict[str, float] = {}
@@ -254,7 +254,7 @@ def commission(
 
 def _approach_check(model, clearance_m: float):
     """The slow approach move gets the same swept-clearance check as a planned trajectory."""
-    from stack.kinematics import swept_clearance
+    from stack.motion.kinematics import swept_clearance
 
     def check(path: np.ndarray) -> str | None:
         c = swept_clearance(model, np.arange(len(path), dtype=float), path, required_m=clearance_m)
@@ -327,8 +327,8 @@ def _plot_run(out, traj, paths, vertex_film, vertex_ids, q_d, tol, summary) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from stack.coating import plot_thickness_map
     from stack.io import save_figure_atomic
+    from stack.surface.coating import plot_thickness_map
 
     mesh = paths.workpiece.mesh
     film = np.zeros(len(mesh.vertices))

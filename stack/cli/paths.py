@@ -21,7 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from stack.pipeline import plan_paths, staged_directory, write_paths_outputs
+    from stack.jobs.paths import plan_paths, staged_directory, write_paths_outputs
 
     data = load_yaml(args.config) if args.config else {}
     cfg = parse_config(data, PathsConfig, str(args.config or "<defaults>"))

@@ -1,6 +1,6 @@
 """`spraystack plan`: the whole chain from a cell config to a timed joint trajectory.
 
-workpiece → patches → strokes (`stack.pipeline.plan_paths`) → TTOI tour → gun path →
+workpiece → patches → strokes (`stack.jobs.paths.plan_paths`) → TTOI tour → gun path →
 Drake IK → TOPP-RA timing → trajectory file, and the coating predicted from the *timed*
 TCP path (acceleration zones and valve delays included).
 """
@@ -15,17 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.coating import SprayProgram
 from stack.config import CellConfig, options_from, resolve_path
 from stack.errors import PlanningError
-from stack.pipeline import CoatingCheck, PathsResult, check_coating, plan_paths
-from stack.raster import GunPath
+from stack.jobs.paths import CoatingCheck, PathsResult, check_coating, plan_paths
+from stack.surface.coating import SprayProgram
+from stack.surface.raster import GunPath
 
 MM = 1e-3
 
 
 def robot_yaml(cfg: CellConfig, base: Path | None) -> Path:
-    from stack.robot import builtin_robot_yaml
+    from stack.motion.robot import builtin_robot_yaml
 
     spec = cfg.robot.description
     if spec.endswith((".yaml", ".yml")):
@@ -123,10 +123,10 @@ class PlanResult:
 
 def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False) -> PlanResult:
     from stack import ttoi
-    from stack.kinematics import IKOptions, solve_gun_path, swept_clearance
-    from stack.robot import build_robot_model, load_robot_description
-    from stack.timing import TimingOptions, time_joint_path
-    from stack.trajectory import from_timed
+    from stack.motion.kinematics import IKOptions, solve_gun_path, swept_clearance
+    from stack.motion.robot import build_robot_model, load_robot_description
+    from stack.motion.timing import TimingOptions, time_joint_path
+    from stack.motion.trajectory import from_timed
 
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -242,9 +242,9 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
 def write_plan_outputs(result: PlanResult, out: Path, warnings: list[str] | None = None) -> dict:
     """trajectory.npz + trajectory.csv, report.json (with ``warnings`` if given), pictures;
     returns the report."""
-    from stack.coating import plot_thickness_map
     from stack.io import write_json_atomic
-    from stack.trajectory import write_trajectory
+    from stack.motion.trajectory import write_trajectory
+    from stack.surface.coating import plot_thickness_map
 
     write_trajectory(out, result.trajectory)
     paths, c = result.paths, result.coating

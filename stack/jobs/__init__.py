@@ -1,0 +1,1 @@
+"""Orchestration of the commands: ``paths``, ``plan`` and ``run``, one module each."""

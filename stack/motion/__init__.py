@@ -1,0 +1,1 @@
+"""Motion stages: robot model → Drake IK → TOPP-RA timing → trajectory artefact."""

@@ -1,0 +1,1 @@
+"""Surface stages: workpiece mesh → patches → raster strokes and gun poses → coating prediction."""
