@@ -1,0 +1,614 @@
+"""CANopen master for CiA 402 drives in cyclic synchronous position mode (CSP).
+
+Built on ``canopen`` (Network, RemoteNode, SDO client, PDO maps, NMT, EMCY and heartbeat
+subscriptions) over any python-can bus. Two phases:
+
+* blocking (``configure``, ``prepare``): a ``can.Notifier`` thread feeds the network, SDO
+  transfers wait for their answers (with timeouts). Every refusal is one line naming the
+  joint, the node and what the code means.
+* cyclic (``write`` / ``sync`` / ``read``): no thread, nothing waits. ``read`` drains the
+  receive queue (``bus.recv(0)``) and decodes TPDOs, EMCY, heartbeats; ``write`` sends one
+  RPDO (two with velocity feed-forward) per node; ``sync`` sends the SYNC.
+
+Joint <-> drive units: counts = zero_counts + sign * q * counts_per_rev * gear_ratio / 2 pi.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import canopen
+import numpy as np
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+from . import objects as o
+from .busload import cyclic_load
+from .simdrive import EDS_PATH
+from .statemachine import (
+    CW_DISABLE_VOLTAGE,
+    CW_FAULT_RESET,
+    CW_SHUTDOWN,
+    CW_SWITCH_ON,
+    POWERED,
+    State,
+    next_controlword,
+    state_of,
+)
+from .trace import BusTrace
+
+OUR_VENDOR_ID = 0x00535053  # paint_drive.eds: manufacturer objects (0x2000) only for it
+_INT32 = (-(2**31), 2**31 - 1)
+
+
+class Refused(Exception):
+    """A one-line reason why the bus or a drive cannot be used (nothing has moved)."""
+
+
+@dataclass(frozen=True)
+class JointDrive:
+    """One joint on one drive: scaling and the robot's limits (rad, rad/s, rad/s²)."""
+
+    name: str
+    node_id: int
+    counts_per_rev: int
+    gear_ratio: float
+    sign: int
+    zero_counts: int
+    lower: float
+    upper: float
+    velocity: float
+    acceleration: float
+    vendor_id: int | None = None
+    product_code: int | None = None
+
+    @property
+    def counts_per_rad(self) -> float:
+        return self.counts_per_rev * self.gear_ratio / (2 * math.pi)
+
+    @property
+    def label(self) -> str:
+        return f"{self.name} (node {self.node_id})"
+
+    def to_counts(self, q: float) -> int:
+        return int(round(self.zero_counts + self.sign * q * self.counts_per_rad))
+
+    def to_rad(self, counts: float) -> float:
+        return (counts - self.zero_counts) * self.sign / self.counts_per_rad
+
+    def velocity_counts(self, v: float) -> int:
+        return int(round(self.sign * v * self.counts_per_rad))
+
+
+@dataclass(frozen=True)
+class MasterSettings:
+    period_s: float
+    bitrate: int
+    velocity_feedforward: bool = True
+    heartbeat_ms: int = 100
+    boot_timeout_s: float = 2.0
+    sdo_timeout_s: float = 0.5
+    following_error_window_rad: float = math.radians(2.0)
+    following_error_timeout_ms: int = 20
+    bus_load_max: float = 0.7
+    tpdo_max_age_cycles: int = 2
+    velocity_margin: float = 1.2  # 0x607F = margin x the robot's velocity limit
+    sync_loss_timeout_ms: int = 100  # drive watchdog 0x2000 (our drive only)
+    eds: Path = EDS_PATH
+
+
+@dataclass
+class _Axis:
+    """What the master knows of one drive in the cyclic phase."""
+
+    statusword: int = 0
+    state: State | None = None
+    position: float = 0.0  # counts
+    velocity: float = 0.0  # counts/s
+    answered_sync: int = 0  # SYNC count the last TPDO answered
+    answered_t: float = 0.0
+    previous_position: float | None = None
+    heartbeat_t: float | None = None
+    fault: str | None = None
+    controlword: int = CW_SWITCH_ON
+    target: int = 0
+    target_at_sync: list[int] = field(default_factory=lambda: [0, 0])  # [k-1, k]
+    fe_max: float = 0.0
+    fe_sumsq: float = 0.0
+    fe_n: int = 0
+    age_max_s: float = 0.0
+    age_sum_s: float = 0.0
+    age_n: int = 0
+
+
+class _TracedNetwork(canopen.Network):
+    """canopen's Network whose sends are traced and may fail without raising through."""
+
+    def __init__(self, bus, trace: BusTrace | None):
+        super().__init__(bus)
+        self.trace = trace
+
+    def send_message(self, can_id: int, data, remote: bool = False) -> None:
+        msg = can.Message(
+            arbitration_id=can_id, data=bytes(data), is_extended_id=False, is_remote_frame=remote
+        )
+        with self.send_lock:
+            self.bus.send(msg)
+        if self.trace is not None:
+            self.trace.add(can_id, msg.data, rx=False)
+
+
+class _Receiver(can.Listener):
+    def __init__(self, master: Cia402Master):
+        self._m = master
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._m._receive(msg)
+
+
+class Cia402Master:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        joints: list[JointDrive],
+        settings: MasterSettings,
+        trace: BusTrace | None = None,
+    ):
+        self.bus = bus
+        self.joints = list(joints)
+        self.s = settings
+        self.trace = trace
+        self.network = _TracedNetwork(bus, trace)
+        self.nodes: list[canopen.RemoteNode] = []
+        self.axes = [_Axis() for _ in self.joints]
+        self._notifier: can.Notifier | None = None
+        self._booted: set[int] = set()
+        self._sync_count = 0
+        self._sync_t: list[float] = [0.0]
+        self._now = 0.0
+        self.goal = State.SWITCHED_ON
+        self.bus_load = 0.0
+        self.write_error: str | None = None
+        self._by_node = {j.node_id: i for i, j in enumerate(self.joints)}
+        self._fmt1 = struct.Struct("<Hi")
+        self._fmt2 = struct.Struct("<i")
+
+    # ================================================================ blocking phase
+    def start_notifier(self) -> None:
+        if self._notifier is None:
+            self._notifier = can.Notifier(self.bus, [_Receiver(self)], 0.05)
+
+    def stop_notifier(self) -> None:
+        if self._notifier is not None:
+            self._notifier.stop(1.0)
+            self._notifier = None
+
+    def check_bus_load(self) -> None:
+        ff = self.s.velocity_feedforward
+        sizes = [[6, 6] + ([4, 4] if ff else []) for _ in self.joints]
+        load = cyclic_load(sizes, self.s.period_s, self.s.bitrate)
+        self.bus_load = load.fraction
+        if load.fraction > self.s.bus_load_max:
+            raise Refused(
+                f"CAN bus load {load.fraction:.0%} (worst case {load.bits_per_cycle} bits per "
+                f"{self.s.period_s * 1e3:g} ms cycle at {self.s.bitrate / 1e3:g} kbit/s for "
+                f"{len(self.joints)} drives) exceeds bus_load_max {self.s.bus_load_max:.0%}: "
+                f"use a longer control period, "
+                f"{'no velocity feed-forward, ' if ff else ''}a higher bitrate or a second bus"
+            )
+
+    def configure(self) -> None:
+        """Everything up to NMT OPERATIONAL; raises :class:`Refused` on the first problem."""
+        self.check_bus_load()
+        for j in self.joints:
+            lo, hi = sorted((j.to_counts(j.lower), j.to_counts(j.upper)))
+            if lo < _INT32[0] or hi > _INT32[1]:
+                raise Refused(f"{j.label}: position limits do not fit 32-bit counts")
+        self.start_notifier()
+        for j in self.joints:
+            node = canopen.RemoteNode(j.node_id, str(self.s.eds))
+            node.sdo.RESPONSE_TIMEOUT = self.s.sdo_timeout_s
+            self.network.add_node(node)
+            self.nodes.append(node)
+            self.network.subscribe(o.HEARTBEAT_BASE + j.node_id, self._on_heartbeat)
+            self.network.subscribe(o.EMCY_BASE + j.node_id, self._on_emcy)
+        self._boot_all()
+        for j, node in zip(self.joints, self.nodes, strict=True):
+            self._configure_node(j, node)
+        for node in self.nodes:
+            self.network.send_message(o.NMT_COB, [o.NMT_START, node.id])
+
+    def _boot_all(self) -> None:
+        self._booted.clear()
+        for j in self.joints:
+            self.network.send_message(o.NMT_COB, [o.NMT_RESET_COMMUNICATION, j.node_id])
+        deadline = time.monotonic() + self.s.boot_timeout_s
+        while time.monotonic() < deadline and len(self._booted) < len(self.joints):
+            time.sleep(0.005)
+        for j in self.joints:
+            if j.node_id not in self._booted:
+                raise Refused(
+                    f"{j.label}: no boot-up within {self.s.boot_timeout_s:g} s after NMT reset "
+                    "communication (drive missing or unpowered, wrong node id or bitrate?)"
+                )
+        for j in self.joints:
+            self.network.send_message(o.NMT_COB, [o.NMT_PRE_OPERATIONAL, j.node_id])
+
+    def _sdo_read(self, j: JointDrive, node, index: int, sub: int, fmt: str) -> int:
+        try:
+            return struct.unpack(fmt, node.sdo.upload(index, sub)[: struct.calcsize(fmt)])[0]
+        except SdoAbortedError as exc:
+            raise Refused(
+                f"{j.label}: SDO read 0x{index:04X}:{sub:02X} refused: abort 0x{exc.code:08X} "
+                f"{o.sdo_abort_text(exc.code)}"
+            ) from None
+        except (SdoCommunicationError, struct.error) as exc:
+            raise Refused(f"{j.label}: SDO read 0x{index:04X}:{sub:02X} failed: {exc}") from None
+
+    def _sdo_write(
+        self, j: JointDrive, node, index: int, sub: int, fmt: str, value: int, optional=False
+    ) -> bool:
+        try:
+            node.sdo.download(index, sub, struct.pack(fmt, value))
+            return True
+        except SdoAbortedError as exc:
+            if optional and exc.code in (0x06020000, 0x06090011):
+                return False
+            raise Refused(
+                f"{j.label}: SDO write 0x{index:04X}:{sub:02X} = {value} refused: abort "
+                f"0x{exc.code:08X} {o.sdo_abort_text(exc.code)}"
+            ) from None
+        except (SdoCommunicationError, struct.error) as exc:
+            raise Refused(
+                f"{j.label}: SDO write 0x{index:04X}:{sub:02X} = {value} failed: {exc}"
+            ) from None
+
+    def _configure_node(self, j: JointDrive, node) -> None:
+        s = self.s
+        device_type = self._sdo_read(j, node, o.DEVICE_TYPE, 0, "<I")
+        if device_type & 0xFFFF != 402:
+            raise Refused(
+                f"{j.label}: device type 0x{device_type:08X} is profile {device_type & 0xFFFF}, "
+                "not a CiA 402 drive"
+            )
+        vendor = self._sdo_read(j, node, o.IDENTITY, 1, "<I")
+        product = self._sdo_read(j, node, o.IDENTITY, 2, "<I")
+        if (j.vendor_id is not None and vendor != j.vendor_id) or (
+            j.product_code is not None and product != j.product_code
+        ):
+            raise Refused(
+                f"{j.label}: identity 0x1018 is vendor 0x{vendor:08X} product 0x{product:08X}, "
+                f"the cell config expects vendor 0x{j.vendor_id or vendor:08X} "
+                f"product 0x{j.product_code or product:08X}"
+            )
+        w = self._sdo_write
+        w(j, node, o.MODES_OF_OPERATION, 0, "<b", o.MODE_CSP)
+        deadline = time.monotonic() + s.sdo_timeout_s
+        while self._sdo_read(j, node, o.MODES_OF_OPERATION_DISPLAY, 0, "<b") != o.MODE_CSP:
+            if time.monotonic() > deadline:
+                raise Refused(f"{j.label}: 0x6061 does not show CSP (8) after 0x6060 = 8")
+            time.sleep(0.01)
+        value, index = _interpolation_period(s.period_s)
+        w(j, node, o.INTERPOLATION_TIME_PERIOD, 1, "<B", value)
+        w(j, node, o.INTERPOLATION_TIME_PERIOD, 2, "<b", index)
+        lo, hi = sorted((j.to_counts(j.lower), j.to_counts(j.upper)))
+        w(j, node, o.SOFTWARE_POSITION_LIMIT, 1, "<i", lo)
+        w(j, node, o.SOFTWARE_POSITION_LIMIT, 2, "<i", hi)
+        window = int(round(s.following_error_window_rad * j.counts_per_rad))
+        w(j, node, o.FOLLOWING_ERROR_WINDOW, 0, "<I", min(window, 0xFFFFFFFE))
+        w(j, node, o.FOLLOWING_ERROR_TIMEOUT, 0, "<H", s.following_error_timeout_ms)
+        vmax = int(round(s.velocity_margin * j.velocity * j.counts_per_rad))
+        amax = int(round(s.velocity_margin * j.acceleration * j.counts_per_rad))
+        w(j, node, o.MAX_PROFILE_VELOCITY, 0, "<I", min(vmax, 0xFFFFFFFF))
+        w(j, node, o.MAX_ACCELERATION, 0, "<I", min(amax, 0xFFFFFFFF), optional=True)
+        w(j, node, o.QUICK_STOP_DECELERATION, 0, "<I", min(amax, 0xFFFFFFFF), optional=True)
+        w(j, node, o.QUICK_STOP_OPTION, 0, "<h", 2, optional=True)
+        if vendor == OUR_VENDOR_ID:
+            w(j, node, 0x2000, 0, "<H", s.sync_loss_timeout_ms, optional=True)
+        w(j, node, o.HEARTBEAT_PRODUCER, 0, "<H", s.heartbeat_ms)
+        ff = s.velocity_feedforward
+        self._map(j, node, node.rpdo, 1, [(o.CONTROLWORD, 16), (o.TARGET_POSITION, 32)], True)
+        self._map(j, node, node.rpdo, 2, [(o.VELOCITY_OFFSET, 32)], ff)
+        self._map(j, node, node.tpdo, 1, [(o.STATUSWORD, 16), (o.POSITION_ACTUAL, 32)], True)
+        self._map(j, node, node.tpdo, 2, [(o.VELOCITY_ACTUAL, 32)], ff)
+
+    def _map(self, j: JointDrive, node, pdos, number: int, entries, enabled: bool) -> None:
+        """Map one PDO (transmission type 1: every SYNC), read it back, refuse a mismatch."""
+        kind = "RPDO" if pdos is node.rpdo else "TPDO"
+        base = o.RPDO1_BASE if kind == "RPDO" else o.TPDO1_BASE
+        cob_id = base + 0x100 * (number - 1) + j.node_id
+        try:
+            pdo = pdos[number]
+            pdo.read()
+            if not enabled and not pdo.enabled:
+                return
+            pdo.clear()
+            if enabled:
+                for index, _bits in entries:
+                    pdo.add_variable(index, 0)
+            pdo.cob_id = cob_id
+            pdo.trans_type = 1
+            pdo.enabled = enabled
+            pdo.save()
+            self.network.unsubscribe(cob_id)  # decoded here, not by canopen's PdoMap
+            pdo.read()
+        except SdoAbortedError as exc:
+            if not enabled and exc.code in (0x06020000, 0x06090011):
+                return  # the drive has no such PDO: nothing to switch off
+            raise Refused(
+                f"{j.label}: {kind}{number} mapping refused: abort 0x{exc.code:08X} "
+                f"{o.sdo_abort_text(exc.code)}"
+            ) from None
+        except (SdoCommunicationError, KeyError) as exc:
+            raise Refused(f"{j.label}: {kind}{number} mapping failed: {exc}") from None
+        got = [(v.index, v.length) for v in pdo.map] if pdo.enabled else []
+        want = list(entries) if enabled else []
+        problems = []
+        if got != want:
+            problems.append(f"maps {_entries(got)}, expected {_entries(want)}")
+        if enabled and (pdo.cob_id != cob_id or pdo.trans_type != 1):
+            problems.append(
+                f"COB-ID 0x{pdo.cob_id or 0:03X} / transmission type {pdo.trans_type}, expected "
+                f"0x{cob_id:03X} / 1"
+            )
+        if problems:
+            raise Refused(f"{j.label}: {kind}{number} read back {'; '.join(problems)}")
+
+    def prepare(self) -> None:
+        """Each drive to SWITCHED ON (fault reset if needed), target = actual position."""
+        for i, (j, node) in enumerate(zip(self.joints, self.nodes, strict=True)):
+            state = self._state_by_sdo(j, node)
+            if state is State.FAULT:
+                self._sdo_write(j, node, o.CONTROLWORD, 0, "<H", CW_DISABLE_VOLTAGE)
+                self._sdo_write(j, node, o.CONTROLWORD, 0, "<H", CW_FAULT_RESET)
+                state = self._wait_state(j, node, {State.SWITCH_ON_DISABLED}, "fault reset")
+            actual = self._sdo_read(j, node, o.POSITION_ACTUAL, 0, "<i")
+            self._sdo_write(j, node, o.TARGET_POSITION, 0, "<i", actual)
+            for cw, want in ((CW_SHUTDOWN, State.READY_TO_SWITCH_ON), (CW_SWITCH_ON, None)):
+                self._sdo_write(j, node, o.CONTROLWORD, 0, "<H", cw)
+                if want is not None:
+                    self._wait_state(j, node, {want}, "shutdown")
+            self._wait_state(j, node, {State.SWITCHED_ON}, "switch on")
+            ax = self.axes[i]
+            ax.position = ax.target = actual
+            ax.target_at_sync = [actual, actual]
+            ax.statusword = self._sdo_read(j, node, o.STATUSWORD, 0, "<H")
+            ax.state = state_of(ax.statusword)
+            ax.controlword = CW_SWITCH_ON
+            ax.fault = None
+        self.goal = State.SWITCHED_ON
+
+    def _state_by_sdo(self, j, node) -> State | None:
+        return state_of(self._sdo_read(j, node, o.STATUSWORD, 0, "<H"))
+
+    def _wait_state(self, j, node, states: set[State], what: str) -> State:
+        deadline = time.monotonic() + self.s.sdo_timeout_s
+        while True:
+            state = self._state_by_sdo(j, node)
+            if state in states:
+                return state
+            if time.monotonic() > deadline:
+                names = " / ".join(s.value for s in states)
+                shown = state.value if state else "an undefined state"
+                raise Refused(f"{j.label}: after {what} the drive shows {shown}, not {names}")
+            time.sleep(0.005)
+
+    # ================================================================ receive
+    def _receive(self, msg: can.Message) -> None:
+        if self.trace is not None:
+            self.trace.add(msg.arbitration_id, bytes(msg.data), rx=True, wall=msg.timestamp)
+        if msg.is_error_frame:
+            return
+        can_id = msg.arbitration_id
+        i = self._by_node.get(can_id & 0x7F)
+        fn = can_id & 0x780
+        if i is not None and self._notifier is None and fn in (0x180, 0x280):
+            self._on_tpdo(i, fn, bytes(msg.data))
+            return
+        self.network.notify(can_id, msg.data, msg.timestamp)
+
+    def _on_tpdo(self, i: int, fn: int, data: bytes) -> None:
+        ax = self.axes[i]
+        j = self.joints[i]
+        if fn == 0x180:
+            if len(data) < 6:
+                self._fault(i, f"{j.label}: TPDO1 of {len(data)} bytes, expected 6")
+                return
+            ax.statusword, position = self._fmt1.unpack_from(data)
+            ax.state = state_of(ax.statusword)
+            if ax.previous_position is not None and not self.s.velocity_feedforward:
+                ax.velocity = (position - ax.previous_position) / self.s.period_s
+            ax.previous_position = ax.position = position
+            ax.answered_sync = self._sync_count
+            ax.answered_t = self._sync_t[-1]
+            if self._sync_count >= 2 and ax.state is State.OPERATION_ENABLED:
+                error = abs(ax.target_at_sync[0] - position) / j.counts_per_rad
+                ax.fe_max = max(ax.fe_max, error)
+                ax.fe_sumsq += error * error
+                ax.fe_n += 1
+            if ax.state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                self._fault(
+                    i, f"{j.label}: drive in {ax.state.value} (statusword 0x{ax.statusword:04X})"
+                )
+        elif len(data) >= 4:
+            (ax.velocity,) = self._fmt2.unpack_from(data)
+
+    def _on_heartbeat(self, can_id: int, data, timestamp) -> None:
+        node_id = can_id - o.HEARTBEAT_BASE
+        if not data:
+            return
+        state = data[0] & 0x7F
+        if state == 0:
+            self._booted.add(node_id)
+        i = self._by_node[node_id]
+        if self._notifier is not None:
+            return
+        self.axes[i].heartbeat_t = self._now
+        j = self.joints[i]
+        if state == 0:
+            self._fault(i, f"{j.label}: drive rebooted (boot-up message mid-run)")
+        elif state != 5:
+            name = o.NMT_STATE_NAMES.get(state, str(state))
+            self._fault(i, f"{j.label}: drive left NMT OPERATIONAL (heartbeat says {name})")
+
+    def _on_emcy(self, can_id: int, data, timestamp) -> None:
+        if len(data) < 3:
+            return
+        code, register = struct.unpack_from("<HB", data)
+        if code == 0:
+            return
+        i = self._by_node[can_id - o.EMCY_BASE]
+        self._fault(
+            i,
+            f"{self.joints[i].label}: EMCY 0x{code:04X} {o.emcy_text(code)} "
+            f"(error register 0x{register:02X})",
+        )
+
+    def _fault(self, i: int, text: str) -> None:
+        if self.axes[i].fault is None:
+            self.axes[i].fault = text
+
+    # ================================================================ cyclic phase
+    def start_cyclic(self, t: float) -> None:
+        self.stop_notifier()
+        self._now = t
+        for ax in self.axes:
+            ax.heartbeat_t = t
+        self._sync_t = [t]
+        self._sync_count = 0
+        for ax in self.axes:
+            ax.answered_sync, ax.answered_t = 0, t
+
+    def pump(self, t: float) -> None:
+        """Decode every frame waiting in the receive queue (never waits)."""
+        self._now = t
+        if self.trace is not None:
+            self.trace.cycle(t)
+        while (msg := self.bus.recv(0.0)) is not None:
+            self._receive(msg)
+
+    def supervise(self, t: float) -> None:
+        limit = 1.5 * self.s.heartbeat_ms * 1e-3
+        for i, (j, ax) in enumerate(zip(self.joints, self.axes, strict=True)):
+            if ax.heartbeat_t is not None and t - ax.heartbeat_t > limit + 1e-9:
+                self._fault(
+                    i,
+                    f"{j.label}: no heartbeat for {t - ax.heartbeat_t:.3f} s "
+                    f"(> 1.5 x {self.s.heartbeat_ms} ms)",
+                )
+            if self._sync_count - ax.answered_sync >= self.s.tpdo_max_age_cycles:
+                self._fault(
+                    i,
+                    f"{j.label}: no TPDO for {self._sync_count - ax.answered_sync} SYNCs "
+                    f"(TPDO {t - ax.answered_t:.3f} s old > {self.s.tpdo_max_age_cycles} cycles)",
+                )
+            age = t - ax.answered_t
+            ax.age_max_s = max(ax.age_max_s, age)
+            ax.age_sum_s += age
+            ax.age_n += 1
+
+    def request(self, goal: State) -> None:
+        self.goal = goal
+
+    def write(self, t: float, q: np.ndarray, v: np.ndarray | None) -> str | None:
+        """Send this cycle's RPDOs; the error text if the bus refused a frame."""
+        self._now = t
+        ff = self.s.velocity_feedforward
+        send = self.network.send_message
+        try:
+            for i, (j, ax) in enumerate(zip(self.joints, self.axes, strict=True)):
+                goal = self.goal
+                ax.controlword = next_controlword(ax.state, goal, ax.controlword)
+                if ax.state is State.OPERATION_ENABLED and goal is State.OPERATION_ENABLED:
+                    ax.target = j.to_counts(float(q[i]))
+                    velocity = j.velocity_counts(float(v[i])) if v is not None else 0
+                else:  # not following yet: the target is where the drive stands
+                    ax.target = int(round(ax.position))
+                    velocity = 0
+                send(j.node_id + o.RPDO1_BASE, self._fmt1.pack(ax.controlword, ax.target))
+                if ff:
+                    send(j.node_id + o.RPDO1_BASE + 0x100, self._fmt2.pack(velocity))
+        except (can.CanError, OSError) as exc:
+            self.write_error = self.write_error or f"CAN bus write failed: {exc}"
+            return self.write_error
+        return None
+
+    def sync(self, t: float) -> str | None:
+        self._now = t
+        for ax in self.axes:
+            ax.target_at_sync = [ax.target_at_sync[1], ax.target]
+        try:
+            self.network.send_message(o.SYNC_COB, b"")
+        except (can.CanError, OSError) as exc:
+            self.write_error = self.write_error or f"CAN bus write (SYNC) failed: {exc}"
+            return self.write_error
+        self._sync_count += 1
+        self._sync_t.append(t)
+        if len(self._sync_t) > 64:
+            del self._sync_t[:-8]
+        return None
+
+    # ================================================================ state
+    def positions(self) -> np.ndarray:
+        return np.array([j.to_rad(a.position) for j, a in zip(self.joints, self.axes, strict=True)])
+
+    def velocities(self) -> np.ndarray:
+        return np.array(
+            [
+                a.velocity * j.sign / j.counts_per_rad
+                for j, a in zip(self.joints, self.axes, strict=True)
+            ]
+        )
+
+    def enabled(self) -> bool:
+        if self.goal is State.OPERATION_ENABLED:
+            return all(a.state is State.OPERATION_ENABLED for a in self.axes)
+        return any(a.state in POWERED for a in self.axes)
+
+    def fault(self) -> str | None:
+        texts = [a.fault for a in self.axes if a.fault]
+        if self.write_error:
+            texts.insert(0, self.write_error)
+        return "; ".join(texts) if texts else None
+
+    def age_s(self, t: float) -> float:
+        return max(t - a.answered_t for a in self.axes)
+
+    def clear_faults(self) -> None:
+        self.write_error = None
+        for a in self.axes:
+            a.fault = None
+
+    def report(self) -> dict:
+        out = {}
+        for j, a in zip(self.joints, self.axes, strict=True):
+            out[j.name] = {
+                "node_id": j.node_id,
+                "following_error_max_rad": a.fe_max,
+                "following_error_rms_rad": math.sqrt(a.fe_sumsq / a.fe_n) if a.fe_n else 0.0,
+                "tpdo_age_max_s": a.age_max_s,
+                "tpdo_age_mean_s": a.age_sum_s / a.age_n if a.age_n else 0.0,
+                "final_state": a.state.value if a.state else None,
+            }
+        return out
+
+    def close(self) -> None:
+        self.stop_notifier()
+        self.bus.shutdown()
+
+
+def _interpolation_period(period_s: float) -> tuple[int, int]:
+    """0x60C2 (value, index) with value * 10^index = the period exactly."""
+    for index in range(-3, -7, -1):
+        value = period_s / 10.0**index
+        if abs(value - round(value)) < 1e-6 and 1 <= round(value) <= 255:
+            return int(round(value)), index
+    raise Refused(f"control period {period_s} s cannot be written to 0x60C2 (value x 10^index)")
+
+
+def _entries(entries) -> str:
+    return ", ".join(f"0x{index:04X}/{bits}" for index, bits in entries) or "nothing"

@@ -1,0 +1,81 @@
+"""Bus trace of a run: every frame the master sent or received, on the run's clock, written
+as a candump ``.log`` file (``can.LogReader`` reads it back).
+
+Time stamps: with the simulator owning time a frame is stamped at the simulated time of
+the cycle it belongs to plus its position on the wire (frame bits / bitrate after the
+previous one), so a faster-than-real-time run still shows the control period; in real time
+a frame is stamped with its host receive / send time mapped onto the run clock. Frames
+before the first cycle (configuration) get negative times.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import can
+
+from stack.io import atomic_path
+
+from .busload import frame_bits
+
+
+class BusTrace:
+    def __init__(self, channel: str, bitrate: int, simulated_time: bool):
+        self.channel = channel
+        self.bitrate = bitrate
+        self.simulated_time = simulated_time
+        self._frames: list[tuple[float, int, bytes, bool, bool]] = []  # wall or run, ...
+        self._pre_run: list[int] = []  # indices of frames stamped on the wall clock
+        self._run_started = False
+        self._ref: tuple[float, float] = (0.0, time.time())  # (run t, wall) of last cycle
+        self._wire_t = -float("inf")
+
+    def cycle(self, t: float) -> None:
+        """The run clock reads ``t`` now (called at each read / cycle)."""
+        wall = time.time()
+        if not self._run_started:
+            self._run_started = True
+            for i in self._pre_run:  # configuration frames: before t, by wall-clock distance
+                ts, *rest = self._frames[i]
+                self._frames[i] = (t - (wall - ts), *rest)
+            self._pre_run.clear()
+        self._ref = (t, wall)
+        if self.simulated_time:
+            self._wire_t = max(self._wire_t, t)
+
+    def add(self, can_id: int, data: bytes, rx: bool, wall: float | None = None) -> None:
+        if not self._run_started:
+            self._pre_run.append(len(self._frames))
+            self._frames.append((wall or time.time(), can_id, data, rx, False))
+            return
+        if self.simulated_time:
+            self._wire_t += frame_bits(len(data), worst_case=False) / self.bitrate
+            stamp = self._wire_t
+        else:
+            t, ref_wall = self._ref
+            stamp = t + ((wall or time.time()) - ref_wall)
+        self._frames.append((stamp, can_id, data, rx, False))
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def write(self, path: str | Path) -> Path:
+        """Write the candump log (atomically); frames in time order."""
+        path = Path(path)
+        frames = sorted(self._frames, key=lambda f: f[0])
+        with atomic_path(path) as tmp:
+            with open(tmp, "w") as f:
+                writer = can.CanutilsLogWriter(f, channel=self.channel)
+                for stamp, can_id, data, rx, _ in frames:
+                    writer.on_message_received(
+                        can.Message(
+                            timestamp=stamp,
+                            arbitration_id=can_id,
+                            data=data,
+                            is_extended_id=False,
+                            is_rx=rx,
+                            channel=self.channel,
+                        )
+                    )
+        return path
