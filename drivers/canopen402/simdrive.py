@@ -498,6 +498,9 @@ class SimulatedDrive:
         self._run(Command.FAULT_EVENT)
 
     def _supervise(self, t: float) -> None:
+        plant_fault = getattr(self.axis, "fault_code", None)
+        if self.state is State.OPERATION_ENABLED and plant_fault is not None and plant_fault():
+            self._fault(plant_fault(), t)  # the plant's own drive model tripped
         position = self.axis.sample()[0]
         self.following_error = self.demand - position
         if self.state is State.OPERATION_ENABLED and abs(self.following_error) > self._window():

@@ -1,0 +1,507 @@
+"""``canopen-402``: the arm on CiA 402 servo drives over CAN, behind the HAL.
+
+Lifecycle: ``configure`` opens the bus named in the options and runs the master's
+configuration (presence, identity, SDO parameters, PDO mapping read back, bus load, NMT
+start); ``activate`` brings every drive to SWITCHED ON with target = actual; in the loop
+``read`` decodes the last SYNC's TPDOs, ``write`` sends the RPDOs, ``cycle`` sends the SYNC;
+``enable()`` / ``disable()`` are requests the statuswords confirm some cycles later.
+
+With ``simulate:`` the drives are :mod:`.simdrive` slaves on the same bus. When the executor
+runs in simulated time (lock-step) they are pumped by ``cycle`` right after the SYNC - their
+TPDOs are on the bus before ``cycle`` returns, so a run is deterministic; in real time they
+serve the bus from their own thread on the wall clock. ``motion: plant`` makes them move the
+Drake-simulated arm of the cell's ``drake-sim`` driver (set-point -> plant at the SYNC,
+position actual <- plant), so the film is laid from the simulated motion.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import ClassVar
+
+import can
+import numpy as np
+
+from stack.errors import ConfigError
+from stack.hal.interfaces import (
+    OK,
+    ArmInterface,
+    ArmState,
+    Backend,
+    DriverContext,
+    JointLimits,
+    Lifecycle,
+    Result,
+)
+
+from .faults import BusWriteError
+from .master import Cia402Master, JointDrive, MasterSettings, Refused
+from .options import CanOpen402Options
+from .simdrive import EDS_PATH, FollowerAxis, SimulatedDrive, SimulatedDrives
+from .statemachine import State
+from .trace import BusTrace
+
+TRACE_NAME = "bus_trace.log"
+
+
+def urdf_position_limits(urdf_path: Path) -> dict[str, tuple[float, float]]:
+    """Joint position limits (rad) from a URDF, by joint name."""
+    out = {}
+    for joint in ET.parse(urdf_path).getroot().iter("joint"):
+        limit = joint.find("limit")
+        if limit is not None and "lower" in limit.attrib and "upper" in limit.attrib:
+            out[joint.get("name")] = (float(limit.get("lower")), float(limit.get("upper")))
+    return out
+
+
+class _FaultyBus:
+    """The master's bus with an injected write error (TX queue full / bus-off) in a time
+    window; everything else goes to the real bus."""
+
+    def __init__(self, bus: can.BusABC, fault: BusWriteError):
+        self._bus = bus
+        self._fault = fault
+        self.now = -math.inf
+
+    def send(self, msg, timeout=None):
+        f = self._fault
+        if f.at_s <= self.now and (f.duration_s is None or self.now < f.at_s + f.duration_s):
+            raise can.CanOperationError("injected: transmit buffer full / bus-off")
+        return self._bus.send(msg, timeout)
+
+    def __getattr__(self, name):
+        return getattr(self._bus, name)
+
+
+class PlantAxis:
+    """One drive's axis on the Drake-simulated arm (counts <-> rad through the joint's
+    scaling). The cell's brakes are released when a drive powers up and engaged when one
+    drops out (the sim cell brakes all joints together)."""
+
+    def __init__(self, group: _PlantGroup, index: int, joint: JointDrive):
+        self._g, self._i, self._j = group, index, joint
+
+    def on_sync(self, period_s, max_velocity, max_acceleration) -> None:
+        return None  # the plant moves in the drake-sim driver's cycle
+
+    def sample(self) -> tuple[float, float]:
+        cell, i, j = self._g.cell, self._g.index[self._i], self._j
+        return (
+            j.zero_counts + j.sign * cell.positions()[i] * j.counts_per_rad,
+            j.sign * cell.velocities()[i] * j.counts_per_rad,
+        )
+
+    def command(self, demand: float, velocity: float, powered: bool) -> None:
+        self._g.command(
+            self._i,
+            self._j.to_rad(demand),
+            velocity * self._j.sign / self._j.counts_per_rad,
+            powered,
+        )
+
+    def fault_code(self) -> int | None:
+        return 0x8611 if self._g.cell.drive_fault else None
+
+
+class _PlantGroup:
+    def __init__(self, cell, joints: list[JointDrive]):
+        self.cell = cell
+        self.index = [cell.joint_index(j.name) for j in joints]
+        self.q = cell.positions().copy()
+        self.v = np.zeros(len(self.q))
+        self.powered = [False] * len(joints)
+
+    def command(self, i: int, q: float, v: float, powered: bool) -> None:
+        k = self.index[i]
+        self.q[k], self.v[k] = q, v
+        self.powered[i] = powered
+        cell = self.cell
+        if powered and not cell.enabled and all(self.powered):
+            cell.enable()
+        elif not powered and cell.enabled:
+            cell.disable()
+        if cell.enabled:
+            cell.set_target(self.q.copy(), self.v.copy())
+
+
+class CanArm(ArmInterface):
+    def __init__(self, backend: CanOpen402Backend):
+        self._be = backend
+
+    @property
+    def label(self) -> str:
+        return "CAN arm"
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self._be.joint_names
+
+    @property
+    def limits(self) -> JointLimits:
+        return self._be.joint_limits
+
+    def read(self, t: float | None = None, period: float | None = None) -> ArmState:
+        be = self._be
+        m = be.master
+        n = len(be.joint_names)
+        if m is None or be.state not in (Lifecycle.ACTIVE, Lifecycle.INACTIVE, Lifecycle.FAULT):
+            return ArmState(np.zeros(n), np.zeros(n), False, f"CAN arm: {be.state}")
+        if be.cyclic:
+            t = be.now(t)
+            m.pump(t)
+            m.supervise(t)
+            age = m.age_s(t)
+        else:
+            age = 0.0
+        q = be.to_robot_order(m.positions())
+        v = be.to_robot_order(m.velocities())
+        return ArmState(q, v, m.enabled(), m.fault(), age)
+
+    def write(
+        self, t: float, period: float, positions: np.ndarray, velocities: np.ndarray | None = None
+    ) -> Result:
+        be = self._be
+        if be.master is None or not be.cyclic:
+            return Result.fail(f"CAN arm: not active ({be.state})")
+        n = len(be.joint_names)
+        q = np.asarray(positions, float)
+        if q.shape != (n,) or not np.all(np.isfinite(q)):
+            return Result.fail(f"CAN arm: set-point needs {n} finite positions")
+        v = None
+        if velocities is not None:
+            v = np.asarray(velocities, float)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                return Result.fail(f"CAN arm: velocity feed-forward needs {n} finite values")
+            v = be.to_drive_order(v)
+        error = be.master.write(be.now(t), be.to_drive_order(q), v)
+        return Result.fail(error) if error else OK
+
+    def enable(self) -> Result:
+        be = self._be
+        if be.master is None or not be.cyclic:
+            return Result.fail(f"CAN arm: cannot enable while {be.state}")
+        fault = be.master.fault()
+        if fault:
+            return Result.fail(f"CAN arm: {fault}; reset first")
+        be.master.request(State.OPERATION_ENABLED)
+        return OK
+
+    def disable(self) -> Result:
+        if self._be.master is not None:
+            self._be.master.request(State.SWITCH_ON_DISABLED)
+        return OK
+
+
+class CanOpen402Backend(Backend):
+    driver_name: ClassVar[str] = "canopen-402"
+    provides: ClassVar[frozenset[str]] = frozenset({"arm"})
+    Options: ClassVar[type[CanOpen402Options]] = CanOpen402Options
+
+    def __init__(self, options: CanOpen402Options, context: DriverContext, joints, limits):
+        desc = context.robot
+        super().__init__(
+            name="canopen-402",
+            arm=None,
+            robot_id=desc.robot_id.to_dict(),
+            cell_id=context.cell_id,
+        )
+        self.arm = CanArm(self)
+        self.options = options
+        self.context = context
+        self.joints: list[JointDrive] = joints
+        self.joint_names = tuple(desc.joint_names)
+        self.joint_limits = limits
+        self._order = [self.joint_names.index(j.name) for j in joints]  # drive -> robot
+        self.master: Cia402Master | None = None
+        self.drives: SimulatedDrives | None = None
+        self.trace: BusTrace | None = None
+        self.cyclic = False
+        self._faulty: _FaultyBus | None = None
+        self._cell = None
+        self._t = 0.0
+        self._trace_written: Path | None = None
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def create(cls, options: CanOpen402Options, context: DriverContext) -> CanOpen402Backend:
+        desc = context.robot
+        names = list(desc.joint_names)
+        extra = [n for n in options.joints if n not in names]
+        if extra:
+            raise ConfigError(
+                f"hardware.arm.joints: {', '.join(extra)} not a joint of robot {desc.name} "
+                f"(joints: {', '.join(names)})"
+            )
+        missing = [n for n in names if n not in options.joints]
+        if missing:
+            raise ConfigError(f"hardware.arm.joints: no drive for {', '.join(missing)}")
+        urdf = urdf_position_limits(desc.urdf_path)
+        lower, upper = [], []
+        for k, name in enumerate(names):
+            lo, hi = urdf.get(name, (-math.pi, math.pi))
+            if desc.position_lower is not None:
+                lo = max(lo, float(desc.position_lower[k]))
+            if desc.position_upper is not None:
+                hi = min(hi, float(desc.position_upper[k]))
+            lower.append(lo)
+            upper.append(hi)
+        joints = []
+        for k, name in enumerate(names):
+            o = options.joints[name]
+            joints.append(
+                JointDrive(
+                    name,
+                    o.node_id,
+                    o.counts_per_rev,
+                    o.gear_ratio,
+                    o.sign,
+                    o.zero_counts,
+                    lower[k],
+                    upper[k],
+                    float(desc.velocity_limits[k]),
+                    float(desc.acceleration_limits[k]),
+                    o.vendor_id,
+                    o.product_code,
+                )
+            )
+        joints.sort(key=lambda j: j.node_id)
+        limits = JointLimits(
+            np.array(lower),
+            np.array(upper),
+            desc.velocity_limits.copy(),
+            desc.acceleration_limits.copy(),
+        )
+        return cls(options, context, joints, limits)
+
+    def to_robot_order(self, x: np.ndarray) -> np.ndarray:
+        out = np.empty(len(self.joint_names))
+        out[self._order] = x
+        return out
+
+    def to_drive_order(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray(x, float)[self._order]
+
+    def now(self, t: float | None) -> float:
+        if t is not None:
+            self._t = float(t)
+            if self._faulty is not None:
+                self._faulty.now = self._t
+        return self._t
+
+    def bind(self, cell) -> None:
+        self._cell = cell
+
+    def _sim_cell(self):
+        """The Drake cell of a sibling drake-sim driver (``motion: plant``)."""
+        for driver in getattr(self._cell, "drivers", ()):
+            sim = getattr(driver, "cell", None)
+            if driver is not self and sim is not None and hasattr(sim, "set_target"):
+                return sim
+        return None
+
+    # ------------------------------------------------------------------ lifecycle hooks
+    def _configure_device(self) -> Result | None:
+        opt = self.options
+        period = self.context.control_period_s
+        bus_kwargs = opt.bus.model_dump()
+        try:
+            bus = can.Bus(**bus_kwargs)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            return Result.fail(
+                f"canopen-402: cannot open CAN bus {opt.bus.interface}:{opt.bus.channel}: {exc}"
+            )
+        sim = opt.simulate
+        if sim is not None:
+            for spec in sim.faults:
+                if spec.kind == "bus_write_error":
+                    self._faulty = bus = _FaultyBus(bus, spec.build(None))
+        self.trace = BusTrace(str(opt.bus.channel), opt.bus.bitrate, self.context.simulated_time)
+        settings = MasterSettings(
+            period_s=period,
+            bitrate=opt.bus.bitrate,
+            velocity_feedforward=opt.velocity_feedforward,
+            heartbeat_ms=opt.heartbeat_ms,
+            boot_timeout_s=opt.boot_timeout_s,
+            sdo_timeout_s=opt.sdo_timeout_s,
+            following_error_window_rad=math.radians(opt.following_error_window_deg),
+            following_error_timeout_ms=opt.following_error_timeout_ms,
+            bus_load_max=opt.bus_load_max,
+            tpdo_max_age_cycles=opt.tpdo_max_age_cycles,
+            velocity_margin=opt.velocity_margin,
+            sync_loss_timeout_ms=opt.sync_loss_timeout_ms,
+            eds=Path(opt.eds) if opt.eds else EDS_PATH,
+        )
+        self.master = Cia402Master(bus, self.joints, settings, self.trace)
+        try:
+            self.master.check_bus_load()
+        except Refused as exc:
+            return Result.fail(f"canopen-402: {exc}")
+        if sim is not None:
+            r = self._start_simulated_drives()
+            if r is not None:
+                return r
+        try:
+            self.master.configure()
+        except Refused as exc:
+            return Result.fail(f"canopen-402: {exc}")
+        return None
+
+    def _start_simulated_drives(self) -> Result | None:
+        sim = self.options.simulate
+        by_name = {j.name: j for j in self.joints}
+        axes: dict[str, object] = {}
+        q0 = self.context.initial_q
+        if sim.motion == "plant":
+            cell = self._sim_cell()
+            if cell is None:
+                return Result.fail(
+                    "canopen-402: simulate.motion 'plant' needs the cell's valve or I/O on "
+                    "drake-sim (its simulated arm is what the drives move)"
+                )
+            group = _PlantGroup(cell, self.joints)
+            for i, j in enumerate(self.joints):
+                axes[j.name] = PlantAxis(group, i, j)
+        else:
+            home = np.zeros(len(self.joint_names)) if q0 is None else np.asarray(q0, float)
+            for j in self.joints:
+                axes[j.name] = FollowerAxis(
+                    j.to_counts(float(home[self.joint_names.index(j.name)])), sim.lag_s
+                )
+        refuse: dict[str, dict] = {}
+        for r in sim.refuse:
+            refuse.setdefault(r.joint, {})[(r.index, r.subindex)] = r.abort
+        drives = [
+            SimulatedDrive(
+                j.node_id,
+                axes[j.name],
+                identity=sim.identity.get(j.name),
+                refuse=refuse.get(j.name),
+                fixed_mapping=j.name in sim.fixed_mapping,
+            )
+            for j in self.joints
+            if j.name not in sim.missing
+        ]
+        faults = [
+            spec.build(by_name[spec.joint].node_id)
+            for spec in sim.faults
+            if spec.kind != "bus_write_error"
+        ]
+        b = self.options.bus
+        try:
+            bus = can.Bus(**b.model_dump())
+        except (can.CanError, OSError, ValueError) as exc:
+            return Result.fail(f"canopen-402: simulated drives cannot open the bus: {exc}")
+        self.drives = SimulatedDrives(bus, drives, faults)
+        self.drives.start(self._t)
+        self.drives.start_thread(self._drive_clock())
+        return None
+
+    def _drive_clock(self):
+        if self.context.simulated_time:
+            return lambda: self._t  # simulated time does not move outside the loop
+        return None  # wall clock
+
+    def _activate_device(self) -> Result | None:
+        if self.drives is not None:
+            self.drives.start_thread(self._drive_clock())
+        self.master.start_notifier()
+        try:
+            self.master.prepare()
+        except Refused as exc:
+            return Result.fail(f"canopen-402: {exc}")
+        self.master.start_cyclic(self._t)
+        if self.drives is not None and self.context.simulated_time:
+            self.drives.stop_thread()  # from now on pumped by cycle()
+        self.cyclic = True
+        return None
+
+    def cycle(self, t: float, period: float) -> Result:
+        if self.master is None or not self.cyclic:
+            return Result.fail(f"canopen-402: cannot cycle while {self.state}")
+        t = self.now(t)
+        error = self.master.sync(t)
+        if self.drives is not None and self.context.simulated_time:
+            self.drives.pump(t)
+        return Result.fail(error) if error else OK
+
+    def _leave_cyclic(self) -> None:
+        """Back to the blocking phase: drives on their thread, the master's notifier on."""
+        if not self.cyclic:
+            return
+        self.cyclic = False
+        if self.drives is not None:
+            self.drives.start_thread(self._drive_clock())
+        self.master.start_notifier()
+
+    def _deactivate_device(self) -> Result | None:
+        m = self.master
+        if m is None:
+            return None
+        m.request(State.SWITCH_ON_DISABLED)
+        self._leave_cyclic()
+        errors = []
+        for j, node in zip(m.joints, m.nodes, strict=True):
+            try:
+                if m._state_by_sdo(j, node) in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE):
+                    m._sdo_write(j, node, 0x6040, 0, "<H", 0x0002)
+                    m._wait_state(j, node, {State.SWITCH_ON_DISABLED}, "quick stop")
+            except Refused as exc:
+                errors.append(str(exc))
+        self._write_trace()
+        return Result.fail(f"canopen-402: {'; '.join(errors)}") if errors else None
+
+    def _reset_device(self) -> Result | None:
+        if self.master is not None:
+            self.master.clear_faults()
+            self._leave_cyclic()
+        return None
+
+    def _fail_safe(self, reason: str) -> None:
+        """Quick stop every drive now (RPDO controlword + SYNC), then hold the request."""
+        m = self.master
+        if m is None:
+            return
+        m.request(State.SWITCH_ON_DISABLED)
+        if self.cyclic:
+            with contextlib.suppress(Exception):
+                m.write(self._t, m.positions(), None)
+                m.sync(self._t)
+                if self.drives is not None and self.context.simulated_time:
+                    self.drives.pump(self._t)
+
+    def _close_device(self) -> None:
+        self.cyclic = False
+        if self.drives is not None:
+            with contextlib.suppress(Exception):
+                self.drives.close()
+        if self.master is not None:
+            with contextlib.suppress(Exception):
+                self._write_trace()
+            with contextlib.suppress(Exception):
+                self.master.close()
+        self.master = None
+        self.drives = None
+
+    # ------------------------------------------------------------------ reporting
+    def _write_trace(self) -> Path | None:
+        log_dir = self.context.log_dir
+        if not self.options.trace or self.trace is None or log_dir is None:
+            return None
+        self._trace_written = self.trace.write(Path(log_dir) / TRACE_NAME)
+        return self._trace_written
+
+    def run_report(self) -> dict:
+        """``bus_trace`` (file in the run directory) and per joint the measured following
+        error and TPDO age, for run.json."""
+        if self.master is None:
+            return {}
+        path = self._write_trace()
+        return {
+            "bus_trace": path.name if path else None,
+            "bus": {**self.options.bus.model_dump(), "load_worst_case": self.master.bus_load},
+            "trace_frames": len(self.trace) if self.trace else 0,
+            "joints": self.master.report(),
+        }
