@@ -425,6 +425,7 @@ class CanOpen402Backend(Backend):
         error = self.master.sync(t)
         if self.drives is not None and self.context.simulated_time:
             self.drives.pump(t)
+            self.master.pump(t)  # decode this SYNC's answers now: stamped right after it
         return Result.fail(error) if error else OK
 
     def _leave_cyclic(self) -> None:

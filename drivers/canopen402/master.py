@@ -522,6 +522,8 @@ class Cia402Master:
         try:
             for i, (j, ax) in enumerate(zip(self.joints, self.axes, strict=True)):
                 goal = self.goal
+                if ax.fault is not None and ax.state is State.FAULT:
+                    goal = State.SWITCHED_ON  # a latched fault is reset by reset(), not here
                 ax.controlword = next_controlword(ax.state, goal, ax.controlword)
                 if ax.state is State.OPERATION_ENABLED and goal is State.OPERATION_ENABLED:
                     ax.target = j.to_counts(float(q[i]))
