@@ -43,9 +43,9 @@ class TimedBackend:
         self.costs: list[float] = []
         inner = backend.cycle
 
-        def timed(period_s):
+        def timed(t_s, period_s):
             t = time.perf_counter()
-            result = inner(period_s)
+            result = inner(t_s, period_s)
             self.costs.append(time.perf_counter() - t)
             return result
 

@@ -249,6 +249,10 @@ class ExecutorConfig(_Section):
 
 
 class SimConfig(_Section):
+    """The shorthand for an all-simulated cell: every role on ``backend`` (``drake-sim``),
+    with that driver's options (for drake-sim: the keys below and ``options`` =
+    stack.sim.SimOptions fields)."""
+
     backend: str = "drake-sim"
     time_step_s: float = Field(0.001, gt=0, le=0.01)
     start: Literal["trajectory", "home"] = "trajectory"
@@ -260,20 +264,79 @@ class SimConfig(_Section):
     @model_validator(mode="after")
     def _check_backend(self) -> SimConfig:
         """Refuse what the backend would refuse, before a plan is spent on it."""
-        from stack.hal.registry import BACKENDS
-
-        if self.backend not in BACKENDS:
-            known = ", ".join(sorted(BACKENDS))
-            raise ConfigError(f"sim.backend: unknown backend {self.backend!r} (known: {known})")
-        if self.backend == "drake-sim" and (self.options or self.faults):
-            from stack.sim.options import SimOptions
-
-            for key in ("time_step_s", "meshcat", "faults"):  # set from sim.* by `run`
-                if key in self.options:
-                    raise ConfigError(f"sim.options.{key}: set sim.{key} instead")
-            values = {**self.options, "time_step_s": self.time_step_s}
-            options_from(SimOptions, {**values, "faults": sim_faults(self.faults)}, "sim.options")
+        self.device()
         return self
+
+    def device(self) -> DeviceConfig:
+        """The one driver serving every role."""
+        if self.backend == "drake-sim":
+            from stack.sim.options import DrakeSimOptions
+
+            fields = self.model_dump(exclude={"backend"})
+            return DeviceConfig("drake-sim", _typed_options(DrakeSimOptions, fields, "sim"))
+        from stack.hal.registry import driver_class
+
+        cls = driver_class(self.backend, "sim.backend", noun="backend")
+        if set(cls.provides) != {"arm", "valve", "io"}:
+            raise ConfigError(
+                f"sim.backend: {self.backend!r} does not drive a whole cell; "
+                "name a driver per device in hardware:"
+            )
+        return DeviceConfig(self.backend, _typed_options(cls.Options, self.options, "sim.options"))
+
+
+@dataclasses.dataclass(frozen=True)
+class DeviceConfig:
+    """One device of ``hardware:``: the driver's name and its typed options."""
+
+    driver: str
+    options: Any  # the driver's pydantic Options model
+
+    def to_json(self) -> dict:
+        return {"driver": self.driver, **self.options.model_dump(mode="json")}
+
+
+def _typed_options(model, values: dict, where: str):
+    try:
+        return model.model_validate(values)
+    except ValidationError as exc:
+        raise ConfigError(_format(exc, where).replace(": ", ".", 1)) from None
+
+
+class HardwareConfig(_Section):
+    """``hardware:``: the driver of each device, ``{driver: NAME, <its options>}``.
+
+    A device with the same driver and options as another is the same instance (one PLC
+    serving the valve and the cell I/O: write it once with a YAML anchor, ``io: *plc``)."""
+
+    arm: dict[str, Any]
+    valve: dict[str, Any]
+    io: dict[str, Any]
+
+    @model_validator(mode="after")
+    def _typed(self) -> HardwareConfig:
+        self.devices()
+        return self
+
+    def devices(self) -> dict[str, DeviceConfig]:
+        from stack.hal.registry import driver_class
+
+        out = {}
+        for role in ("arm", "valve", "io"):
+            entry = dict(getattr(self, role))
+            name = entry.pop("driver", None)
+            if not isinstance(name, str):
+                raise ConfigError(f"hardware.{role}.driver: required, a driver name")
+            cls = driver_class(name, f"hardware.{role}.driver")
+            if role not in cls.provides:
+                raise ConfigError(
+                    f"hardware.{role}.driver: {name!r} drives {', '.join(sorted(cls.provides))}, "
+                    f"not the {role}"
+                )
+            if cls.Options is None:
+                raise ConfigError(f"hardware.{role}.driver: {name!r} declares no Options")
+            out[role] = DeviceConfig(name, _typed_options(cls.Options, entry, f"hardware.{role}"))
+        return out
 
 
 class CellConfig(PathsConfig):
@@ -285,21 +348,37 @@ class CellConfig(PathsConfig):
     planner: PlannerConfig = Field(default_factory=PlannerConfig)
     executor: ExecutorConfig = ExecutorConfig()
     sim: SimConfig = Field(default_factory=SimConfig)
+    hardware: HardwareConfig | None = None
+
+    def devices(self) -> dict[str, DeviceConfig]:
+        """The driver of each device: ``hardware:``, or the ``sim:`` shorthand."""
+        if self.hardware is not None:
+            return self.hardware.devices()
+        device = self.sim.device()
+        return {"arm": device, "valve": device, "io": device}
+
+    def drivers(self) -> list[str]:
+        return list(dict.fromkeys(d.driver for d in self.devices().values()))
 
     @model_validator(mode="after")
     def _period_fits_sim_step(self) -> CellConfig:
-        if self.sim.backend != "drake-sim":
-            return self
+        if self.hardware is not None and "sim" in self.model_fields_set:
+            raise ConfigError("sim: give either hardware: (a driver per device) or sim:, not both")
         from stack.motion.timing import TimingOptions
         from stack.sim.options import period_fits_step
 
-        period = options_from(TimingOptions, self.planner.timing, "planner.timing").control_period_s
-        step = self.sim.time_step_s
-        if not period_fits_step(period, step):
-            raise ConfigError(
-                f"planner.timing.control_period_s: {period} s is not an integer multiple of "
-                f"sim.time_step_s ({step} s)"
-            )
+        for role, device in self.devices().items():
+            step = getattr(device.options, "time_step_s", None)
+            if device.driver != "drake-sim" or step is None:
+                continue
+            timing = options_from(TimingOptions, self.planner.timing, "planner.timing")
+            period = timing.control_period_s
+            if not period_fits_step(period, step):
+                key = "sim.time_step_s" if self.hardware is None else f"hardware.{role}.time_step_s"
+                raise ConfigError(
+                    f"planner.timing.control_period_s: {period} s is not an integer multiple of "
+                    f"{key} ({step} s)"
+                )
         return self
 
 

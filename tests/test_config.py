@@ -143,7 +143,7 @@ def test_yaml_merge_keys_may_be_overridden(tmp_path):
         ("sim: {faults: [{type: EStop, at_s: soon}]}", f"sim.faults.0.at_s: {NUMBER}"),
         ("sim: {faults: [{type: EStop, at_s: .inf}]}", f"sim.faults.0.at_s: {FINITE}"),
         ("sim: {faults: [{type: JointLag, at_s: 1}]}", "sim.faults.0.joint: required"),
-        ("sim: {backend: drake}", "sim.backend: unknown backend 'drake' (known: drake-sim)"),
+        ("sim: {backend: drake}", "sim.backend: unknown backend 'drake' (known: drake-sim, fake)"),
     ],
 )
 def test_sim_options_and_faults_are_checked_at_parse(tmp_path, text, message):

@@ -225,7 +225,7 @@ def assert_safe_stop(be, s, log_dir, reason_part, valve_was_open=True):
     # The executor returns after its ramp; a valve that was flowing needs its close delay
     # (40 ms) to stop. Let the cell run on: it must report closed within that delay.
     for _ in range(int(round(CLOSE_DELAY / DT)) + 1):
-        assert be.cycle(DT).ok
+        assert be.cycle(be.simulated_time_s, DT).ok
     assert be.valve.read().open is False
     ev = events(log_dir)
     kinds = [e["event"] for e in ev]
@@ -249,11 +249,11 @@ def at_cycle(be, n: int, action) -> None:
     step = be.cycle
     calls = {"n": 0}
 
-    def cycle(period):
+    def cycle(t, period):
         calls["n"] += 1
         if calls["n"] == n:
             action()
-        return step(period)
+        return step(t, period)
 
     be.cycle = cycle
 
@@ -309,7 +309,7 @@ def test_estop_stops_safely_and_cuts_the_valve(tmp_path, plate):
     )
     # category-1 stop: drive power goes 0.5 s after the E-stop; then nothing re-enables
     while be.simulated_time_s < 2.0 + 0.5 + DT:
-        assert be.cycle(DT).ok
+        assert be.cycle(be.simulated_time_s, DT).ok
     assert be.arm.enable().ok is False and not be.arm.read().enabled
     be.close()
 
@@ -402,15 +402,16 @@ def test_valve_model_delays_and_cancellation():
 def test_lifecycle_and_flow_setpoints():
     be = create_backend(builtin_robot_yaml("paint6"), activate=False)
     assert be.state is Lifecycle.INACTIVE
-    assert not be.cycle(DT).ok  # not active
-    assert not be.valve.write(True).ok
-    assert be.activate().ok and be.cycle(DT).ok
+    assert not be.cycle(be.simulated_time_s, DT).ok  # not active
+    assert not be.valve.write(0.0, DT, True).ok
+    assert be.activate().ok and be.cycle(be.simulated_time_s, DT).ok
     assert be.simulated_time_s == pytest.approx(DT)
-    assert not be.arm.write(PAINT6.home).ok  # brakes on until enabled
+    assert not be.arm.write(0.0, DT, PAINT6.home).ok  # brakes on until enabled
     assert be.valve.set_flow(0.7, 0.4).ok and not be.valve.set_flow(1.5).ok
     st = be.valve.read()
     assert (st.flow_setpoint, st.atomising_air_setpoint) == (0.7, 0.4)
-    assert not be.cycle(0.0025).ok and be.state is Lifecycle.FAULT  # not a multiple of 1 ms
+    t = be.simulated_time_s
+    assert not be.cycle(t, 0.0025).ok and be.state is Lifecycle.FAULT  # not a multiple of 1 ms
     assert be.reset().ok and be.state is Lifecycle.INACTIVE
     assert be.robot_id == PAINT6.robot_id.to_dict() and be.cell_id == {}
     be.close()
@@ -505,12 +506,12 @@ def test_watchdog_trips_on_a_missed_cycle_in_real_time(tmp_path):
     calls = {"n": 0}
     host = StepClock()
 
-    def slow_cycle(period):
+    def slow_cycle(t, period):
         calls["n"] += 1
         host.t += 0.001  # every cycle costs 1 ms of the 4 ms period
         if calls["n"] == 300:  # 1.2 s in, with the valve about to open
             host.t += 0.05
-        return step(period)
+        return step(t, period)
 
     be.cycle = slow_cycle
     clock = Clock(now=host.now, sleep=host.sleep)
@@ -530,9 +531,9 @@ def test_realtime_schedule_does_not_drift(tmp_path):
     host = StepClock()
     rng = np.random.default_rng(3)
 
-    def jittery_cycle(period):
+    def jittery_cycle(t, period):
         host.t += rng.uniform(0.0, 0.0035)
-        return step(period)
+        return step(t, period)
 
     be.cycle = jittery_cycle
     clock = Clock(now=host.now, sleep=host.sleep)
@@ -590,11 +591,11 @@ def test_backend_that_raises_mid_run_still_gets_a_safe_stop(tmp_path):
     read = be.io.read
     calls = {"n": 0}
 
-    def flaky_read():
+    def flaky_read(*args):
         calls["n"] += 1
         if calls["n"] == 500:  # 2.0 s in, valve open
             raise RuntimeError("PLC driver bug")
-        return read()
+        return read(*args)
 
     be.io.read = flaky_read
     s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
@@ -670,9 +671,9 @@ def test_valve_close_refused_at_the_end_is_a_fault(tmp_path):
     write = be.valve.write
     writes = []
 
-    def write_once_each(open_):
+    def write_once_each(t, period, open_):
         writes.append(open_)
-        return write(open_) if len(writes) <= 2 else Result.fail("PLC write timeout")
+        return write(t, period, open_) if len(writes) <= 2 else Result.fail("PLC write timeout")
 
     be.valve.write = write_once_each
     s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
@@ -689,15 +690,15 @@ def test_valve_reported_open_at_the_end_is_a_fault(tmp_path):
     be = backend(None)
     read = be.valve.read
     done = {"program": False}
-    be.valve.read = lambda: replace(read(), open=True) if done["program"] else read()
+    be.valve.read = lambda *a: replace(read(*a), open=True) if done["program"] else read(*a)
     step = be.cycle
     n = len(sweep_trajectory().time_s)
     calls = {"n": 0}
 
-    def cycle(period):
+    def cycle(t, period):
         calls["n"] += 1
         done["program"] = calls["n"] >= n
-        return step(period)
+        return step(t, period)
 
     be.cycle = cycle
     s = Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
@@ -781,11 +782,11 @@ def test_a_refused_valve_close_is_resent_during_the_stop(tmp_path):
     write = be.valve.write
     refused = {"left": 3}
 
-    def flaky_write(open_):
+    def flaky_write(t, period, open_):
         if not open_ and refused["left"] > 0:
             refused["left"] -= 1
             return Result.fail("PLC write timeout")
-        return write(open_)
+        return write(t, period, open_)
 
     be.valve.write = flaky_write
 

@@ -52,6 +52,8 @@ class ExecutorOptions:
     limit_margin_rad: float = 1e-3
     valve_confirm_timeout_s: float = 0.2  # reported valve state must follow the command
     valve_close_timeout_s: float = 0.5  # stop: wait this long for the valve to report closed
+    enable_timeout_s: float = 1.0  # the drives must report enabled within this (requests)
+    disable_timeout_s: float = 1.0  # ... and disabled within this
 
 
 @dataclass
@@ -242,13 +244,13 @@ class Executor:
             raise PreflightError("trajectory has non-finite joint positions or velocities")
         if be.state is not Lifecycle.ACTIVE:
             raise PreflightError(f"backend {be.name} is {be.state}, not active")
-        problem = be.io.read().interlock_problem()
+        problem = be.io.read(0.0, traj.control_period_s).interlock_problem()
         if problem:
             raise PreflightError(f"cell not ready: {problem}")
-        state = arm.read()
+        state = arm.read(0.0, traj.control_period_s)
         if state.fault:
             raise PreflightError(f"arm fault: {state.fault}")
-        valve = be.valve.read()
+        valve = be.valve.read(0.0, traj.control_period_s)
         if valve.fault:
             raise PreflightError(f"valve fault: {valve.fault}")
         if valve.open or valve.commanded_open:
@@ -355,10 +357,11 @@ class Executor:
             self._event("refused", reason=str(exc))
             self._close_log()
             raise
-        result = be.arm.enable()
-        if not result:
+        problem = self._enable_drives()
+        if problem:
+            self._event("refused", reason=problem)
             self._close_log()
-            raise PreflightError(f"cannot enable the arm: {result.error}")
+            raise PreflightError(problem)
         self.started = True
         self._event("start", samples=len(traj.time_s), period_s=dt, realtime=opt.realtime)
         program = [
@@ -406,9 +409,9 @@ class Executor:
                     if interrupt.raised:
                         stop_reason = f"interrupted ({interrupt.raised})"
                         break
-                    arm_state = be.arm.read()
-                    valve_state = be.valve.read()
-                    inputs = be.io.read()
+                    arm_state = be.arm.read(self._t, dt)
+                    valve_state = be.valve.read(self._t, dt)
+                    inputs = be.io.read(self._t, dt)
                     problem = self._check(
                         arm_state, valve_state, inputs, last_cmd, q_cmd, dt, max_err
                     )
@@ -422,9 +425,9 @@ class Executor:
                     if problem:
                         stop_reason = problem
                         break
-                    r = be.arm.write(q_cmd, qd_cmd)
-                    if r and want_open != valve_cmd:
-                        r = be.valve.write(want_open)
+                    r = be.arm.write(self._t, dt, q_cmd, qd_cmd)
+                    if r and want_open != valve_cmd:  # sent where it changes
+                        r = be.valve.write(self._t, dt, want_open)
                         if r:
                             valve_cmd = want_open
                             valve_changed_t = self._t
@@ -433,7 +436,7 @@ class Executor:
                         stop_reason = f"backend write failed: {r.error}"
                         break
                     t_cycle = clock.now()
-                    r = be.cycle(dt)
+                    r = be.cycle(self._t, dt)
                     if not r:
                         stop_reason = f"backend cycle failed: {r.error}"
                         break
@@ -478,8 +481,8 @@ class Executor:
                     if gc_was_enabled:
                         gc.enable()
                     _restore_priority(policy)
-        final_valve = be.valve.read()
-        final_arm = be.arm.read()
+        final_valve = be.valve.read(self._t, dt)
+        final_arm = be.arm.read(self._t, dt)
         if final_valve.open or final_valve.commanded_open:
             faults.append("spray valve not confirmed closed after the run")
             self._event("fault", reason=faults[-1])
@@ -557,19 +560,18 @@ class Executor:
         configured. Returns a stop reason if any of that did not happen."""
         be, opt = self.backend, self.opt
         self._stop_due = self.clock.now()
-        r = be.valve.write(False)  # the plan ends closed; make sure of it
+        dt = self.traj.control_period_s
+        r = be.valve.write(self._t, dt, False)  # the plan ends closed; make sure of it
         if not r:
             return f"valve close at the end of the run failed: {r.error}"
-        hold = be.arm.read().positions if last_cmd is None else last_cmd
+        hold = be.arm.read(self._t, dt).positions if last_cmd is None else last_cmd
         if not self._confirm_valve_closed(hold)[1]:
             return "spray valve not reported closed at the end of the run"
         self._event("done")
         if opt.disable_on_stop:
-            r = be.arm.disable()
-            if r:
-                r = self._stop_cycle()
-            if not r:
-                return f"drives not disabled at the end of the run: {r.error}"
+            problem = self._disable_drives(strict=True)
+            if problem:
+                return f"drives not disabled at the end of the run: {problem}"
         return None
 
     def _safe_stop(self, reason: str, last_cmd, last_vel) -> int:
@@ -580,7 +582,7 @@ class Executor:
         # Each step is attempted whatever the previous one did: a backend that raises must
         # not leave the valve open or the drives powered.
         try:
-            r = be.valve.write(False)
+            r = be.valve.write(self._t, self.traj.control_period_s, False)
             if r:
                 self._event("safe_stop", reason=reason, step="valve closed")
             else:
@@ -593,14 +595,11 @@ class Executor:
             self._event("fault", reason=f"halt failed: {type(exc).__name__}: {exc}")
         if opt.disable_on_stop:
             try:
-                r = be.arm.disable()
-                if r:
-                    self._stop_cycle()
-                if not be.arm.read().enabled:
+                problem = self._disable_drives()
+                if problem is None:
                     self._event("safe_stop", step="drives disabled")
                 else:
-                    why = r.error if not r else "still reported enabled"
-                    self._event("fault", reason=f"drive disable failed: {why}")
+                    self._event("fault", reason=f"drive disable failed: {problem}")
             except Exception as exc:
                 self._event("fault", reason=f"disable failed: {type(exc).__name__}: {exc}")
         return cycles
@@ -610,7 +609,7 @@ class Executor:
         be, opt = self.backend, self.opt
         dt = self.traj.control_period_s
         cycles = 0
-        state = be.arm.read()
+        state = be.arm.read(self._t, dt)
         q = np.array(state.positions if last_cmd is None else last_cmd, float)
         v = np.zeros_like(q) if last_cmd is None else np.array(last_vel, float)
         decel = be.arm.limits.acceleration
@@ -624,7 +623,7 @@ class Executor:
                 dv = np.minimum(np.abs(v), decel * dt)
                 v = v - np.sign(v) * dv
                 q = q + v * dt
-                ok = bool(be.arm.write(q, v)) and bool(self._stop_cycle())
+                ok = bool(be.arm.write(self._t, dt, q, v)) and bool(self._stop_cycle())
                 if not ok:
                     break
                 cycles += 1
@@ -633,7 +632,8 @@ class Executor:
         else:
             hold = state.positions
             for _ in range(max(int(0.1 / dt), 1)):
-                ok = bool(be.arm.write(hold, np.zeros_like(hold))) and bool(self._stop_cycle())
+                ok = bool(be.arm.write(self._t, dt, hold, np.zeros_like(hold)))
+                ok = ok and bool(self._stop_cycle())
                 if not ok:
                     break
                 cycles += 1
@@ -651,18 +651,18 @@ class Executor:
         be, dt = self.backend, self.traj.control_period_s
         cycles = 0
         for _ in range(max(int(self.opt.valve_close_timeout_s / dt), 1)):
-            valve = be.valve.read()
+            valve = be.valve.read(self._t, dt)
             if not valve.open and not valve.commanded_open:
                 self._event("safe_stop", step="valve confirmed closed")
                 return cycles, True
             if valve.commanded_open:  # the close was not taken (e.g. a write timeout): resend
-                be.valve.write(False)
-            be.arm.write(hold, np.zeros_like(hold))  # a faulted arm refuses: time still passes
+                be.valve.write(self._t, dt, False)
+            be.arm.write(self._t, dt, hold, np.zeros_like(hold))  # a faulted arm refuses
             if not self._stop_cycle():
                 break
             cycles += 1
             self._log_stop(hold)
-        valve = be.valve.read()
+        valve = be.valve.read(self._t, dt)
         if valve.open or valve.commanded_open:
             self._event("fault", reason="valve still reported open after the stop")
             return cycles, False
@@ -680,16 +680,63 @@ class Executor:
                 self.clock.sleep(wait)
             else:
                 self._stop_due -= wait  # late: restart the schedule, never catch up in a burst
-        r = self.backend.cycle(dt)
+        r = self.backend.cycle(self._t, dt)
         if not r:
             self._event("fault", reason=f"backend cannot cycle during the stop: {r.error}")
         return r
 
+    def _enable_drives(self) -> str | None:
+        """Request enable and cycle (no set-points) until the drives report it, bounded.
+        Returns why it failed, after a disable request, or None."""
+        be, dt = self.backend, self.traj.control_period_s
+        r = be.arm.enable()
+        if not r:
+            return f"cannot enable the arm: {r.error}"
+        for _ in range(max(int(math.ceil(self.opt.enable_timeout_s / dt)), 1)):
+            state = be.arm.read(self._t, dt)
+            if state.fault:
+                break
+            if state.enabled:
+                return None
+            r = be.cycle(self._t, dt)
+            if not r:
+                break
+        state = be.arm.read(self._t, dt)
+        if state.enabled and not state.fault:
+            return None
+        why = state.fault or (
+            r.error if not r else f"not enabled after {self.opt.enable_timeout_s} s"
+        )
+        self._disable_drives()
+        return f"cannot enable the arm: {why}"
+
+    def _disable_drives(self, strict: bool = False) -> str | None:
+        """Request disable and cycle until the drives report it (at least one cycle: the
+        request rides on the next SYNC), bounded. Returns why it failed, or None. ``strict``
+        (end of a program): the cycles must succeed too; in a safe stop, drives reported off
+        are enough (a simulator that failed safe also turns them off)."""
+        be, dt = self.backend, self.traj.control_period_s
+        r = be.arm.disable()
+        if not r:
+            return r.error
+        for _ in range(max(int(math.ceil(self.opt.disable_timeout_s / dt)), 1)):
+            r = self._stop_cycle()
+            if not r:
+                break
+            if not be.arm.read(self._t, dt).enabled:
+                return None
+        if strict and not r:
+            return r.error
+        if not be.arm.read(self._t, dt).enabled:
+            return None
+        return r.error if not r else f"still reported enabled after {self.opt.disable_timeout_s} s"
+
     def _log_stop(self, q_cmd) -> None:
         self._t += self.traj.control_period_s
         if self.log:
-            meas = self.backend.arm.read().positions
-            valve = self.backend.valve.read()
+            dt = self.traj.control_period_s
+            meas = self.backend.arm.read(self._t, dt).positions
+            valve = self.backend.valve.read(self._t, dt)
             try:
                 self.log.sample(self._t, -1, "stop", q_cmd, meas, False, valve.open)
             except Exception as exc:

@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.config import CellConfig, options_from, sim_faults
+from stack.config import CellConfig
 from stack.errors import ConfigError
 from stack.hal.executor import Executor, ExecutorOptions, RunSummary
-from stack.hal.registry import create_backend
+from stack.hal.interfaces import DriverContext, SimulatedCell
+from stack.hal.registry import build_cell
 from stack.io import write_json_atomic
 from stack.jobs.paths import PathsResult, check_coating, plan_paths
 from stack.jobs.plan import (
@@ -59,17 +60,6 @@ def executor_options(
     )
 
 
-def _initial_q(sim, traj: TrajectoryFile):
-    """Where the simulated arm stands before the run: the trajectory start, home, or given."""
-    if sim.start_q_deg is not None:
-        if len(sim.start_q_deg) != len(traj.joint_names):
-            raise ConfigError(
-                f"sim.start_q_deg: needs {len(traj.joint_names)} angles, got {len(sim.start_q_deg)}"
-            )
-        return np.radians(sim.start_q_deg)
-    return traj.q[0] if sim.start == "trajectory" else None
-
-
 @dataclass
 class RunResult:
     summary: RunSummary
@@ -103,24 +93,10 @@ def commission(
     progress: bool = False,
 ) -> RunResult:
     from stack.motion.robot import build_robot_model, load_robot_description
-    from stack.sim.options import SimOptions, period_fits_step
+    from stack.sim.options import period_fits_step
 
     seconds: dict[str, float] = {}
-    # sim options and faults are checked before the plan: a typo must not cost a plan first
-    sim = cfg.sim
-    sim_options = options_from(
-        SimOptions,
-        {
-            **sim.options,
-            "time_step_s": sim.time_step_s,
-            "meshcat": bool(sim.meshcat and replay),
-            # In real time the film is computed after the run from the recorded simulated TCP
-            # samples, so its few-millisecond chunks never land inside a 4 ms control cycle.
-            **({"deposition_chunk_s": 1e9} if realtime else {}),
-            "faults": sim_faults(sim.faults),
-        },
-        "sim.options",
-    )
+    devices = cfg.devices()  # typed and checked when the config was parsed
     out = check_run_directory(out)  # before the plan: a bad --out must not cost a plan first
     t0 = time.perf_counter()
     desc = load_robot_description(robot_yaml(cfg, base))
@@ -134,11 +110,13 @@ def commission(
         paths = plan_paths(cfg, base, progress=progress)
         model = build_robot_model(desc, base_pose=pose, workpiece=paths.workpiece.mesh)
     seconds["plan"] = time.perf_counter() - t0
-    if sim.backend == "drake-sim" and not period_fits_step(traj.control_period_s, sim.time_step_s):
-        raise ConfigError(
-            f"trajectory control period {traj.control_period_s} s is not an integer "
-            f"multiple of sim.time_step_s ({sim.time_step_s} s)"
-        )
+    for device in devices.values():
+        step = getattr(device.options, "time_step_s", None)
+        if device.driver == "drake-sim" and not period_fits_step(traj.control_period_s, step):
+            raise ConfigError(
+                f"trajectory control period {traj.control_period_s} s is not an integer "
+                f"multiple of sim.time_step_s ({step} s)"
+            )
     with _RunDirectory(out) as run_dir:
         if plan is not None:
             (out / "plan").mkdir()
@@ -158,20 +136,27 @@ def commission(
             seconds["prediction"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        backend = create_backend(
-            sim.backend,
+        context = DriverContext(
             robot=desc,
+            control_period_s=traj.control_period_s,
             base_pose=pose,
             workpiece=paths.workpiece,
             deposition_model=paths.model,
             film_points=film_points,
             film_normals=film_normals,
-            options=sim_options,
             cell_id=cell_identity(cfg),
-            initial_q=_initial_q(sim, traj),
+            initial_q=traj.q[0],
+            log_dir=out,
+            simulated_time=not realtime,
+            replay=replay,
         )
-        seconds["backend"] = time.perf_counter() - t0
+        backend = build_cell(devices, context)
         try:
+            for step in (backend.configure, backend.activate):
+                result = step()
+                if not result:
+                    raise ConfigError(f"cell not ready: {result.error}")
+            seconds["backend"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             executor = Executor(
                 backend,
@@ -185,34 +170,50 @@ def commission(
             finally:
                 run_dir.executed = executor.started
             seconds["execute"] = time.perf_counter() - t0
-            film = backend.film_um()
-            tracking = backend.tracking()
-            spray_time = backend.simulated_spray_time_s()
-            if replay and sim_options.meshcat:
-                t0 = time.perf_counter()
-                vertex_film = np.zeros(len(mesh.vertices))
-                vertex_film[c.vertex_ids] = film[:n_vertices]
-                backend.save_replay(
-                    out / "replay.html",
-                    film_um=vertex_film,
-                    target_um=cfg.paint.target_um,
-                    tolerance_um=cfg.paint.tolerance_um,
-                )
-                seconds["replay"] = time.perf_counter() - t0
+            simulator = backend.capability(SimulatedCell)
+            film = tracking = spray_time = None
+            if simulator is not None:
+                film = simulator.film_um()
+                tracking = simulator.tracking()
+                spray_time = simulator.simulated_spray_time_s()
+                if replay and film is not None:
+                    t0 = time.perf_counter()
+                    vertex_film = np.zeros(len(mesh.vertices))
+                    vertex_film[c.vertex_ids] = film[:n_vertices]
+                    simulator.save_replay(
+                        out / "replay.html",
+                        film_um=vertex_film,
+                        target_um=cfg.paint.target_um,
+                        tolerance_um=cfg.paint.tolerance_um,
+                    )
+                    seconds["replay"] = time.perf_counter() - t0
+            drivers_report = backend.run_report()
         finally:
             backend.close()
 
         q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
-        sim_samples = ThicknessStats.of(film[n_vertices:], q_d, tol)
         plan_samples = ThicknessStats.of(planned[n_vertices:], q_d, tol)
-        sim_vertices = ThicknessStats.of(film[:n_vertices], q_d, tol)
         plan_vertices = ThicknessStats.of(planned[:n_vertices], q_d, tol)
-        difference = film[:n_vertices] - planned[:n_vertices]
+        thickness: dict = {"planned": plan_samples.to_json()}
+        if film is not None:  # a simulator laid paint: next to the plan
+            difference = film[:n_vertices] - planned[:n_vertices]
+            thickness = {
+                "simulated": ThicknessStats.of(film[n_vertices:], q_d, tol).to_json(),
+                "planned": plan_samples.to_json(),
+                "simulated_vertices": ThicknessStats.of(film[:n_vertices], q_d, tol).to_json(),
+                "planned_vertices": plan_vertices.to_json(),
+                "vertex_difference_um": {
+                    "mean": float(difference.mean()),
+                    "max_abs": float(np.abs(difference).max()),
+                },
+            }
         simulated_s = summary.cycles * summary.control_period_s
         report = {
             "cell": cell_identity(cfg),
             "robot": desc.robot_id.to_dict(),
-            "backend": sim.backend,
+            "backend": backend.name,
+            "hardware": {role: d.to_json() for role, d in devices.items()},
+            "drivers": drivers_report,
             "completed": summary.completed,
             "stop_reason": summary.stop_reason,
             "faults": summary.faults,
@@ -232,20 +233,11 @@ def commission(
                 "reported": summary.valve_reported_open_s,
                 "paint_flowing_simulated": spray_time,
             },
-            "thickness_um": {
-                "simulated": sim_samples.to_json(),
-                "planned": plan_samples.to_json(),
-                "simulated_vertices": sim_vertices.to_json(),
-                "planned_vertices": plan_vertices.to_json(),
-                "vertex_difference_um": {
-                    "mean": float(difference.mean()),
-                    "max_abs": float(np.abs(difference).max()),
-                },
-            },
+            "thickness_um": thickness,
             "executor": summary.to_json(),
             "seconds": {k: round(v, 3) for k, v in seconds.items()},
         }
-        _plot_run(out, traj, paths, film[:n_vertices], c.vertex_ids, q_d, tol, summary)
+        _plot_run(out, traj, paths, film, n_vertices, c.vertex_ids, q_d, tol, summary)
         written = {p.name for p in out.iterdir() if not p.name.startswith(".")}
         report["files"] = sorted(written | {"run.json"})
         write_json_atomic(out / "run.json", report)
@@ -321,7 +313,7 @@ class _RunDirectory:
             shutil.rmtree(self.previous, ignore_errors=True)
 
 
-def _plot_run(out, traj, paths, vertex_film, vertex_ids, q_d, tol, summary) -> None:
+def _plot_run(out, traj, paths, film_um, n_vertices, vertex_ids, q_d, tol, summary) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -331,17 +323,18 @@ def _plot_run(out, traj, paths, vertex_film, vertex_ids, q_d, tol, summary) -> N
     from stack.surface.coating import plot_thickness_map
 
     mesh = paths.workpiece.mesh
-    film = np.zeros(len(mesh.vertices))
-    film[vertex_ids] = vertex_film
-    plot_thickness_map(
-        mesh,
-        np.flatnonzero(paths.patches.face_patch >= 0),
-        film,
-        q_d,
-        tol,
-        out / "thickness_simulated.png",
-        title=f"{paths.workpiece.name}: film deposited by the simulated cell",
-    )
+    if film_um is not None:
+        film = np.zeros(len(mesh.vertices))
+        film[vertex_ids] = film_um[:n_vertices]
+        plot_thickness_map(
+            mesh,
+            np.flatnonzero(paths.patches.face_patch >= 0),
+            film,
+            q_d,
+            tol,
+            out / "thickness_simulated.png",
+            title=f"{paths.workpiece.name}: film deposited by the simulated cell",
+        )
     log = np.genfromtxt(
         out / "execution_log.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"
     )

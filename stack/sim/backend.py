@@ -14,10 +14,11 @@ The simulated drives fault on their own following-error window
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
+from pydantic import BaseModel
 
 from stack.errors import ConfigError
 from stack.hal.interfaces import (
@@ -27,20 +28,17 @@ from stack.hal.interfaces import (
     Backend,
     CellInputs,
     CellIOInterface,
+    DriverContext,
     JointLimits,
     Lifecycle,
     Result,
     ValveInterface,
     ValveState,
+    first_line,
 )
 from stack.motion.robot import RobotDescription, load_robot_description
 from stack.sim.cell import SimCell
-from stack.sim.options import SimOptions
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+from stack.sim.options import DrakeSimOptions, SimOptions
 
 
 class SimArm(ArmInterface):
@@ -50,8 +48,8 @@ class SimArm(ArmInterface):
         self._be = backend
 
     @property
-    def _cell(self) -> SimCell:
-        return self._be.cell
+    def label(self) -> str:
+        return "sim arm"
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -61,7 +59,7 @@ class SimArm(ArmInterface):
     def limits(self) -> JointLimits:
         return self._be.joint_limits
 
-    def read(self) -> ArmState:
+    def read(self, t: float | None = None, period: float | None = None) -> ArmState:
         cell = self._be.cell
         if cell is None:
             n = len(self.joint_names)
@@ -70,7 +68,9 @@ class SimArm(ArmInterface):
             cell.positions().copy(), cell.velocities().copy(), cell.enabled, cell.drive_fault
         )
 
-    def write(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> Result:
+    def write(
+        self, t: float, period: float, positions: np.ndarray, velocities: np.ndarray | None = None
+    ) -> Result:
         cell = self._be.cell
         if cell is None or self.state is not Lifecycle.ACTIVE:
             return Result.fail(f"sim arm: not active ({self.state})")
@@ -87,6 +87,7 @@ class SimArm(ArmInterface):
         return OK
 
     def enable(self) -> Result:
+        """Brakes released at once: the simulated drive confirms in the same cycle."""
         cell = self._be.cell
         if cell is None or self.state is not Lifecycle.ACTIVE:
             return Result.fail(f"sim arm: cannot enable while {self.state}")
@@ -102,15 +103,15 @@ class SimArm(ArmInterface):
             self._be.cell.disable()
         return OK
 
-    def deactivate(self) -> Result:
+    def _on_deactivate(self) -> None:
         self.disable()
-        return super().deactivate()
 
-    def reset(self) -> Result:
-        cell = self._be.cell
-        if cell is not None:
-            cell.drive_fault = None
-        return super().reset()
+    def _on_error(self, reason: str) -> None:
+        self.disable()
+
+    def _on_reset(self) -> None:
+        if self._be.cell is not None:
+            self._be.cell.drive_fault = None
 
 
 class SimValve(ValveInterface):
@@ -119,21 +120,24 @@ class SimValve(ValveInterface):
     def __init__(self, backend: DrakeSimBackend):
         self._be = backend
 
-    def read(self) -> ValveState:
+    @property
+    def label(self) -> str:
+        return "sim valve"
+
+    def read(self, t: float | None = None, period: float | None = None) -> ValveState:
         cell = self._be.cell
         if cell is None:
             return ValveState(False, False, fault="simulator not configured")
         v = cell.valve
-        pending = cell._pending_valve
         return ValveState(
-            commanded_open=v.commanded if pending is None else pending,
+            commanded_open=cell.valve_commanded(),
             open=v.flowing,
             flow_setpoint=v.flow_setpoint,
             atomising_air_setpoint=v.atomising_air_setpoint,
             fault=v.fault,
         )
 
-    def write(self, open_: bool) -> Result:
+    def write(self, t: float, period: float, open_: bool) -> Result:
         cell = self._be.cell
         if cell is None:
             return Result.fail("sim valve: simulator not configured")
@@ -141,9 +145,7 @@ class SimValve(ValveInterface):
             return Result.fail(f"sim valve: cannot open while {self.state}")
         cell.set_valve(bool(open_))
         if not open_ and not (self.state is self._be.state is Lifecycle.ACTIVE):
-            # outside the loop nobody cycles: close at once so 'closed' is really closed
-            cell.valve.command(False, cell.time)
-            cell._pending_valve = None
+            cell.close_valve_now()  # outside the loop nobody cycles: closed is closed now
         return OK
 
     def set_flow(self, flow: float | None = None, atomising_air: float | None = None) -> Result:
@@ -157,15 +159,17 @@ class SimValve(ValveInterface):
         cell.valve.atomising_air_setpoint = atomising_air
         return OK
 
-    def deactivate(self) -> Result:
-        result = super().deactivate()
-        self.write(False)
-        return result
+    def _on_deactivate(self) -> None:
+        if self._be.cell is not None:
+            self._be.cell.close_valve_now()
 
-    def reset(self) -> Result:
+    def _on_error(self, reason: str) -> None:
+        if self._be.cell is not None:
+            self._be.cell.close_valve_now()
+
+    def _on_reset(self) -> None:
         if self._be.cell is not None:
             self._be.cell.valve.reset()
-        return super().reset()
 
 
 class SimCellIO(CellIOInterface):
@@ -175,7 +179,11 @@ class SimCellIO(CellIOInterface):
     def __init__(self, backend: DrakeSimBackend):
         self._be = backend
 
-    def read(self) -> CellInputs:
+    @property
+    def label(self) -> str:
+        return "sim cell I/O"
+
+    def read(self, t: float | None = None, period: float | None = None) -> CellInputs:
         cell = self._be.cell
         if cell is None:
             return CellInputs(False, False, False, fault="simulator not configured")
@@ -185,6 +193,10 @@ class SimCellIO(CellIOInterface):
 
 class DrakeSimBackend(Backend):
     """A whole simulated cell behind the HAL (see the module doc and docs/sim.md)."""
+
+    driver_name: ClassVar[str] = "drake-sim"
+    provides: ClassVar[frozenset[str]] = frozenset({"arm", "valve", "io"})
+    Options: ClassVar[type[BaseModel]] = DrakeSimOptions
 
     def __init__(
         self,
@@ -217,6 +229,7 @@ class DrakeSimBackend(Backend):
         self.cell: SimCell | None = None
         self._film = None  # kept after close()
         self._closed_time_s: float | None = None
+        self._paint_valve: ValveInterface | None = None
         self.joint_names: tuple[str, ...] = tuple(description.joint_names)
         n = len(self.joint_names)
         self.joint_limits = JointLimits(
@@ -226,69 +239,91 @@ class DrakeSimBackend(Backend):
             description.acceleration_limits,
         )
 
-    # ------------------------------------------------------------------ lifecycle
-    def configure(self) -> Result:
-        if self.cell is None:
-            try:
-                self.cell = SimCell(self.description, options=self.options, **self._cell_args)
-            except ConfigError as exc:
-                self.state = Lifecycle.FAULT
-                return Result.fail(f"drake-sim: {exc}")
-            c = self.cell
-            self.joint_names = c.joint_names
-            self.joint_limits = JointLimits(
-                c.lower.copy(),
-                c.upper.copy(),
-                c.velocity_limits.copy(),
-                c.acceleration_limits.copy(),
-            )
-        return super().configure()
+    @classmethod
+    def create(cls, options: DrakeSimOptions, context: DriverContext) -> DrakeSimBackend:
+        initial_q = context.initial_q
+        if options.start_q_deg is not None:
+            n = len(context.robot.joint_names)
+            if len(options.start_q_deg) != n:
+                raise ConfigError(
+                    f"sim.start_q_deg: needs {n} angles, got {len(options.start_q_deg)}"
+                )
+            initial_q = np.radians(options.start_q_deg)
+        elif options.start == "home":
+            initial_q = None
+        return cls(
+            context.robot,
+            context.base_pose,
+            context.workpiece,
+            context.deposition_model,
+            context.film_points,
+            context.film_normals,
+            options.sim_options(replay=context.replay, realtime=not context.simulated_time),
+            context.cell_id,
+            initial_q,
+        )
 
-    def deactivate(self) -> Result:
-        result = super().deactivate()
+    # ------------------------------------------------------------------ lifecycle hooks
+    def _configure_device(self) -> Result | None:
+        if self.cell is not None:
+            return None
+        try:
+            self.cell = SimCell(self.description, options=self.options, **self._cell_args)
+        except ConfigError as exc:
+            return Result.fail(f"drake-sim: {exc}")
+        c = self.cell
+        self.joint_names = c.joint_names
+        self.joint_limits = JointLimits(
+            c.lower.copy(), c.upper.copy(), c.velocity_limits.copy(), c.acceleration_limits.copy()
+        )
+        if self._paint_valve is not None:
+            valve = self._paint_valve
+            c.paint_source = lambda: valve.read().open
+        return None
+
+    def _deactivate_device(self) -> None:
         if self.cell is not None and self.cell.film is not None:
             self.cell.film.flush()
-        return result
 
-    def reset(self) -> Result:
-        for part in self.parts():
-            part.reset()
-        self.state = Lifecycle.INACTIVE if self.cell is not None else Lifecycle.UNCONFIGURED
-        return OK
-
-    def cycle(self, period_s: float) -> Result:
-        if self.cell is None or self.state is not Lifecycle.ACTIVE:
-            return Result.fail(f"drake-sim: cannot cycle while {self.state}")
-        try:
-            self.cell.advance(period_s)
-        except Exception as exc:  # a solver failure must not fly through the control loop
-            self.state = Lifecycle.FAULT
-            self._fail_safe()
-            return Result.fail(f"drake-sim: {_first_line(exc)}")
-        return OK
-
-    def _fail_safe(self) -> None:
-        """A simulator that cannot step any more is a cell whose controller died: the
-        safety chain de-energises the valve solenoid (it closes after its close delay) and
-        the drives drop out with brakes on, as a real cell would without a controller."""
+    def _fail_safe(self, reason: str) -> None:
+        """A simulator that faulted (it cannot step any more) is a cell whose controller
+        died: the safety chain de-energises the valve solenoid (it closes after its close
+        delay) and the drives drop out with brakes on, as a real cell would."""
         cell = self.cell
-        with contextlib.suppress(Exception):
-            cell._pending_valve = None
-            cell.valve.set_power(False, cell.time)
-            cell.valve.update(cell.time + cell.valve.close_delay_s)
-        with contextlib.suppress(Exception):
+        if cell is None:
+            return
+        try:
+            cell.cut_valve_power()
+        finally:
             cell.disable()
 
-    def close(self) -> None:
+    def _close_device(self) -> None:
         """Drop the simulator and Meshcat (its web server stops); the film stays readable."""
         if self.cell is not None:
             self._closed_time_s = self.cell.time
             self._film = self.cell.film
             self.cell.close()
             self.cell = None
-        for part in self.parts():
-            part.state = Lifecycle.UNCONFIGURED
-        self.state = Lifecycle.UNCONFIGURED
+
+    def bind(self, cell) -> None:
+        """A cell whose valve is on another driver (a PLC): paint is laid from that valve's
+        reported state, so the film shows what the real valve did."""
+        if cell.valve is not self.valve:
+            self._paint_valve = cell.valve
+            if self.cell is not None:
+                valve = cell.valve
+                self.cell.paint_source = lambda: valve.read().open
+
+    def cycle(self, t: float, period: float) -> Result:
+        if self.cell is None or self.state is not Lifecycle.ACTIVE:
+            return Result.fail(f"drake-sim: cannot cycle while {self.state}")
+        try:
+            self.cell.advance(period)
+        except Exception as exc:  # a solver failure must not fly through the control loop
+            error = f"drake-sim: {first_line(exc)}"
+            self.error(error)
+            return Result.fail(error)
+        return OK
 
     @property
     def simulated_time_s(self) -> float | None:
@@ -327,17 +362,14 @@ class DrakeSimBackend(Backend):
         return self.cell.tcp_pose()
 
     def press_estop(self) -> None:
-        self._io_event("estop")
+        from stack.sim.faults import EStop
+
+        self.cell.inject(EStop(self.cell.time))
 
     def open_door(self) -> None:
-        self._io_event("door")
+        from stack.sim.faults import DoorOpen
 
-    def _io_event(self, which: str) -> None:
-        from stack.sim.faults import DoorOpen, EStop
-
-        fault = EStop(self.cell.time) if which == "estop" else DoorOpen(self.cell.time)
-        self.cell._events.insert(0, (self.cell.time, fault))
-        self.cell._fire_events(self.cell.time)
+        self.cell.inject(DoorOpen(self.cell.time))
 
     def save_replay(
         self,
@@ -345,10 +377,12 @@ class DrakeSimBackend(Backend):
         film_um: np.ndarray | None = None,
         target_um: float | None = None,
         tolerance_um: float | None = None,
-    ) -> Path:
-        """Self-contained HTML replay (needs ``SimOptions(meshcat=True)``); see SimCell."""
+    ) -> Path | None:
+        """Self-contained HTML replay; None when the cell records none (``meshcat: false``)."""
         if self.cell is None:
             raise ConfigError("drake-sim: not configured, nothing to replay")
+        if not self.options.meshcat:
+            return None
         return self.cell.save_replay(path, film_um, target_um, tolerance_um)
 
 

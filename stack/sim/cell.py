@@ -176,6 +176,9 @@ class SimCell:
         self._fixed = None
         self.stats = TrackingStats(0, np.zeros(n), np.zeros(n), np.zeros(n))
         self._events = self._fault_events()
+        # where paint comes from: this cell's valve model, or (a cell whose valve is on
+        # another driver, e.g. a PLC) a callable giving that valve's reported state
+        self.paint_source = None
         # film
         self.film: FilmAccumulator | None = None
         if deposition_model is not None:
@@ -406,7 +409,28 @@ class SimCell:
         self._pending_target = (np.array(q, float), qd.copy())
 
     def set_valve(self, open_: bool) -> None:
+        """Valve command; it takes effect at the end of the current cycle (the SYNC)."""
         self._pending_valve = bool(open_)
+
+    def valve_commanded(self) -> bool:
+        """The valve command as written (pending for this cycle, or held)."""
+        return self.valve.commanded if self._pending_valve is None else self._pending_valve
+
+    def close_valve_now(self) -> None:
+        """Close at once, not at the next SYNC (nobody cycles outside the control loop)."""
+        self.valve.command(False, self.time)
+        self._pending_valve = None
+
+    def cut_valve_power(self) -> None:
+        """The safety chain de-energises the solenoid: closed after its close delay."""
+        self._pending_valve = None
+        self.valve.set_power(False, self.time)
+        self.valve.update(self.time + self.valve.close_delay_s)
+
+    def inject(self, fault) -> None:
+        """Apply a fault (stack.sim.faults) now, as if it had been scheduled for this time."""
+        self._events.insert(0, (self.time, fault))
+        self._fire_events(self.time)
 
     def enable(self) -> None:
         q = self.positions()
@@ -485,7 +509,8 @@ class SimCell:
         self._supervise()
         if self.film is not None:
             p, a = self.tcp_pose()
-            self.film.add(t_end, p, a, self.valve.flowing)
+            flowing = self.valve.flowing if self.paint_source is None else self.paint_source()
+            self.film.add(t_end, p, a, bool(flowing))
 
     def _lagged(self, q, qd, qdd):
         on = self._lag_tau > 0

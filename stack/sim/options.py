@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from stack.errors import ConfigError
 from stack.sim.faults import Fault
@@ -68,3 +71,42 @@ class SimOptions:
         if self.unmodelled_payload_kg < 0 or self.estop_power_off_delay_s < 0:
             raise ConfigError("SimOptions: payload and E-stop delay must be >= 0")
         object.__setattr__(self, "faults", tuple(self.faults))
+
+
+class DrakeSimOptions(BaseModel):
+    """``hardware.<role>: {driver: drake-sim, ...}``: the ``sim:`` section's keys."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    time_step_s: float = Field(0.001, gt=0, le=0.01)
+    start: Literal["trajectory", "home"] = "trajectory"
+    start_q_deg: list[float] | None = None  # explicit start pose (overrides ``start``)
+    meshcat: bool = True
+    options: dict[str, Any] = {}  # stack.sim.SimOptions fields
+    faults: list[dict[str, Any]] = []
+
+    @model_validator(mode="after")
+    def _check(self) -> DrakeSimOptions:
+        """Refuse what the simulator would refuse, before a plan is spent on it."""
+        if self.options or self.faults:
+            self.sim_options()
+        return self
+
+    def sim_options(self, replay: bool = True, realtime: bool = False) -> SimOptions:
+        """The simulator's options (checked: one-line errors naming ``sim.options.<key>``)."""
+        from stack.config import options_from, sim_faults
+
+        for key in ("time_step_s", "meshcat", "faults"):  # set from the section itself
+            if key in self.options:
+                raise ConfigError(f"sim.options.{key}: set sim.{key} instead")
+        values = {
+            **self.options,
+            "time_step_s": self.time_step_s,
+            "meshcat": bool(self.meshcat and replay),
+            "faults": sim_faults(self.faults),
+        }
+        if realtime:
+            # In real time the film is computed after the run from the recorded simulated
+            # TCP samples, so its few-millisecond chunks never land inside a control cycle.
+            values["deposition_chunk_s"] = 1e9
+        return options_from(SimOptions, values, "sim.options")
