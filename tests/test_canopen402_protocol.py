@@ -456,7 +456,7 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
                 rtt.append(time.perf_counter() - sent)
             time.sleep(max(0.0, (k + 1) * P - (time.monotonic() - t0)))
         assert master.enabled() and master.fault() is None, master.fault()
-        assert np.ptp(master.positions() - q0) > 0.01  # the drives followed
+        assert np.abs(master.positions() - q0).min() > 0.005  # every drive followed
         assert rtt, "no SYNC was answered by all six drives within the period"
         master.request(State.SWITCH_ON_DISABLED)
         for _ in range(10):

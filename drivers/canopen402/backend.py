@@ -222,6 +222,7 @@ class CanOpen402Backend(Backend):
         self._faulty: _FaultyBus | None = None
         self._cell = None
         self._t = 0.0
+        self._last_sync_t: float | None = None
         self._trace_written: Path | None = None
 
     # ------------------------------------------------------------------ construction
@@ -285,10 +286,18 @@ class CanOpen402Backend(Backend):
         return np.asarray(x, float)[self._order]
 
     def now(self, t: float | None) -> float:
-        if t is not None:
-            self._t = float(t)
-            if self._faulty is not None:
-                self._faulty.now = self._t
+        """The bus clock for a call in the coming cycle: the executor's ``t`` when it moved
+        on, else the last SYNC's time + one period (the executor holds ``t`` while it cycles
+        for enable / disable, but every cycle is a SYNC a period after the last)."""
+        if self._last_sync_t is None:
+            if t is not None:
+                self._t = float(t)
+        else:
+            step = self.context.control_period_s
+            ahead = t is not None and t > self._last_sync_t + 0.5 * step
+            self._t = float(t) if ahead else self._last_sync_t + step
+        if self._faulty is not None:
+            self._faulty.now = self._t
         return self._t
 
     def bind(self, cell) -> None:
@@ -422,11 +431,17 @@ class CanOpen402Backend(Backend):
         if self.master is None or not self.cyclic:
             return Result.fail(f"canopen-402: cannot cycle while {self.state}")
         t = self.now(t)
-        error = self.master.sync(t)
+        if not self.master.written:  # a cycle without write(): the held set-point
+            self.master.write(t, None, None)
+        # A bus that refuses frames is the arm's fault (ArmState.fault, failed write()); the
+        # period goes on, so a stop keeps cycling and the frames go out once the bus takes
+        # them again (the drives' own SYNC watchdog stops them if it never does).
+        self.master.sync(t)
+        self._last_sync_t = t
         if self.drives is not None and self.context.simulated_time:
             self.drives.pump(t)
             self.master.pump(t)  # decode this SYNC's answers now: stamped right after it
-        return Result.fail(error) if error else OK
+        return OK
 
     def _leave_cyclic(self) -> None:
         """Back to the blocking phase: drives on their thread, the master's notifier on."""

@@ -132,6 +132,8 @@ class _TracedNetwork(canopen.Network):
         super().__init__(bus)
         self.trace = trace
 
+    sync_at: float | None = None  # run time of the SYNC being sent (for the trace)
+
     def send_message(self, can_id: int, data, remote: bool = False) -> None:
         msg = can.Message(
             arbitration_id=can_id, data=bytes(data), is_extended_id=False, is_remote_frame=remote
@@ -139,7 +141,8 @@ class _TracedNetwork(canopen.Network):
         with self.send_lock:
             self.bus.send(msg)
         if self.trace is not None:
-            self.trace.add(can_id, msg.data, rx=False)
+            at = self.sync_at if can_id == o.SYNC_COB else None
+            self.trace.add(can_id, bytes(msg.data), rx=False, at=at)
 
 
 class _Receiver(can.Listener):
@@ -173,6 +176,7 @@ class Cia402Master:
         self.goal = State.SWITCHED_ON
         self.bus_load = 0.0
         self.write_error: str | None = None
+        self.written = False  # RPDOs sent since the last SYNC
         self._by_node = {j.node_id: i for i, j in enumerate(self.joints)}
         self._fmt1 = struct.Struct("<Hi")
         self._fmt2 = struct.Struct("<i")
@@ -450,6 +454,7 @@ class Cia402Master:
         self.axes[i].heartbeat_t = self._now
         j = self.joints[i]
         if state == 0:
+            self.axes[i].state = State.SWITCH_ON_DISABLED  # a drive that just booted: no torque
             self._fault(i, f"{j.label}: drive rebooted (boot-up message mid-run)")
         elif state != 5:
             name = o.NMT_STATE_NAMES.get(state, str(state))
@@ -514,8 +519,9 @@ class Cia402Master:
     def request(self, goal: State) -> None:
         self.goal = goal
 
-    def write(self, t: float, q: np.ndarray, v: np.ndarray | None) -> str | None:
-        """Send this cycle's RPDOs; the error text if the bus refused a frame."""
+    def write(self, t: float, q: np.ndarray | None, v: np.ndarray | None) -> str | None:
+        """Send this cycle's RPDOs (``q`` None: hold the targets); the error text if the bus
+        refused a frame."""
         self._now = t
         ff = self.s.velocity_feedforward
         send = self.network.send_message
@@ -525,7 +531,10 @@ class Cia402Master:
                 if ax.fault is not None and ax.state is State.FAULT:
                     goal = State.SWITCHED_ON  # a latched fault is reset by reset(), not here
                 ax.controlword = next_controlword(ax.state, goal, ax.controlword)
-                if ax.state is State.OPERATION_ENABLED and goal is State.OPERATION_ENABLED:
+                following = ax.state is State.OPERATION_ENABLED and goal is State.OPERATION_ENABLED
+                if following and q is None:
+                    velocity = 0  # hold the last target
+                elif following:
                     ax.target = j.to_counts(float(q[i]))
                     velocity = j.velocity_counts(float(v[i])) if v is not None else 0
                 else:  # not following yet: the target is where the drive stands
@@ -537,6 +546,7 @@ class Cia402Master:
         except (can.CanError, OSError) as exc:
             self.write_error = self.write_error or f"CAN bus write failed: {exc}"
             return self.write_error
+        self.written = True
         return None
 
     def sync(self, t: float) -> str | None:
@@ -544,12 +554,14 @@ class Cia402Master:
         for ax in self.axes:
             ax.target_at_sync = [ax.target_at_sync[1], ax.target]
         try:
+            self.network.sync_at = t
             self.network.send_message(o.SYNC_COB, b"")
         except (can.CanError, OSError) as exc:
             self.write_error = self.write_error or f"CAN bus write (SYNC) failed: {exc}"
             return self.write_error
         self._sync_count += 1
         self._sync_t.append(t)
+        self.written = False
         if len(self._sync_t) > 64:
             del self._sync_t[:-8]
         return None

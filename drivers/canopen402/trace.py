@@ -1,9 +1,10 @@
 """Bus trace of a run: every frame the master sent or received, on the run's clock, written
 as a candump ``.log`` file (``can.LogReader`` reads it back).
 
-Time stamps: with the simulator owning time a frame is stamped at the simulated time of
-the cycle it belongs to plus its position on the wire (frame bits / bitrate after the
-previous one), so a faster-than-real-time run still shows the control period; in real time
+Time stamps: with the simulator owning time the SYNC of a cycle is stamped at that cycle's
+simulated time, the frames sent before it (the RPDOs) just before it and the frames after it
+(TPDOs, heartbeats, EMCY) just after it, each by its length on the wire (frame bits /
+bitrate), so a faster-than-real-time run still shows the exact control period; in real time
 a frame is stamped with its host receive / send time mapped onto the run clock. Frames
 before the first cycle (configuration) get negative times.
 """
@@ -30,6 +31,7 @@ class BusTrace:
         self._run_started = False
         self._ref: tuple[float, float] = (0.0, time.time())  # (run t, wall) of last cycle
         self._wire_t = -float("inf")
+        self._pending: list[tuple[float, int, bytes, bool]] = []
 
     def cycle(self, t: float) -> None:
         """The run clock reads ``t`` now (called at each read / cycle)."""
@@ -41,21 +43,42 @@ class BusTrace:
                 self._frames[i] = (t - (wall - ts), *rest)
             self._pre_run.clear()
         self._ref = (t, wall)
-        if self.simulated_time:
-            self._wire_t = max(self._wire_t, t)
 
-    def add(self, can_id: int, data: bytes, rx: bool, wall: float | None = None) -> None:
+    def add(
+        self, can_id: int, data: bytes, rx: bool, wall: float | None = None, at: float | None = None
+    ) -> None:
+        """One frame; ``at``: the run time of a SYNC being sent (simulated time)."""
         if not self._run_started:
             self._pre_run.append(len(self._frames))
             self._frames.append((wall or time.time(), can_id, data, rx, False))
             return
-        if self.simulated_time:
-            self._wire_t += frame_bits(len(data), worst_case=False) / self.bitrate
-            stamp = self._wire_t
-        else:
+        if not self.simulated_time:
             t, ref_wall = self._ref
-            stamp = t + ((wall or time.time()) - ref_wall)
-        self._frames.append((stamp, can_id, data, rx, False))
+            self._frames.append((t + ((wall or time.time()) - ref_wall), can_id, data, rx, False))
+            return
+        bits = frame_bits(len(data), worst_case=False) / self.bitrate
+        if rx:  # answers and unsolicited frames: on the wire after what was there
+            self._frames.append((self._wire_t, can_id, data, rx, False))
+            self._wire_t += bits
+        elif at is None:  # RPDOs / NMT / SDO: placed when the SYNC that follows is known
+            self._pending.append((bits, can_id, data, rx))
+        else:
+            before = sum(b for b, *_ in self._pending)
+            sync_t = max(at, self._wire_t + before)
+            stamp = sync_t - before
+            for b, cid, d, r in self._pending:  # sent before the SYNC, back to back
+                self._frames.append((stamp, cid, d, r, False))
+                stamp += b
+            self._pending.clear()
+            self._frames.append((sync_t, can_id, data, rx, False))
+            self._wire_t = sync_t + bits
+
+    def flush(self) -> None:
+        """Frames sent after the last SYNC: on the wire after it."""
+        for b, cid, d, r in self._pending:
+            self._frames.append((self._wire_t, cid, d, r, False))
+            self._wire_t += b
+        self._pending.clear()
 
     def __len__(self) -> int:
         return len(self._frames)
@@ -63,6 +86,7 @@ class BusTrace:
     def write(self, path: str | Path) -> Path:
         """Write the candump log (atomically); frames in time order."""
         path = Path(path)
+        self.flush()
         frames = sorted(self._frames, key=lambda f: f[0])
         with atomic_path(path) as tmp:
             with open(tmp, "w") as f:
