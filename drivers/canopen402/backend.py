@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import ClassVar
@@ -223,6 +224,7 @@ class CanOpen402Backend(Backend):
         self._cell = None
         self._t = 0.0
         self._last_sync_t: float | None = None
+        self._t_wall = time.monotonic()
         self._trace_written: Path | None = None
 
     # ------------------------------------------------------------------ construction
@@ -296,6 +298,7 @@ class CanOpen402Backend(Backend):
             step = self.context.control_period_s
             ahead = t is not None and t > self._last_sync_t + 0.5 * step
             self._t = float(t) if ahead else self._last_sync_t + step
+        self._t_wall = time.monotonic()
         if self._faulty is not None:
             self._faulty.now = self._t
         return self._t
@@ -409,9 +412,11 @@ class CanOpen402Backend(Backend):
         return None
 
     def _drive_clock(self):
+        """The simulated drives' clock: the bus clock (simulated time does not move outside
+        the loop); in real time the bus clock carried on by the wall clock."""
         if self.context.simulated_time:
-            return lambda: self._t  # simulated time does not move outside the loop
-        return None  # wall clock
+            return lambda: self._t
+        return lambda: self._t + (time.monotonic() - self._t_wall)
 
     def _activate_device(self) -> Result | None:
         if self.drives is not None:

@@ -31,6 +31,7 @@ class BusTrace:
         self._run_started = False
         self._ref: tuple[float, float] = (0.0, time.time())  # (run t, wall) of last cycle
         self._wire_t = -float("inf")
+        self._ref_set = False
         self._pending: list[tuple[float, int, bytes, bool]] = []
 
     def cycle(self, t: float) -> None:
@@ -42,7 +43,9 @@ class BusTrace:
                 ts, *rest = self._frames[i]
                 self._frames[i] = (t - (wall - ts), *rest)
             self._pre_run.clear()
-        self._ref = (t, wall)
+        if self.simulated_time or not self._ref_set:  # real time: one fixed wall <-> run map
+            self._ref = (t, wall)
+            self._ref_set = True
 
     def add(
         self, can_id: int, data: bytes, rx: bool, wall: float | None = None, at: float | None = None
