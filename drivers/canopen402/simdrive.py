@@ -699,6 +699,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--channel", required=True)
     parser.add_argument("--bitrate", type=int, default=1_000_000)
     parser.add_argument("--nodes", required=True, help="comma-separated node ids")
+    parser.add_argument("--positions", help="comma-separated start positions (counts)")
     parser.add_argument("--faults", default="[]", help="JSON list of {kind, ...}")
     parser.add_argument("--ready-file", help="written once the bus is open")
     args = parser.parse_args(argv)
@@ -714,7 +715,13 @@ def main(argv: list[str] | None = None) -> int:
     }
     faults = [kinds[f.pop("kind")](**f) for f in json.loads(args.faults)]
     bus = can.Bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate)
-    drives = SimulatedDrives(bus, [SimulatedDrive(int(n)) for n in args.nodes.split(",")], faults)
+    nodes = [int(n) for n in args.nodes.split(",")]
+    start = [float(c) for c in args.positions.split(",")] if args.positions else [0.0] * len(nodes)
+    drives = SimulatedDrives(
+        bus,
+        [SimulatedDrive(n, FollowerAxis(c)) for n, c in zip(nodes, start, strict=True)],
+        faults,
+    )
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     drives.start_thread()
