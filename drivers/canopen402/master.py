@@ -191,11 +191,17 @@ class Cia402Master:
             self._notifier.stop(1.0)
             self._notifier = None
 
-    def check_bus_load(self) -> None:
+    def compute_bus_load(self):
+        """Worst-case load of the cyclic traffic (SYNC + every node's RPDOs and TPDOs)."""
         ff = self.s.velocity_feedforward
         sizes = [[6, 6] + ([4, 4] if ff else []) for _ in self.joints]
         load = cyclic_load(sizes, self.s.period_s, self.s.bitrate)
         self.bus_load = load.fraction
+        return load
+
+    def check_bus_load(self) -> None:
+        ff = self.s.velocity_feedforward
+        load = self.compute_bus_load()
         if load.fraction > self.s.bus_load_max:
             raise Refused(
                 f"CAN bus load {load.fraction:.0%} (worst case {load.bits_per_cycle} bits per "
