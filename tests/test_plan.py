@@ -12,8 +12,7 @@ import yaml
 from stack.errors import SprayStackError
 from stack.jobs.plan import paint_flow
 from stack.motion.robot import builtin_robot_yaml, load_robot_description
-from stack.motion.timing import ValveEvent
-from stack.motion.trajectory import load_trajectory
+from stack.motion.trajectory import ValveDelays, ValveEvent, load_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 PLATE_CELL = ROOT / "sim_configs" / "plate.yaml"
@@ -85,7 +84,7 @@ def test_trajectory_artefact(plate_plan):
 def test_paint_flow_follows_valve_delays():
     t = np.arange(0.0, 2.0, 0.004)
     events = [ValveEvent(0.5, True, 0, 0.56), ValveEvent(1.2, False, 0, 1.24)]
-    flow = paint_flow(t, events, open_delay=0.06, close_delay=0.04)
+    flow = paint_flow(t, events, ValveDelays(open_s=0.06, close_s=0.04))
     assert not flow[t < 0.56].any()
     assert flow[(t >= 0.5601) & (t < 1.2399)].all()
     assert not flow[t >= 1.2401].any()

@@ -18,6 +18,7 @@ import numpy as np
 from stack.config import CellConfig, options_from, resolve_path
 from stack.errors import PlanningError
 from stack.jobs.paths import CoatingCheck, PathsResult, check_coating, plan_paths
+from stack.motion.trajectory import ValveDelays, ValveEvent
 from stack.surface.coating import SprayProgram
 from stack.surface.raster import GunPath
 
@@ -42,15 +43,14 @@ def cell_identity(cfg: CellConfig) -> dict:
     return {"name": cfg.cell.name, "config_sha256": config_digest(cfg)}
 
 
-def paint_flow(time_s: np.ndarray, valve_events, open_delay: float, close_delay: float):
+def paint_flow(time_s: np.ndarray, valve_events, delays: ValveDelays) -> np.ndarray:
     """Whether paint actually leaves the gun at each sample: valve commands land after the
     valve's opening / closing delay (the planner already advanced the commands by them)."""
     flowing = np.zeros(len(time_s), bool)
     state, since = False, 0.0
     changes = []
-    for e in valve_events:  # ValveEvent objects or their dicts (from a trajectory file)
-        t, is_open = (e["time_s"], e["open"]) if isinstance(e, dict) else (e.time_s, e.open)
-        changes.append((t + (open_delay if is_open else close_delay), bool(is_open)))
+    for e in map(ValveEvent.of, valve_events):
+        changes.append((e.time_s + (delays.open_s if e.open else delays.close_s), e.open))
     for t, is_open in sorted(changes):
         flowing[(time_s >= since) & (time_s < t)] = state
         state, since = is_open, t
@@ -59,12 +59,12 @@ def paint_flow(time_s: np.ndarray, valve_events, open_delay: float, close_delay:
 
 
 def planned_spray_program(
-    model, time_s: np.ndarray, q: np.ndarray, valve_events, open_delay: float, close_delay: float
+    model, time_s: np.ndarray, q: np.ndarray, valve_events, delays: ValveDelays
 ) -> SprayProgram:
     """The gun as planned: TCP by forward kinematics of ``q``, paint flowing per the valve
     events and delays. Both the plan's report and a run's comparison predict from this."""
     tcp, axes = model.tcp_points_axes(q)
-    flowing = paint_flow(time_s, valve_events, open_delay, close_delay)
+    flowing = paint_flow(time_s, valve_events, delays)
     return SprayProgram.from_samples(tcp, axes, time_s, flowing)
 
 
@@ -202,14 +202,8 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
             )
 
     t0 = time.perf_counter()
-    gun = model.description.gun
-    open_delay = timing_options.valve_open_delay_s
-    close_delay = timing_options.valve_close_delay_s
-    open_delay = gun.valve_open_delay_s if open_delay is None else open_delay
-    close_delay = gun.valve_close_delay_s if close_delay is None else close_delay
-    program = planned_spray_program(
-        model, timed.time_s, timed.q, timed.valve_events, open_delay, close_delay
-    )
+    delays = timed.valve_delays
+    program = planned_spray_program(model, timed.time_s, timed.q, timed.valve_events, delays)
     coating = check_coating(paths, program)
     seconds["coating_timed"] = time.perf_counter() - t0
 
@@ -219,8 +213,6 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
         "ttoi": tc.model_dump(mode="json"),
         "speed_m_s": paths.overlap.speed_m_s,
         "spacing_m": paths.overlap.spacing_m,
-        "valve_open_delay_s": open_delay,
-        "valve_close_delay_s": close_delay,
         "base_pose": pose,
         "part": paths.workpiece.source,
     }

@@ -30,22 +30,23 @@ from stack.jobs.plan import (
     robot_yaml,
     write_plan_outputs,
 )
-from stack.motion.trajectory import TrajectoryFile, load_trajectory
+from stack.motion.trajectory import TrajectoryFile, ValveDelays, load_trajectory
 from stack.surface.coating import ThicknessStats
 
 
 def executor_options(
-    cfg: CellConfig, realtime: bool, approach: bool | None, gun=None
+    cfg: CellConfig, realtime: bool, approach: bool | None, delays=None
 ) -> ExecutorOptions:
     """Executor settings from the cell config; the valve confirmation windows follow the
-    gun's declared valve delays (``gun``: the robot description's GunSpec)."""
+    valve delays the trajectory was planned for (``delays``: its ValveDelays, or a GunSpec)."""
     e = cfg.executor
     valve = {}
-    if gun is not None:
-        slowest = max(gun.valve_open_delay_s, gun.valve_close_delay_s)
+    if delays is not None:
+        delays = ValveDelays.of(delays)
+        slowest = max(delays.open_s, delays.close_s)
         valve = {
             "valve_confirm_timeout_s": slowest + e.valve_confirm_margin_s,
-            "valve_close_timeout_s": max(0.5, gun.valve_close_delay_s + e.valve_confirm_margin_s),
+            "valve_close_timeout_s": max(0.5, delays.close_s + e.valve_confirm_margin_s),
         }
     return ExecutorOptions(
         realtime=realtime,
@@ -71,12 +72,7 @@ def predicted_film(paths: PathsResult, traj: TrajectoryFile, model) -> np.ndarra
     """The planner's prediction for ``traj`` (commanded TCP path) at the part's painted
     vertices, then its gauge points: the layout of the simulator's film points."""
     program = planned_spray_program(
-        model,
-        traj.time_s,
-        traj.q,
-        traj.valve_events,
-        traj.planning.get("valve_open_delay_s", 0.0),
-        traj.planning.get("valve_close_delay_s", 0.0),
+        model, traj.time_s, traj.q, traj.valve_events, traj.valve_delays
     )
     check = check_coating(paths, program)
     return np.concatenate([check.vertex_film_um, check.sample_film_um])
@@ -161,7 +157,7 @@ def commission(
             executor = Executor(
                 backend,
                 traj,
-                executor_options(cfg, realtime, approach, desc.gun),
+                executor_options(cfg, realtime, approach, traj.valve_delays),
                 out,
                 approach_check=_approach_check(model, cfg.planner.swept_clearance_mm * 1e-3),
             )

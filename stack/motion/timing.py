@@ -36,6 +36,7 @@ import numpy as np
 from stack.errors import ConfigError, PlanningError
 from stack.motion.kinematics import JointPath
 from stack.motion.robot import RobotModel
+from stack.motion.trajectory import ValveDelays, ValveEvent
 from stack.surface.raster import GunPath
 
 logging.getLogger("toppra").setLevel(logging.ERROR)
@@ -85,24 +86,6 @@ class TimingOptions:
             raise bad("air_tcp_speed_m_s", "> 0 or None")
         if self.on_unreachable_speed not in ("reduce", "raise"):
             raise bad("on_unreachable_speed", "'reduce' or 'raise'")
-
-
-@dataclass(frozen=True)
-class ValveEvent:
-    """Valve command: ``open`` at ``time_s`` (already advanced by the valve delay)."""
-
-    time_s: float
-    open: bool
-    stroke: int
-    paint_edge_time_s: float  # when the gun reaches the paint edge this command is for
-
-    def to_dict(self) -> dict:
-        return {
-            "time_s": self.time_s,
-            "open": self.open,
-            "stroke": self.stroke,
-            "paint_edge_time_s": self.paint_edge_time_s,
-        }
 
 
 @dataclass(frozen=True)
@@ -219,6 +202,7 @@ class TimedTrajectory:
     valve_events: tuple[ValveEvent, ...]
     segments: tuple[SegmentTiming, ...]
     report: TimingReport = field(repr=False)
+    valve_delays: ValveDelays = ValveDelays()  # what the valve events were advanced by
 
     @property
     def duration_s(self) -> float:
@@ -495,9 +479,13 @@ def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> lis
     return segs
 
 
-def valve_open_delay_s(model, opt: TimingOptions) -> float:
-    gun = model.description.gun
-    return gun.valve_open_delay_s if opt.valve_open_delay_s is None else opt.valve_open_delay_s
+def resolve_valve_delays(gun, opt: TimingOptions) -> ValveDelays:
+    """The valve delays a plan is made for: ``planner.timing`` overrides, else the gun spec.
+    The one place they are resolved; the trajectory file carries the result."""
+    return ValveDelays(
+        gun.valve_open_delay_s if opt.valve_open_delay_s is None else opt.valve_open_delay_s,
+        gun.valve_close_delay_s if opt.valve_close_delay_s is None else opt.valve_close_delay_s,
+    )
 
 
 def _start_dwell(first, open_delay_s: float, dt: float) -> float:
@@ -580,7 +568,8 @@ def time_joint_path(
     # Global time axis and sampling. A program that starts on a stroke whose valve would open
     # before the first control sample (short lead-in, valve delay) starts with a dwell at the
     # first pose instead: a trajectory always begins with the valve shut.
-    t = _start_dwell(segs[0], valve_open_delay_s(model, opt), dt)
+    delays = resolve_valve_delays(model.description.gun, opt)
+    t = _start_dwell(segs[0], delays.open_s, dt)
     for seg in segs:
         seg.t0 = t
         t += seg.duration
@@ -629,12 +618,7 @@ def time_joint_path(
     V = np.linalg.norm(PD, axis=1)
 
     # Valve commands.
-    od = valve_open_delay_s(model, opt)
-    cd = (
-        model.description.gun.valve_close_delay_s
-        if opt.valve_close_delay_s is None
-        else opt.valve_close_delay_s
-    )
+    od, cd = delays.open_s, delays.close_s
     events: list[ValveEvent] = []
     for seg in segs:
         for a, b in seg.paint_spans:
@@ -732,4 +716,5 @@ def time_joint_path(
         valve_events=tuple(events),
         segments=seg_infos,
         report=report,
+        valve_delays=delays,
     )

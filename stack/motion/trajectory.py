@@ -45,6 +45,61 @@ NPZ_NAME = "trajectory.npz"
 CSV_NAME = "trajectory.csv"
 
 
+@dataclass(frozen=True)
+class ValveEvent:
+    """Valve command: ``open`` at ``time_s`` (already advanced by the valve delay).
+
+    Also readable as a mapping (``event["open"]``), the form scripts saw in earlier files."""
+
+    time_s: float
+    open: bool
+    stroke: int
+    paint_edge_time_s: float  # when the gun reaches the paint edge this command is for
+
+    def to_dict(self) -> dict:
+        return {
+            "time_s": self.time_s,
+            "open": self.open,
+            "stroke": self.stroke,
+            "paint_edge_time_s": self.paint_edge_time_s,
+        }
+
+    def __getitem__(self, key: str):
+        if key not in self.__dataclass_fields__:
+            raise KeyError(key)
+        return getattr(self, key)
+
+    @classmethod
+    def of(cls, value: ValveEvent | dict) -> ValveEvent:
+        if isinstance(value, ValveEvent):
+            return value
+        return cls(
+            float(value["time_s"]),
+            bool(value["open"]),
+            int(value.get("stroke", -1)),
+            float(value.get("paint_edge_time_s", value["time_s"])),
+        )
+
+
+@dataclass(frozen=True)
+class ValveDelays:
+    """The gun's command-to-spray delays the plan was made for (s), resolved once at
+    planning (the gun spec, or ``planner.timing`` overrides) and stored in the file."""
+
+    open_s: float = 0.0
+    close_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"open_s": self.open_s, "close_s": self.close_s}
+
+    @classmethod
+    def of(cls, value) -> ValveDelays:
+        """From ValveDelays or a gun spec (``valve_open_delay_s`` / ``valve_close_delay_s``)."""
+        if isinstance(value, ValveDelays):
+            return value
+        return cls(float(value.valve_open_delay_s), float(value.valve_close_delay_s))
+
+
 @dataclass
 class TrajectoryFile:
     """A loaded (or to-be-written) trajectory artefact."""
@@ -56,11 +111,20 @@ class TrajectoryFile:
     q: np.ndarray  # (K, n)
     qd: np.ndarray  # (K, n)
     valve_open: np.ndarray  # (K,) bool
-    valve_events: list[dict] = field(default_factory=list)
+    valve_events: list[ValveEvent] = field(default_factory=list)
     cell: dict = field(default_factory=dict)
     planning: dict = field(default_factory=dict)
     format_version: int = FORMAT_VERSION
     created_utc: str = ""
+    valve_delays: ValveDelays | None = None  # None: read from ``planning`` (older files)
+
+    def __post_init__(self) -> None:
+        self.valve_events = [ValveEvent.of(e) for e in self.valve_events]
+        if self.valve_delays is None:
+            self.valve_delays = ValveDelays(
+                float(self.planning.get("valve_open_delay_s", 0.0)),
+                float(self.planning.get("valve_close_delay_s", 0.0)),
+            )
 
     @property
     def duration_s(self) -> float:
@@ -76,8 +140,13 @@ class TrajectoryFile:
             "control_period_s": self.control_period_s,
             "samples": int(len(self.time_s)),
             "duration_s": self.duration_s,
-            "valve_events": self.valve_events,
-            "planning": self.planning,
+            "valve_events": [e.to_dict() for e in self.valve_events],
+            "valve_delays": self.valve_delays.to_dict(),
+            "planning": {
+                **self.planning,  # the delays also under their earlier keys, for scripts
+                "valve_open_delay_s": self.valve_delays.open_s,
+                "valve_close_delay_s": self.valve_delays.close_s,
+            },
             "created_utc": self.created_utc,
             "units": {"time": "s", "q": "rad", "qd": "rad/s", "valve_open": "0/1"},
         }
@@ -109,9 +178,10 @@ def from_timed(
         q=np.asarray(timed.q, float),
         qd=np.asarray(timed.qd, float),
         valve_open=np.asarray(timed.valve_open, bool),
-        valve_events=[e.to_dict() for e in timed.valve_events],
+        valve_events=list(timed.valve_events),
         cell=dict(cell or {}),
         planning=dict(planning or {}),
+        valve_delays=getattr(timed, "valve_delays", None),
     )
 
 
@@ -216,10 +286,22 @@ def load_trajectory(
         planning=dict(header.get("planning", {})),
         format_version=version,
         created_utc=str(header.get("created_utc", "")),
+        valve_delays=_valve_delays(header),
     )
     if robot is not None and getattr(robot, "velocity_limits", None) is not None:
         _check_limits(p, traj, robot)
     return traj
+
+
+def _valve_delays(header: dict) -> ValveDelays:
+    d = header.get("valve_delays")
+    if isinstance(d, dict):
+        return ValveDelays(float(d.get("open_s", 0.0)), float(d.get("close_s", 0.0)))
+    planning = header.get("planning", {})
+    return ValveDelays(
+        float(planning.get("valve_open_delay_s", 0.0)),
+        float(planning.get("valve_close_delay_s", 0.0)),
+    )
 
 
 _ARRAYS = ("time_s", "q", "qd", "valve_open")
