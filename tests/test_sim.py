@@ -358,7 +358,7 @@ def test_trajectory_with_nan_is_refused_before_moving():
     traj = sweep_trajectory()
     traj.q[700, 2] = np.nan  # NaN compares false against every limit: must be caught apart
     be = backend()
-    with pytest.raises(PreflightError, match="non-finite"):
+    with pytest.raises(PreflightError, match="all q and qd must be finite"):
         Executor(be, traj).run()
     assert not be.arm.read().enabled and not be.valve.read().commanded_open
 
@@ -548,7 +548,9 @@ def test_setpoint_jump_in_the_file_is_refused_before_moving():
     traj = sweep_trajectory()
     traj.q[500:, 0] += 0.05  # a 2.9 deg step in one 4 ms cycle
     be = backend(None)
-    with pytest.raises(PreflightError, match=r"steps joint_1 by 2\.\d+ deg between samples 499"):
+    with pytest.raises(
+        PreflightError, match=r"q of joint 'joint_1' jumps 0\.05\d+ rad between samples 499 and 500"
+    ):
         Executor(be, traj).run()
     assert be.simulated_time_s == 0.0 and not be.arm.read().enabled
 
@@ -556,10 +558,16 @@ def test_setpoint_jump_in_the_file_is_refused_before_moving():
 @pytest.mark.parametrize(
     ("tamper", "message"),
     [
-        (lambda t: t.valve_open.__setitem__(-1, True), "valve open at its last sample"),
-        (lambda t: t.valve_open.__setitem__(0, True), "valve open at its first sample"),
-        (lambda t: t.qd.__setitem__((700, 3), 50.0), "asks joint_4 for 2864.8 deg/s"),
-        (lambda t: t.time_s.__setitem__(slice(None), t.time_s / 2), "not 0.004000 s"),
+        (lambda t: t.valve_open.__setitem__(-1, True), "valve is open at the last sample"),
+        (lambda t: t.valve_open.__setitem__(0, True), "valve is open at the first sample"),
+        (
+            lambda t: t.qd.__setitem__((700, 3), 50.0),
+            "qd of joint 'joint_4' is 50.0000 rad/s at sample 700",
+        ),
+        (
+            lambda t: t.time_s.__setitem__(slice(None), t.time_s / 2),
+            "but sample 1 must be at 1 x control_period_s = 0.004 s",
+        ),
     ],
 )
 def test_inconsistent_trajectory_is_refused_before_moving(tamper, message):

@@ -29,7 +29,7 @@ import numpy as np
 
 from stack.errors import SprayStackError
 from stack.hal.interfaces import ArmState, Backend, Lifecycle, Result
-from stack.motion.trajectory import TrajectoryFile
+from stack.motion.trajectory import TrajectoryFile, check_trajectory
 
 
 class PreflightError(SprayStackError):
@@ -238,10 +238,10 @@ class Executor:
             raise PreflightError(
                 f"trajectory joints {list(traj.joint_names)} != arm joints {list(arm.joint_names)}"
             )
-        if len(traj.time_s) < 2:
-            raise PreflightError("trajectory has fewer than 2 samples")
-        if not (np.all(np.isfinite(traj.q)) and np.all(np.isfinite(traj.qd))):
-            raise PreflightError("trajectory has non-finite joint positions or velocities")
+        try:  # the file's own consistency and the arm's velocity limits: loader's check
+            check_trajectory(traj, arm.limits.velocity, jump_factor=opt.setpoint_jump_factor)
+        except SprayStackError as exc:
+            raise PreflightError(str(exc)) from None
         if be.state is not Lifecycle.ACTIVE:
             raise PreflightError(f"backend {be.name} is {be.state}, not active")
         problem = be.io.read(0.0, traj.control_period_s).interlock_problem()
@@ -264,7 +264,6 @@ class Executor:
                 f"trajectory sample {k} (t = {traj.time_s[k]:.3f} s) puts "
                 f"{traj.joint_names[j]} at {math.degrees(traj.q[k, j]):.2f} deg, outside its limits"
             )
-        self._check_file(traj, lim)
         gap = np.abs(state.positions - traj.q[0])
         if gap.max() <= opt.start_tolerance_rad:
             return None
@@ -281,42 +280,6 @@ class Executor:
         if problem:
             raise PreflightError(f"approach to the trajectory start refused: {problem}")
         return path
-
-    def _check_file(self, traj: TrajectoryFile, lim) -> None:
-        """The whole file against the clock and the arm: samples every period, valve shut
-        at both ends, velocities and per-cycle steps within the limits (a step baked into
-        the file is refused here, before anything moves, not found mid-stroke)."""
-        dt = traj.control_period_s
-        names = traj.joint_names
-        if not (math.isfinite(dt) and dt > 0):
-            raise PreflightError(f"trajectory control period {dt} s is not a positive time")
-        k = np.arange(len(traj.time_s))
-        off = np.flatnonzero(np.abs(traj.time_s - k * dt) > 1e-9 + 1e-6 * dt)
-        if len(off):
-            i = int(off[0])
-            raise PreflightError(
-                f"trajectory sample {i} is at t = {traj.time_s[i]:.6f} s, not {i * dt:.6f} s: "
-                f"samples must be one control period ({dt * 1e3:g} ms) apart"
-            )
-        if traj.valve_open[0] or traj.valve_open[-1]:
-            end = "first" if traj.valve_open[0] else "last"
-            raise PreflightError(f"trajectory has the spray valve open at its {end} sample")
-        fast = np.flatnonzero(np.abs(traj.qd) > lim.velocity * 1.01)
-        if len(fast):
-            i, j = np.unravel_index(fast[0], traj.qd.shape)
-            raise PreflightError(
-                f"trajectory sample {i} (t = {traj.time_s[i]:.3f} s) asks {names[j]} for "
-                f"{math.degrees(abs(traj.qd[i, j])):.1f} deg/s, over its "
-                f"{math.degrees(lim.velocity[j]):.1f} deg/s limit"
-            )
-        step = np.abs(np.diff(traj.q, axis=0))
-        jump = np.flatnonzero(step > self.opt.setpoint_jump_factor * lim.velocity * dt)
-        if len(jump):
-            i, j = np.unravel_index(jump[0], step.shape)
-            raise PreflightError(
-                f"trajectory steps {names[j]} by {math.degrees(step[i, j]):.2f} deg between "
-                f"samples {i} and {i + 1} (t = {traj.time_s[i + 1]:.3f} s): a set-point jump"
-            )
 
     def _approach_path(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Joint-interpolated move at a fraction of the velocity limits, smooth (cosine) ends."""

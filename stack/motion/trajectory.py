@@ -272,7 +272,7 @@ def load_trajectory(
         for k, v in cell.items():
             if file_cell.get(k) != v:
                 raise SprayStackError(f"{p}: planned for cell {k}={file_cell.get(k)!r}, not {v!r}")
-    _check_arrays(p, header, arrays)
+    _check_arrays(f"{p}: ", header, arrays)
     traj = TrajectoryFile(
         robot=file_robot,
         joint_names=tuple(header["joint_names"]),
@@ -289,7 +289,7 @@ def load_trajectory(
         valve_delays=_valve_delays(header),
     )
     if robot is not None and getattr(robot, "velocity_limits", None) is not None:
-        _check_limits(p, traj, robot)
+        _check_limits(f"{p}: ", traj, robot)
     return traj
 
 
@@ -431,45 +431,67 @@ def _check_header(p: Path, header: dict) -> None:
             )
 
 
-def _check_arrays(p: Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
+def check_trajectory(
+    traj: TrajectoryFile,
+    velocity_limits: np.ndarray | None = None,
+    where: str | Path = "",
+    jump_factor: float | None = None,
+) -> None:
+    """The one consistency check of a timed trajectory, for a file being loaded and for the
+    executor's pre-flight: shapes, samples exactly one period apart from t = 0, finite q and
+    qd, valve shut at the first and last sample; with ``velocity_limits`` (rad/s, in
+    ``traj.joint_names`` order) also |qd| within them (+1 %) and no set-point jump
+    (|dq| <= ``jump_factor`` x v_max x period). SprayStackError naming ``where`` and the sample.
+    """
+    p = f"{where}: " if where else ""
+    period = traj.control_period_s
+    if not (_is_number(period) and math.isfinite(period) and period > 0):
+        raise SprayStackError(f"{p}trajectory control_period_s must be a finite number > 0")
+    arrays = {"time_s": traj.time_s, "q": traj.q, "qd": traj.qd, "valve_open": traj.valve_open}
+    header = {"joint_names": list(traj.joint_names), "control_period_s": period}
+    _check_arrays(p, header, {k: np.asarray(v) for k, v in arrays.items()})
+    if velocity_limits is not None:
+        factor = _JUMP_FACTOR if jump_factor is None else jump_factor
+        _check_velocity(p, traj, np.asarray(velocity_limits, float), factor)
+
+
+def _check_arrays(p, header: dict, arrays: dict[str, np.ndarray]) -> None:
     """Dtypes, shapes, time grid, finiteness and valve state of the samples."""
     names = header["joint_names"]
     n = len(names)
     for key, a in arrays.items():
         if a.dtype.kind not in _ARRAY_KINDS:
             raise SprayStackError(
-                f"{p}: trajectory array '{key}' must be numeric or bool, got dtype {a.dtype}"
+                f"{p}trajectory array '{key}' must be numeric or bool, got dtype {a.dtype}"
             )
     N = arrays["time_s"].shape[0] if arrays["time_s"].ndim == 1 else None
     if N is None:
         raise SprayStackError(
-            f"{p}: trajectory array 'time_s' must be 1-D (samples,), got shape "
+            f"{p}trajectory array 'time_s' must be 1-D (samples,), got shape "
             f"{arrays['time_s'].shape}"
         )
     for key, want in (("q", (N, n)), ("qd", (N, n)), ("valve_open", (N,))):
         if arrays[key].shape != want:
             raise SprayStackError(
-                f"{p}: trajectory array '{key}' has shape {arrays[key].shape}, expected {want} "
+                f"{p}trajectory array '{key}' has shape {arrays[key].shape}, expected {want} "
                 f"({N} samples of time_s, {n} joint_names)"
             )
     if N < 2:
-        raise SprayStackError(f"{p}: trajectory has {N} sample(s); at least 2 are needed")
+        raise SprayStackError(f"{p}trajectory has {N} sample(s); at least 2 are needed")
     if "samples" in header and header["samples"] != N:
         raise SprayStackError(
-            f"{p}: trajectory header says {header['samples']} samples, arrays hold {N}"
+            f"{p}trajectory header says {header['samples']} samples, arrays hold {N}"
         )
     period = float(header["control_period_s"])
     t = arrays["time_s"].astype(float)
     if not (math.isfinite(t[0]) and t[0] == 0.0):
-        raise SprayStackError(
-            f"{p}: trajectory time_s must start at 0, starts at {float(t[0])!r} s"
-        )
+        raise SprayStackError(f"{p}trajectory time_s must start at 0, starts at {float(t[0])!r} s")
     expected = np.arange(N) * period
     off = ~(np.abs(t - expected) <= 1e-9 + 1e-6 * period)  # also catches NaN
     if off.any():
         k = int(np.argmax(off))
         raise SprayStackError(
-            f"{p}: trajectory time_s[{k}] = {float(t[k])!r} s, but sample {k} must be at "
+            f"{p}trajectory time_s[{k}] = {float(t[k])!r} s, but sample {k} must be at "
             f"{k} x control_period_s = {expected[k]:.9g} s (control_period_s "
             f"{period:.9g} s in the header does not match the samples)"
         )
@@ -478,32 +500,32 @@ def _check_arrays(p: Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
         if bad.any():
             k, j = (int(x) for x in np.argwhere(bad)[0])
             raise SprayStackError(
-                f"{p}: trajectory {key} of joint '{names[j]}' is {arrays[key][k, j]} {unit} "
+                f"{p}trajectory {key} of joint '{names[j]}' is {arrays[key][k, j]} {unit} "
                 f"at sample {k} (t = {t[k]:.4f} s); all q and qd must be finite"
             )
     valve = arrays["valve_open"]
     if not np.all((valve == 0) | (valve == 1)):
         k = int(np.argmax(~((valve == 0) | (valve == 1))))
         raise SprayStackError(
-            f"{p}: trajectory valve_open must be 0 or 1, is {valve[k]} at sample {k} "
+            f"{p}trajectory valve_open must be 0 or 1, is {valve[k]} at sample {k} "
             f"(t = {t[k]:.4f} s)"
         )
     for k, where in ((0, "first"), (N - 1, "last")):
         if valve[k]:
             raise SprayStackError(
-                f"{p}: trajectory valve is open at the {where} sample (t = {t[k]:.4f} s); "
+                f"{p}trajectory valve is open at the {where} sample (t = {t[k]:.4f} s); "
                 "a trajectory must start and end with the valve closed"
             )
 
 
-def _check_limits(p: Path, traj: TrajectoryFile, robot: Any) -> None:
+def _check_limits(p, traj: TrajectoryFile, robot: Any) -> None:
     """|qd| within the robot's velocity limits (+1 %) and no set-point jumps between samples
     (|dq| <= 1.5 x v_max x period per joint)."""
     model_names = tuple(getattr(robot, "joint_names", ()) or ())
     vmax = np.asarray(robot.velocity_limits, float)
     if model_names and sorted(model_names) != sorted(traj.joint_names):
         raise SprayStackError(
-            f"{p}: trajectory joints {list(traj.joint_names)} do not match robot "
+            f"{p}trajectory joints {list(traj.joint_names)} do not match robot "
             f"'{traj.robot.name}' joints {list(model_names)}"
         )
     if model_names and vmax.shape == (len(model_names),):
@@ -512,25 +534,29 @@ def _check_limits(p: Path, traj: TrajectoryFile, robot: Any) -> None:
         vmax = np.array([by_name[n] for n in traj.joint_names])
     if vmax.shape != (len(traj.joint_names),):
         raise SprayStackError(
-            f"{p}: robot '{traj.robot.name}' has {vmax.size} velocity limits for "
+            f"{p}robot '{traj.robot.name}' has {vmax.size} velocity limits for "
             f"{len(traj.joint_names)} trajectory joints"
         )
+    _check_velocity(p, traj, vmax, _JUMP_FACTOR)
+
+
+def _check_velocity(p, traj: TrajectoryFile, vmax: np.ndarray, jump_factor: float) -> None:
     t, names = traj.time_s, traj.joint_names
     over = np.abs(traj.qd) > vmax * _VELOCITY_MARGIN
     if over.any():
         k, j = (int(x) for x in np.argwhere(over)[0])
         raise SprayStackError(
-            f"{p}: trajectory qd of joint '{names[j]}' is {traj.qd[k, j]:.4f} rad/s at sample "
+            f"{p}trajectory qd of joint '{names[j]}' is {traj.qd[k, j]:.4f} rad/s at sample "
             f"{k} (t = {t[k]:.4f} s), over its velocity limit {vmax[j]:.4f} rad/s (+1 %)"
         )
     step = np.abs(np.diff(traj.q, axis=0))
-    allowed = _JUMP_FACTOR * vmax * traj.control_period_s
+    allowed = jump_factor * vmax * traj.control_period_s
     jump = step > allowed
     if jump.any():
         k, j = (int(x) for x in np.argwhere(jump)[0])
         raise SprayStackError(
-            f"{p}: trajectory q of joint '{names[j]}' jumps {step[k, j]:.4f} rad between "
+            f"{p}trajectory q of joint '{names[j]}' jumps {step[k, j]:.4f} rad between "
             f"samples {k} and {k + 1} (t = {t[k]:.4f}-{t[k + 1]:.4f} s), more than "
-            f"{_JUMP_FACTOR:g} x velocity limit x control period = {allowed[j]:.4f} rad "
+            f"{jump_factor:g} x velocity limit x control period = {allowed[j]:.4f} rad "
             "(a set-point jump)"
         )
