@@ -23,6 +23,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,11 @@ class PreflightError(SprayStackError):
     """The run was refused before the first cycle (nothing moved, valve untouched)."""
 
 
+class StopMode(StrEnum):
+    RAMP = "ramp"  # decelerate to a halt at the joints' acceleration limits
+    HOLD = "hold"  # hold the measured position
+
+
 @dataclass(frozen=True)
 class ExecutorOptions:
     realtime: bool = False
@@ -46,7 +52,7 @@ class ExecutorOptions:
     setpoint_jump_factor: float = 1.5  # a step > factor · v_max · T is a jump
     watchdog_periods: float = 2.0  # real time: a cycle this late is a missed cycle
     stall_timeout_s: float = 5.0  # any mode: one backend cycle taking this long is a hang
-    stop_mode: str = "ramp"  # "ramp" to a halt at the acceleration limits, or "hold"
+    stop_mode: StopMode = StopMode.RAMP
     disable_on_stop: bool = True
     check_robot: bool = True
     limit_margin_rad: float = 1e-3
@@ -578,7 +584,7 @@ class Executor:
         decel = be.arm.limits.acceleration
         device_fault = state.fault is not None
         ok = True
-        if opt.stop_mode == "ramp" and not device_fault:
+        if StopMode(opt.stop_mode) is StopMode.RAMP and not device_fault:
             # Decelerate every joint at its own limit; at most a few seconds of cycles.
             for _ in range(int(10.0 / dt)):
                 if not np.any(v):

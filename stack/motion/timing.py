@@ -30,6 +30,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
@@ -49,6 +50,18 @@ MAX_SAMPLES = 2_000_000
 _CHUNK = 100_000  # samples per block in the dense checks (bounds their memory)
 
 
+class SegmentKind(StrEnum):
+    STROKE = "stroke"  # the gun over a stroke (painting where the valve is open)
+    AIR = "air"  # an air move between strokes
+
+
+class UnreachableSpeed(StrEnum):
+    """What timing does when a stroke's gun speed cannot be held."""
+
+    REDUCE = "reduce"  # re-time the stroke at the reachable speed (reported)
+    RAISE = "raise"  # refuse the plan
+
+
 @dataclass(frozen=True)
 class TimingOptions:
     """Options of :func:`time_joint_path` (SI units)."""
@@ -60,7 +73,7 @@ class TimingOptions:
     speed_tolerance: float = 0.02  # allowed relative TCP speed error on painted samples
     grid_per_knot: int = 3  # TOPP-RA gridpoints per spline interval (>= 2: denser than knots)
     air_tcp_speed_m_s: float | None = 1.5  # TCP speed cap on air moves, None = joints only
-    on_unreachable_speed: str = "reduce"  # "reduce": re-time at the reachable speed; "raise"
+    on_unreachable_speed: str = UnreachableSpeed.REDUCE  # an UnreachableSpeed value
     speed_margin: float = 0.995  # reduced speed = margin * reachable speed
     allow_failed_poses: bool = False  # skip IK failures (reported) instead of raising
 
@@ -84,8 +97,11 @@ class TimingOptions:
             raise bad("grid_per_knot", "in [2, 50]")
         if self.air_tcp_speed_m_s is not None and not self.air_tcp_speed_m_s > 0:
             raise bad("air_tcp_speed_m_s", "> 0 or None")
-        if self.on_unreachable_speed not in ("reduce", "raise"):
+        if self.on_unreachable_speed not in tuple(UnreachableSpeed):
             raise bad("on_unreachable_speed", "'reduce' or 'raise'")
+        object.__setattr__(
+            self, "on_unreachable_speed", UnreachableSpeed(self.on_unreachable_speed)
+        )
 
 
 @dataclass(frozen=True)
@@ -129,7 +145,7 @@ class SpeedIssue:
 class SegmentTiming:
     """One rest-to-rest segment of the program."""
 
-    kind: str  # "stroke" or "air"
+    kind: SegmentKind
     stroke: int  # -1 for air
     pose_start: int  # first pose index (into the gun / joint path)
     pose_stop: int  # last pose index (inclusive)
@@ -231,7 +247,7 @@ class _SpeedCap:
 
 @dataclass
 class _Seg:
-    kind: str
+    kind: SegmentKind
     stroke: int
     idx: np.ndarray  # pose indices
     ss: np.ndarray  # path parameter at the kept waypoints
@@ -297,7 +313,7 @@ def _time_segment(seg: _Seg, model: RobotModel, opt: TimingOptions, vel, acc) ->
 
     cons = [constraint.JointVelocityConstraint(vel), constraint.JointAccelerationConstraint(acc)]
     ps = _tcp_ps_norm(model, seg.path, seg.grid)
-    if seg.kind == "stroke":
+    if seg.kind is SegmentKind.STROKE:
         cap = seg.v_target * seg.scale
     else:
         cap = np.full(len(seg.grid), opt.air_tcp_speed_m_s or math.inf)
@@ -313,7 +329,7 @@ def _time_segment(seg: _Seg, model: RobotModel, opt: TimingOptions, vel, acc) ->
     )
     _, sd, _ = inst.compute_parameterization(0.0, 0.0)
     if sd is None or np.any(~np.isfinite(sd)):
-        where = f"stroke {seg.stroke}" if seg.kind == "stroke" else "air move"
+        where = f"stroke {seg.stroke}" if seg.kind is SegmentKind.STROKE else "air move"
         raise PlanningError(
             f"TOPP-RA found no feasible timing for the {where} at poses "
             f"{int(seg.idx[0])}-{int(seg.idx[-1])} (return code {inst.problem_data.return_code})"
@@ -330,7 +346,7 @@ def _check_duration(seg: _Seg, dt: float) -> None:
     """Refuse a segment too long to sample at the control period (before sampling it)."""
     n = seg.duration / dt
     if n > MAX_SAMPLES:
-        where = f"stroke {seg.stroke}" if seg.kind == "stroke" else "an air move"
+        where = f"stroke {seg.stroke}" if seg.kind is SegmentKind.STROKE else "an air move"
         raise PlanningError(
             f"{where} (poses {int(seg.idx[0])}-{int(seg.idx[-1])}) takes {seg.duration:.4g} s: "
             f"{n:.3g} samples at the {1e3 * dt:g} ms control period exceed the limit of "
@@ -436,7 +452,7 @@ def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> lis
 
     def add(kind, stroke, idx):
         idx = np.asarray(idx, dtype=int)
-        if kind == "stroke":
+        if kind is SegmentKind.STROKE:
             p = np.array([pos[int(i)] for i in idx])
             d = np.linalg.norm(np.diff(p, axis=0), axis=1)
         else:
@@ -448,7 +464,7 @@ def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> lis
         ss = np.concatenate([[0.0], np.cumsum(d)])
         seg = _Seg(kind, stroke, idx, ss)
         seg.path = SplineInterpolator(ss, q[idx], bc_type="not-a-knot")
-        if kind == "stroke":
+        if kind is SegmentKind.STROKE:
             v = np.asarray(gun.speed_m_s, float)[idx]
             if not np.all(np.isfinite(v) & (v > 0)):
                 raise PlanningError(f"stroke {stroke}: speed_m_s must be > 0 on every pose")
@@ -470,12 +486,12 @@ def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> lis
         idx = kept[a:b]
         if s_id >= 0:
             if r > 0 and runs[r - 1][2] >= 0:  # stroke follows stroke: straight air move
-                add("air", -1, [kept[a - 1], kept[a]])
-            add("stroke", s_id, idx)
+                add(SegmentKind.AIR, -1, [kept[a - 1], kept[a]])
+            add(SegmentKind.STROKE, s_id, idx)
         else:
             lo = [kept[a - 1]] if a > 0 else []
             hi = [kept[b]] if b < len(kept) else []
-            add("air", -1, lo + list(idx) + hi)
+            add(SegmentKind.AIR, -1, lo + list(idx) + hi)
     return segs
 
 
@@ -491,7 +507,7 @@ def resolve_valve_delays(gun, opt: TimingOptions) -> ValveDelays:
 def _start_dwell(first, open_delay_s: float, dt: float) -> float:
     """Rest (a whole number of periods) before the first segment so that its valve opens at
     the second sample at the earliest."""
-    if first.kind != "stroke" or not first.paint_spans:
+    if first.kind is not SegmentKind.STROKE or not first.paint_spans:
         return 0.0
     open_t = _t_at_s(first, first.paint_spans[0][0]) - open_delay_s
     return float(max(0, math.ceil((dt - open_t) / dt - 1e-9)) * dt)
@@ -524,10 +540,10 @@ def time_joint_path(
     warnings: list[str] = []
     for seg in segs:
         seg.grid = _grid(seg.ss, opt.grid_per_knot)
-        if seg.kind == "stroke":
+        if seg.kind is SegmentKind.STROKE:
             seg.v_target = np.interp(seg.grid, seg.ss, seg.v_way)
         _time_segment_checked(seg, model, opt)
-        if seg.kind != "stroke" or not seg.paint_spans:
+        if seg.kind is not SegmentKind.STROKE or not seg.paint_spans:
             continue
         ratio, s_bad, got, want = _check_stroke_speed(seg, model, dt)
         if ratio >= 1.0 - opt.speed_tolerance:
@@ -546,7 +562,7 @@ def time_joint_path(
                 held = True
                 break
             scale *= r2 * opt.speed_margin
-        retimed = held and opt.on_unreachable_speed == "reduce"
+        retimed = held and opt.on_unreachable_speed is UnreachableSpeed.REDUCE
         issue = SpeedIssue(
             stroke=seg.stroke,
             patch=patches.get(seg.stroke, -1),
@@ -558,7 +574,7 @@ def time_joint_path(
             limiting=limiting,
             retimed=retimed,
         )
-        if opt.on_unreachable_speed == "raise":
+        if opt.on_unreachable_speed is UnreachableSpeed.RAISE:
             raise PlanningError(
                 f"{issue.message()} (on_unreachable_speed is 'raise'; 'reduce' re-times the "
                 "stroke at the reachable speed)"
@@ -604,7 +620,7 @@ def time_joint_path(
         Q[m] = seg.traj(tl) if len(tl) > 1 else seg.path(s)
         QD[m] = qs * sd[:, None]
         QDD[m] = qss * (sd**2)[:, None] + qs * u[:, None]
-        if seg.kind == "stroke":
+        if seg.kind is SegmentKind.STROKE:
             S_ID[m] = seg.stroke
             pm = _painted_mask(seg, s)
             PAINT[np.nonzero(m)[0][pm]] = True
