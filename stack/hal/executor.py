@@ -185,6 +185,67 @@ class Clock:
     sleep: Callable[[float], None] = time.sleep
 
 
+@dataclass(frozen=True)
+class _Step:
+    """What one cycle commands."""
+
+    phase: str  # "approach" or "run"
+    q: np.ndarray
+    qd: np.ndarray
+    valve_open: bool
+    sample: int | None  # trajectory sample index (None on the approach)
+
+
+@dataclass
+class _CycleState:
+    """What the loop carries from cycle to cycle, and what the summary reports."""
+
+    max_err: np.ndarray
+    wall0: float
+    last_vel: np.ndarray
+    last_cmd: np.ndarray | None = None
+    faults: list[str] = field(default_factory=list)
+    stop_reason: str | None = None
+    starts: list[float] = field(default_factory=list)
+    cmd_open_s: float = 0.0
+    rep_open_s: float = 0.0
+    samples_done: int = 0
+    valve_cmd: bool = False
+    valve_changed_t: float = 0.0
+    late_cycles: int = 0
+    max_late: float = 0.0
+    stop_cycles: int = 0
+
+    @classmethod
+    def start(cls, n_joints: int, wall0: float) -> _CycleState:
+        return cls(max_err=np.zeros(n_joints), wall0=wall0, last_vel=np.zeros(n_joints))
+
+
+class _RealtimeSection:
+    """In real time: SCHED_FIFO where allowed and no collector pauses inside the loop (its
+    garbage is freed by reference counting; the collector runs again afterwards)."""
+
+    def __init__(self, realtime: bool):
+        self.realtime = realtime
+        self._policy = None
+        self._gc_was_enabled = gc.isenabled()
+
+    def __enter__(self):
+        if self.realtime:
+            self._policy = _raise_priority()
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        return self
+
+    def __exit__(self, *exc):
+        if self.realtime:
+            gc.unfreeze()
+            if self._gc_was_enabled:
+                gc.enable()
+            _restore_priority(self._policy)
+
+
 class Executor:
     def __init__(
         self,
@@ -299,7 +360,8 @@ class Executor:
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunSummary:
-        traj, opt, be, clock = self.traj, self.opt, self.backend, self.clock
+        """Pre-flight, enable, stream every sample (one cycle each), finish or safe-stop."""
+        traj, opt, clock = self.traj, self.opt, self.clock
         dt = traj.control_period_s
         try:
             self.log = ExecutionLog(self.log_dir, traj.joint_names) if self.log_dir else None
@@ -307,19 +369,7 @@ class Executor:
             raise PreflightError(
                 f"cannot write the execution log in {self.log_dir}: {exc}"
             ) from exc
-        n = len(traj.joint_names)
-        max_err = np.zeros(n)
-        faults: list[str] = []
-        stop_reason: str | None = None
-        wall0 = clock.now()
-        starts: list[float] = []
-        cmd_open_s = rep_open_s = 0.0
-        k_done = 0
-        last_cmd = None
-        last_vel = np.zeros(n)
-        valve_cmd = False
-        valve_changed_t = 0.0
-        late_cycles, max_late = 0, 0.0
+        st = _CycleState.start(len(traj.joint_names), clock.now())
         try:
             approach = self.preflight()
         except PreflightError as exc:
@@ -333,159 +383,154 @@ class Executor:
             raise PreflightError(problem)
         self.started = True
         self._event("start", samples=len(traj.time_s), period_s=dt, realtime=opt.realtime)
-        program = [
-            ("approach", q, np.zeros(n), False) for q in (approach if approach is not None else [])
-        ]
-        gc_was_enabled = gc.isenabled()
-        policy = _raise_priority() if opt.realtime else None
-        if opt.realtime:
-            # No collector pauses inside the cycle: the loop's garbage is freed by reference
-            # counting; the collector runs again after the run.
-            gc.collect()
-            gc.freeze()
-            gc.disable()
-        schedule_t0 = clock.now()
-        with _Interrupt() as interrupt:
+        program = self._program(approach)
+        with _RealtimeSection(opt.realtime), _Interrupt() as interrupt:
             try:
-                cycle = 0
-                total = len(program) + len(traj.time_s)
-                while cycle < total:
-                    if cycle < len(program):
-                        phase, q_cmd, qd_cmd, want_open = program[cycle]
-                        k = None
-                    else:
-                        k = cycle - len(program)
-                        phase = "run"
-                        q_cmd, qd_cmd = traj.q[k], traj.qd[k]
-                        want_open = bool(traj.valve_open[k])
-                    self._t = cycle * dt
-                    # schedule / watchdog
-                    due = schedule_t0 + cycle * dt
-                    now = clock.now()
-                    if opt.realtime:
-                        if now < due:
-                            clock.sleep(due - now)
-                            now = clock.now()
-                        late = now - due
-                        max_late = max(max_late, late)
-                        late_cycles += late > dt
-                        if late > opt.watchdog_periods * dt:
-                            stop_reason = (
-                                f"watchdog: cycle {cycle} started {late * 1e3:.1f} ms late"
-                            )
-                            break
-                    starts.append(now)
-                    if interrupt.raised:
-                        stop_reason = f"interrupted ({interrupt.raised})"
+                schedule_t0 = clock.now()
+                for cycle, step in enumerate(program):
+                    st.stop_reason = self._cycle(st, cycle, step, schedule_t0, interrupt)
+                    if st.stop_reason is not None:
                         break
-                    arm_state = be.arm.read(self._t, dt)
-                    valve_state = be.valve.read(self._t, dt)
-                    inputs = be.io.read(self._t, dt)
-                    problem = self._check(
-                        arm_state, valve_state, inputs, last_cmd, q_cmd, dt, max_err
-                    )
-                    if problem is None and valve_state.open != valve_cmd:
-                        if self._t - valve_changed_t > opt.valve_confirm_timeout_s:
-                            word = "open" if valve_cmd else "closed"
-                            problem = (
-                                f"valve commanded {word} but not reported {word} after "
-                                f"{opt.valve_confirm_timeout_s:.2f} s"
-                            )
-                    if problem:
-                        stop_reason = problem
-                        break
-                    r = be.arm.write(self._t, dt, q_cmd, qd_cmd)
-                    if r and want_open != valve_cmd:  # sent where it changes
-                        r = be.valve.write(self._t, dt, want_open)
-                        if r:
-                            valve_cmd = want_open
-                            valve_changed_t = self._t
-                            self._event("valve", open=want_open, sample=k)
-                    if not r:
-                        stop_reason = f"backend write failed: {r.error}"
-                        break
-                    t_cycle = clock.now()
-                    r = be.cycle(self._t, dt)
-                    if not r:
-                        stop_reason = f"backend cycle failed: {r.error}"
-                        break
-                    if clock.now() - t_cycle > opt.stall_timeout_s:
-                        stop_reason = f"watchdog: backend cycle {cycle} stalled"
-                        break
-                    cmd_open_s += dt * valve_cmd
-                    rep_open_s += dt * valve_state.open
-                    last_cmd = np.asarray(q_cmd, float)
-                    last_vel = np.asarray(qd_cmd, float)
-                    if self.log:
-                        self.log.sample(
-                            self._t,
-                            cycle,
-                            phase,
-                            q_cmd,
-                            arm_state.positions,
-                            valve_cmd,
-                            valve_state.open,
-                        )
-                        if self.log.error:
-                            stop_reason = f"execution log cannot be written: {self.log.error}"
-                            break
-                    cycle += 1
-                    if k is not None:
-                        k_done = k + 1
-                if stop_reason is None:
-                    stop_reason = self._finish(last_cmd)
+                if st.stop_reason is None:
+                    st.stop_reason = self._finish(st.last_cmd)
             except Exception as exc:  # a bug or a backend that raised: still stop safely
-                stop_reason = f"executor error: {type(exc).__name__}: {exc}"
+                st.stop_reason = f"executor error: {type(exc).__name__}: {exc}"
             except BaseException as exc:  # SystemExit and the like: stop safely, then go on
-                stop_reason = f"executor interrupted: {type(exc).__name__}"
+                st.stop_reason = f"executor interrupted: {type(exc).__name__}"
                 raise
             finally:
-                stop_cycles = 0
-                if stop_reason is not None:
-                    faults.append(stop_reason)
-                    self._event("fault", reason=stop_reason)
-                    stop_cycles = self._safe_stop(stop_reason, last_cmd, last_vel)
-                if opt.realtime:
-                    gc.unfreeze()
-                    if gc_was_enabled:
-                        gc.enable()
-                    _restore_priority(policy)
-        final_valve = be.valve.read(self._t, dt)
-        final_arm = be.arm.read(self._t, dt)
-        if final_valve.open or final_valve.commanded_open:
-            faults.append("spray valve not confirmed closed after the run")
-            self._event("fault", reason=faults[-1])
-        if opt.disable_on_stop and final_arm.enabled:
-            faults.append("drives still enabled after the run")
-            self._event("fault", reason=faults[-1])
-        periods = np.diff(starts) if len(starts) > 2 else np.array([])
-        summary = RunSummary(
-            completed=stop_reason is None and len(faults) == 0,
-            stop_reason=stop_reason,
-            cycles=len(starts),
-            planned_cycles=len(traj.time_s),
-            control_period_s=dt,
-            duration_s=k_done * dt,
-            wall_s=clock.now() - wall0,
-            max_following_error_rad=max_err.tolist(),
-            valve_commanded_open_s=cmd_open_s,
-            valve_reported_open_s=rep_open_s,
-            valve_planned_open_s=float(np.count_nonzero(traj.valve_open) * dt),
-            faults=faults,
-            cycle_period_p50_ms=float(np.percentile(periods, 50) * 1e3) if len(periods) else None,
-            cycle_period_p99_ms=float(np.percentile(periods, 99) * 1e3) if len(periods) else None,
-            cycle_jitter_p99_ms=(
-                float(np.percentile(np.abs(periods - dt), 99) * 1e3) if len(periods) else None
-            ),
-            stop_cycles=stop_cycles,
-            late_cycles=int(late_cycles),
-            max_lateness_ms=max_late * 1e3 if opt.realtime else None,
-            final_valve_open=bool(final_valve.commanded_open or final_valve.open),
-            final_arm_enabled=bool(final_arm.enabled),
-        )
+                if st.stop_reason is not None:
+                    st.faults.append(st.stop_reason)
+                    self._event("fault", reason=st.stop_reason)
+                    st.stop_cycles = self._safe_stop(st.stop_reason, st.last_cmd, st.last_vel)
+        summary = self._summary(st)
         self._event("summary", **{k: v for k, v in summary.to_json().items() if k != "faults"})
         self._close_log()
         return summary
+
+    def _program(self, approach: np.ndarray | None) -> list[_Step]:
+        """What each cycle commands: the approach move (if any), then every sample."""
+        traj, n = self.traj, len(self.traj.joint_names)
+        steps = (
+            []
+            if approach is None
+            else [_Step("approach", q, np.zeros(n), False, None) for q in approach]
+        )
+        steps += [
+            _Step("run", traj.q[k], traj.qd[k], bool(traj.valve_open[k]), k)
+            for k in range(len(traj.time_s))
+        ]
+        return steps
+
+    def _cycle(self, st: _CycleState, cycle: int, step: _Step, t0: float, interrupt) -> str | None:
+        """One control cycle: schedule and watchdog, read, check, write, backend cycle, log.
+        Returns a stop reason, or None to go on."""
+        opt, be, clock = self.opt, self.backend, self.clock
+        dt = self.traj.control_period_s
+        self._t = cycle * dt
+        due = t0 + cycle * dt
+        now = clock.now()
+        if opt.realtime:
+            if now < due:
+                clock.sleep(due - now)
+                now = clock.now()
+            late = now - due
+            st.max_late = max(st.max_late, late)
+            st.late_cycles += late > dt
+            if late > opt.watchdog_periods * dt:
+                return f"watchdog: cycle {cycle} started {late * 1e3:.1f} ms late"
+        st.starts.append(now)
+        if interrupt.raised:
+            return f"interrupted ({interrupt.raised})"
+        arm_state = be.arm.read(self._t, dt)
+        valve_state = be.valve.read(self._t, dt)
+        inputs = be.io.read(self._t, dt)
+        problem = self._check(arm_state, valve_state, inputs, st.last_cmd, step.q, dt, st.max_err)
+        if problem is None and valve_state.open != st.valve_cmd:
+            if self._t - st.valve_changed_t > opt.valve_confirm_timeout_s:
+                word = "open" if st.valve_cmd else "closed"
+                problem = (
+                    f"valve commanded {word} but not reported {word} after "
+                    f"{opt.valve_confirm_timeout_s:.2f} s"
+                )
+        if problem:
+            return problem
+        r = be.arm.write(self._t, dt, step.q, step.qd)
+        if r and step.valve_open != st.valve_cmd:  # sent where it changes
+            r = be.valve.write(self._t, dt, step.valve_open)
+            if r:
+                st.valve_cmd = step.valve_open
+                st.valve_changed_t = self._t
+                self._event("valve", open=step.valve_open, sample=step.sample)
+        if not r:
+            return f"backend write failed: {r.error}"
+        t_cycle = clock.now()
+        r = be.cycle(self._t, dt)
+        if not r:
+            return f"backend cycle failed: {r.error}"
+        if clock.now() - t_cycle > opt.stall_timeout_s:
+            return f"watchdog: backend cycle {cycle} stalled"
+        st.cmd_open_s += dt * st.valve_cmd
+        st.rep_open_s += dt * valve_state.open
+        st.last_cmd = np.asarray(step.q, float)
+        st.last_vel = np.asarray(step.qd, float)
+        if self.log:
+            self.log.sample(
+                self._t,
+                cycle,
+                step.phase,
+                step.q,
+                arm_state.positions,
+                st.valve_cmd,
+                valve_state.open,
+            )
+            if self.log.error:
+                return f"execution log cannot be written: {self.log.error}"
+        if step.sample is not None:
+            st.samples_done = step.sample + 1
+        return None
+
+    def _summary(self, st: _CycleState) -> RunSummary:
+        """Final checks (valve closed, drives off) and the run's figures."""
+        traj, opt, be = self.traj, self.opt, self.backend
+        dt = traj.control_period_s
+        final_valve = be.valve.read(self._t, dt)
+        final_arm = be.arm.read(self._t, dt)
+        if final_valve.open or final_valve.commanded_open:
+            st.faults.append("spray valve not confirmed closed after the run")
+            self._event("fault", reason=st.faults[-1])
+        if opt.disable_on_stop and final_arm.enabled:
+            st.faults.append("drives still enabled after the run")
+            self._event("fault", reason=st.faults[-1])
+        periods = np.diff(st.starts) if len(st.starts) > 2 else np.array([])
+
+        def ms(x):
+            return float(x * 1e3)
+
+        return RunSummary(
+            completed=st.stop_reason is None and len(st.faults) == 0,
+            stop_reason=st.stop_reason,
+            cycles=len(st.starts),
+            planned_cycles=len(traj.time_s),
+            control_period_s=dt,
+            duration_s=st.samples_done * dt,
+            wall_s=self.clock.now() - st.wall0,
+            max_following_error_rad=st.max_err.tolist(),
+            valve_commanded_open_s=st.cmd_open_s,
+            valve_reported_open_s=st.rep_open_s,
+            valve_planned_open_s=float(np.count_nonzero(traj.valve_open) * dt),
+            faults=st.faults,
+            cycle_period_p50_ms=ms(np.percentile(periods, 50)) if len(periods) else None,
+            cycle_period_p99_ms=ms(np.percentile(periods, 99)) if len(periods) else None,
+            cycle_jitter_p99_ms=ms(np.percentile(np.abs(periods - dt), 99))
+            if len(periods)
+            else None,
+            stop_cycles=st.stop_cycles,
+            late_cycles=int(st.late_cycles),
+            max_lateness_ms=st.max_late * 1e3 if opt.realtime else None,
+            final_valve_open=bool(final_valve.commanded_open or final_valve.open),
+            final_arm_enabled=bool(final_arm.enabled),
+        )
 
     # ------------------------------------------------------------------ checks
     def _check(self, arm: ArmState, valve, inputs, last_cmd, q_cmd, dt, max_err) -> str | None:
