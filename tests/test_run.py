@@ -9,19 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 PLATE_CELL = ROOT / "sim_configs" / "plate.yaml"
 
 
-def run_cli(*args, cwd=ROOT, **kwargs):
-    return subprocess.run(
-        [sys.executable, "-m", "stack.cli", "run", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        **kwargs,
-    )
+def run_cli(*args, cwd=ROOT):
+    return run_in_process("run", *args, cwd=cwd)
 
 
 @pytest.fixture(scope="module")
