@@ -11,15 +11,20 @@ and >= 99 % solved.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # synthetic cases
+
 import argparse
 import json
 import time
 
+from synthetic import synthetic_panel_mesh, synthetic_raster_path
+
 from stack.motion.kinematics import (
     IKOptions,
     solve_gun_path,
-    synthetic_panel_mesh,
-    synthetic_raster_path,
 )
 from stack.motion.robot import build_robot_model, builtin_robot_yaml
 

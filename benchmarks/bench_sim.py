@@ -11,20 +11,24 @@ and without film accumulation, and with a Meshcat recording.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # synthetic cases
+
 import argparse
 import gc
 import json
 import time
 
 import numpy as np
+from synthetic import synthetic_panel_mesh, synthetic_raster_path
 
 from stack.deposition.models import ParabolicModel
 from stack.hal.executor import Executor
 from stack.motion.kinematics import (
     IKOptions,
     solve_gun_path,
-    synthetic_panel_mesh,
-    synthetic_raster_path,
 )
 from stack.motion.robot import build_robot_model, builtin_robot_yaml
 from stack.motion.timing import time_joint_path

@@ -5,11 +5,18 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # synthetic cases
+
 import argparse
 import json
 import time
 
-from stack.motion.kinematics import IKOptions, solve_gun_path, synthetic_raster_path
+from synthetic import synthetic_raster_path
+
+from stack.motion.kinematics import IKOptions, solve_gun_path
 from stack.motion.robot import build_robot_model, builtin_robot_yaml
 from stack.motion.timing import TimingOptions, time_joint_path
 from stack.motion.trajectory import from_timed, write_trajectory

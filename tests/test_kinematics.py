@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import trimesh
+from synthetic import synthetic_raster_path
 
 from stack.motion.kinematics import (
     GunPoseIK,
@@ -15,7 +16,6 @@ from stack.motion.kinematics import (
     PoseStatus,
     solve_gun_path,
     swept_clearance,
-    synthetic_raster_path,
 )
 from stack.motion.robot import ROBOTS_DIR, build_robot_model, builtin_robot_yaml
 from stack.surface.raster import GunPath

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from synthetic import synthetic_panel_mesh
 
 from stack.errors import ConfigError
-from stack.motion.kinematics import synthetic_panel_mesh
 from stack.motion.robot import (
     ROBOTS_DIR,
     build_robot_model,

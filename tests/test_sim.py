@@ -439,11 +439,11 @@ def test_planned_raster_deposits_the_planned_coating():
     """Plan → IK → TOPP-RA → executor → simulated cell: the film the simulated gun lays equals
     the plan's prediction (same deposition model) to well under 1 % - the arm tracks to
     < 0.1 mrad and the valve delays are exactly those the planner led the events by."""
+    from synthetic import synthetic_panel_mesh, synthetic_raster_path
+
     from stack.motion.kinematics import (
         IKOptions,
         solve_gun_path,
-        synthetic_panel_mesh,
-        synthetic_raster_path,
     )
     from stack.motion.robot import build_robot_model
     from stack.motion.timing import time_joint_path

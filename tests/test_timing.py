@@ -11,10 +11,11 @@ from subprocess import PIPE
 
 import numpy as np
 import pytest
+from synthetic import synthetic_raster_path
 
 from stack.errors import ConfigError, PlanningError
 from stack.motion import timing
-from stack.motion.kinematics import IKOptions, solve_gun_path, synthetic_raster_path
+from stack.motion.kinematics import IKOptions, solve_gun_path
 from stack.motion.robot import ROBOTS_DIR, build_robot_model, builtin_robot_yaml
 from stack.motion.timing import TimingOptions, time_joint_path
 
@@ -179,7 +180,8 @@ def test_failed_poses_need_explicit_skip(paint6, planned):
 
 @pytest.mark.slow
 def test_hood_sized_program_end_to_end(paint6, tmp_path):
-    from stack.motion.kinematics import synthetic_panel_mesh
+    from synthetic import synthetic_panel_mesh
+
     from stack.motion.trajectory import from_timed, load_trajectory, write_trajectory
 
     m = build_robot_model(builtin_robot_yaml("paint6"), workpiece=synthetic_panel_mesh())
