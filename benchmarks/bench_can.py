@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import math
 import os
 import subprocess
 import sys
@@ -87,6 +86,9 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
             "velocity_feedforward": period >= 0.004,
             "bus_load_max": 1.0,  # a host-side benchmark: rates beyond one 1 Mbit/s bus too
             "heartbeat_ms": 200,
+            # measure, do not supervise: the answers' age is the figure (a late answer on
+            # this shared host would otherwise end the run at its first occurrence)
+            "tpdo_max_age_cycles": 100,
             "simulate": None if drives == "process" else {"motion": "follower"},
         }
     )
@@ -132,6 +134,7 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
         cpu = time.process_time() - cpu0
         drive_cpu = _proc_cpu_s(proc.pid) - drive_cpu0 if proc else None
         report = arm.run_report()
+        ages_ms = 1e3 * np.array(arm.master.age_samples)
     finally:
         Cia402Master.check_bus_load = check
         cell.close()
@@ -156,9 +159,11 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
             "p99": round(float(np.percentile(error_ms, 99)), 4),
             "max": round(float(error_ms.max()), 3),
         },
-        "tpdo_age_ms": {
+        "tpdo_age_ms": {  # oldest of the six at each read; 1 period = answered in time
             "mean": round(1e3 * float(np.mean(mean_ages)), 3),
+            "p99": round(float(np.percentile(ages_ms, 99)), 3),
             "max": round(1e3 * max(ages), 3),
+            "reads_older_than_2_periods": int(np.sum(ages_ms > 2e3 * period + 1e-6)),
         },
         "late_cycles": summary.late_cycles,
         "cpu_ms_per_cycle": {
@@ -196,7 +201,11 @@ def main() -> None:
             out = Path(tmp) / f"rate{rate}"
             out.mkdir()
             row = run_once(sweep(1.0 / rate, args.sweep_s), args.drives, out)
-            row["holds"] = bool(row["completed"] and row["sync_period_error_ms"]["p99"] < 0.5)
+            row["holds"] = bool(
+                row["completed"]
+                and row["sync_period_error_ms"]["p99"] < 0.5
+                and row["tpdo_age_ms"]["p99"] <= 2e3 / rate + 1e-6
+            )
             rows.append({"run": f"sweep {args.sweep_s:g} s", **row})
     held = [r["rate_hz"] for r in rows if r.get("holds")]
     result = {
@@ -217,7 +226,8 @@ def main() -> None:
             f"{row['run']:>14} {row['rate_hz']:5d} Hz {row['drives']}: "
             f"{'ok' if row['completed'] else 'STOPPED ' + str(row['stop_reason'])}; SYNC period "
             f"error p50 {e['p50']:.3f} p99 {e['p99']:.3f} max {e['max']:.2f} ms; TPDO age "
-            f"mean {a['mean']:.2f} max {a['max']:.2f} ms; CPU/cycle master "
+            f"p99 {a['p99']:.2f} max {a['max']:.2f} ms ({a['reads_older_than_2_periods']} reads "
+            f"> 2 periods); CPU/cycle master "
             f"{c['master_process']:.3f} ms drives {c['drives_process']} ms; "
             f"bus load on 1 Mbit/s {row['bus_load_worst_case_1mbit']:.0%}"
         )

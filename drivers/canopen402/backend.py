@@ -347,6 +347,7 @@ class CanOpen402Backend(Backend):
             eds=Path(opt.eds) if opt.eds else EDS_PATH,
         )
         self.master = Cia402Master(bus, self.joints, settings, self.trace)
+        self.master.real_time = not self.context.simulated_time
         try:
             self.master.check_bus_load()
         except Refused as exc:

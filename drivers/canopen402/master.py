@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -172,6 +173,9 @@ class Cia402Master:
         self._booted: set[int] = set()
         self._sync_count = 0
         self._sync_t: list[float] = [0.0]
+        self._sync_log: deque[tuple[int, float, float]] = deque(maxlen=64)
+        self.real_time = False  # set by the owner: TPDO due-ness on the wall clock
+        self.age_samples: list[float] = []  # oldest TPDO at each supervision (s)
         self._now = 0.0
         self.goal = State.SWITCHED_ON
         self.bus_load = 0.0
@@ -490,6 +494,7 @@ class Cia402Master:
         for ax in self.axes:
             ax.heartbeat_t = t
         self._sync_t = [t]
+        self._sync_log.clear()
         self._sync_count = 0
         for ax in self.axes:
             ax.answered_sync, ax.answered_t = 0, t
@@ -502,8 +507,21 @@ class Cia402Master:
         while (msg := self.bus.recv(0.0)) is not None:
             self._receive(msg)
 
+    def _due_syncs(self, t: float) -> int:
+        """SYNCs sent at least a period ago: their TPDOs should be here. On the wall clock
+        in real time, so a host that stalled and then cycles back to back does not count
+        its own burst of SYNCs as missing answers."""
+        period = self.s.period_s
+        wall = time.monotonic()
+        for count, t_sync, wall_sync in reversed(self._sync_log):
+            if (wall - wall_sync if self.real_time else t - t_sync) >= period - 1e-9:
+                return count
+        return 0
+
     def supervise(self, t: float) -> None:
         limit = 1.5 * self.s.heartbeat_ms * 1e-3
+        due = self._due_syncs(t)
+        self.age_samples.append(max(t - a.answered_t for a in self.axes))
         for i, (j, ax) in enumerate(zip(self.joints, self.axes, strict=True)):
             if ax.heartbeat_t is not None and t - ax.heartbeat_t > limit + 1e-9:
                 self._fault(
@@ -511,10 +529,11 @@ class Cia402Master:
                     f"{j.label}: no heartbeat for {t - ax.heartbeat_t:.3f} s "
                     f"(> 1.5 x {self.s.heartbeat_ms} ms)",
                 )
-            if self._sync_count - ax.answered_sync >= self.s.tpdo_max_age_cycles:
+            missing = due - ax.answered_sync
+            if missing >= self.s.tpdo_max_age_cycles:
                 self._fault(
                     i,
-                    f"{j.label}: no TPDO for {self._sync_count - ax.answered_sync} SYNCs "
+                    f"{j.label}: no TPDO for {missing} SYNCs "
                     f"(TPDO {t - ax.answered_t:.3f} s old > {self.s.tpdo_max_age_cycles} cycles)",
                 )
             age = t - ax.answered_t
@@ -567,6 +586,7 @@ class Cia402Master:
             return self.write_error
         self._sync_count += 1
         self._sync_t.append(t)
+        self._sync_log.append((self._sync_count, t, time.monotonic()))
         self.written = False
         if len(self._sync_t) > 64:
             del self._sync_t[:-8]

@@ -706,12 +706,16 @@ class Executor:
         r = be.arm.enable()
         if not r:
             return f"cannot enable the arm: {r.error}"
+        due = self.clock.now()
         for _ in range(max(int(math.ceil(self.opt.enable_timeout_s / dt)), 1)):
             state = be.arm.read(self._t, dt)
             if state.fault:
                 break
             if state.enabled:
                 return None
+            if self.opt.realtime:  # one SYNC per period while enabling too (CAN drives)
+                due += dt
+                self.clock.sleep(max(0.0, due - self.clock.now()))
             r = be.cycle(self._t, dt)
             if not r:
                 break
