@@ -354,3 +354,38 @@ def test_spraystack_run_refuses_a_wrong_identity_with_exit_2(tmp_path):
     lines = res.stderr.strip().splitlines()
     assert "joint_6 (node 6): identity 0x1018 is vendor 0x00000099" in lines[-1]
     assert not (tmp_path / "run" / "execution_log.csv").exists()  # nothing moved
+
+
+def _cycle_until(cb, predicate, n=50):
+    for k in range(n):
+        t = (k + 1) * DT
+        state = cb.arm.read(t, DT)
+        if predicate(state):
+            return state
+        cb.arm.write(t, DT, state.positions)
+        cb.cycle(t, DT)
+    raise AssertionError(f"not reached: {cb.arm.read().fault}")
+
+
+def test_deactivate_quick_stops_drives_left_enabled(tmp_path, closing):
+    cb, arm = ready(tmp_path)
+    closing(cb)
+    assert cb.arm.enable()
+    _cycle_until(cb, lambda s: s.enabled)
+    assert all(d.state is State.OPERATION_ENABLED for d in arm.drives.drives.values())
+    assert cb.deactivate()
+    assert all(d.state is State.SWITCH_ON_DISABLED for d in arm.drives.drives.values())
+
+
+def test_reset_clears_a_drive_fault_and_enables_again(tmp_path, closing):
+    spec = {"kind": "drive_fault", "joint": "joint_2", "emcy_code": 0x4310, "at_s": 0.05}
+    cb, arm = ready(tmp_path, simulate={"faults": [spec]})
+    closing(cb)
+    assert cb.arm.enable()
+    state = _cycle_until(cb, lambda s: s.fault)
+    assert "joint_2 (node 2): EMCY 0x4310 drive over-temperature" in state.fault
+    assert not cb.arm.enable()  # a latched fault: reset first
+    assert cb.deactivate() and cb.reset() and cb.activate()
+    assert arm.drives.drives[2].state is State.SWITCHED_ON  # 402 fault reset (15) + 2, 3
+    assert cb.arm.enable()
+    assert _cycle_until(cb, lambda s: s.enabled).fault is None

@@ -412,10 +412,22 @@ class CanOpen402Backend(Backend):
         self.drives.start_thread(self._drive_clock())
         return None
 
+    @property
+    def _pumped(self) -> bool:
+        """Simulated drives answer inside ``cycle()``: in simulated time (determinism), and
+        whenever they move the Drake plant (it is stepped in this thread)."""
+        sim = self.options.simulate
+        return (
+            self.drives is not None
+            and sim is not None
+            and (self.context.simulated_time or sim.motion == "plant")
+        )
+
     def _drive_clock(self):
-        """The simulated drives' clock: the bus clock (simulated time does not move outside
-        the loop); in real time the bus clock carried on by the wall clock."""
-        if self.context.simulated_time:
+        """The simulated drives' clock on their thread: the bus clock, carried on by the
+        wall clock - except before the first cycle in simulated time, when it stands still
+        (injected faults and heartbeats keep their simulated times)."""
+        if self.context.simulated_time and self._last_sync_t is None:
             return lambda: self._t
         return lambda: self._t + (time.monotonic() - self._t_wall)
 
@@ -428,7 +440,7 @@ class CanOpen402Backend(Backend):
         except Refused as exc:
             return Result.fail(f"canopen-402: {exc}")
         self.master.start_cyclic(self._t)
-        if self.drives is not None and self.context.simulated_time:
+        if self._pumped:
             self.drives.stop_thread()  # from now on pumped by cycle()
         self.cyclic = True
         return None
@@ -444,7 +456,7 @@ class CanOpen402Backend(Backend):
         # them again (the drives' own SYNC watchdog stops them if it never does).
         self.master.sync(t)
         self._last_sync_t = t
-        if self.drives is not None and self.context.simulated_time:
+        if self._pumped:
             self.drives.pump(t)
             self.master.pump(t)  # decode this SYNC's answers now: stamped right after it
         return OK
@@ -464,14 +476,7 @@ class CanOpen402Backend(Backend):
             return None
         m.request(State.SWITCH_ON_DISABLED)
         self._leave_cyclic()
-        errors = []
-        for j, node in zip(m.joints, m.nodes, strict=True):
-            try:
-                if m._state_by_sdo(j, node) in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE):
-                    m._sdo_write(j, node, 0x6040, 0, "<H", 0x0002)
-                    m._wait_state(j, node, {State.SWITCH_ON_DISABLED}, "quick stop")
-            except Refused as exc:
-                errors.append(str(exc))
+        errors = m.quick_stop_by_sdo()
         self._write_trace()
         return Result.fail(f"canopen-402: {'; '.join(errors)}") if errors else None
 
@@ -491,7 +496,7 @@ class CanOpen402Backend(Backend):
             with contextlib.suppress(Exception):
                 m.write(self._t, m.positions(), None)
                 m.sync(self._t)
-                if self.drives is not None and self.context.simulated_time:
+                if self._pumped:
                     self.drives.pump(self._t)
 
     def _close_device(self) -> None:

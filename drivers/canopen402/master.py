@@ -33,6 +33,7 @@ from .simdrive import EDS_PATH
 from .statemachine import (
     CW_DISABLE_VOLTAGE,
     CW_FAULT_RESET,
+    CW_QUICK_STOP,
     CW_SHUTDOWN,
     CW_SWITCH_ON,
     POWERED,
@@ -395,6 +396,19 @@ class Cia402Master:
             ax.controlword = CW_SWITCH_ON
             ax.fault = None
         self.goal = State.SWITCHED_ON
+
+    def quick_stop_by_sdo(self) -> list[str]:
+        """Outside the loop: every drive still powered is quick-stopped to SWITCH ON
+        DISABLED by SDO (blocking, bounded). Returns the problems."""
+        errors = []
+        for j, node in zip(self.joints, self.nodes, strict=True):
+            try:
+                if self._state_by_sdo(j, node) in POWERED:
+                    self._sdo_write(j, node, o.CONTROLWORD, 0, "<H", CW_QUICK_STOP)
+                    self._wait_state(j, node, {State.SWITCH_ON_DISABLED}, "quick stop")
+            except Refused as exc:
+                errors.append(str(exc))
+        return errors
 
     def _state_by_sdo(self, j, node) -> State | None:
         return state_of(self._sdo_read(j, node, o.STATUSWORD, 0, "<H"))

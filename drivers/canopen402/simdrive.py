@@ -168,6 +168,18 @@ class SimulatedDrive:
         self.node.add_read_callback(self._on_read)
         self.node.sdo.network = _Tx(self)
         self.node.set_data = _store_unless_ignored(self.node.set_data)
+        self._dynamic = {  # objects whose value is the drive's state, read when asked
+            o.STATUSWORD: self.statusword,
+            o.POSITION_ACTUAL: lambda: int(round(self.axis.sample()[0])),
+            o.VELOCITY_ACTUAL: lambda: int(round(self.axis.sample()[1])),
+            o.POSITION_DEMAND: lambda: int(round(self.demand)),
+            o.FOLLOWING_ERROR_ACTUAL: lambda: int(round(self.following_error)),
+            o.MODES_OF_OPERATION_DISPLAY: lambda: self.param(o.MODES_OF_OPERATION),
+            o.ERROR_CODE: lambda: self.error_code,
+            o.ERROR_REGISTER: lambda: self.error_register,
+            o.CONTROLWORD: lambda: self.controlword,
+            o.TARGET_POSITION: lambda: self.target,
+        }
         self._identity = identity
         self._refuse = dict(refuse or {})
         self._fixed_mapping = fixed_mapping
@@ -240,19 +252,8 @@ class SimulatedDrive:
         return value
 
     def _on_read(self, index: int, subindex: int, od) -> int | None:
-        dynamic = {
-            o.STATUSWORD: self.statusword,
-            o.POSITION_ACTUAL: lambda: int(round(self.axis.sample()[0])),
-            o.VELOCITY_ACTUAL: lambda: int(round(self.axis.sample()[1])),
-            o.POSITION_DEMAND: lambda: int(round(self.demand)),
-            o.FOLLOWING_ERROR_ACTUAL: lambda: int(round(self.following_error)),
-            o.MODES_OF_OPERATION_DISPLAY: lambda: self.param(o.MODES_OF_OPERATION),
-            o.ERROR_CODE: lambda: self.error_code,
-            o.ERROR_REGISTER: lambda: self.error_register,
-            o.CONTROLWORD: lambda: self.controlword,
-            o.TARGET_POSITION: lambda: self.target,
-        }.get(index)
-        return None if dynamic is None else dynamic()
+        value = self._dynamic.get(index)
+        return None if value is None else value()
 
     def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
         """Checks a real drive makes before it takes a value (raise = SDO abort)."""
