@@ -10,8 +10,6 @@ import itertools
 import json
 import os
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import can
@@ -321,22 +319,15 @@ def _plate_cell(tmp_path, extra_arm: str = "") -> Path:
     return cfg
 
 
-def _run(cfg: Path, out: Path):
-    return subprocess.run(
-        [sys.executable, "-m", "stack.cli", "run", str(cfg), "--out", str(out), "--json"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-
-
-def test_spraystack_run_with_a_drive_fault_names_it_in_run_json(tmp_path):
+def test_spraystack_run_with_a_drive_fault_names_it_in_run_json(tmp_path, cli, planned_plate):
     extra = (
         "    simulate:\n      motion: follower\n"
         "      faults: [{kind: drive_fault, joint: joint_2, emcy_code: 0x3210, at_s: 1.5}]\n"
     )
     out = tmp_path / "run"
-    res = _run(_plate_cell(tmp_path, extra), out)
+    trajectory = str(planned_plate / "trajectory.npz")
+    res = cli("run", str(_plate_cell(tmp_path, extra)), "--out", str(out), "--trajectory",
+              trajectory, "--no-replay", "--json")  # fmt: skip
     report = json.loads((out / "run.json").read_text())
     assert not report["completed"]
     assert "joint_2 (node 2): EMCY 0x3210 DC link over-voltage" in report["stop_reason"]
@@ -347,9 +338,10 @@ def test_spraystack_run_with_a_drive_fault_names_it_in_run_json(tmp_path):
     assert res.returncode == 1, res.stderr  # a safe stop, not a refusal
 
 
-def test_spraystack_run_refuses_a_wrong_identity_with_exit_2(tmp_path):
+def test_spraystack_run_refuses_a_wrong_identity_with_exit_2(tmp_path, cli, planned_plate):
     extra = "    simulate: {motion: follower, identity: {joint_6: [0x99, 0x402]}}\n"
-    res = _run(_plate_cell(tmp_path, extra), tmp_path / "run")
+    res = cli("run", str(_plate_cell(tmp_path, extra)), "--out", str(tmp_path / "run"),
+              "--trajectory", str(planned_plate / "trajectory.npz"), "--no-replay")  # fmt: skip
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert "joint_6 (node 6): identity 0x1018 is vendor 0x00000099" in lines[-1]
