@@ -45,6 +45,10 @@ PAINT6 = load_robot_description(builtin_robot_yaml("paint6"))
 _groups = itertools.count(20)
 
 
+def _port() -> int:
+    return 40000 + (os.getpid() * 7 + next(_groups)) % 20000
+
+
 def _proc_cpu_s(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -75,8 +79,9 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
     period = traj.control_period_s
     table = joint_table()
     if drives == "process":
+        # its own port: Linux hands a multicast datagram to every socket on the port
         channel = f"239.74.163.{next(_groups)}"
-        bus = {"interface": "udp_multicast", "channel": channel}
+        bus = {"interface": "udp_multicast", "channel": channel, "port": _port()}
     else:
         bus = {"interface": "virtual", "channel": f"bench{next(_groups)}"}
     options = CanOpen402Options.model_validate(
@@ -86,6 +91,7 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
             "velocity_feedforward": period >= 0.004,
             "bus_load_max": 1.0,  # a host-side benchmark: rates beyond one 1 Mbit/s bus too
             "heartbeat_ms": 200,
+            "sdo_timeout_s": 2.0,  # a shared host: configuration answers may be late
             # measure, do not supervise: the answers' age is the figure (a late answer on
             # this shared host would otherwise end the run at its first occurrence)
             "tpdo_max_age_cycles": 100,
@@ -108,8 +114,9 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
         ready = log_dir / "drives.ready"
         proc = subprocess.Popen(
             [sys.executable, "-m", "drivers.canopen402.simdrive", "--interface", "udp_multicast",
-             "--channel", bus["channel"], "--nodes", ",".join(str(j.node_id) for j in arm.joints),
-             "--positions", ",".join(counts), "--ready-file", str(ready)],
+             "--channel", bus["channel"], "--port", str(bus["port"]),
+             "--nodes", ",".join(str(j.node_id) for j in arm.joints),
+             f"--positions={','.join(counts)}", "--ready-file", str(ready)],
             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
         )  # fmt: skip
         deadline = time.monotonic() + 30

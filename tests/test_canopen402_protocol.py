@@ -392,14 +392,19 @@ def test_refused_before_anything_moves(rig_factory, name):
 
 
 # ---------------------------------------------------------------- drives in a second process
+# Linux delivers a multicast datagram to every socket bound to its port whatever group it
+# joined (IP_MULTICAST_ALL), so another run on this host is kept apart by its own port.
+UDP_PORT = 40000 + os.getpid() % 20000
+
+
 def _udp_multicast_available() -> str | None:
     try:
         import msgpack  # noqa: F401
     except ImportError:
         return "udp_multicast needs msgpack"
     try:
-        a = can.Bus(interface="udp_multicast", channel="239.74.163.9")
-        b = can.Bus(interface="udp_multicast", channel="239.74.163.9")
+        a = can.Bus(interface="udp_multicast", channel="239.74.163.9", port=UDP_PORT)
+        b = can.Bus(interface="udp_multicast", channel="239.74.163.9", port=UDP_PORT)
         a.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
         ok = b.recv(1.0) is not None
         a.shutdown()
@@ -417,7 +422,8 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
     ready = tmp_path / "ready"
     proc = subprocess.Popen(
         [sys.executable, "-m", "drivers.canopen402.simdrive", "--interface", "udp_multicast",
-         "--channel", channel, "--nodes", "1,2,3,4,5,6", "--ready-file", str(ready)],
+         "--channel", channel, "--port", str(UDP_PORT), "--nodes", "1,2,3,4,5,6",
+         "--ready-file", str(ready)],
         env={**os.environ},
     )  # fmt: skip
     try:
@@ -427,7 +433,7 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
             time.sleep(0.05)
         joints = [_joint(k) for k in range(1, 7)]
         master = Cia402Master(
-            can.Bus(interface="udp_multicast", channel=channel),
+            can.Bus(interface="udp_multicast", channel=channel, port=UDP_PORT),
             joints,
             # a shared 2-core VM: allow a few late cycles across processes
             MasterSettings(period_s=P, bitrate=1_000_000, heartbeat_ms=500, tpdo_max_age_cycles=10),

@@ -699,6 +699,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--interface", required=True)
     parser.add_argument("--channel", required=True)
     parser.add_argument("--bitrate", type=int, default=1_000_000)
+    parser.add_argument("--port", type=int, help="udp_multicast: UDP port (default 43113)")
     parser.add_argument("--nodes", required=True, help="comma-separated node ids")
     parser.add_argument("--positions", help="comma-separated start positions (counts)")
     parser.add_argument("--faults", default="[]", help="JSON list of {kind, ...}")
@@ -715,7 +716,8 @@ def main(argv: list[str] | None = None) -> int:
         "reboot": NodeReboot,
     }
     faults = [kinds[f.pop("kind")](**f) for f in json.loads(args.faults)]
-    bus = can.Bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate)
+    extra = {"port": args.port} if args.port else {}
+    bus = can.Bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate, **extra)
     nodes = [int(n) for n in args.nodes.split(",")]
     start = [float(c) for c in args.positions.split(",")] if args.positions else [0.0] * len(nodes)
     drives = SimulatedDrives(
