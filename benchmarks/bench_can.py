@@ -116,7 +116,7 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
             [sys.executable, "-m", "drivers.canopen402.simdrive", "--interface", "udp_multicast",
              "--channel", bus["channel"], "--port", str(bus["port"]),
              "--nodes", ",".join(str(j.node_id) for j in arm.joints),
-             f"--positions={','.join(counts)}", "--ready-file", str(ready)],
+             f"--positions={','.join(counts)}", "--ready-file", str(ready), "--realtime"],
             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
         )  # fmt: skip
         deadline = time.monotonic() + 30

@@ -21,8 +21,10 @@ simulated-time mode in which every answer to a SYNC is on the bus before ``pump`
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import signal
 import struct
 import threading
@@ -660,9 +662,10 @@ class SimulatedDrives:
             self.dispatch(msg, t)
 
     # ------------------------------------------------------------------ threaded mode
-    def start_thread(self, clock=None) -> None:
+    def start_thread(self, clock=None, realtime: bool = False) -> None:
         """Serve the bus from a thread; ``clock()`` gives drive time (default: seconds since
-        this call, wall clock)."""
+        this call, wall clock). ``realtime``: SCHED_FIFO for that thread where the OS allows
+        it (the drives stand in for hardware with its own processor)."""
         if self._thread is not None:
             return
         t0 = time.monotonic()
@@ -670,6 +673,9 @@ class SimulatedDrives:
         self._stop.clear()
 
         def serve() -> None:
+            if realtime:
+                with contextlib.suppress(AttributeError, OSError):
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
             while not self._stop.is_set():
                 msg = self.bus.recv(0.001)
                 t = clock()
@@ -704,6 +710,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--positions", help="comma-separated start positions (counts)")
     parser.add_argument("--faults", default="[]", help="JSON list of {kind, ...}")
     parser.add_argument("--ready-file", help="written once the bus is open")
+    parser.add_argument("--realtime", action="store_true", help="SCHED_FIFO where allowed")
     args = parser.parse_args(argv)
     from .faults import DriveFault as _DF
 
@@ -727,7 +734,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    drives.start_thread()
+    drives.start_thread(realtime=args.realtime)
     if args.ready_file:
         Path(args.ready_file).write_text("ready")
     try:
