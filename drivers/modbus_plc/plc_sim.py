@@ -150,6 +150,7 @@ class PlcProgram:
             table = self.image.setdefault(p.table, {})
             for a in p.span:
                 table[a] = False if p.table in BIT_TABLES else 0
+        self._hb = 0  # the heartbeat must change from its power-up value before 'ready'
         self._publish()
 
     # ------------------------------------------------------------------ image access
