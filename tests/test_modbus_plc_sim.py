@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from drivers.modbus_plc.link import Link, LinkLost, LinkOptions, PlcException
+from drivers.modbus_plc.link import Link, LinkLost, LinkOptions, PlcException, WriteRefused
 from drivers.modbus_plc.plc_sim import PlcSimOptions, SimulatedPlc, watchdog_time_s
-from drivers.modbus_plc.regmap import default_map
+from drivers.modbus_plc.regmap import Point, default_map
 from drivers.modbus_plc.worker import IoWorker
 
 MAP = default_map()
@@ -21,7 +21,7 @@ def stepped():
     """A PLC on an external clock (advance_to) and a connected link."""
     with SimulatedPlc(MAP, PlcSimOptions(), control_period_s=0.004, clock="external") as plc:
         host, port = plc.address
-        link = Link(LinkOptions(host=host, port=port, timeout_s=0.5))
+        link = Link(LinkOptions(host=host, port=port, timeout_s=0.5), MAP)
         link.connect()
         yield plc, link
         link.close()
@@ -43,7 +43,7 @@ def test_server_listens_on_loopback_only_and_stops_cleanly():
     assert host == "127.0.0.1" and port > 0
     plc.stop()
     plc.stop()  # idempotent
-    link = Link(LinkOptions(host=host, port=port, timeout_s=0.2, reconnect_backoff_s=0.01))
+    link = Link(LinkOptions(host=host, port=port, timeout_s=0.2), MAP)
     with pytest.raises(LinkLost, match="cannot connect"):
         link.connect()
 
@@ -103,7 +103,7 @@ def test_host_clock_watchdog_closes_valve_when_the_plc_is_killed():
     wd = 0.1  # wide: this VM has 20-45 ms hiccups
     with SimulatedPlc(MAP, PlcSimOptions(watchdog_s=wd), control_period_s=0.004) as plc:
         host, port = plc.address
-        link = Link(LinkOptions(host=host, port=port))
+        link = Link(LinkOptions(host=host, port=port), MAP)
         link.connect()
         worker = IoWorker(link, MAP, 0.004, watchdog_s=wd)
         worker.start()
@@ -143,13 +143,18 @@ def test_exception_on_an_address_names_the_address_and_the_meaning(stepped):
     assert link.read_point("paint_pressure", F.paint_pressure) == [300]
 
 
-def test_writes_outside_the_commands_are_refused_by_the_plc(stepped):
+def test_writes_outside_the_commands_are_refused_by_driver_and_plc(stepped):
     plc, link = stepped
-    from drivers.modbus_plc.regmap import Point
-
     not_mapped = Point(table="holding_register", address=40, type="uint16")
-    with pytest.raises(PlcException, match="illegal data address"):
+    with pytest.raises(WriteRefused, match="not a command"):
         link.write_point("x", not_mapped, [1])
+    with pytest.raises(WriteRefused):  # a feedback address is not a command either
+        link.write_point("fault_code", F.fault_code, [0])
+    # the PLC refuses too (pymodbus client straight, as a foreign master would)
+    r = link.client.write_register(3, 1, device_id=1)  # heartbeat: a command, accepted
+    assert not r.isError()
+    r = link.client.write_register(40, 1, device_id=1)
+    assert r.isError() and r.exception_code == 2
 
 
 def test_no_answer_is_a_lost_link_and_the_link_refuses_further_requests(stepped):

@@ -19,7 +19,7 @@ from pymodbus.client import ModbusSerialClient, ModbusTcpClient, ModbusTlsClient
 from pymodbus.exceptions import ModbusException
 from pymodbus.framer import FramerType
 
-from .regmap import Point, ReadBlock
+from .regmap import Point, ReadBlock, RegisterMap
 
 log = logging.getLogger(__name__)
 
@@ -94,13 +94,23 @@ def exception_text(code: int) -> str:
     return f"exception {code} ({EXCEPTION_MEANING.get(code, 'unknown code')})"
 
 
-class Link:
-    """One pymodbus sync client, used from one thread (the I/O worker, or configure)."""
+class WriteRefused(Exception):
+    """A write to an address that is not a command of the register map."""
 
-    def __init__(self, options: LinkOptions):
+
+class Link:
+    """One pymodbus sync client, used from one thread (the I/O worker, or configure).
+
+    Writes go only to the map's command addresses (anything else is refused before the wire).
+    """
+
+    def __init__(self, options: LinkOptions, register_map: RegisterMap):
         self.opt = options
         self.client = None
         self.lost: str | None = "not connected"
+        self._writable = {
+            (p.table, p.address, p.type) for p in register_map.command_points().values()
+        }
 
     def _make_client(self):
         o = self.opt
@@ -211,7 +221,9 @@ class Link:
         return raw[0] if p.type == "bool" else raw
 
     def write_point(self, name: str, p: Point, raw) -> None:
-        """Write a command point (the caller has checked it is one)."""
+        """Write a command point; any other address is refused (WriteRefused)."""
+        if (p.table, p.address, p.type) not in self._writable:
+            raise WriteRefused(f"refused to write {name} ({p.where()}): not a command in the map")
         c = self.client
         what = f"writing {name} ({p.where()})"
         if p.table == "coil":

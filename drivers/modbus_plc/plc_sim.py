@@ -142,6 +142,7 @@ class PlcProgram:
     _await_close: bool = False  # after a trip the valve needs a close command first
     _last_valve_cmd: bool = False
     _trips: list[float] = field(default_factory=list)
+    valve_events: list[tuple[float, bool]] = field(default_factory=list)  # (t, flowing)
 
     def __post_init__(self) -> None:
         self.supply_bar = None
@@ -202,7 +203,7 @@ class PlcProgram:
         if want_open != self._last_valve_cmd:
             self.valve.command(want_open, t)
             self._last_valve_cmd = want_open
-        self.valve.update(t)
+        self.note_valve(t)
         air = energise  # atomising / fan air only while the PLC may spray
         setpoint = self._get(cmd.flow_setpoint, 1.0) if self.valve.flowing else 0.0
         self.flow += (setpoint - self.flow) * (1 - math.exp(-dt / self.flow_tau_s))
@@ -214,6 +215,13 @@ class PlcProgram:
         self.atomising_air = air and bool(self._get(cmd.atomising_air_on, True))
         self.fan_air = air and bool(self._get(cmd.fan_air_on, True))
         self._publish()
+
+    def note_valve(self, t: float) -> None:
+        """Advance the needle to ``t`` and log a change of the real valve state."""
+        self.valve.update(t)
+        flowing = self.valve.flowing
+        if (self.valve_events[-1][1] if self.valve_events else False) != flowing:
+            self.valve_events.append((t, flowing))
 
     def _publish(self) -> None:
         fb = self.register_map.feedback
@@ -391,10 +399,9 @@ class SimulatedPlc:
         """The valve's real state (paint flowing), at PLC time ``t`` if given (lock-step: a
         simulated arm asks at the end of its step; no command changes it before its delay)."""
         with self.lock:
-            v = self.program.valve
             if t is not None:
-                v.update(max(t, self.program.t))
-            return v.flowing
+                self.program.note_valve(max(t, self.program.t))
+            return self.program.valve.flowing
 
     # ------------------------------------------------------------------ server
     def _device(self) -> SimDevice:
