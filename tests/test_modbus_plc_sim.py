@@ -3,6 +3,8 @@ the driver's link and I/O worker against it."""
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 import time
 
 import pytest
@@ -236,3 +238,31 @@ def test_configured_faults_fire_at_their_time_after_arming():
         assert not plc.program.estop_pressed
         plc.advance_to(1.1)
         assert plc.program.estop_pressed
+
+
+def _self_signed(tmp_path, name: str):
+    key, cert = tmp_path / f"{name}.key", tmp_path / f"{name}.pem"
+    subprocess.run(
+        ["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key)]
+        + ["-out", str(cert), "-days", "2", "-subj", f"/CN={name}"],
+        check=True,
+        capture_output=True,
+    )
+    return cert, key
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl to make certificates")
+def test_modbus_tcp_over_tls_with_the_plc_certificate_pinned(tmp_path):
+    cert, key = _self_signed(tmp_path, "plc")
+    other, _ = _self_signed(tmp_path, "impostor")
+    opt = PlcSimOptions(tls_cert=str(cert), tls_key=str(key))
+    with SimulatedPlc(MAP, opt) as plc:
+        host, port = plc.address
+        tls = LinkOptions(transport="tls", host=host, port=port, tls={"ca_file": str(cert)})
+        link = Link(tls, MAP)
+        link.connect()
+        assert link.read_point("paint_pressure", F.paint_pressure) == [300]
+        link.close()
+        wrong = LinkOptions(transport="tls", host=host, port=port, tls={"ca_file": str(other)})
+        with pytest.raises(LinkLost, match="cannot connect"):
+            Link(wrong, MAP).connect()
