@@ -105,7 +105,7 @@ class ModbusValve(ValveInterface):
         super().__init__()
         self._be = backend
 
-    def read(self, t: float, period: float) -> ValveState:
+    def read(self, t: float | None = None, period: float | None = None) -> ValveState:
         be = self._be
         w = be.worker
         if w is None:
@@ -113,7 +113,7 @@ class ModbusValve(ValveInterface):
         snap, age = be.snapshot_and_age()
         is_open = bool(snap.values.get("valve_open", False))
         log_ = be.valve_log.reported
-        if not log_ or log_[-1][1] != is_open:
+        if t is not None and (not log_ or log_[-1][1] != is_open):
             log_.append((t, is_open))
         return ValveState(
             commanded_open=bool(w.acked.get("valve_open", False)),
@@ -159,10 +159,13 @@ class ModbusValve(ValveInterface):
         return OK
 
     def simulated_open(self, t: float | None = None) -> bool | None:
-        """Simulation only: whether paint really flows at the simulated PLC (at time ``t``
-        on its clock), for a simulated arm that deposits film; None with a real PLC."""
-        plc = self._be.plc
-        return None if plc is None else plc.valve_flowing(t)
+        """Simulation only: whether paint really flows at the simulated PLC, for a simulated
+        arm that lays film (at simulated time ``t`` in a lock-step run: the end of its
+        step); None with a real PLC."""
+        be = self._be
+        if be.plc is None:
+            return None
+        return be.plc.valve_flowing(t if be.stepped else None)
 
     def _on_error(self, reason: str) -> None:
         w = self._be.worker
@@ -176,7 +179,7 @@ class ModbusCellIO(CellIOInterface):
         super().__init__()
         self._be = backend
 
-    def read(self, t: float, period: float) -> CellInputs:
+    def read(self, t: float | None = None, period: float | None = None) -> CellInputs:
         be = self._be
         if be.worker is None:
             return CellInputs(False, False, False, fault="modbus-plc: not configured")
@@ -278,7 +281,7 @@ class ModbusPlcBackend(Backend):
         return None
 
     # ------------------------------------------------------------------ lifecycle hooks
-    def _on_configure(self) -> Result | None:
+    def _configure_device(self) -> Result | None:
         o = self.options
         if o.simulate and self.plc is None:
             self.plc = SimulatedPlc(
@@ -294,10 +297,8 @@ class ModbusPlcBackend(Backend):
                 host, port = self.plc.start()
             except RuntimeError as exc:
                 return Result.fail(f"modbus-plc: {exc}")
-            link_opt = LinkOptions(
-                **{**o.model_dump(include=set(LinkOptions.model_fields)), "host": host},
-                port=port,
-            )
+            fields = o.model_dump(include=set(LinkOptions.model_fields))
+            link_opt = LinkOptions(**{**fields, "host": host, "port": port})
         else:
             link_opt = LinkOptions(**o.model_dump(include=set(LinkOptions.model_fields)))
         self.link = Link(link_opt, o.register_map)
@@ -355,7 +356,7 @@ class ModbusPlcBackend(Backend):
         self.worker = w
         w.start()
 
-    def _on_activate(self) -> Result | None:
+    def _activate_device(self) -> Result | None:
         w = self.worker
         for name in ("atomising_air_on", "fan_air_on"):
             if name in w.desired:
@@ -364,7 +365,7 @@ class ModbusPlcBackend(Backend):
             self.plc.arm_faults()
         return None
 
-    def _on_deactivate(self) -> Result | None:
+    def _deactivate_device(self) -> Result | None:
         w = self.worker
         if w is not None:
             for name in ("valve_open", "atomising_air_on", "fan_air_on"):
@@ -372,7 +373,8 @@ class ModbusPlcBackend(Backend):
                     w.set_command(name, False)
         return None
 
-    def _on_error(self, reason: str) -> None:
+    def _fail_safe(self, reason: str) -> None:
+        """Valve closed by command if the link still works (the PLC watchdog otherwise)."""
         self.valve._on_error(reason)
 
     def _stop_worker(self) -> None:
@@ -381,12 +383,12 @@ class ModbusPlcBackend(Backend):
         if self.link is not None:
             self.link.close()
 
-    def _on_cleanup(self) -> Result | None:
+    def _cleanup_device(self) -> Result | None:
         self._stop_worker()
         self.worker = None
         return None
 
-    def _on_reset(self) -> Result | None:
+    def _reset_device(self) -> Result | None:
         """Between runs: reconnect with backoff (each try reported) if the link was lost."""
         w = self.worker
         if w is not None and w.lost is None and w.error is None:
@@ -400,7 +402,7 @@ class ModbusPlcBackend(Backend):
         self._start_worker()
         return None
 
-    def _on_close(self) -> None:
+    def _close_device(self) -> None:
         self._stop_worker()
         if self.plc is not None:
             self.plc.stop()
@@ -423,25 +425,25 @@ class ModbusPlcBackend(Backend):
         return OK
 
     # ------------------------------------------------------------------ report
-    def run_report(self, trajectory=None) -> dict:
-        """Modbus figures for run.json: round trips, worker rate, valve-command latency,
-        and the valve's open time per stroke against the plan (``trajectory``)."""
+    def run_report(self) -> dict:
+        """Modbus figures for run.json: round trips, worker rate, valve-command latency, and
+        the valve's open time per stroke against the plan."""
         w = self.worker
-        stats = w.stats if w is not None else None
         out: dict = {
             "endpoint": self.link.opt.endpoint() if self.link else None,
             "pacing": "lock-step (simulated PLC clock)" if self.stepped else "free (host clock)",
             "simulated_plc": self.plc is not None,
-            "configure_round_trip_ms": _stats_ms(self.configure_round_trip_s),
+            "round_trip_ms_configure": _stats_ms(self.configure_round_trip_s),
             "valve_lead_s": self.valve_lead,
             "watchdog_s": self.watchdog_s,
             "warnings": list(self.warnings),
         }
-        if stats is not None:
+        if w is not None:
+            stats = w.stats
             end = stats.stopped_at or time.perf_counter()
             wall = end - (stats.started_at or end)
             out.update(
-                run_round_trip_ms=_stats_ms(stats.round_trip_s),
+                round_trip_ms_run=_stats_ms(stats.round_trip_s),
                 valve_command_latency_ms=_stats_ms(stats.valve_latency_s),
                 worker={
                     "exchanges": stats.exchanges,
@@ -449,30 +451,28 @@ class ModbusPlcBackend(Backend):
                     "overruns": stats.overruns,
                 },
                 link_lost=w.lost,
+                plc_error=w.error,
             )
         if self.plc is not None:
             out["plc_watchdog_trips_s"] = self.plc.program.watchdog_trips
-        if trajectory is not None:
-            out["valve_per_stroke"] = self._per_stroke(trajectory)
+        out["valve_per_stroke"] = self._per_stroke()
         return out
 
-    def _per_stroke(self, traj) -> list[dict]:
-        """Open intervals matched stroke by stroke (k-th planned ↔ k-th commanded / reported
-        / real): durations and their difference to the plan."""
-        v = np.asarray(traj.valve_open, bool)
-        t = np.asarray(traj.time_s, float)
-        changes = np.flatnonzero(np.diff(v.astype(np.int8))) + 1
-        planned = _intervals([(float(t[k]), bool(v[k])) for k in changes])
-        sources = {
-            "commanded": _intervals(self.valve_log.commanded),
-            "reported": _intervals(self.valve_log.reported),
-        }
+    def _per_stroke(self) -> list[dict]:
+        """Stroke by stroke: the paint-on time the plan wants (the executor sends the planned
+        valve events; paint should flow from open + open delay to close + close delay), the
+        time the valve reported open over Modbus and, simulated, the time paint really
+        flowed at the PLC; differences in ms."""
+        opening, closing = self.gun_delays_s
+        sources = {"reported": _intervals(self.valve_log.reported)}
         if self.plc is not None:
             sources["plc_valve"] = _intervals(self.plc.program.valve_events)
         rows = []
-        for i, (a, b) in enumerate(planned):
-            want = b - a
-            row = {"stroke": i, "planned_open_s": want}
+        for i, (a, b) in enumerate(_intervals(self.valve_log.commanded)):
+            if b is None:
+                continue
+            want = (b + closing) - (a + opening)
+            row = {"stroke": i, "commanded_s": b - a, "planned_paint_s": want}
             for key, iv in sources.items():
                 if i < len(iv) and iv[i][1] is not None:
                     got = iv[i][1] - iv[i][0]

@@ -277,9 +277,20 @@ class DrakeSimBackend(Backend):
             c.lower.copy(), c.upper.copy(), c.velocity_limits.copy(), c.acceleration_limits.copy()
         )
         if self._paint_valve is not None:
-            valve = self._paint_valve
-            c.paint_source = lambda: valve.read().open
+            c.paint_source = self._paint_source(self._paint_valve)
         return None
+
+    def _paint_source(self, valve: ValveInterface):
+        """What the film follows when the valve is on another driver: that driver's
+        simulated valve (``simulated_open(t)``, its real state at the end of this step) when
+        it has one, else the valve state it reports."""
+        real = getattr(valve, "simulated_open", None)
+
+        def flowing() -> bool:
+            state = real(self.cell.time) if real is not None else None
+            return valve.read().open if state is None else state
+
+        return flowing
 
     def _deactivate_device(self) -> None:
         if self.cell is not None and self.cell.film is not None:
@@ -311,8 +322,7 @@ class DrakeSimBackend(Backend):
         if cell.valve is not self.valve:
             self._paint_valve = cell.valve
             if self.cell is not None:
-                valve = cell.valve
-                self.cell.paint_source = lambda: valve.read().open
+                self.cell.paint_source = self._paint_source(cell.valve)
 
     def cycle(self, t: float, period: float) -> Result:
         if self.cell is None or self.state is not Lifecycle.ACTIVE:
