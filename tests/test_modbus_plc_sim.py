@@ -212,21 +212,39 @@ def test_cell_inputs_faults_show_on_the_wire(stepped, kind, params, check):
     assert check(link)
 
 
-@pytest.mark.parametrize("kind", ["valve_stuck_closed", "valve_stuck_open"])
-def test_stuck_valve(stepped, kind):
+def test_valve_stuck_closed_never_reports_open(stepped):
     plc, link = stepped
-    if kind == "valve_stuck_open":
-        link.write_point("valve_open", C.valve_open, True)
-        for k in range(30):
-            _beat(link, k)
-            plc.advance_to(k * 0.004)
-        assert plc.valve_flowing()
-    plc.inject(kind)
-    link.write_point("valve_open", C.valve_open, kind == "valve_stuck_closed")
-    for k in range(30, 80):
+    plc.inject("valve_stuck_closed")
+    link.write_point("valve_open", C.valve_open, True)
+    for k in range(80):
         _beat(link, k)
         plc.advance_to(k * 0.004)
-    assert link.read_point("v", F.valve_open) is (kind == "valve_stuck_open")
+    assert link.read_point("v", F.valve_open) is False and not plc.valve_flowing()
+
+
+def test_valve_stuck_open_makes_the_plc_shut_the_paint_supply(stepped):
+    """The needle does not close: the PLC's position monitor (delay + 0.1 s) reports fault 2
+    and shuts the paint supply upstream, so no paint flows whatever the needle does."""
+    plc, link = stepped
+    link.write_point("valve_open", C.valve_open, True)
+    for k in range(30):
+        _beat(link, k)
+        plc.advance_to(k * 0.004)
+    assert plc.valve_flowing()
+    plc.inject("valve_stuck_open")
+    link.write_point("valve_open", C.valve_open, False)
+    t_close = 29 * 0.004
+    for k in range(30, 50):  # within close delay + margin: still flowing
+        _beat(link, k)
+        plc.advance_to(k * 0.004)
+    assert plc.valve_flowing() and plc.program.valve.flowing
+    for k in range(50, 80):
+        _beat(link, k)
+        plc.advance_to(k * 0.004)
+    assert link.read_point("v", F.valve_open) is False and link.read_point("f", F.fault_code) == [2]
+    assert plc.program.valve.flowing  # the needle is still stuck open
+    stopped_at = plc.program.valve_events[-1][0]
+    assert stopped_at - t_close == pytest.approx(0.04 + 0.1, abs=0.0041)
 
 
 def test_configured_faults_fire_at_their_time_after_arming():

@@ -136,7 +136,8 @@ class ModbusValve(ValveInterface):
             w.desired["valve_open"] = False
             return Result.fail(
                 f"modbus-plc valve: link to the PLC lost ({w.lost}); the valve cannot be "
-                f"commanded, the PLC heartbeat watchdog ({be.watchdog_s * 1e3:.0f} ms) closes it"
+                f"commanded: the PLC heartbeat watchdog closes the valve after "
+                f"{be.watchdog_s * 1e3:.0f} ms"
             )
         cmd = be.valve_log.commanded
         if not cmd or cmd[-1][1] != open_:
@@ -237,6 +238,7 @@ class ModbusPlcBackend(Backend):
         self.valve_log = _ValveLog()
         self._plc_time = 0.0
         self._cell = None
+        self.stall: str | None = None  # lock-step: an exchange that missed its deadline
 
     @classmethod
     def create(cls, options: ModbusPlcOptions, context) -> ModbusPlcBackend:
@@ -271,14 +273,22 @@ class ModbusPlcBackend(Backend):
         w = self.worker
         if w.lost is not None:
             return (
-                f"connection to the PLC lost ({w.lost}); the stack cannot close the valve, "
-                f"the PLC heartbeat watchdog ({self.watchdog_s * 1e3:.0f} ms) does"
+                f"connection to the PLC lost ({w.lost}); the stack cannot command the valve: "
+                f"the PLC heartbeat watchdog closes the valve after {self.watchdog_s * 1e3:.0f} ms"
             )
         if w.error is not None:
             return w.error
+        if self.stall is not None:
+            return f"{self.stall}{self._watchdog_note()}"
         if age > self.options.max_snapshot_age_s:
-            return f"no answer from PLC for {age * 1e3:.0f} ms"
+            return f"no answer from PLC for {age * 1e3:.0f} ms{self._watchdog_note()}"
         return None
+
+    def _watchdog_note(self) -> str:
+        return (
+            f" (without a heartbeat the PLC heartbeat watchdog closes the valve after "
+            f"{self.watchdog_s * 1e3:.0f} ms)"
+        )
 
     # ------------------------------------------------------------------ lifecycle hooks
     def _configure_device(self) -> Result | None:
@@ -391,8 +401,9 @@ class ModbusPlcBackend(Backend):
     def _reset_device(self) -> Result | None:
         """Between runs: reconnect with backoff (each try reported) if the link was lost."""
         w = self.worker
-        if w is not None and w.lost is None and w.error is None:
+        if w is not None and w.lost is None and w.error is None and self.stall is None:
             return None
+        self.stall = None
         self._stop_worker()
         try:
             self.link.connect_with_backoff(report=self._warn)
@@ -419,9 +430,14 @@ class ModbusPlcBackend(Backend):
         if self.plc is not None:
             self.plc.advance_to(self._plc_time)
         if self.worker.running:
-            # lock-step: the exchange is part of the simulated step (bounded wait)
-            budget = self.options.timeout_s * (len(self.worker.commands) + 4)
-            self.worker.step(self._plc_time, budget)
+            # lock-step: the exchange is part of the simulated step, but it gets no more host
+            # time than a real-time loop would give it before calling the snapshot stale
+            budget = self.options.max_snapshot_age_s
+            t0 = time.perf_counter()
+            if not self.worker.step(self._plc_time, budget) and self.stall is None:
+                waited = time.perf_counter() - t0
+                self.stall = f"no answer from PLC for {waited * 1e3:.0f} ms"
+                log.error("modbus-plc: %s (lock-step exchange missed its deadline)", self.stall)
         return OK
 
     # ------------------------------------------------------------------ report

@@ -143,6 +143,8 @@ class PlcProgram:
     _last_valve_cmd: bool = False
     _trips: list[float] = field(default_factory=list)
     valve_events: list[tuple[float, bool]] = field(default_factory=list)  # (t, flowing)
+    monitor_margin_s: float = 0.1  # needle not where it is driven after delay + this: fault 2
+    supply_cut: bool = False  # the paint shut-off upstream of the gun (fault 2 closes it)
 
     def __post_init__(self) -> None:
         self.supply_bar = None
@@ -205,27 +207,38 @@ class PlcProgram:
             self._last_valve_cmd = want_open
         self.note_valve(t)
         air = energise  # atomising / fan air only while the PLC may spray
-        setpoint = self._get(cmd.flow_setpoint, 1.0) if self.valve.flowing else 0.0
+        setpoint = self._get(cmd.flow_setpoint, 1.0) if self.paint_flowing else 0.0
         self.flow += (setpoint - self.flow) * (1 - math.exp(-dt / self.flow_tau_s))
         supply = self.pressure_nominal_bar if self.supply_bar is None else self.supply_bar
         self.pressure_bar += (supply - self.pressure_bar) * (
             1 - math.exp(-dt / self.pressure_tau_s)
         )
-        self.fault_code = 1 if self._tripped else 0
+        self.fault_code = 1 if self._tripped else 2 if self.supply_cut else 0
         self.atomising_air = air and bool(self._get(cmd.atomising_air_on, True))
         self.fan_air = air and bool(self._get(cmd.fan_air_on, True))
         self._publish()
 
     def note_valve(self, t: float) -> None:
         """Advance the needle to ``t`` and log a change of the real valve state."""
-        self.valve.update(t)
-        flowing = self.valve.flowing
+        v = self.valve
+        v.update(t)
+        delay = v.open_delay_s if v._target else v.close_delay_s
+        if v.flowing != v._target and t - v._since_s > delay + self.monitor_margin_s + 1e-9:
+            if not self.supply_cut:
+                log.warning("simulated PLC: valve position disagrees, paint supply shut off")
+            self.supply_cut = True  # a needle that does not follow: no paint reaches it
+        flowing = self.paint_flowing
         if (self.valve_events[-1][1] if self.valve_events else False) != flowing:
             self.valve_events.append((t, flowing))
 
+    @property
+    def paint_flowing(self) -> bool:
+        """Paint really leaves the gun: needle open and supply not shut off."""
+        return self.valve.flowing and not self.supply_cut
+
     def _publish(self) -> None:
         fb = self.register_map.feedback
-        self._put(fb.valve_open, self.valve.flowing)
+        self._put(fb.valve_open, self.paint_flowing)
         self._put(fb.estop_chain_closed, not self.estop_pressed)
         self._put(fb.door_closed, self.door_closed)
         self._put(fb.plc_ready, self.ready)
@@ -401,7 +414,7 @@ class SimulatedPlc:
         with self.lock:
             if t is not None:
                 self.program.note_valve(max(t, self.program.t))
-            return self.program.valve.flowing
+            return self.program.paint_flowing
 
     # ------------------------------------------------------------------ server
     def _device(self) -> SimDevice:
