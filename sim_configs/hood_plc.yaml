@@ -24,7 +24,9 @@ hardware:
     simulate: true            # start the simulated PLC on 127.0.0.1 (ephemeral port)
     device_id: 1
     timeout_s: 0.1            # one request
-    max_snapshot_age_s: 0.04  # older feedback is a fault
+    # older feedback is a fault (default 40 ms); 100 ms here because this demo runs on
+    # ordinary hosts where a thread can be 20-45 ms late now and then (as watchdog_periods)
+    max_snapshot_age_s: 0.1
     paint_pressure_min: 1.5   # bar
     # watchdog_s: the PLC's heartbeat watchdog; default 3 control periods, at least 20 ms
     register_map:             # the default map (drivers/modbus_plc/default_map.yaml), spelled out

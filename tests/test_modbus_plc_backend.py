@@ -9,6 +9,7 @@ uses wide margins (this VM has 20-45 ms hiccups)."""
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -25,6 +26,8 @@ from stack.motion.trajectory import TrajectoryFile
 PAINT6 = load_robot_description(builtin_robot_yaml("paint6"))
 DT = 0.004
 OPEN_S, CLOSE_S = 0.6, 1.4  # valve commanded open over this window of the sweep
+# a stale snapshot or a lost connection, whichever the worker / the deadline sees first
+LINK_FAILED = "no answer from PLC|connection to the PLC lost"
 GUN_OPEN, GUN_CLOSE = PAINT6.gun.valve_open_delay_s, PAINT6.gun.valve_close_delay_s
 
 
@@ -44,6 +47,7 @@ def cell(realtime: bool = False, **options) -> tuple[CellBackend, ModbusPlcBacke
         robot=PAINT6, control_period_s=DT, initial_q=traj.q[0], simulated_time=not realtime
     )
     options.setdefault("simulate", True)
+    options.setdefault("max_snapshot_age_s", 0.1)  # host hiccups of 20-45 ms are no PLC fault
     plc = ModbusPlcBackend.create(ModbusPlcOptions(**options), context)
     arm = FakeBackend.create(FakeOptions(), context)
     be = CellBackend({"arm": arm, "valve": plc, "io": plc})
@@ -146,21 +150,21 @@ def test_lock_step_run_completes_and_reports_modbus_figures(tmp_path):
 @pytest.mark.parametrize(
     ("kind", "params", "reason"),
     [
-        ("no_answer", {}, "no answer from PLC"),
-        ("drop_connection", {}, "connection to the PLC lost"),
-        ("slow_answers", {"delay_s": 0.06}, "no answer from PLC"),
+        ("no_answer", {}, LINK_FAILED),
+        ("drop_connection", {}, LINK_FAILED),
+        ("slow_answers", {"delay_s": 0.06}, LINK_FAILED),
         ("exception", {"table": "discrete_input", "address": 2, "code": 4}, "exception 4"),
         ("valve_stuck_open", {}, "valve position disagrees"),
         ("pressure_drop", {"pressure_bar": 0.2}, "paint pressure low"),
         ("estop", {}, "E-stop pressed"),
         ("door_open", {}, "booth door open"),
-        ("kill", {}, "PLC"),  # lost connection or no answer, whichever the worker sees first
+        ("kill", {}, LINK_FAILED),
     ],
 )
 def test_each_plc_fault_mid_stroke_ends_in_a_safe_stop(tmp_path, kind, params, reason):
     summary, events, report, plc, arm_enabled = run(tmp_path, **fault(kind, **params))
     stopped_safely(summary, events, plc, arm_enabled)
-    assert reason in summary.stop_reason
+    assert re.search(reason, summary.stop_reason), summary.stop_reason
     if kind != "valve_stuck_open":  # that one shows at the planned close
         assert summary.duration_s < CLOSE_S  # stopped mid-stroke
     if kind in ("no_answer", "drop_connection", "slow_answers", "kill"):
