@@ -111,12 +111,15 @@ def control_loop(period_s: float, seconds: float, worker: IoWorker | None) -> di
         "period_ms": _ms(periods),
         "jitter_ms": _ms(np.abs(periods - period_s)),
         "lateness_ms": _ms(np.maximum(lateness, 0)),
+        "_jitter": np.abs(periods - period_s),
+        "_periods": periods,
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="per jitter run")
+    ap.add_argument("--seconds", type=float, default=20.0, help="jitter runs, each kind")
+    ap.add_argument("--block-s", type=float, default=2.0, help="alternating block length")
     ap.add_argument("--period-ms", type=float, default=4.0)
     ap.add_argument("--requests", type=int, default=2000)
     ap.add_argument("--out", default="benchmarks/out/bench_modbus.json")
@@ -136,30 +139,42 @@ def main() -> None:
             "worker_flat_out": worker_rate(link, 0.0, 3.0),
             "worker_at_period": worker_rate(link, period, 3.0),
         }
+        # with / without the worker in alternating blocks, so a change of the host's load
+        # (other processes on this machine) hits both the same
+        blocks: dict[str, list[dict]] = {"without worker": [], "with worker": []}
+        rounds = max(int(args.seconds / args.block_s), 1)
+        rates = []
+        for _ in range(rounds):
+            for label in ("without worker", "with worker"):
+                worker = None
+                if label == "with worker":
+                    worker = IoWorker(link, default_map(), period)
+                    worker.start()
+                try:
+                    blocks[label].append(control_loop(period, args.block_s, worker))
+                finally:
+                    if worker is not None:
+                        worker.stop()
+                        s = worker.stats
+                        rates.append(s.exchanges / (s.stopped_at - s.started_at))
         loops = {}
-        for label in ("without worker", "with worker", "without worker (again)"):
-            worker = None
-            if label == "with worker":
-                worker = IoWorker(link, default_map(), period)
-                worker.start()
-            try:
-                loops[label] = control_loop(period, args.seconds, worker)
-            finally:
-                if worker is not None:
-                    worker.stop()
-                    loops[label]["worker_exchanges_per_s"] = round(
-                        worker.stats.exchanges
-                        / (worker.stats.stopped_at - worker.stats.started_at),
-                        1,
-                    )
+        for label, runs in blocks.items():
+            jitter = np.concatenate([r.pop("_jitter") for r in runs])
+            periods = np.concatenate([r.pop("_periods") for r in runs])
+            loops[label] = {
+                "blocks": len(runs),
+                "cycles": int(sum(r["cycles"] for r in runs)),
+                "period_ms": _ms(periods),
+                "jitter_ms": _ms(jitter),
+                "jitter_p99_ms_per_block": [r["jitter_ms"]["p99"] for r in runs],
+            }
+        loops["with worker"]["worker_exchanges_per_s"] = round(float(np.mean(rates)), 1)
         result["control_loop"] = loops
-        base = max(
-            loops["without worker"]["jitter_ms"]["p99"],
-            loops["without worker (again)"]["jitter_ms"]["p99"],
-        )
         result["worker_adds_to_jitter_p99_ms"] = round(
-            loops["with worker"]["jitter_ms"]["p99"] - base, 4
+            loops["with worker"]["jitter_ms"]["p99"] - loops["without worker"]["jitter_ms"]["p99"],
+            4,
         )
+        result["load_average"] = os.getloadavg()
         link.close()
     finally:
         server.stdin.close()

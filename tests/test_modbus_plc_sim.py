@@ -284,3 +284,13 @@ def test_modbus_tcp_over_tls_with_the_plc_certificate_pinned(tmp_path):
         wrong = LinkOptions(transport="tls", host=host, port=port, tls={"ca_file": str(other)})
         with pytest.raises(LinkLost, match="cannot connect"):
             Link(wrong, MAP).connect()
+
+
+def test_rtu_without_a_serial_port_is_a_one_line_connect_error():
+    opt = LinkOptions(transport="rtu", serial={"port": "/dev/does-not-exist"})
+    with pytest.raises(LinkLost) as info:
+        Link(opt, MAP).connect()
+    assert "cannot connect to /dev/does-not-exist (RTU, device 1)" in str(info.value)
+    assert "\n" not in str(info.value)
+    with pytest.raises(ValueError, match="transport rtu needs serial"):
+        LinkOptions(transport="rtu")

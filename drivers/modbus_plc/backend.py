@@ -159,6 +159,12 @@ class ModbusValve(ValveInterface):
             w.set_command(name, float(value))
         return OK
 
+    @property
+    def command_lead_s(self) -> float:
+        """How much earlier than planned a valve event should be written to reach the valve
+        on time (``valve_lead_s``: the measured round-trip p50, or as configured)."""
+        return self._be.valve_lead
+
     def simulated_open(self, t: float | None = None) -> bool | None:
         """Simulation only: whether paint really flows at the simulated PLC, for a simulated
         arm that lays film (at simulated time ``t`` in a lock-step run: the end of its

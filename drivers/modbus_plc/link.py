@@ -142,8 +142,9 @@ class Link:
         try:
             self.client = self._make_client()
             ok = self.client.connect()
-        except (OSError, ssl.SSLError, ModbusException) as exc:
-            ok, why = False, str(exc)
+        except (OSError, ssl.SSLError, ModbusException, RuntimeError) as exc:
+            # RuntimeError: pymodbus' serial client without pyserial installed
+            ok, why = False, str(exc).strip().splitlines()[0]
         else:
             why = "connection refused or timed out"
         if not ok:
