@@ -28,7 +28,9 @@ hardware:
     # ordinary hosts where a thread can be 20-45 ms late now and then (as watchdog_periods)
     max_snapshot_age_s: 0.1
     paint_pressure_min: 1.5   # bar
-    # watchdog_s: the PLC's heartbeat watchdog; default 3 control periods, at least 20 ms
+    # watchdog_s: the PLC's heartbeat watchdog; default 3 control periods, at least 20 ms.
+    # This lock-step demo runs it on the simulated clock; for --realtime on an ordinary host
+    # (threads 20-45 ms late now and then) give it 0.15 s, or it trips mid-run.
     register_map:             # the default map (drivers/modbus_plc/default_map.yaml), spelled out
       commands:
         valve_open:             {table: coil, address: 0}

@@ -96,8 +96,8 @@ def _stats_ms(samples) -> dict:
 class _ValveLog:
     """Valve transitions for the per-stroke report: (time, open) in each time base."""
 
-    commanded: list[tuple[float, bool]] = field(default_factory=list)  # executor t
-    reported: list[tuple[float, bool]] = field(default_factory=list)  # feedback, executor t
+    commanded: list[tuple[float, bool]] = field(default_factory=list)  # write(t): executor t
+    reported: list[tuple[float, bool]] = field(default_factory=list)  # read(t) feedback
 
 
 class ModbusValve(ValveInterface):
@@ -133,7 +133,7 @@ class ModbusValve(ValveInterface):
         if open_ and self.state is not Lifecycle.ACTIVE:
             return Result.fail(f"modbus-plc valve: cannot open while {self.state}")
         if w.lost is not None:
-            w.desired["valve_open"] = False
+            w.set_command("valve_open", False)
             return Result.fail(
                 f"modbus-plc valve: link to the PLC lost ({w.lost}); the valve cannot be "
                 f"commanded: the PLC heartbeat watchdog closes the valve after "
@@ -177,8 +177,7 @@ class ModbusValve(ValveInterface):
     def _on_error(self, reason: str) -> None:
         w = self._be.worker
         if w is not None:
-            w.desired["valve_open"] = False
-            w._kick.set()
+            w.set_command("valve_open", False)
 
 
 class ModbusCellIO(CellIOInterface):

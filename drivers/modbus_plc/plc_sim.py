@@ -49,6 +49,7 @@ log = logging.getLogger(__name__)
 #: PLC fault codes of the simulated program (docs/plc.md)
 FAULT_CODES = {0: "no fault", 1: "heartbeat watchdog tripped", 2: "valve position disagrees"}
 
+_TABLES = ("coil", "discrete_input", "holding_register", "input_register")
 _TABLE_OF_FC = {1: "coil", 5: "coil", 15: "coil", 2: "discrete_input", 4: "input_register"}
 _TABLE_OF_FC.update({fc: "holding_register" for fc in (3, 6, 16, 22, 23)})
 
@@ -551,6 +552,3 @@ class SimulatedPlc:
 
     def __exit__(self, *exc) -> None:
         self.stop()
-
-
-_TABLES: tuple[str, ...] = ("coil", "discrete_input", "holding_register", "input_register")

@@ -206,7 +206,7 @@ class IoWorker:
                     p = self.feedback[name]
                     off = p.address - block.address
                     values[name] = p.decode(
-                        raw[off] if p.type == "bool" else raw[off : off + 2][: p.width]
+                        raw[off] if p.type == "bool" else raw[off : off + p.width]
                     )
         except LinkLost as exc:
             wd = f"{self.watchdog_s * 1e3:.0f} ms" if self.watchdog_s else "its configured time"
