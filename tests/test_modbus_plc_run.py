@@ -52,7 +52,7 @@ def check_report(r: dict) -> None:
 
 def test_plate_run_with_the_valve_on_the_simulated_plc(tmp_path):
     res = run_cli(plate_on_plc(tmp_path), tmp_path / "run")
-    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.returncode == 0, (res.stdout[-1500:], res.stderr[-1500:])
     check_report(json.loads(res.stdout))
 
 
@@ -72,5 +72,5 @@ def test_a_plc_killed_mid_run_from_the_config_is_a_safe_stop(tmp_path):
 @pytest.mark.slow
 def test_hood_plc_demo_cell_completes(tmp_path):
     res = run_cli(ROOT / "sim_configs" / "hood_plc.yaml", tmp_path / "run")
-    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.returncode == 0, (res.stdout[-1500:], res.stderr[-1500:])
     check_report(json.loads(res.stdout))
