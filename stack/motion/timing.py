@@ -26,6 +26,7 @@ Units: metres, seconds, radians.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -519,10 +520,55 @@ def time_joint_path(
     joint_path: JointPath,
     options: TimingOptions | None = None,
 ) -> TimedTrajectory:
-    """TOPP-RA timing of a solved joint path, sampled and verified at the control period."""
+    """TOPP-RA timing of a solved joint path, sampled and verified at the control period:
+    segments → time each (re-time strokes whose speed cannot be held) → sample → valve
+    schedule → verify."""
     opt = options or TimingOptions()
     t_start = time.perf_counter()
-    dt = float(opt.control_period_s)
+    keep, skipped = _kept_poses(gun, joint_path, opt)
+    segs = _build_segments(model, gun, joint_path, keep)
+    issues = _time_segments(segs, model, gun, opt)
+    delays = resolve_valve_delays(model.description.gun, opt)
+    smp = _sample(segs, model, opt, delays)
+    warnings: list[str] = []
+    events, valve = _valve_schedule(segs, smp.times, delays, warnings)
+    report, seg_target = _verify(segs, smp, model, opt, issues, warnings, skipped)
+    report = dataclasses.replace(report, seconds=time.perf_counter() - t_start)
+    seg_infos = tuple(
+        SegmentTiming(
+            kind=s.kind,
+            stroke=s.stroke,
+            pose_start=int(s.idx[0]),
+            pose_stop=int(s.idx[-1]),
+            t_start_s=s.t0,
+            duration_s=s.duration,
+            speed_scale=s.scale,
+            gridpoints=len(s.grid),
+        )
+        for s in segs
+    )
+    return TimedTrajectory(
+        joint_names=model.joint_names,
+        control_period_s=float(opt.control_period_s),
+        time_s=smp.times,
+        q=smp.q,
+        qd=smp.qd,
+        qdd=smp.qdd,
+        valve_open=valve,
+        tcp_position_m=smp.tcp,
+        tcp_speed_m_s=smp.speed,
+        target_speed_m_s=seg_target,
+        stroke_id=smp.stroke_id,
+        painted=smp.painted,
+        valve_events=tuple(events),
+        segments=seg_infos,
+        report=report,
+        valve_delays=delays,
+    )
+
+
+def _kept_poses(gun: GunPath, joint_path: JointPath, opt: TimingOptions):
+    """Poses to time (IK solved) and the skipped ones (only with ``allow_failed_poses``)."""
     n_poses = len(gun.points)
     if joint_path.q.shape[0] != n_poses:
         raise PlanningError("joint path and gun path have different numbers of poses")
@@ -533,11 +579,16 @@ def time_joint_path(
             f"{len(skipped)} of {n_poses} poses have no IK solution (first: pose {skipped[0]}); "
             f"{joint_path.report.summary()}"
         )
+    return keep, skipped
+
+
+def _time_segments(segs, model: RobotModel, gun: GunPath, opt: TimingOptions) -> list[SpeedIssue]:
+    """TOPP-RA on every segment; a stroke whose gun speed cannot be held is re-timed at the
+    speed that can (``reduce``) or refused (``raise``). Returns the speed issues."""
+    dt = float(opt.control_period_s)
     vel = model.velocity_limits * opt.limit_margin
-    segs = _build_segments(model, gun, joint_path, keep)
     patches = {i: int(st.patch) for i, st in enumerate(gun.strokes)}
     issues: list[SpeedIssue] = []
-    warnings: list[str] = []
     for seg in segs:
         seg.grid = _grid(seg.ss, opt.grid_per_knot)
         if seg.kind is SegmentKind.STROKE:
@@ -581,10 +632,31 @@ def time_joint_path(
             )
         issues.append(issue)
 
+    return issues
+
+
+@dataclass
+class _Samples:
+    """The program sampled at the control period (sample k at k * period)."""
+
+    times: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    stroke_id: np.ndarray
+    painted: np.ndarray
+    which: np.ndarray  # segment of each sample
+    total: float  # program duration (s)
+    tcp: np.ndarray
+    speed: np.ndarray
+
+
+def _sample(segs, model: RobotModel, opt: TimingOptions, delays: ValveDelays) -> _Samples:
+    """Lay the segments end to end on one time axis and sample them every period."""
+    dt = float(opt.control_period_s)
     # Global time axis and sampling. A program that starts on a stroke whose valve would open
     # before the first control sample (short lead-in, valve delay) starts with a dwell at the
     # first pose instead: a trajectory always begins with the valve shut.
-    delays = resolve_valve_delays(model.description.gun, opt)
     t = _start_dwell(segs[0], delays.open_s, dt)
     for seg in segs:
         seg.t0 = t
@@ -629,10 +701,13 @@ def time_joint_path(
     QD[times >= total] = 0.0
     QDD[times >= total] = 0.0
 
-    # TCP position and speed at every sample.
     P, PD = model.tcp_motion(Q, QD)
     V = np.linalg.norm(PD, axis=1)
+    return _Samples(times, Q, QD, QDD, S_ID, PAINT, which, float(total), P, V)
 
+
+def _valve_schedule(segs, times: np.ndarray, delays: ValveDelays, warnings: list[str]):
+    """Valve events advanced by the valve delays, and the valve command at every sample."""
     # Valve commands.
     od, cd = delays.open_s, delays.close_s
     events: list[ValveEvent] = []
@@ -660,6 +735,20 @@ def time_joint_path(
     for e_open, e_close in zip(events[0::2], events[1::2], strict=True):
         valve |= (times >= e_open.time_s) & (times < e_close.time_s)
 
+    return events, valve
+
+
+def _verify(segs, smp: _Samples, model, opt: TimingOptions, issues, warnings, skipped):
+    """Limits, tool speed on painted samples and path lengths, checked at the period."""
+    times, Q, QD, QDD = smp.times, smp.q, smp.qd, smp.qdd
+    PAINT, S_ID, which, total, P, V = (
+        smp.painted,
+        smp.stroke_id,
+        smp.which,
+        smp.total,
+        smp.tcp,
+        smp.speed,
+    )
     # Verification at the control period.
     lo, hi = model.position_lower, model.position_upper
     pos_ok = bool(np.all(Q >= lo - 1e-9) and np.all(Q <= hi + 1e-9))
@@ -701,36 +790,6 @@ def time_joint_path(
         speed_issues=tuple(issues),
         warnings=tuple(warnings),
         skipped_poses=skipped,
-        seconds=time.perf_counter() - t_start,
+        seconds=0.0,
     )
-    seg_infos = tuple(
-        SegmentTiming(
-            kind=s.kind,
-            stroke=s.stroke,
-            pose_start=int(s.idx[0]),
-            pose_stop=int(s.idx[-1]),
-            t_start_s=s.t0,
-            duration_s=s.duration,
-            speed_scale=s.scale,
-            gridpoints=len(s.grid),
-        )
-        for s in segs
-    )
-    return TimedTrajectory(
-        joint_names=model.joint_names,
-        control_period_s=dt,
-        time_s=times,
-        q=Q,
-        qd=QD,
-        qdd=QDD,
-        valve_open=valve,
-        tcp_position_m=P,
-        tcp_speed_m_s=V,
-        target_speed_m_s=seg_target,
-        stroke_id=S_ID,
-        painted=PAINT,
-        valve_events=tuple(events),
-        segments=seg_infos,
-        report=report,
-        valve_delays=delays,
-    )
+    return report, seg_target
