@@ -1,12 +1,16 @@
 """CAN arm in real time: 6 simulated CiA 402 drives, the executor streaming a program at a
 fixed control rate through the canopen-402 driver, exactly as it would to real drives (no
 ``simulate:`` in the driver; the drives run in a second process over python-can's
-``udp_multicast`` bus, or with ``--drives thread`` on the in-process virtual bus).
+``udp_multicast`` bus; with ``--drives thread`` they are the driver's own simulated drives
+on the in-process virtual bus, on their thread).
 
 Measured from the bus trace (host send / receive times on the run clock):
 SYNC period error |period - nominal| p50 / p99 / max, TPDO age (master side), CPU time per
 cycle of the master process and of the drives' process, and the highest rate that holds
-(p99 SYNC period error < 0.5 ms, no cycle fault, run completed) on short sweeps.
+(completed, p99 SYNC period error < 0.5 ms, p99 TPDO age <= 2 periods) on short sweeps.
+The supervision is loosened (executor watchdog 50 periods, following error 0.2 rad, TPDO
+age 100 cycles, drive SYNC watchdog 1 s) so a shared host's stalls are measured, not
+stopped at.
 
 Run: .venv/bin/python benchmarks/bench_can.py [--trajectory plan/trajectory.npz]
      [--drives process|thread] [--rates 250,500,1000,2000] [--sweep-s 10] [--json]
@@ -95,6 +99,7 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
             # measure, do not supervise: the answers' age is the figure (a late answer on
             # this shared host would otherwise end the run at its first occurrence)
             "tpdo_max_age_cycles": 100,
+            "sync_loss_timeout_ms": 1000,  # the drives' watchdog: host stalls of > 100 ms
             "simulate": None if drives == "process" else {"motion": "follower"},
         }
     )
@@ -136,7 +141,11 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
                 raise SystemExit(r.error)
         cpu0 = time.process_time()
         drive_cpu0 = _proc_cpu_s(proc.pid) if proc else 0.0
-        opt = ExecutorOptions(realtime=True, watchdog_periods=10, enable_timeout_s=2.0)
+        # supervision loosened so a shared host's stalls are measured, not stopped at: the
+        # rows count late cycles and old TPDOs; "holds" applies the strict criteria
+        opt = ExecutorOptions(
+            realtime=True, watchdog_periods=50, following_error_rad=0.2, enable_timeout_s=2.0
+        )
         summary = Executor(cell, traj, opt, log_dir).run()
         cpu = time.process_time() - cpu0
         drive_cpu = _proc_cpu_s(proc.pid) - drive_cpu0 if proc else None
