@@ -432,11 +432,13 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
             assert proc.poll() is None and time.monotonic() < deadline, "drive process failed"
             time.sleep(0.05)
         joints = [_joint(k) for k in range(1, 7)]
+        trace = BusTrace("udp", 1_000_000, simulated_time=False)
         master = Cia402Master(
             can.Bus(interface="udp_multicast", channel=channel, port=UDP_PORT),
             joints,
             # a shared 2-core VM: allow a few late cycles across processes
             MasterSettings(period_s=P, bitrate=1_000_000, heartbeat_ms=500, tpdo_max_age_cycles=10),
+            trace,
         )
         master.configure()
         master.prepare()
@@ -474,6 +476,10 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
         master.pump(time.monotonic() - t0)
         assert not master.enabled()
         print(f"SYNC -> 12 TPDO round trip p50 {np.percentile(rtt, 50) * 1e3:.2f} ms")
+        frames = list(can.LogReader(str(trace.write(tmp_path / "udp.log"))))
+        syncs = [m for m in frames if m.arbitration_id == 0x80]
+        assert syncs and not any(m.is_rx for m in syncs)  # udp_multicast echoes: not traced
+        assert len([m for m in frames if m.arbitration_id == 0x181]) >= len(syncs) - 5
         master.close()
     finally:
         proc.terminate()

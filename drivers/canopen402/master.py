@@ -183,6 +183,12 @@ class Cia402Master:
         self.write_error: str | None = None
         self.written = False  # RPDOs sent since the last SYNC
         self._by_node = {j.node_id: i for i, j in enumerate(self.joints)}
+        #: COB-IDs only this master sends on (NMT, SYNC, RPDOs, SDO requests)
+        self._tx_ids = {o.NMT_COB, o.SYNC_COB} | {
+            base + j.node_id
+            for j in self.joints
+            for base in (o.RPDO1_BASE, o.RPDO1_BASE + 0x100, o.SDO_RX_BASE)
+        }
         self._fmt1 = struct.Struct("<Hi")
         self._fmt2 = struct.Struct("<i")
 
@@ -427,6 +433,8 @@ class Cia402Master:
 
     # ================================================================ receive
     def _receive(self, msg: can.Message) -> None:
+        if msg.arbitration_id in self._tx_ids and not msg.is_error_frame:
+            return  # our own frame echoed back (udp_multicast loops them): traced as sent
         if self.trace is not None:
             self.trace.add(msg.arbitration_id, bytes(msg.data), rx=True, wall=msg.timestamp)
         if msg.is_error_frame:
