@@ -388,3 +388,69 @@ def plot_thickness_histogram(
     fig.tight_layout()
     save_figure_atomic(path, lambda tmp, fmt: fig.savefig(tmp, format=fmt, dpi=110))
     plt.close(fig)
+
+
+@dataclass(frozen=True)
+class AreaFilm:
+    """Film judged over the whole painted surface, not only at gauge points.
+
+    Each painted vertex stands for a third of the painted faces around it; ``in_tolerance``
+    is the area share within target ± tolerance; ``min_at`` / ``max_at`` are where the
+    thinnest and thickest film is (m). Volumes are film volumes in mL (1 µm·m² = 1 mL).
+    """
+
+    area_m2: float
+    in_tolerance: float
+    mean_um: float
+    std_um: float
+    min_um: float
+    min_at: tuple[float, float, float]
+    max_um: float
+    max_at: tuple[float, float, float]
+    film_on_part_ml: float
+
+    def to_json(self) -> dict:
+        return {
+            "area_m2": self.area_m2,
+            "in_tolerance_area_fraction": self.in_tolerance,
+            "mean_um": self.mean_um,
+            "std_um": self.std_um,
+            "min_um": self.min_um,
+            "min_at_m": list(self.min_at),
+            "max_um": self.max_um,
+            "max_at_m": list(self.max_at),
+            "film_on_part_ml": self.film_on_part_ml,
+        }
+
+
+def area_film(
+    mesh: trimesh.Trimesh,
+    faces: np.ndarray,
+    vertex_ids: np.ndarray,
+    vertex_film_um: np.ndarray,
+    target_um: float,
+    tolerance_um: float,
+) -> AreaFilm:
+    """Area-weighted film statistics over ``faces`` from the film at ``vertex_ids``."""
+    faces = np.asarray(faces)
+    film = np.zeros(len(mesh.vertices))
+    film[vertex_ids] = vertex_film_um
+    corner = np.repeat(mesh.area_faces[faces] / 3.0, 3)
+    weight = np.bincount(mesh.faces[faces].ravel(), corner, minlength=len(mesh.vertices))
+    ids = np.flatnonzero(weight > 0)
+    w, f = weight[ids], film[ids]
+    area = float(w.sum())
+    mean = float(w @ f / area)
+    inside = np.abs(f - target_um) <= tolerance_um
+    lo, hi = ids[np.argmin(f)], ids[np.argmax(f)]
+    return AreaFilm(
+        area_m2=area,
+        in_tolerance=float(w[inside].sum() / area),
+        mean_um=mean,
+        std_um=float(np.sqrt(w @ (f - mean) ** 2 / area)),
+        min_um=float(film[lo]),
+        min_at=tuple(round(float(c), 4) for c in mesh.vertices[lo]),
+        max_um=float(film[hi]),
+        max_at=tuple(round(float(c), 4) for c in mesh.vertices[hi]),
+        film_on_part_ml=float(w @ f),
+    )

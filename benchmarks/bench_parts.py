@@ -1,0 +1,95 @@
+"""The part corpus (stack.surface.corpus) through `spraystack paths`: per part the patches,
+strokes, film at the 200 gauge points, area share of the painted surface in tolerance,
+transfer efficiency (film on the painted surface ÷ film sprayed) and seconds.
+
+Run: .venv/bin/python benchmarks/bench_parts.py [--parts sharp_panel tray ...] [--json]
+Targets (issue 14): >= 95 % of 200 points in 50 ± 10 µm on sharp_panel, crease, tray;
+>= 90 % on perforated, bracket, assembly; no gauge point below 25 µm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+
+import numpy as np
+
+from stack.config import PathsConfig, parse_config
+from stack.jobs.paths import plan_paths
+from stack.surface.coating import area_film
+from stack.surface.corpus import CORPUS_NAMES, write_corpus
+from stack.surface.raster import program_from_strokes
+
+
+def bench(part, subdivide: bool | None = None) -> dict:
+    cfg = parse_config(part.config, PathsConfig, part.name)
+    if subdivide is not None:  # as --subdivide / --no-subdivide would
+        cfg = cfg.model_copy(
+            update={"workpiece": cfg.workpiece.model_copy(update={"subdivide": subdivide})}
+        )
+    t0 = time.perf_counter()
+    try:
+        result = plan_paths(cfg, part=part.path, units=part.units)
+    except Exception as exc:  # a refusal is a result here: print it
+        return {"part": part.name, "error": f"{type(exc).__name__}: {exc}"[:160]}
+    wall = time.perf_counter() - t0
+    c = result.coating
+    q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
+    painted = np.flatnonzero(result.patches.face_patch >= 0)
+    area = area_film(result.workpiece.mesh, painted, c.vertex_ids, c.vertex_film_um, q_d, tol)
+    sprayed = result.model.flow_um_m2_s() * program_from_strokes(result.strokes).spray_time_s
+    s = c.samples
+    return {
+        "part": part.name,
+        "bar": part.min_in_tolerance,
+        "patches": len(result.patches),
+        "strokes": len(result.strokes),
+        "within_tolerance_200": s.within_tolerance_fraction,
+        "film_200_um": {"mean": s.mean, "min": s.min, "max": s.max, "std": s.std},
+        "area": area.to_json(),
+        "transfer_efficiency": area.film_on_part_ml / sprayed if sprayed > 0 else 0.0,
+        "sprayed_ml": sprayed,
+        "seconds": round(wall, 2),
+        "notes": result.summary()["notes"],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--parts", nargs="+", default=list(CORPUS_NAMES), choices=CORPUS_NAMES)
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--notes", action="store_true", help="print each part's notes")
+    parser.add_argument("--subdivide", action="store_true", help="as `paths --subdivide`")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = [bench(p, True if args.subdivide else None) for p in write_corpus(tmp, args.parts)]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return
+    print(
+        "| part | patches | strokes | 200 pts in tol (bar) | 200 pts mean/min/max/std µm "
+        "| area in tol | area min/max µm | TE | s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['part']} | refused: {r['error']} |")
+            continue
+        f, a = r["film_200_um"], r["area"]
+        print(
+            f"| {r['part']} | {r['patches']} | {r['strokes']} | "
+            f"{100 * r['within_tolerance_200']:.1f} % ({100 * r['bar']:.0f}) | "
+            f"{f['mean']:.1f} / {f['min']:.1f} / {f['max']:.1f} / {f['std']:.2f} | "
+            f"{100 * a['in_tolerance_area_fraction']:.1f} % | "
+            f"{a['min_um']:.1f} / {a['max_um']:.1f} | {100 * r['transfer_efficiency']:.0f} % | "
+            f"{r['seconds']:.1f} |"
+        )
+        if args.notes:
+            for note in r["notes"]:
+                print(f"|   | note: {note} |")
+
+
+if __name__ == "__main__":
+    main()
