@@ -44,7 +44,12 @@ class WorkpieceConfig(_Section):
     pose: Pose = Pose()
     spray_side: list[tuple[float, float, float]] = [(0.0, 0.0, 1.0)]
     max_spray_angle_deg: float = Field(80.0, gt=0, le=90)
-    subdivide: bool = False
+    # auto: refine a mesh too coarse for the spray radius and say so; true: the same, asked
+    # for; false: refuse it (the opt-out)
+    subdivide: bool | Literal["auto"] = "auto"
+    # also drop faces no spray side can see (multi-body scenes); auto: on for files with
+    # several bodies
+    occlusion: bool | Literal["auto"] = "auto"
 
     @field_validator("spray_side", mode="before")
     @classmethod
@@ -95,6 +100,8 @@ class CoatingConfig(_Section):
     samples: int = Field(200, ge=10, le=100000)
     seed: int = 0
     occlusion: bool = True
+    # volume solids of the paint: wet paint volume = film volume / volume_solids
+    volume_solids: float = Field(1.0, gt=0, le=1)
 
 
 class PathsConfig(_Section):

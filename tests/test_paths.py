@@ -210,11 +210,12 @@ def test_cli_json_and_outputs(tmp_path):
 
 def test_cli_real_cad_mesh_in_mm(tmp_path):
     mesh = DATA / "block_pocket_mm.stl"
-    res = run_cli(str(mesh), "--units", "mm", "--out", str(tmp_path / "o"))
-    assert res.returncode == 2 and "--subdivide" in res.stderr  # CAD STL: long facets
-    res = run_cli(str(mesh), "--units", "mm", "--subdivide", "--out", str(tmp_path / "o"), "--json")
+    res = run_cli(str(mesh), "--units", "mm", "--no-subdivide", "--out", str(tmp_path / "o"))
+    assert res.returncode == 2 and "--no-subdivide" in res.stderr  # CAD STL: long facets
+    res = run_cli(str(mesh), "--units", "mm", "--out", str(tmp_path / "o"), "--json")
     assert res.returncode == 0, res.stderr
     data = json.loads(res.stdout)
+    assert any(n.startswith("refined automatically") for n in data["notes"])
     assert data["patches"] >= 1 and data["strokes"] >= 2
     assert data["thickness_um"]["samples"] == 200
 

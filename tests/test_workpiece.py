@@ -278,16 +278,19 @@ def test_nothing_faces_the_gun():
         load_workpiece("demo:plate", spray_side=(1, 0, 0))
 
 
-def test_too_coarse_is_refused_then_subdivided_on_request():
+def test_too_coarse_is_refined_automatically_or_refused_on_opt_out():
     with pytest.raises(MeshError) as e:
-        load_workpiece(BLOCK, units="mm", spray_radius_m=0.06)
+        load_workpiece(BLOCK, units="mm", spray_radius_m=0.06, subdivide=False)
     msg = _one_line(e)
     assert msg.endswith(
         "block_pocket_mm.stl: mesh too coarse for the 60 mm spray radius (longest edge 87.4 mm"
-        " > 30.0 mm); pass subdivide=True to refine it"
+        " > 30.0 mm); refinement is switched off (subdivide=False)"
     )
     coarse = load_workpiece(BLOCK, units="mm")
+    auto = load_workpiece(BLOCK, units="mm", spray_radius_m=0.06)
+    assert any(n.startswith("refined automatically: longest edge 87.4 mm") for n in auto.notes)
     fine = load_workpiece(BLOCK, units="mm", spray_radius_m=0.06, subdivide=True)
+    assert len(fine.mesh.faces) == len(auto.mesh.faces)
     tri = fine.mesh.triangles[fine.paintable_faces]
     assert np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max() <= 0.03
     assert fine.repairs["subdivided_faces"] == len(fine.mesh.faces) - len(coarse.mesh.faces) > 0

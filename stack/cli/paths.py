@@ -13,7 +13,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("part", help="mesh file (STL/OBJ/PLY/GLB/...) or demo:plate|hood|compound")
     p.add_argument("--units", choices=["mm", "m", "cm", "in"], help="units of the mesh file")
     p.add_argument(
-        "--subdivide", action="store_true", help="refine a mesh too coarse for the spray radius"
+        "--subdivide",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="refine a mesh too coarse for the spray radius (the default does so and says so); "
+        "--no-subdivide refuses such a mesh instead",
     )
     p.add_argument("--config", type=Path, metavar="FILE.yaml", help="paint/raster options")
     p.add_argument("--out", type=Path, default=Path("out/paths"), help="output directory")
@@ -26,9 +30,9 @@ def run(args: argparse.Namespace) -> int:
     data = load_yaml(args.config) if args.config else {}
     cfg = parse_config(data, PathsConfig, str(args.config or "<defaults>"))
     base = args.config.resolve().parent if args.config else Path.cwd()
-    if args.subdivide:
+    if args.subdivide is not None:
         cfg = cfg.model_copy(
-            update={"workpiece": cfg.workpiece.model_copy(update={"subdivide": True})}
+            update={"workpiece": cfg.workpiece.model_copy(update={"subdivide": args.subdivide})}
         )
     result = plan_paths(cfg, base, part=args.part, units=args.units, progress=not args.json)
     with staged_directory(args.out) as tmp:

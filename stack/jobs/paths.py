@@ -30,8 +30,10 @@ from stack.deposition.models import at_standoff
 from stack.errors import ConfigError, MeshError
 from stack.io import save_figure_atomic, write_json_atomic
 from stack.surface.coating import (
+    AreaFilm,
     SprayProgram,
     ThicknessStats,
+    area_film,
     even_surface_samples,
     plot_thickness_histogram,
     plot_thickness_map,
@@ -43,6 +45,7 @@ from stack.surface.raster import (
     Stroke,
     program_from_strokes,
     raster_patch,
+    shut_valve_where_blocked,
     tune_seam_speeds,
 )
 from stack.surface.segmentation import Patches, SegmentationOptions, segment
@@ -65,6 +68,30 @@ class CoatingCheck:
     vertices: ThicknessStats
     samples: ThicknessStats
     seam_band: ThicknessStats | None
+    area: AreaFilm | None = None  # over the whole painted surface
+    sprayed_ml: float = 0.0  # film volume the gun sprayed (flow x valve-open time)
+    volume_solids: float = 1.0
+
+    @property
+    def transfer_efficiency(self) -> float:
+        """Paint on the painted surface ÷ paint sprayed (the rest goes past edges, through
+        holes and onto faces not painted)."""
+        if self.area is None or self.sprayed_ml <= 0:
+            return 0.0
+        return self.area.film_on_part_ml / self.sprayed_ml
+
+    def paint_json(self) -> dict:
+        """Film over the painted area, paint used and transfer efficiency, JSON-ready."""
+        on_part = self.area.film_on_part_ml if self.area is not None else 0.0
+        return {
+            "area": None if self.area is None else self.area.to_json(),
+            "transfer_efficiency": self.transfer_efficiency,
+            "film_sprayed_ml": self.sprayed_ml,
+            "film_on_part_ml": on_part,
+            "film_lost_ml": self.sprayed_ml - on_part,
+            "paint_used_ml": self.sprayed_ml / self.volume_solids,
+            "volume_solids": self.volume_solids,
+        }
 
 
 @dataclass
@@ -110,6 +137,7 @@ class PathsResult:
             out["thickness_um_vertices"] = self.coating.vertices.to_json()
             if self.coating.seam_band is not None:
                 out["thickness_um_seam_band"] = self.coating.seam_band.to_json()
+            out["coating"] = self.coating.paint_json()
         if self.seam_tuning is not None:
             t = self.seam_tuning
             out["seam_tuning"] = {
@@ -179,6 +207,7 @@ def plan_paths(
             max_spray_angle_deg=wcfg.max_spray_angle_deg,
             spray_radius_m=max(model.extent_m),
             subdivide=wcfg.subdivide,
+            occlusion=wcfg.occlusion,
         )
     notes += [str(w.message) for w in caught if str(w.message) not in workpiece.notes]
     scfg = cfg.segmentation
@@ -205,6 +234,12 @@ def plan_paths(
             scaled = at_standoff(model, standoff)
             raster = raster_patch(patches, i, overlap.spacing_m, overlap.speed_m_s, scaled, options)
             strokes.extend(raster.strokes)
+        strokes, shut = shut_valve_where_blocked(strokes, workpiece.mesh, standoff)
+        if shut:
+            notes.append(
+                f"valve shut on {shut} stroke poses whose gun is inside or within "
+                f"{0.8 * standoff / MM:.0f} mm of another body of the part"
+            )
     tuning = None
     if cfg.seam_tuning.enabled:
         with _timed(seconds, "seam_tuning"):
@@ -228,8 +263,8 @@ def _load_workpiece(*args, **kwargs) -> Workpiece:
         return load_workpiece(*args, **kwargs)
     except MeshError as exc:
         text = str(exc).replace(
-            "pass subdivide=True to refine it",
-            "refine it with --subdivide (or workpiece.subdivide: true)",
+            "refinement is switched off (subdivide=False)",
+            "refinement is switched off (--no-subdivide / workpiece.subdivide: false)",
         )
         raise MeshError(text) from None
 
@@ -266,6 +301,7 @@ def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
         in_band = near <= max(result.model.extent_m)
         if in_band.any():
             band = ThicknessStats.of(film[in_band], q_d, tol)
+    painted_faces = np.flatnonzero(patches.face_patch >= 0)
     return CoatingCheck(
         vertex_ids,
         film,
@@ -275,6 +311,9 @@ def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
         ThicknessStats.of(film, q_d, tol),
         ThicknessStats.of(sample_film, q_d, tol),
         band,
+        area=area_film(mesh, painted_faces, vertex_ids, film, q_d, tol),
+        sprayed_ml=result.model.flow_um_m2_s() * program.spray_time_s,
+        volume_solids=cfg.coating.volume_solids,
     )
 
 
@@ -400,6 +439,8 @@ def write_paths_outputs(result: PathsResult, out: Path) -> None:
                 "samples": c.samples.to_json(),
                 "vertices": c.vertices.to_json(),
                 "seam_band": None if c.seam_band is None else c.seam_band.to_json(),
+                **c.paint_json(),
+                "notes": result.summary()["notes"],
                 "sample_points_m": np.round(c.sample_points, 6).tolist(),
                 "sample_film_um": np.round(c.sample_film_um, 3).tolist(),
             },

@@ -102,6 +102,7 @@ class PlanResult:
             "thickness_um": c.samples.to_json(),
             "thickness_um_vertices": c.vertices.to_json(),
             "thickness_um_ideal_path": self.paths.coating.samples.to_json(),
+            "coating": c.paint_json(),
             "speed_mm_s": self.paths.overlap.speed_m_s / MM,
             "spacing_mm": self.paths.overlap.spacing_m / MM,
             "ttoi": {

@@ -2,8 +2,9 @@
 
 Per gun pose the program is: TCP origin inside a small box around the target point
 (expressed in a movable target frame whose z axis is the spray direction), the gun's
-spray axis within ``angle_tol_deg`` of the target direction (rotation about the spray
-axis is free), joint limits, a quadratic cost towards the previous solution and a trust
+spray axis within ``axis_target_deg`` of the target direction (an aim point on the axis in
+a small box; ``angle_tol_deg`` only as the fallback; rotation about the spray
+axis is free), joint limits, a quadratic cost towards the previous solution, and a trust
 region (bounding box around the previous q) so the arm cannot flip configuration
 inside a stroke. The program is built once and only its parameters change per pose: the
 target frame pose (a ``FixedOffsetFrame`` parameter in the plant context), the cost
@@ -31,6 +32,9 @@ import numpy as np
 
 from stack.motion.robot import IK_TARGET_FRAME, RobotModel
 from stack.surface.raster import GunPath
+
+#: distance down the spray axis of the aim point that keeps the axis on target
+AIM_POINT_M = 0.1
 
 
 class PoseStatus(StrEnum):
@@ -64,8 +68,13 @@ class IKOptions:
     restarts: int = 3  # random restarts after the seeded and home-seeded attempts
     repair_strokes: bool = True  # re-solve a failing stroke outward from a free solution
     seed: int = 0  # RNG seed for restarts
-    major_optimality_tol: float = 1e-3
+    major_optimality_tol: float = 1e-5  # 1e-3 leaves poses jittering within the axis box,
+    # which TOPP-RA answers by slowing the tool (flooding the film)
     major_feasibility_tol: float = 1e-6
+    # first hold the axis within this angle of the target; the full angle_tol_deg is only the
+    # fallback where that fails (on the bound alone SNOPT rides it, tilting every pose by the
+    # full tolerance with alternating sign, which stripes the film)
+    axis_target_deg: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -251,13 +260,16 @@ class GunPoseIK:
         self._result = MathematicalProgramResult()
         self._progs = {}
         self._ik_cls = InverseKinematics
-        self._progs[False] = self._build(collision=False)
+        self._progs[False, True] = self._build(collision=False, tight=True)
         self.collision_enabled = (
             self.opt.min_distance_m is not None and model.has_collision_environment
         )
 
-    def _build(self, collision: bool):
+    def _build(self, collision: bool, tight: bool):
         ik = self._ik_cls(self.plant, self.ctx)
+        angle_deg = self.opt.angle_tol_deg
+        if tight:
+            angle_deg = min(angle_deg, self.opt.axis_target_deg)
         tol = self.opt.position_tol_m
         ik.AddPositionConstraint(
             self.tcp, np.zeros(3), self.target, -tol * np.ones(3), tol * np.ones(3)
@@ -268,8 +280,21 @@ class GunPoseIK:
             self.tcp,
             self.model.spray_axis,
             0.0,
-            math.radians(self.opt.angle_tol_deg),
+            math.radians(angle_deg),
         )
+        if tight:
+            # the aim point one standoff-like length down the spray axis, in a small box on
+            # the target axis: a well-posed stand-in for "tilt ~ 0" (an angle bound at 0 has
+            # no gradient there, and a cost on the angle leaves the solutions jittering)
+            reach = AIM_POINT_M
+            half = reach * math.tan(math.radians(angle_deg))
+            ik.AddPositionConstraint(
+                self.tcp,
+                reach * np.asarray(self.model.spray_axis, float),
+                self.target,
+                np.array([-half, -half, 0.0]),
+                np.array([half, half, 2.0 * reach]),
+            )
         if collision:
             ik.AddMinimumDistanceLowerBoundConstraint(
                 self.opt.min_distance_m, self.opt.influence_distance_m
@@ -300,10 +325,20 @@ class GunPoseIK:
         return p_err, ang
 
     def solve(self, seed: np.ndarray, trust: float | None, collision: bool = False) -> _Attempt:
-        """Solve for the current target from ``seed``; ``trust`` = box half-width or None."""
-        if collision and collision not in self._progs:
-            self._progs[True] = self._build(collision=True)
-        prog, qv, cost, box = self._progs[collision]
+        """Solve for the current target from ``seed``; ``trust`` = box half-width or None.
+
+        The axis is first held within ``axis_target_deg``; only if that fails is the full
+        ``angle_tol_deg`` allowed."""
+        attempt = self._solve(seed, trust, collision, tight=True)
+        if attempt.ok or self.opt.axis_target_deg >= self.opt.angle_tol_deg:
+            return attempt
+        return self._solve(seed, trust, collision, tight=False)
+
+    def _solve(self, seed: np.ndarray, trust: float | None, collision: bool, tight: bool):
+        key = (collision, tight)
+        if key not in self._progs:
+            self._progs[key] = self._build(collision=collision, tight=tight)
+        prog, qv, cost, box = self._progs[key]
         ref = np.clip(seed, self.lower, self.upper)
         W = self.W
         cost.UpdateCoefficients(2.0 * W, -2.0 * W @ ref, float(ref @ W @ ref))

@@ -353,6 +353,8 @@ def raster_patch(
     if not (np.isfinite(speed_m_s) and speed_m_s > 0):
         raise ConfigError(f"gun speed must be > 0, got {speed_m_s}")
     patch = patches[index]
+    if patches.whole_part:
+        return _whole_part_raster(patches, index, spacing_m, speed_m_s, model, options)
     surface = _PatchSurface(patches, index)
     vertices = surface.sub.vertices
     direction = _stroke_direction(patch, vertices, options)
@@ -408,6 +410,16 @@ def raster_patch(
             piece = piece[::-1]
         sigma_mid = float(_extend(o_section, sigma_section, np.array([0.0]), True)[0])
         guides = [(_resample(piece, options.step_m), sigma_mid)]
+    # How far the part reaches along the stroke direction within one footprint radius across
+    # each stroke: the valve stays open one spray radius past that real edge, not past where
+    # the stroke's own plane section leaves a curved edge.
+    along_v = (vertices - patch.centroid) @ direction
+    reach_across = model.extent_m[0]
+    spans: dict[float, list[tuple[float, float]]] = {}
+    for pts, sig, _ in paths:
+        if pts is not None:
+            a, b = (pts[[0, -1]] - patch.centroid) @ direction
+            spans.setdefault(sig, []).append((float(a), float(b)))
     strokes: list[Stroke] = []
     for k, (surface_pts, sig, seam_stroke) in enumerate(paths):
         if surface_pts is None:
@@ -420,8 +432,19 @@ def raster_patch(
         else:
             normals = surface.normals_at(surface_pts, blended=seam_stroke)
             end_seam = tuple(surface.is_seam(surface_pts[[0, -1]]).tolist())
+        ends = (surface_pts[[0, -1]] - patch.centroid) @ direction
+        o_here = float(np.median((surface_pts - patch.centroid) @ cross))
+        shortfall = _edge_shortfall(
+            ends,
+            spans.get(sig, []),
+            along_v[np.abs(o_vertices - o_here) <= reach_across],
+            2.0 * reach_across,
+            overspray,
+        )
         strokes.append(
-            _finish_stroke(index, k, surface_pts, normals, end_seam, overspray, speed_m_s, options)
+            _finish_stroke(
+                index, k, surface_pts, normals, end_seam, overspray, speed_m_s, options, shortfall
+            )
         )
     return PatchRaster(
         index,
@@ -432,6 +455,82 @@ def raster_patch(
         float(sigma_hi - sigma_lo),
         seam_sides,
     )
+
+
+def _edge_shortfall(ends, spans, along_near, limit, overspray) -> tuple[float, float]:
+    """How far past each end of a stroke the part still reaches within one footprint radius
+    across it (a curved edge), up to ``limit``; never so far that the valve stays open into
+    the next piece of the same section (across a hole), which paints its own edge."""
+    a, b = float(ends[0]), float(ends[1])
+    nxt = min((s for s, _ in spans if s > b + 1e-9), default=np.inf)
+    prv = max((e for _, e in spans if e < a - 1e-9), default=-np.inf)
+    fwd = along_near[(along_near > b) & (along_near < min(nxt, b + limit))]
+    bwd = along_near[(along_near < a) & (along_near > max(prv, a - limit))]
+    out = [float(a - bwd.min()) if len(bwd) else 0.0, float(fwd.max() - b) if len(fwd) else 0.0]
+    if np.isfinite(prv):
+        out[0] = min(out[0], max(0.0, a - prv - overspray))
+    if np.isfinite(nxt):
+        out[1] = min(out[1], max(0.0, nxt - b - overspray))
+    return out[0], out[1]
+
+
+def _whole_part_raster(
+    patches: Patches,
+    index: int,
+    spacing_m: float,
+    speed_m_s: float,
+    model: DepositionModel,
+    options: RasterOptions,
+) -> PatchRaster:
+    """Straight passes over one view of a small part, from a plane one standoff above its
+    highest face, overspray included (the spray spot is larger than the part's faces).
+
+    Film per pass scales as h₀/h with the gun distance h, so faces below the top get less:
+    the speed is scaled by the area-weighted mean of h₀/h to centre the film on target.
+    """
+    patch = patches[index]
+    mesh = patches.workpiece.mesh
+    faces = patch.faces
+    view = patch.normal
+    vertices = mesh.vertices[np.unique(mesh.faces[faces])]
+    direction = _stroke_direction(patch, vertices, options)
+    cross = np.cross(view, direction)
+    rel = vertices - patch.centroid
+    o_v, along_v, up_v = rel @ cross, rel @ direction, rel @ view
+    top = float(up_v.max())
+    depth = top - (mesh.triangles_center[faces] - patch.centroid) @ view
+    weights = mesh.area_faces[faces]
+    scale = float(weights @ (options.standoff_m / (options.standoff_m + depth)) / weights.sum())
+    width = float(np.ptp(o_v))
+    _check_pose_count(index, vertices, direction, width, spacing_m, model.extent_m[1], options)
+    o_k = _cross_positions(float(o_v.min()), float(o_v.max()), spacing_m, ("free", "free"))
+    reach = model.extent_m[0]
+    overspray = model.extent_m[1] if options.edge_overspray_m is None else options.edge_overspray_m
+    strokes = []
+    for o in o_k:
+        near = np.abs(o_v - o) <= reach
+        if not near.any():
+            continue
+        a, b = float(along_v[near].min()), float(along_v[near].max())
+        n = max(int(np.ceil((b - a) / options.step_m)), 1) + 1
+        line = np.linspace(a, b, n)
+        surface_pts = patch.centroid + o * cross + line[:, None] * direction + top * view
+        normals = np.tile(view, (n, 1))
+        strokes.append(
+            _finish_stroke(
+                index,
+                len(strokes),
+                surface_pts,
+                normals,
+                (False, False),
+                overspray,
+                speed_m_s * scale,
+                options,
+            )
+        )
+    if not strokes:
+        raise PlanningError(f"patch {index}: no pass could be laid across it")
+    return PatchRaster(index, strokes, direction, cross, spacing_m, width, ("free", "free"))
 
 
 def _check_pose_count(
@@ -474,12 +573,16 @@ def _finish_stroke(
     overspray: float,
     speed: float,
     options: RasterOptions,
+    shortfall: tuple[float, float] = (0.0, 0.0),
 ) -> Stroke:
-    """Add overspray (valve open) and lead (valve shut) straight on past both ends."""
+    """Add overspray (valve open) and lead (valve shut) straight on past both ends.
+
+    ``shortfall``: how much further (along the stroke direction) the part reaches near this
+    stroke than its ends; the valve stays open that much longer at a free end."""
     step = options.step_m
     parts_pts, parts_n, parts_on = [], [], []
     for end in (0, 1):
-        extra = 0.0 if end_seam[end] else overspray
+        extra = 0.0 if end_seam[end] else overspray + shortfall[end]
         total = extra + options.lead_m
         n = int(np.ceil(total / step - 1e-9))
         if n == 0:
@@ -522,6 +625,33 @@ def _finish_stroke(
         valve_on=on,
         speed_m_s=np.full(len(surf), speed),
     )
+
+
+def shut_valve_where_blocked(
+    strokes: list[Stroke], mesh: trimesh.Trimesh, standoff_m: float
+) -> tuple[list[Stroke], int]:
+    """Shut the valve where the gun's own aim ray meets the part well before the standoff:
+    the gun is inside or just above another body of the workpiece (a stroke of the base plate
+    running through a tank standing on it), where it would flood that body at point-blank
+    range and could not paint its aim point anyway. Returns (strokes, poses shut)."""
+    guns = np.vstack([s.points for s in strokes])
+    axes = np.vstack([s.axes for s in strokes])
+    valve = np.concatenate([s.valve_on for s in strokes])
+    idx = np.flatnonzero(valve)
+    blocked = np.zeros(len(guns), bool)
+    if len(idx):
+        locations, ray, _ = mesh.ray.intersects_location(guns[idx], axes[idx], multiple_hits=False)
+        if len(ray):
+            dist = np.einsum("ij,ij->i", locations - guns[idx][ray], axes[idx][ray])
+            blocked[idx[ray[dist < 0.8 * standoff_m]]] = True
+    if not blocked.any():
+        return strokes, 0
+    out, start = [], 0
+    for s in strokes:
+        stop = start + len(s.points)
+        out.append(replace(s, valve_on=s.valve_on & ~blocked[start:stop]))
+        start = stop
+    return out, int(blocked.sum())
 
 
 def program_from_strokes(strokes: list[Stroke]):

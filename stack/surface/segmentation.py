@@ -11,7 +11,9 @@ Algorithm (all on the paintable faces):
    area-weighted patch normal.
 3. Slivers (area < ``min_patch_area_m2``) are merged, smallest first, into the adjacent patch
    with the most similar mean normal; a sliver with no painted neighbour (an island, e.g. a
-   lone facet between unpainted walls) is left unpainted and reported in ``notes``.
+   pocket floor between unpainted walls) is left unpainted and reported in ``notes``.
+   When no patch reaches the minimum (a small part: every face smaller than the spray spot)
+   the part is painted by whole-part passes: one patch per spray side ("view"), noted.
 4. Overrides: ``labels`` (per-face patch ids, -1 = not painted) replace 1-3; ``target_count``
    merges the most similar adjacent pair (the pair whose union has the smallest worst-face
    deviation from its mean normal) until the count is reached; when there are too few
@@ -95,6 +97,9 @@ class Patches:
     seams: tuple[Seam, ...]
     options: SegmentationOptions
     notes: tuple[str, ...] = ()
+    #: every patch was smaller than the minimum: each patch is one view of the whole part
+    #: (faces facing one spray side, possibly disconnected), painted by straight passes
+    whole_part: bool = False
 
     def __len__(self) -> int:
         return len(self.patches)
@@ -160,10 +165,12 @@ def segment(
         graph = _FaceGraph(workpiece)
         face_patch = _grow_and_merge(graph, options, notes)
         if face_patch.max() < 0:
-            raise ConfigError(
-                f"{workpiece.source}: every patch is smaller than min_patch_area_m2 = "
-                f"{options.min_patch_area_m2:g}"
+            face_patch = _views(workpiece)
+            notes.append(
+                f"every patch is smaller than min_patch_area_m2 = {options.min_patch_area_m2:g}"
+                f": painted by whole-part passes, one set per view ({face_patch.max() + 1})"
             )
+            return _build(workpiece, face_patch, options, notes, whole_part=True)
         if target_count is not None:
             if int(target_count) != target_count or target_count < 1:
                 raise ConfigError(f"target_count must be a positive integer, got {target_count}")
@@ -309,6 +316,12 @@ def _patch_pairs(g: _FaceGraph, face_patch: np.ndarray):
     return uniq, np.bincount(inv.ravel(), g.edge_len[sel])
 
 
+def _views(wp: Workpiece) -> np.ndarray:
+    """Paintable faces grouped by the spray side they face most (one patch per view)."""
+    side = np.argmax(wp.face_normals @ wp.spray_side.T, axis=1)
+    return _compact(np.where(wp.paintable_faces, side, -1))
+
+
 def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
     face_patch = _compact(face_patch)
     while True:
@@ -328,12 +341,16 @@ def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
             break
         if not merged:
             islands = [p for p in small if not (pairs == p).any()]
-            if islands and notes is not None:
+            big = np.flatnonzero(area >= min_area)
+            if islands and len(big) and notes is not None:
                 notes.append(
                     f"{len(islands)} isolated sliver(s) below {min_area:g} m^2 left unpainted "
                     f"({area[islands].sum():.3g} m^2)"
                 )
-            face_patch[np.isin(face_patch, islands)] = -1
+            if islands and len(big):
+                face_patch[np.isin(face_patch, islands)] = -1
+            elif islands:  # nothing big: the caller paints the whole part by views
+                face_patch[:] = -1
             return _compact(face_patch)
         face_patch = _compact(face_patch)
 
@@ -382,7 +399,7 @@ def _compact(face_patch: np.ndarray) -> np.ndarray:
     return out
 
 
-def _build(wp: Workpiece, face_patch, opt, notes) -> Patches:
+def _build(wp: Workpiece, face_patch, opt, notes, whole_part: bool = False) -> Patches:
     mesh = wp.mesh
     areas = mesh.area_faces
     painted = face_patch >= 0
@@ -442,7 +459,9 @@ def _build(wp: Workpiece, face_patch, opt, notes) -> Patches:
                     angle_deg=float(np.degrees(np.arccos(np.clip(normals[a] @ normals[b], -1, 1)))),
                 )
             )
-    return Patches(wp, face_patch, tuple(patches), tuple(seams), opt, tuple(notes))
+    if whole_part:
+        seams = []  # views overlap in space, they do not share seams to tune
+    return Patches(wp, face_patch, tuple(patches), tuple(seams), opt, tuple(notes), whole_part)
 
 
 def _chain(edges: np.ndarray) -> tuple[np.ndarray, ...]:

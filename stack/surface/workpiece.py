@@ -101,8 +101,8 @@ def load_workpiece(
     spray_side=(0.0, 0.0, 1.0),
     max_spray_angle_deg: float = DEFAULT_MAX_SPRAY_ANGLE_DEG,
     spray_radius_m: float | None = None,
-    subdivide: bool = False,
-    occlusion: bool = False,
+    subdivide: bool | str = "auto",
+    occlusion: bool | str = False,
     max_faces: int = MAX_SUBDIVIDED_FACES,
 ) -> Workpiece:
     """Load ``spec`` (a mesh file trimesh reads, or ``demo:NAME``) as a :class:`Workpiece`.
@@ -112,10 +112,12 @@ def load_workpiece(
     ``pose``: see :func:`pose_matrix`; applied after conversion to metres.
     ``spray_side``: (3,) or (k, 3) directions, in the cell frame, from the part to the gun.
     ``spray_radius_m``: if given, paintable edges longer than ``MAX_EDGE_FRACTION`` of it
-    are refused, or refined until short enough when ``subdivide`` is True (refused if that
-    would make more than ``max_faces`` faces).
+    are refined until short enough when ``subdivide`` is True or "auto" (the default; the
+    refinement is announced in a note) and refused when it is False; refinement that would
+    make more than ``max_faces`` faces is refused.
     ``occlusion``: also drop faces whose centroid cannot see the gun along any spray-side
-    direction (ray cast; for undercuts and parts shadowing each other).
+    direction (ray cast; for undercuts and parts shadowing each other); "auto" does so when
+    the file holds several bodies (a scene or disconnected components).
     """
     spec = os.fspath(spec)
     notes: list[str] = []
@@ -155,8 +157,8 @@ def workpiece_from_mesh(
     spray_side=(0.0, 0.0, 1.0),
     max_spray_angle_deg: float = DEFAULT_MAX_SPRAY_ANGLE_DEG,
     spray_radius_m: float | None = None,
-    subdivide: bool = False,
-    occlusion: bool = False,
+    subdivide: bool | str = "auto",
+    occlusion: bool | str = False,
     max_faces: int = MAX_SUBDIVIDED_FACES,
     name: str = "mesh",
     source: str = "<memory>",
@@ -164,6 +166,11 @@ def workpiece_from_mesh(
 ) -> Workpiece:
     """Validate, repair, place and orient an in-memory mesh (see :func:`load_workpiece`)."""
     notes = list(notes)
+    if subdivide not in (True, False, "auto") or occlusion not in (True, False, "auto"):
+        raise ConfigError(
+            f"subdivide and occlusion must be true, false or 'auto', got {subdivide!r}, "
+            f"{occlusion!r}"
+        )
     if units not in UNITS_TO_M:
         raise ConfigError(f"{source}: unknown units {units!r} (use one of {list(UNITS_TO_M)})")
     transform = pose_matrix(pose)
@@ -200,7 +207,7 @@ def workpiece_from_mesh(
                 raise MeshError(
                     f"{source}: mesh too coarse for the {spray_radius_m * 1e3:.0f} mm spray "
                     f"radius (longest edge {longest * 1e3:.1f} mm > {max_edge * 1e3:.1f} mm); "
-                    "pass subdivide=True to refine it"
+                    "refinement is switched off (subdivide=False)"
                 )
             n_before = len(mesh.faces)
             _check_subdivision_size(mesh, paintable, max_edge, max_faces, units, source)
@@ -210,12 +217,24 @@ def workpiece_from_mesh(
                 raise MeshError(f"{source}: {exc}{_units_hint(mesh, units)}") from None
             paintable = paintable[parent]
             repairs["subdivided_faces"] = len(mesh.faces) - n_before
+            how = "refined automatically" if subdivide == "auto" else "subdivided"
             notes.append(
-                f"subdivided to edges <= {max_edge * 1e3:.1f} mm "
-                f"({n_before} -> {len(mesh.faces)} faces)"
+                f"{how}: longest edge {longest * 1e3:.1f} mm > {max_edge * 1e3:.1f} mm, "
+                f"split to edges <= {max_edge * 1e3:.1f} mm ({n_before} -> {len(mesh.faces)} "
+                "faces)"
             )
+    if occlusion == "auto":
+        bodies = int(mesh.body_count) if len(mesh.faces) else 0
+        occlusion = bodies > 1
     if occlusion:
+        before = paintable.copy()
         paintable = paintable & _visible(mesh, sides, max_spray_angle_deg)
+        hidden = before & ~paintable
+        if hidden.any():
+            notes.append(
+                f"{int(hidden.sum())} faces ({mesh.area_faces[hidden].sum():.4g} m^2) facing "
+                "the gun are hidden by other parts of the workpiece: not painted"
+            )
     if not paintable.any():
         raise MeshError(
             f"{source}: no face is within {max_spray_angle_deg:g} deg of the spray side "
