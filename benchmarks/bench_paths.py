@@ -41,6 +41,8 @@ def bench(part: str) -> dict:
         "stage_s": {k: round(v, 3) for k, v in result.seconds.items()},
         "within_tolerance_200": s.within_tolerance_fraction,
         "film_200_um": {"mean": s.mean, "min": s.min, "max": s.max, "std": s.std},
+        "area": result.coating.area.to_json(),
+        "transfer_efficiency": result.coating.transfer_efficiency,
         "coating_points": int(len(ids)),
         "coating_gun_samples": int(len(guns)),
         "coating_s": round(coat, 3),
@@ -63,7 +65,10 @@ def main() -> None:
             f"demo:{r['part']:<9} {r['patches']} patches {r['strokes']:3d} strokes "
             f"{r['poses']:5d} poses | chain {r['wall_s']:.2f} s {r['stage_s']} | "
             f"200 pts: {100 * r['within_tolerance_200']:.1f} % in tol, mean {f['mean']:.1f} "
-            f"min {f['min']:.1f} max {f['max']:.1f} µm | coating {r['coating_points']} pts × "
+            f"min {f['min']:.1f} max {f['max']:.1f} µm | area "
+            f"{100 * r['area']['in_tolerance_area_fraction']:.2f} % in tol, std "
+            f"{r['area']['std_um']:.2f}, min {r['area']['min_um']:.1f} at {r['area']['min_at_m']}, "
+            f"TE {100 * r['transfer_efficiency']:.0f} % | coating {r['coating_points']} pts × "
             f"{r['coating_gun_samples']} gun samples in {r['coating_s']:.2f} s = "
             f"{r['point_samples_per_s'] / 1e6:.0f} M point-samples/s"
         )

@@ -238,7 +238,7 @@ def plan_paths(
         if shut:
             notes.append(
                 f"valve shut on {shut} stroke poses whose gun is inside or within "
-                f"{0.8 * standoff / MM:.0f} mm of another body of the part"
+                f"{0.8 * standoff / MM:.0f} mm of another part of the surface (a body, a wall)"
             )
     tuning = None
     if cfg.seam_tuning.enabled:
