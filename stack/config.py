@@ -80,6 +80,8 @@ class RasterConfig(_Section):
     lead_mm: float = Field(80.0, ge=0)
     edge_overspray_mm: float | None = Field(None, ge=0)
     direction: tuple[float, float, float] | None = None
+    # holes narrower than this are crossed with the valve open (null: the spray spot width)
+    hole_bridge_mm: float | None = Field(None, ge=0)
 
 
 class SegmentationConfig(_Section):

@@ -227,6 +227,7 @@ def plan_paths(
         lead_m=rcfg.lead_mm * MM,
         edge_overspray_m=None if rcfg.edge_overspray_mm is None else rcfg.edge_overspray_mm * MM,
         direction=rcfg.direction,
+        hole_bridge_m=None if rcfg.hole_bridge_mm is None else rcfg.hole_bridge_mm * MM,
     )
     strokes: list[Stroke] = []
     with _timed(seconds, "raster"):

@@ -2,10 +2,12 @@
 
 Each part is at least as hard as a failure seen with public CAD meshes (issue 14):
 
-``sharp_panel``  sheet-metal panel 1.7 m x 1.0 m with a ridge, a 40 mm bevel strip and bent
-                 flanges, exported coarse: long strip triangles, every edge >= 70 mm (OBJ, mm).
-``perforated``   tray bottom 356 x 356 x 3.2 mm with 24 round holes of 8-60 mm diameter; the
-                 boolean kernel's fan / sliver triangulation around them (STL, mm).
+``sharp_panel``  sheet-metal panel 1.7 m x 1.0 m with a ridge, a 49 mm bevel strip between two
+                 sharp creases and bent flanges, exported coarse: long strip triangles, every
+                 edge >= 70 mm (OBJ, mm).
+``perforated``   tray bottom 356 x 356 x 3.2 mm with 24 round holes of 8-60 mm diameter, fan /
+                 sliver / needle triangulation, written tilted 20 deg in an assembly frame
+                 (STL, mm).
 ``bracket``      machined block 130 x 60 x 35 mm with a 60 x 36 x 15 mm pocket and a 15 mm step
                  (STL, mm): every face smaller than the 120 mm spray spot.
 ``tray``         thin-walled tray 500 x 350 x 40 mm (2 mm walls), painted inside and outside:
@@ -42,16 +44,16 @@ class CorpusPart:
 
 
 def sharp_panel() -> trimesh.Trimesh:
-    """Open sheet, metres. Across y: flange 55 deg down | bevel 20 deg | top (ridge +-8 deg
-    along x = const at the middle) | flange 35 deg down. Along x only 7 vertex columns
-    (283 mm), so faces are long strips as a coarse CAD export leaves them."""
-    t8, t20, t35, t55 = (np.tan(np.radians(a)) for a in (8.0, 20.0, 35.0, 55.0))
-    # profile across y (y, z), left to right
-    ys = [-0.50, -0.40, -0.36, -0.20, 0.0, 0.20, 0.35, 0.50]
+    """Open sheet, metres. Across y: flange 70 deg down | bevel strip 35 deg, 49 mm wide |
+    top (a +-8 deg ridge at y = 0) | flange 35 deg down; every crease but the ridge is
+    sharper than 30 deg, so the bevel is a sliver patch between two large ones. Along x only
+    7 vertex columns (283 mm): faces are long strips, as a coarse CAD export leaves them."""
+    t8, t35, t70 = (np.tan(np.radians(a)) for a in (8.0, 35.0, 70.0))
+    ys = [-0.50, -0.44, -0.40, -0.20, 0.0, 0.20, 0.35, 0.50]
+    slopes = [t70, t35, 0.0, t8, -t8, 0.0, -t35]
     zs = [0.0]
-    slopes = [t55, t20, 0.0, t8, -t8, 0.0, -t35]
-    for k, s in enumerate(slopes):
-        zs.append(zs[-1] + s * (ys[k + 1] - ys[k]))
+    for k, slope in enumerate(slopes):
+        zs.append(zs[-1] + slope * (ys[k + 1] - ys[k]))
     xs = np.linspace(-0.85, 0.85, 7)
     x, y = np.meshgrid(xs, ys, indexing="ij")
     z = np.broadcast_to(np.asarray(zs), x.shape)
@@ -60,22 +62,106 @@ def sharp_panel() -> trimesh.Trimesh:
 
 
 def perforated() -> trimesh.Trimesh:
-    """356 x 356 x 3.2 mm plate minus 24 holes of 8-60 mm diameter (mm), some close to the
-    rim and to each other; boolean triangulation (long fans from the few corner vertices)."""
+    """356 x 356 x 3.2 mm plate with 24 round holes of 8-60 mm diameter (mm), triangulated as
+    CAD exporters do: the face between a hole and its cell is zipped by angle (long fans from
+    few cell points to many hole points), cell sides carry points 2 µm from each corner
+    (needle triangles), and the plate is written tilted 20 deg in an assembly frame, so the
+    needles' float32 STL coordinates give them unreliable normals."""
     rng = np.random.default_rng(14)
-    plate = trimesh.creation.box([356.0, 356.0, 3.2])
-    pitch = 356.0 / 5
-    centres = [
-        (-178 + pitch * (i + 0.5), -178 + pitch * (j + 0.5)) for i in range(5) for j in range(5)
-    ]
-    holes = []
-    for k, (cx, cy) in enumerate(centres[:24]):
-        radius = 4.0 + 26.0 * ((k * 7) % 11) / 10.0
-        jitter = rng.uniform(-1, 1, 2) * max(0.0, pitch / 2 - radius - 3.0)
-        sections = int(rng.choice([16, 24, 40, 64, 128]))
-        cyl = trimesh.creation.cylinder(radius=radius, height=10.0, sections=sections)
-        holes.append(cyl.apply_translation([cx + jitter[0], cy + jitter[1], 0.0]))
-    return plate.difference(trimesh.util.concatenate(holes))
+    n_cells, size, thick = 5, 356.0, 3.2
+    edges = np.linspace(-size / 2, size / 2, n_cells + 1)
+    pitch = size / n_cells
+    points: dict[tuple[float, float], int] = {}
+
+    def vid(xy) -> int:
+        key = (round(float(xy[0]), 9), round(float(xy[1]), 9))
+        return points.setdefault(key, len(points))
+
+    def side(a, b) -> list[np.ndarray]:
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        u = (b - a) / np.linalg.norm(b - a)
+        return [a, a + 0.002 * u, (a + b) / 2, b - 0.002 * u]  # b belongs to the next side
+
+    top, circles = [], []
+    for i in range(n_cells):
+        for j in range(n_cells):
+            c = [(edges[i], edges[j]), (edges[i + 1], edges[j])]
+            c += [(edges[i + 1], edges[j + 1]), (edges[i], edges[j + 1])]
+            loop = [p for k in range(4) for p in side(c[k], c[(k + 1) % 4])]
+            centre = np.array([(edges[i] + edges[i + 1]) / 2, (edges[j] + edges[j + 1]) / 2])
+            k = i * n_cells + j
+            if k >= 24:
+                hub = vid(centre)
+                ids = [vid(p) for p in loop]
+                top += [(hub, ids[m], ids[(m + 1) % len(ids)]) for m in range(len(ids))]
+                continue
+            radius = 4.0 + 26.0 * ((k * 7) % 11) / 10.0
+            centre = centre + rng.uniform(-1, 1, 2) * max(0.0, pitch / 2 - radius - 3.0)
+            n = int(rng.choice([16, 24, 40, 64, 128]))
+            phase = rng.uniform(0, 2 * np.pi)
+            ang = phase + np.arange(n) * 2 * np.pi / n
+            ring = [vid(centre + radius * np.array([np.cos(t), np.sin(t)])) for t in ang]
+            circles.append(ring)
+            top += _zip_loops(loop, [vid(p) for p in loop], centre, ang, ring)
+    xy = np.zeros((len(points), 2))
+    for key, index in points.items():
+        xy[index] = key
+    n_v = len(xy)
+    vertices = np.vstack(
+        [np.column_stack([xy, np.full(n_v, thick)]), np.column_stack([xy, np.zeros(n_v)])]
+    )
+    faces = [np.asarray(top), np.asarray(top)[:, ::-1] + n_v]
+    rim = [vid(p) for a, b in _rim_segments(edges) for p in side(a, b)]
+    for loop in [rim, *[ring[::-1] for ring in circles]]:
+        a = np.asarray(loop)
+        b = np.roll(a, -1)
+        faces += [np.column_stack([a, b + n_v, b]), np.column_stack([a, a + n_v, b + n_v])]
+    mesh = trimesh.Trimesh(vertices, np.vstack(faces), process=False)
+    mesh.merge_vertices()
+    trimesh.repair.fix_normals(mesh)
+    tilt = trimesh.transformations.rotation_matrix(np.radians(20.0), [1.0, 0.5, 0.0])
+    tilt[:3, 3] = [1500.0, 800.0, 400.0]
+    return mesh.apply_transform(tilt)
+
+
+def _rim_segments(edges):
+    """The plate outline as cell sides, counter-clockwise from the (-, -) corner."""
+    lo, hi = edges[0], edges[-1]
+    rising, falling = list(edges), list(edges[::-1])
+    pts = [(x, lo) for x in rising] + [(hi, y) for y in rising[1:]]
+    pts += [(x, hi) for x in falling[1:]] + [(lo, y) for y in falling[1:]]
+    return list(zip(pts[:-1], pts[1:], strict=True))
+
+
+def _zip_loops(loop_xy, loop_ids, centre, ring_angles, ring_ids):
+    """Triangles between an outer loop and an inner circle, merged by angle about the centre
+    (counter-clockwise seen from +z)."""
+    rel = np.asarray(loop_xy) - centre
+    outer_ang = np.arctan2(rel[:, 1], rel[:, 0])
+    start = int(np.argmin(outer_ang))
+    outer = [(float(outer_ang[m]), loop_ids[m]) for m in np.roll(np.arange(len(loop_ids)), -start)]
+    base = outer[0][0]
+    inner = sorted(
+        (
+            (float((t - base) % (2 * np.pi) + base), v)
+            for t, v in zip(ring_angles, ring_ids, strict=True)
+        ),
+    )
+    outer = [(t if t >= base else t + 2 * np.pi, v) for t, v in outer]
+    outer.append((outer[0][0] + 2 * np.pi, outer[0][1]))
+    inner.append((inner[0][0] + 2 * np.pi, inner[0][1]))
+    tris, i, j = [], 0, 0
+    while i < len(outer) - 1 or j < len(inner) - 1:
+        advance_outer = j == len(inner) - 1 or (
+            i < len(outer) - 1 and outer[i + 1][0] <= inner[j + 1][0]
+        )
+        if advance_outer:
+            tris.append((outer[i][1], outer[i + 1][1], inner[j][1]))
+            i += 1
+        else:
+            tris.append((outer[i][1], inner[j + 1][1], inner[j][1]))
+            j += 1
+    return tris
 
 
 def bracket() -> trimesh.Trimesh:

@@ -83,7 +83,10 @@ class RasterOptions:
     stays open (None: the footprint's along-stroke radius, so the edge gets full film); at a
     seam with another patch the valve shuts as the gun centre reaches the seam and the seam
     speeds are tuned instead. ``direction``: stroke direction in the cell frame (projected
-    onto each patch), None = the direction needing the fewest strokes. ``max_poses``: refuse
+    onto each patch), None = the direction needing the fewest strokes. ``hole_bridge_m``: a
+    stroke crosses a hole or gap narrower than this with the valve open (None: the footprint's
+    along-stroke diameter, below which two edge oversprays would overlap); across a wider one
+    the valve closes as at a free edge. ``max_poses``: refuse
     a patch whose raster would have more gun poses than this (estimated before allocating).
     """
 
@@ -92,6 +95,7 @@ class RasterOptions:
     lead_m: float = 0.080
     edge_overspray_m: float | None = None
     direction: tuple[float, float, float] | None = None
+    hole_bridge_m: float | None = None
     angle_step_deg: float = 5.0
     min_stroke_m: float = 0.02
     max_poses: int = MAX_POSES
@@ -112,6 +116,8 @@ class RasterOptions:
             raise ConfigError(f"raster max_poses must be >= 1, got {self.max_poses}")
         if not (np.isfinite(self.lead_m) and self.lead_m >= 0):
             raise ConfigError(f"raster lead_m must be >= 0, got {self.lead_m}")
+        if self.hole_bridge_m is not None and not self.hole_bridge_m >= 0:
+            raise ConfigError(f"raster hole_bridge_m must be >= 0, got {self.hole_bridge_m}")
         if self.edge_overspray_m is not None and not self.edge_overspray_m >= 0:
             raise ConfigError(f"raster edge_overspray_m must be >= 0, got {self.edge_overspray_m}")
         if self.direction is not None:
@@ -199,7 +205,7 @@ class _PatchSurface:
     """A patch's mesh with normal interpolation and boundary classification."""
 
     def __init__(self, patches: Patches, index: int):
-        self.sub = patches.submesh(index, local_normals=True)
+        self.sub = patches.submesh(index, local_normals=True, core=True)
         self.normals = np.asarray(self.sub.vertex_normals)
         vid = self.sub.metadata["vertex_index"]
         edges = self.sub.edges_sorted
@@ -387,15 +393,15 @@ def raster_patch(
         on_seam |= np.isclose(sigma_k, sigma_hi)
         o_k = np.where(np.isclose(sigma_k, sigma_hi), hi - inset, o_k)
 
+    bridge = 2.0 * model.extent_m[1] if options.hole_bridge_m is None else options.hole_bridge_m
     paths: list[tuple[np.ndarray | None, float, bool]] = []
     for o, sig, seam_stroke in zip(o_k, sigma_k, on_seam, strict=True):
         segments = trimesh.intersections.mesh_plane(surface.sub, cross, patch.centroid + o * cross)
-        pieces = [p for p in _chain(segments, 1e-7) if _length(p) >= options.min_stroke_m]
+        pieces = _bridge_gaps(_chain(segments, 1e-7), direction, bridge)
+        pieces = [p for p in pieces if _length(p) >= options.min_stroke_m]
         if not pieces:
             paths.append((None, sig, False))
         for piece in pieces:
-            if (piece[-1] - piece[0]) @ direction < 0:
-                piece = piece[::-1]
             paths.append((_resample(piece, options.step_m), sig, bool(seam_stroke)))
 
     guides = [(pts, sig) for pts, sig, _ in paths if pts is not None]
@@ -455,6 +461,26 @@ def raster_patch(
         float(sigma_hi - sigma_lo),
         seam_sides,
     )
+
+
+def _bridge_gaps(pieces: list[np.ndarray], direction: np.ndarray, bridge_m: float):
+    """Pieces of one plane section, oriented along ``direction`` and in order; a gap (a hole,
+    a notch) narrower than ``bridge_m`` is crossed with the valve open: its two pieces become
+    one stroke. Across a wider gap each piece keeps its own edge overspray and lead."""
+    oriented = [p[::-1] if (p[-1] - p[0]) @ direction < 0 else p for p in pieces]
+    oriented.sort(key=lambda p: float(p[0] @ direction))
+    out: list[np.ndarray] = []
+    for piece in oriented:
+        if out:
+            end = float(out[-1][-1] @ direction)
+            rest = piece[piece @ direction > end]  # overlapping branches of a broken section
+            if len(rest) == 0:
+                continue
+            if np.linalg.norm(rest[0] - out[-1][-1]) < bridge_m or len(rest) < len(piece):
+                out[-1] = np.vstack([out[-1], rest])
+                continue
+        out.append(piece)
+    return out
 
 
 def _edge_shortfall(ends, spans, along_near, limit, overspray) -> tuple[float, float]:

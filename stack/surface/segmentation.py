@@ -114,14 +114,26 @@ class Patches:
         key = (min(a, b), max(a, b))
         return next((s for s in self.seams if s.patches == key), None)
 
-    def submesh(self, i: int, local_normals: bool = True) -> trimesh.Trimesh:
+    def core_faces(self, i: int) -> np.ndarray:
+        """The faces of patch ``i`` within ``max_normal_deviation_deg`` of its normal: what its
+        raster is laid on. Slivers merged into the patch across a sharp edge (a hole's wall, a
+        narrow bevel) are painted by those strokes' overspray, not followed by them."""
+        patch = self.patches[i]
+        cos_max = np.cos(np.radians(self.options.max_normal_deviation_deg))
+        core = patch.faces[self.workpiece.face_normals[patch.faces] @ patch.normal >= cos_max]
+        if self.workpiece.mesh.area_faces[core].sum() < 0.5 * patch.area_m2:
+            return patch.faces
+        return core
+
+    def submesh(self, i: int, local_normals: bool = True, core: bool = False) -> trimesh.Trimesh:
         """Patch ``i`` as its own mesh; ``metadata["vertex_index"]`` maps to workpiece vertices.
 
         With ``local_normals`` the vertex normals are re-weighted over this patch's faces only,
         so a seam vertex carries this patch's normal rather than a blend across the crease.
+        ``core`` keeps only :meth:`core_faces`.
         """
         mesh = self.workpiece.mesh
-        faces = mesh.faces[self.patches[i].faces]
+        faces = mesh.faces[self.core_faces(i) if core else self.patches[i].faces]
         used, inverse = np.unique(faces, return_inverse=True)
         sub = trimesh.Trimesh(mesh.vertices[used], inverse.reshape(-1, 3), process=False)
         if local_normals:
