@@ -202,7 +202,7 @@ def crease() -> trimesh.Trimesh:
     xs = np.linspace(-0.5, 0.5, 101)
     ys = np.linspace(-0.4, 0.4, 81)  # y = 0 is a grid line: the crease is an edge chain
     x, y = np.meshgrid(xs, ys, indexing="ij")
-    z = -np.tan(np.radians(25.0)) * np.abs(y) - 0.6 * y**2 + 0.08 * (1 - (2 * x) ** 2)
+    z = np.tan(np.radians(25.0)) * np.abs(y) + 0.6 * y**2 + 0.08 * (1 - (2 * x) ** 2)
     vertices = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
     return trimesh.Trimesh(vertices, grid_faces(len(xs), len(ys)), process=False)
 

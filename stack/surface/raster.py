@@ -529,7 +529,18 @@ def _whole_part_raster(
     scale = float(weights @ (options.standoff_m / (options.standoff_m + depth)) / weights.sum())
     width = float(np.ptp(o_v))
     _check_pose_count(index, vertices, direction, width, spacing_m, model.extent_m[1], options)
-    o_k = _cross_positions(float(o_v.min()), float(o_v.max()), spacing_m, ("free", "free"))
+    # put a pass straight over the recessed faces (pocket floors, steps): walls shadow the
+    # oblique rays from passes beside them
+    centres = (mesh.triangles_center[faces] - patch.centroid) @ cross
+    recessed = depth > 0.02 * options.standoff_m
+    phase = (
+        float(np.average(centres[recessed], weights=weights[recessed]))
+        if recessed.any()
+        else (0.5 * float(o_v.min() + o_v.max()))
+    )
+    k_lo = int(np.floor((o_v.min() - phase) / spacing_m + 1e-9))
+    k_hi = int(np.ceil((o_v.max() - phase) / spacing_m - 1e-9))
+    o_k = phase + spacing_m * np.arange(k_lo, k_hi + 1)
     reach = model.extent_m[0]
     overspray = model.extent_m[1] if options.edge_overspray_m is None else options.edge_overspray_m
     strokes = []
