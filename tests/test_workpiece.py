@@ -437,3 +437,17 @@ def test_occlusion_drops_shadowed_faces():
     # nothing on the compound is shadowed from above
     compound = load_workpiece("demo:compound", occlusion=True)
     assert compound.paintable_faces.sum() == load_workpiece("demo:compound").paintable_faces.sum()
+
+
+def test_needle_triangle_takes_its_neighbours_normal():
+    # a fan corner nearly on the edge 0-1: the needle (0, 1, 4) is 1e-7 m high and 1e-5 m
+    # off the plane, so its own normal points sideways (90 deg off +z)
+    vertices = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 1e-7, 1e-5]]
+    faces = [[0, 1, 4], [0, 4, 2], [4, 1, 2], [0, 2, 3]]
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    assert abs(mesh.face_normals[0] @ [0, 0, 1]) < 0.1
+    wp = workpiece_from_mesh(mesh)
+    assert wp.repairs["needle_normals"] == 1
+    assert np.all(wp.face_normals @ [0, 0, 1] > 0.999) and wp.paintable_faces.all()
+    assert np.all(wp.vertex_normals @ [0, 0, 1] > 0.999)
+    assert any("needle triangles" in n for n in wp.notes)

@@ -137,7 +137,10 @@ class Patches:
         used, inverse = np.unique(faces, return_inverse=True)
         sub = trimesh.Trimesh(mesh.vertices[used], inverse.reshape(-1, 3), process=False)
         if local_normals:
-            normals = angle_weighted_vertex_normals(sub)
+            source = self.core_faces(i) if core else self.patches[i].faces
+            normals = angle_weighted_vertex_normals(
+                sub, face_normals=self.workpiece.face_normals[source]
+            )
         else:
             normals = self.workpiece.vertex_normals[used]
         sub.vertex_normals = normals
@@ -205,7 +208,8 @@ class _FaceGraph:
         pairs = mesh.face_adjacency
         keep = self.paint[pairs[:, 0]] & self.paint[pairs[:, 1]]
         self.pairs = pairs[keep]
-        self.angles = mesh.face_adjacency_angles[keep]
+        n_a, n_b = wp.face_normals[self.pairs[:, 0]], wp.face_normals[self.pairs[:, 1]]
+        self.angles = np.arccos(np.clip(np.einsum("ij,ij->i", n_a, n_b), -1.0, 1.0))
         edges = mesh.face_adjacency_edges[keep]
         self.edge_len = np.linalg.norm(
             mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1
@@ -427,7 +431,8 @@ def _build(wp: Workpiece, face_patch, opt, notes, whole_part: bool = False) -> P
     sel = (la != lb) & (la >= 0) & (lb >= 0)
     key = np.column_stack([np.minimum(la[sel], lb[sel]), np.maximum(la[sel], lb[sel])])
     seam_edges = mesh.face_adjacency_edges[sel]
-    seam_angles = mesh.face_adjacency_angles[sel]
+    na, nb = wp.face_normals[pairs[sel, 0]], wp.face_normals[pairs[sel, 1]]
+    seam_angles = np.arccos(np.clip(np.einsum("ij,ij->i", na, nb), -1.0, 1.0))
 
     order = np.argsort(face_patch, kind="stable")
     start = np.searchsorted(face_patch[order], np.arange(k + 1))

@@ -41,6 +41,8 @@ MAX_EDGE_FRACTION = 0.5
 MAX_SUBDIVIDED_FACES = 5_000_000
 _ESTIMATE_MAX_TRIANGLES = 1_000_000  # memory bound of estimate_refined_faces' simulation
 DEFAULT_MAX_SPRAY_ANGLE_DEG = 80.0
+#: a triangle whose height is below this fraction of its longest edge is a needle
+NEEDLE_RATIO = 1e-3
 
 
 class UnitsGuessWarning(UserWarning):
@@ -195,7 +197,13 @@ def workpiece_from_mesh(
     if not closed:
         notes.append("open sheet: normals oriented towards the spray side")
 
-    paintable = _paintable(mesh.face_normals, sides, max_spray_angle_deg)
+    normals, repairs["needle_normals"] = robust_face_normals(mesh)
+    if repairs["needle_normals"]:
+        notes.append(
+            f"{repairs['needle_normals']} needle triangles (height < {NEEDLE_RATIO:.1%} of their "
+            "length, float-rounded normals) take their neighbours' normal"
+        )
+    paintable = _paintable(normals, sides, max_spray_angle_deg)
     repairs["subdivided_faces"] = 0
     if spray_radius_m is not None:
         if not spray_radius_m > 0:
@@ -216,6 +224,7 @@ def workpiece_from_mesh(
             except MeshError as exc:
                 raise MeshError(f"{source}: {exc}{_units_hint(mesh, units)}") from None
             paintable = paintable[parent]
+            normals = normals[parent]
             repairs["subdivided_faces"] = len(mesh.faces) - n_before
             how = "refined automatically" if subdivide == "auto" else "subdivided"
             notes.append(
@@ -228,7 +237,7 @@ def workpiece_from_mesh(
         occlusion = bodies > 1
     if occlusion:
         before = paintable.copy()
-        paintable = paintable & _visible(mesh, sides, max_spray_angle_deg)
+        paintable = paintable & _visible(mesh, normals, sides, max_spray_angle_deg)
         hidden = before & ~paintable
         if hidden.any():
             notes.append(
@@ -243,8 +252,8 @@ def workpiece_from_mesh(
 
     return Workpiece(
         mesh=mesh,
-        vertex_normals=angle_weighted_vertex_normals(mesh, paintable),
-        face_normals=np.array(mesh.face_normals),
+        vertex_normals=angle_weighted_vertex_normals(mesh, paintable, normals),
+        face_normals=normals,
         paintable_faces=paintable,
         name=name,
         source=source,
@@ -283,23 +292,53 @@ def pose_matrix(pose) -> np.ndarray:
     return arr
 
 
-def angle_weighted_vertex_normals(mesh: trimesh.Trimesh, face_mask=None) -> np.ndarray:
+def angle_weighted_vertex_normals(
+    mesh: trimesh.Trimesh, face_mask=None, face_normals=None
+) -> np.ndarray:
     """Paper's n = sum sigma_i n_i with sigma_i = corner angles; faces in ``face_mask`` win.
 
     Vertices touching any masked face use only those faces; others use all faces.
+    ``face_normals`` (default: the mesh's) e.g. from :func:`robust_face_normals`.
     """
-    all_faces = weighted_vertex_normals(
-        len(mesh.vertices), mesh.faces, mesh.face_normals, mesh.face_angles
-    )
+    fn = np.asarray(mesh.face_normals if face_normals is None else face_normals)
+    all_faces = weighted_vertex_normals(len(mesh.vertices), mesh.faces, fn, mesh.face_angles)
     if face_mask is None or np.all(face_mask):
         return all_faces
     m = np.asarray(face_mask, bool)
-    masked = weighted_vertex_normals(
-        len(mesh.vertices), mesh.faces[m], mesh.face_normals[m], mesh.face_angles[m]
-    )
+    masked = weighted_vertex_normals(len(mesh.vertices), mesh.faces[m], fn[m], mesh.face_angles[m])
     touched = np.zeros(len(mesh.vertices), bool)
     touched[mesh.faces[m].ravel()] = True
     return np.where(touched[:, None], masked, all_faces)
+
+
+def robust_face_normals(mesh: trimesh.Trimesh, iterations: int = 8) -> tuple[np.ndarray, int]:
+    """Face normals where needle triangles (height below ``NEEDLE_RATIO`` of the longest edge)
+    take the area-weighted normal of their non-needle neighbours: a needle's own normal is
+    float rounding of three nearly collinear points (a CAD fan written to float32 STL), and
+    one wrong normal cuts a face in two for segmentation or makes it unpaintable.
+    Returns (normals, needles replaced)."""
+    normals = np.array(mesh.face_normals)
+    tri = mesh.triangles
+    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    area = mesh.area_faces
+    bad = 2.0 * area < NEEDLE_RATIO * longest**2
+    if not bad.any():
+        return normals, 0
+    a, b = mesh.face_adjacency.T
+    replaced = 0
+    for _ in range(iterations):
+        acc = np.zeros_like(normals)
+        for x, y in ((a, b), (b, a)):
+            sel = bad[x] & ~bad[y]
+            np.add.at(acc, x[sel], normals[y[sel]] * area[y[sel], None])
+        norm = np.linalg.norm(acc, axis=1)
+        fixed = bad & (norm > 0)
+        if not fixed.any():
+            break
+        normals[fixed] = acc[fixed] / norm[fixed, None]
+        replaced += int(fixed.sum())
+        bad &= ~fixed
+    return normals, replaced
 
 
 def refine_long_edges(
@@ -561,15 +600,15 @@ def _paintable(face_normals: np.ndarray, sides: np.ndarray, max_angle_deg: float
     return (face_normals @ sides.T >= cos_max - 1e-12).any(axis=1)
 
 
-def _visible(mesh: trimesh.Trimesh, sides: np.ndarray, max_angle_deg: float) -> np.ndarray:
+def _visible(mesh: trimesh.Trimesh, normals, sides: np.ndarray, max_angle_deg: float):
     """Faces whose centroid has a free line of sight along some spray-side direction."""
     cos_max = np.cos(np.radians(max_angle_deg))
     seen = np.zeros(len(mesh.faces), bool)
     eps = 1e-6 * max(float(mesh.scale), 1.0)
     for side in sides:
-        cand = np.flatnonzero((mesh.face_normals @ side >= cos_max - 1e-12) & ~seen)
+        cand = np.flatnonzero((normals @ side >= cos_max - 1e-12) & ~seen)
         if len(cand):
-            origins = mesh.triangles_center[cand] + eps * mesh.face_normals[cand]
+            origins = mesh.triangles_center[cand] + eps * normals[cand]
             hit = mesh.ray.intersects_any(origins, np.tile(side, (len(cand), 1)))
             seen[cand[~hit]] = True
     return seen
