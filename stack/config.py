@@ -88,6 +88,9 @@ class SegmentationConfig(_Section):
     max_normal_deviation_deg: float = Field(45.0, gt=0, le=180)
     sharp_edge_deg: float = Field(30.0, gt=0, le=180)
     min_patch_area_m2: float = Field(0.005, ge=0)
+    # strips narrower than this merge into a neighbour: a width in mm, "spray" (the spray
+    # spot's width) or null (off)
+    min_patch_width_mm: float | Literal["spray"] | None = "spray"
     target_count: int | None = Field(None, ge=1)
     labels: list[int] | None = None
 

@@ -225,3 +225,18 @@ def test_submesh_carries_patch_local_normals(compound):
     blended = patches.submesh(flank.index, local_normals=False).vertex_normals
     assert (blended[:, 0] > -0.6).any()
     assert patches.summary()["patches"] == 5
+
+
+def test_strip_narrower_than_the_spray_joins_a_neighbour():
+    from stack.surface.corpus import sharp_panel
+
+    wp = workpiece_from_mesh(sharp_panel(), spray_radius_m=0.06)
+    alone = segment(wp, SegmentationOptions(min_patch_width_m=None))
+    merged = segment(wp, SegmentationOptions(min_patch_width_m=0.12))
+    assert len(alone) == 4 and len(merged) == 3
+    bevel = min(alone, key=lambda p: p.area_m2)  # the 49 mm strip between two sharp creases
+    assert bevel.area_m2 == pytest.approx(0.049 * 1.7, rel=0.05)
+    top = merged[0]  # it joins the top, with which it shares as long a seam, the larger one
+    assert top.area_m2 == pytest.approx(alone[0].area_m2 + bevel.area_m2, rel=1e-9)
+    assert top.max_deviation_deg <= 45.0
+    assert any("narrower than 120 mm" in n for n in merged.notes)

@@ -215,7 +215,10 @@ def plan_paths(
         patches = segment(
             workpiece,
             SegmentationOptions(
-                scfg.max_normal_deviation_deg, scfg.sharp_edge_deg, scfg.min_patch_area_m2
+                scfg.max_normal_deviation_deg,
+                scfg.sharp_edge_deg,
+                scfg.min_patch_area_m2,
+                _min_width(scfg.min_patch_width_mm, model),
             ),
             labels=scfg.labels,
             target_count=scfg.target_count,
@@ -257,6 +260,13 @@ def plan_paths(
     with _timed(seconds, "coating"):
         result.coating = check_coating(result, program_from_strokes(strokes))
     return result
+
+
+def _min_width(width_mm: float | str | None, model: DepositionModel) -> float | None:
+    """segmentation.min_patch_width_mm: a number, null (off) or 'spray' (the spot's width)."""
+    if width_mm == "spray":
+        return 2.0 * model.extent_m[0]
+    return None if width_mm is None else float(width_mm) * MM
 
 
 def _load_workpiece(*args, **kwargs) -> Workpiece:

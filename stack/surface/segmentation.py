@@ -44,6 +44,11 @@ class SegmentationOptions:
     max_normal_deviation_deg: float = 45.0
     sharp_edge_deg: float = 30.0
     min_patch_area_m2: float = 0.005
+    #: a patch narrower than this (mean width 2 area / perimeter) between others is merged
+    #: into its most similar neighbour when the union stays within the normal deviation;
+    #: None = off. The planner passes the spray width: a strip narrower than the spot cannot
+    #: carry a raster of its own and starves or floods between its neighbours'.
+    min_patch_width_m: float | None = None
 
     def __post_init__(self):
         if not 0 < self.max_normal_deviation_deg <= 180:
@@ -54,6 +59,8 @@ class SegmentationOptions:
             raise ConfigError(f"sharp_edge_deg must be in (0, 180], got {self.sharp_edge_deg}")
         if not self.min_patch_area_m2 >= 0:
             raise ConfigError(f"min_patch_area_m2 must be >= 0, got {self.min_patch_area_m2}")
+        if self.min_patch_width_m is not None and not self.min_patch_width_m >= 0:
+            raise ConfigError(f"min_patch_width_m must be >= 0, got {self.min_patch_width_m}")
 
 
 @dataclass(frozen=True)
@@ -186,6 +193,8 @@ def segment(
                 f": painted by whole-part passes, one set per view ({face_patch.max() + 1})"
             )
             return _build(workpiece, face_patch, options, notes, whole_part=True)
+        if options.min_patch_width_m and target_count is None:
+            face_patch = _merge_narrow(graph, options, face_patch, notes)
         if target_count is not None:
             if int(target_count) != target_count or target_count < 1:
                 raise ConfigError(f"target_count must be a positive integer, got {target_count}")
@@ -214,6 +223,7 @@ class _FaceGraph:
         self.edge_len = np.linalg.norm(
             mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1
         )
+        self.perimeter = mesh.edges_unique_length[mesh.faces_unique_edges].sum(axis=1)
 
     def smooth_csr(self, sharp_deg: float) -> sp.csr_matrix:
         smooth = self.angles <= np.radians(sharp_deg)
@@ -371,11 +381,67 @@ def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
         face_patch = _compact(face_patch)
 
 
+def _merge_narrow(g: _FaceGraph, opt: SegmentationOptions, face_patch, notes) -> np.ndarray:
+    """Merge strips narrower than ``min_patch_width_m`` into a neighbour, narrowest first: the
+    one sharing the longest seam, then the largest, whose union with the strip keeps every
+    face within the normal deviation of the union's mean normal."""
+    cos_max = np.cos(np.radians(opt.max_normal_deviation_deg))
+    merged = []
+    tried: set[int] = set()
+    while True:
+        area, nsum = _patch_stats(g, face_patch)
+        pairs, seam_len = _patch_pairs(g, face_patch)
+        painted = face_patch >= 0
+        k = len(area)
+        outline = np.bincount(face_patch[painted], g.perimeter[painted], minlength=k)
+        same = (face_patch[g.pairs[:, 0]] == face_patch[g.pairs[:, 1]]) & (
+            face_patch[g.pairs[:, 0]] >= 0
+        )
+        inside = np.bincount(face_patch[g.pairs[same, 0]], g.edge_len[same], minlength=k)
+        width = 2.0 * area / np.maximum(outline - 2.0 * inside, 1e-12)
+        done = False
+        for p in np.argsort(width):
+            if width[p] >= opt.min_patch_width_m:
+                break
+            key = int(face_patch[np.flatnonzero(face_patch == p)[0]])
+            touch = (pairs == p).any(axis=1)
+            if not touch.any() or key in tried:
+                continue
+            others = pairs[touch].sum(axis=1) - p
+            # the neighbour sharing the longest seam (then the largest) whose union with the
+            # strip stays within the deviation: the strip becomes the margin of its raster
+            best = None
+            for j in np.lexsort((-area[others], -seam_len[touch])):
+                q = int(others[j])
+                union = (face_patch == p) | (face_patch == q)
+                if np.all(g.normals[union] @ _unit(nsum[p] + nsum[q]) >= cos_max - 1e-9):
+                    best = q
+                    break
+            if best is not None:
+                merged.append((float(width[p]), float(area[p])))
+                face_patch = _compact(np.where(face_patch == p, best, face_patch))
+                done = True
+            if done:
+                break
+            tried.add(key)
+        if not done:
+            break
+    if merged and notes is not None:
+        notes.append(
+            f"{len(merged)} strip patch(es) narrower than {opt.min_patch_width_m * 1e3:.0f} mm "
+            f"(the spray width; {', '.join(f'{w * 1e3:.0f} mm' for w, _ in merged)}) merged "
+            "into a neighbour"
+        )
+    return face_patch
+
+
 def _reach_count(g, opt, face_patch, target, notes) -> np.ndarray:
     dev = opt.max_normal_deviation_deg
     while face_patch.max() + 1 < target and dev > 5.0:
         dev *= 0.75
-        tighter = SegmentationOptions(dev, opt.sharp_edge_deg, opt.min_patch_area_m2)
+        tighter = SegmentationOptions(
+            dev, opt.sharp_edge_deg, opt.min_patch_area_m2, opt.min_patch_width_m
+        )
         face_patch = _grow_and_merge(g, tighter)
     have = int(face_patch.max()) + 1
     if have < target:
