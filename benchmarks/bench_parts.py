@@ -14,13 +14,9 @@ import json
 import tempfile
 import time
 
-import numpy as np
-
 from stack.config import PathsConfig, parse_config
 from stack.jobs.paths import plan_paths
-from stack.surface.coating import area_film
 from stack.surface.corpus import CORPUS_NAMES, write_corpus
-from stack.surface.raster import program_from_strokes
 
 
 def bench(part, subdivide: bool | None = None) -> dict:
@@ -36,10 +32,7 @@ def bench(part, subdivide: bool | None = None) -> dict:
         return {"part": part.name, "error": f"{type(exc).__name__}: {exc}"[:160]}
     wall = time.perf_counter() - t0
     c = result.coating
-    q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
-    painted = np.flatnonzero(result.patches.face_patch >= 0)
-    area = area_film(result.workpiece.mesh, painted, c.vertex_ids, c.vertex_film_um, q_d, tol)
-    sprayed = result.model.flow_um_m2_s() * program_from_strokes(result.strokes).spray_time_s
+    area = c.area
     s = c.samples
     return {
         "part": part.name,
@@ -49,8 +42,8 @@ def bench(part, subdivide: bool | None = None) -> dict:
         "within_tolerance_200": s.within_tolerance_fraction,
         "film_200_um": {"mean": s.mean, "min": s.min, "max": s.max, "std": s.std},
         "area": area.to_json(),
-        "transfer_efficiency": area.film_on_part_ml / sprayed if sprayed > 0 else 0.0,
-        "sprayed_ml": sprayed,
+        "transfer_efficiency": c.transfer_efficiency,
+        "sprayed_ml": c.sprayed_ml,
         "seconds": round(wall, 2),
         "notes": result.summary()["notes"],
     }

@@ -47,9 +47,9 @@ class WorkpieceConfig(_Section):
     # auto: refine a mesh too coarse for the spray radius and say so; true: the same, asked
     # for; false: refuse it (the opt-out)
     subdivide: bool | Literal["auto"] = "auto"
-    # also drop faces no spray side can see (multi-body scenes); auto: on for files with
-    # several bodies
-    occlusion: bool | Literal["auto"] = "auto"
+    # drop (and report) faces facing the gun that no spray side can see: covered by another
+    # body or an overhang; auto: only for files with several bodies
+    occlusion: bool | Literal["auto"] = True
 
     @field_validator("spray_side", mode="before")
     @classmethod
@@ -103,6 +103,8 @@ class SeamTuningConfig(_Section):
 
 class CoatingConfig(_Section):
     samples: int = Field(200, ge=10, le=100000)
+    # points spread uniformly by area that judge the film over the whole painted surface
+    area_samples: int = Field(5000, ge=100, le=1000000)
     seed: int = 0
     occlusion: bool = True
     # volume solids of the paint: wet paint volume = film volume / volume_solids

@@ -59,7 +59,7 @@ def test_coarse_sharp_panel_is_refined_and_judged_over_its_area(corpus):
     assert result.workpiece.repairs["subdivided_faces"] > 0
     assert result.coating.samples.within_tolerance_fraction >= 0.95
     assert area.in_tolerance >= 0.99
-    assert area.min_um == pytest.approx(result.coating.vertex_film_um.min())
+    assert area.min_um <= result.coating.vertex_film_um.min() and area.samples == 5000
     assert area.area_m2 == pytest.approx(result.workpiece.paintable_area_m2, rel=1e-6)
 
 

@@ -33,7 +33,7 @@ from stack.surface.coating import (
     AreaFilm,
     SprayProgram,
     ThicknessStats,
-    area_film,
+    area_samples,
     even_surface_samples,
     plot_thickness_histogram,
     plot_thickness_map,
@@ -69,6 +69,8 @@ class CoatingCheck:
     samples: ThicknessStats
     seam_band: ThicknessStats | None
     area: AreaFilm | None = None  # over the whole painted surface
+    area_points: np.ndarray | None = None  # the uniform area samples it was judged at
+    area_normals: np.ndarray | None = None
     sprayed_ml: float = 0.0  # film volume the gun sprayed (flow x valve-open time)
     volume_solids: float = 1.0
 
@@ -289,19 +291,24 @@ def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
     cfg, wp, patches = result.config, result.workpiece, result.patches
     mesh = wp.mesh
     occluder = mesh if cfg.coating.occlusion else None
+    painted_faces = np.flatnonzero(patches.face_patch >= 0)
     if result.coating is not None:
         vertex_ids = result.coating.vertex_ids
         points, normals = result.coating.sample_points, result.coating.sample_normals
+        a_points, a_normals = result.coating.area_points, result.coating.area_normals
     else:
-        painted_faces = np.flatnonzero(patches.face_patch >= 0)
         vertex_ids = np.unique(mesh.faces[painted_faces])
         points, normals = even_surface_samples(
             mesh, wp.vertex_normals, painted_faces, cfg.coating.samples, cfg.coating.seed
+        )
+        a_points, a_normals = area_samples(
+            mesh, wp.vertex_normals, painted_faces, cfg.coating.area_samples, cfg.coating.seed
         )
     film = predict_thickness(
         result.model, program, mesh.vertices[vertex_ids], wp.vertex_normals[vertex_ids], occluder
     )
     sample_film = predict_thickness(result.model, program, points, normals, occluder)
+    area_film_um = predict_thickness(result.model, program, a_points, a_normals, occluder)
     q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
     band = None
     if patches.seams:
@@ -312,7 +319,6 @@ def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
         in_band = near <= max(result.model.extent_m)
         if in_band.any():
             band = ThicknessStats.of(film[in_band], q_d, tol)
-    painted_faces = np.flatnonzero(patches.face_patch >= 0)
     return CoatingCheck(
         vertex_ids,
         film,
@@ -322,7 +328,17 @@ def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
         ThicknessStats.of(film, q_d, tol),
         ThicknessStats.of(sample_film, q_d, tol),
         band,
-        area=area_film(mesh, painted_faces, vertex_ids, film, q_d, tol),
+        area=AreaFilm.of(
+            float(mesh.area_faces[painted_faces].sum()),
+            a_points,
+            area_film_um,
+            mesh.vertices[vertex_ids],
+            film,
+            q_d,
+            tol,
+        ),
+        area_points=a_points,
+        area_normals=a_normals,
         sprayed_ml=result.model.flow_um_m2_s() * program.spray_time_s,
         volume_solids=cfg.coating.volume_solids,
     )

@@ -237,7 +237,9 @@ def _visible(ray, points, normals, guns, i, j, stride) -> np.ndarray:
     locations, ray_index, _ = ray.intersects_location(origins, directions, multiple_hits=False)
     if len(ray_index):
         hit_dist = np.linalg.norm(locations - origins[ray_index], axis=1)
-        blocked[ray_index[hit_dist < length[ray_index] - 1e-4]] = True
+        # a point on a concave corner lies on the wall too: its ray starts inside that wall
+        far = hit_dist > 2 * offset
+        blocked[ray_index[far & (hit_dist < length[ray_index] - 1e-4)]] = True
     return ~blocked[inverse]
 
 
@@ -394,9 +396,10 @@ def plot_thickness_histogram(
 class AreaFilm:
     """Film judged over the whole painted surface, not only at gauge points.
 
-    Each painted vertex stands for a third of the painted faces around it; ``in_tolerance``
-    is the area share within target ± tolerance; ``min_at`` / ``max_at`` are where the
-    thinnest and thickest film is (m). Volumes are film volumes in mL (1 µm·m² = 1 mL).
+    From points spread uniformly by area over the painted faces (each stands for an equal
+    share of the area) plus every painted vertex for the extremes: ``in_tolerance`` is the
+    area share within target ± tolerance; ``min_at`` / ``max_at`` are where the thinnest and
+    thickest film is (m). ``film_on_part_ml`` is the film volume (1 µm·m² = 1 mL).
     """
 
     area_m2: float
@@ -408,6 +411,7 @@ class AreaFilm:
     max_um: float
     max_at: tuple[float, float, float]
     film_on_part_ml: float
+    samples: int
 
     def to_json(self) -> dict:
         return {
@@ -420,37 +424,53 @@ class AreaFilm:
             "max_um": self.max_um,
             "max_at_m": list(self.max_at),
             "film_on_part_ml": self.film_on_part_ml,
+            "area_samples": self.samples,
         }
 
+    @classmethod
+    def of(
+        cls,
+        area_m2: float,
+        points: np.ndarray,
+        film_um: np.ndarray,
+        extra_points: np.ndarray,
+        extra_film_um: np.ndarray,
+        target_um: float,
+        tolerance_um: float,
+    ) -> AreaFilm:
+        """``points`` uniform by area; ``extra_*`` (vertices) only count for min and max."""
+        film_um = np.asarray(film_um, float)
+        if film_um.size == 0:
+            raise ConfigError("no area samples to judge the coating on")
+        allp = np.vstack([points, extra_points])
+        allf = np.concatenate([film_um, extra_film_um])
+        lo, hi = int(np.argmin(allf)), int(np.argmax(allf))
+        mean = float(film_um.mean())
+        return cls(
+            area_m2=float(area_m2),
+            in_tolerance=float(np.mean(np.abs(film_um - target_um) <= tolerance_um)),
+            mean_um=mean,
+            std_um=float(film_um.std()),
+            min_um=float(allf[lo]),
+            min_at=tuple(round(float(c), 4) for c in allp[lo]),
+            max_um=float(allf[hi]),
+            max_at=tuple(round(float(c), 4) for c in allp[hi]),
+            film_on_part_ml=mean * float(area_m2),
+            samples=int(film_um.size),
+        )
 
-def area_film(
+
+def area_samples(
     mesh: trimesh.Trimesh,
+    vertex_normals: np.ndarray,
     faces: np.ndarray,
-    vertex_ids: np.ndarray,
-    vertex_film_um: np.ndarray,
-    target_um: float,
-    tolerance_um: float,
-) -> AreaFilm:
-    """Area-weighted film statistics over ``faces`` from the film at ``vertex_ids``."""
+    count: int = 5000,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` points uniformly random by area over ``faces``, with interpolated normals."""
     faces = np.asarray(faces)
-    film = np.zeros(len(mesh.vertices))
-    film[vertex_ids] = vertex_film_um
-    corner = np.repeat(mesh.area_faces[faces] / 3.0, 3)
-    weight = np.bincount(mesh.faces[faces].ravel(), corner, minlength=len(mesh.vertices))
-    ids = np.flatnonzero(weight > 0)
-    w, f = weight[ids], film[ids]
-    area = float(w.sum())
-    mean = float(w @ f / area)
-    inside = np.abs(f - target_um) <= tolerance_um
-    lo, hi = ids[np.argmin(f)], ids[np.argmax(f)]
-    return AreaFilm(
-        area_m2=area,
-        in_tolerance=float(w[inside].sum() / area),
-        mean_um=mean,
-        std_um=float(np.sqrt(w @ (f - mean) ** 2 / area)),
-        min_um=float(film[lo]),
-        min_at=tuple(round(float(c), 4) for c in mesh.vertices[lo]),
-        max_um=float(film[hi]),
-        max_at=tuple(round(float(c), 4) for c in mesh.vertices[hi]),
-        film_on_part_ml=float(w @ f),
-    )
+    sub = mesh.submesh([faces], append=True, repair=False)
+    points, tri = trimesh.sample.sample_surface(sub, count, seed=seed)
+    bary = trimesh.triangles.points_to_barycentric(sub.triangles[tri], points)
+    vn = np.asarray(vertex_normals)[mesh.faces[faces[tri]]]
+    return points, _unit(np.einsum("ij,ijk->ik", bary, vn))

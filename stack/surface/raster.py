@@ -201,6 +201,10 @@ def _convex_seams(patches: Patches, index: int) -> dict[int, bool]:
     return out
 
 
+#: boundary neighbour code of a wall (an unpainted face rising from the patch)
+WALL = -2
+
+
 class _PatchSurface:
     """A patch's mesh with normal interpolation and boundary classification."""
 
@@ -212,6 +216,7 @@ class _PatchSurface:
         boundary_rows = trimesh.grouping.group_rows(edges, require_count=1)
         boundary = np.unique(edges[boundary_rows])
         neighbour = np.full(len(patches.workpiece.mesh.vertices), -1)
+        neighbour[patches.wall_vertices(index)] = WALL
         for seam in patches.seams:
             if index in seam.patches:
                 other = seam.patches[1] if seam.patches[0] == index else seam.patches[0]
@@ -237,6 +242,8 @@ class _PatchSurface:
             return "free"
         _, nearest = self.boundary_tree.query(points)
         nb = self.boundary_neighbour[np.atleast_1d(nearest)]
+        if (nb == WALL).mean() > 0.5:
+            return "owned"  # a stroke along the wall's foot: from beside it the wall shadows
         if (nb >= 0).mean() <= 0.5:
             return "free"
         other = int(np.bincount(nb[nb >= 0]).argmax())
@@ -733,7 +740,7 @@ def tune_seam_speeds(
     normals: np.ndarray | None = None,
     scope: str = "seams",
 ) -> tuple[list[Stroke], SeamTuning | None]:
-    """Re-time strokes near patch seams so the seams are neither starved nor flooded (§1).
+    """Re-time strokes near patch seams and walls so they are neither starved nor flooded (§1).
 
     Rasters of two patches overlap or leave a gap where they meet, the more so across a crease.
     Film scales as 1/v, so for every stroke pose within (footprint radius + one spacing) of a
@@ -746,14 +753,17 @@ def tune_seam_speeds(
 
     if scope not in ("seams", "all"):
         raise ConfigError(f"seam tuning scope must be 'seams' or 'all', got {scope!r}")
-    if not patches.seams and scope == "seams":
+    walls = np.zeros(0, np.int64) if patches.whole_part else patches.wall_vertices()
+    if not patches.seams and not len(walls) and scope == "seams":
         return strokes, None
     mesh = patches.workpiece.mesh
     if points is None:
         painted = np.unique(mesh.faces[patches.face_patch >= 0])
         points, normals = mesh.vertices[painted], patches.workpiece.vertex_normals[painted]
-    if patches.seams:
-        seam_vertices = np.unique(np.concatenate([s.edges.ravel() for s in patches.seams]))
+    if patches.seams or len(walls):
+        seam_vertices = np.unique(
+            np.concatenate([walls, *[s.edges.ravel() for s in patches.seams]])
+        ).astype(np.int64)
         seam_tree = cKDTree(mesh.vertices[seam_vertices])
     else:
         seam_tree = None

@@ -132,6 +132,21 @@ class Patches:
             return patch.faces
         return core
 
+    def wall_vertices(self, index: int | None = None) -> np.ndarray:
+        """Vertices where a painted face (of patch ``index``, or any) meets an unpainted face
+        rising from it (a concave edge sharper than 45 deg: a tray's or a pocket's wall).
+        The wall shadows oblique spray, so the raster lays a stroke along its foot."""
+        mesh = self.workpiece.mesh
+        fp, normals = self.face_patch, self.workpiece.face_normals
+        pairs = mesh.face_adjacency
+        concave = ~mesh.face_adjacency_convex
+        out = []
+        for x, y in ((pairs[:, 0], pairs[:, 1]), (pairs[:, 1], pairs[:, 0])):
+            mine = fp[x] >= 0 if index is None else fp[x] == index
+            steep = np.einsum("ij,ij->i", normals[x], normals[y]) < np.cos(np.radians(45.0))
+            out.append(mesh.face_adjacency_edges[mine & (fp[y] < 0) & concave & steep])
+        return np.unique(np.concatenate(out).ravel())
+
     def submesh(self, i: int, local_normals: bool = True, core: bool = False) -> trimesh.Trimesh:
         """Patch ``i`` as its own mesh; ``metadata["vertex_index"]`` maps to workpiece vertices.
 
