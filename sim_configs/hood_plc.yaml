@@ -24,10 +24,7 @@ hardware:
     simulate: true            # start the simulated PLC on 127.0.0.1 (ephemeral port)
     device_id: 1
     timeout_s: 0.1            # one request
-    # older feedback is a fault (default 40 ms). This lock-step demo runs on ordinary, shared
-    # hosts where a thread can be 20-45 ms late now and then and more under load, so it
-    # allows 250 ms of host time per exchange; the PLC watchdog runs on the simulated clock
-    max_snapshot_age_s: 0.25
+    max_snapshot_age_s: 0.04  # older feedback is a fault (real time: host clock)
     paint_pressure_min: 1.5   # bar
     # watchdog_s: the PLC's heartbeat watchdog; default 3 control periods, at least 20 ms.
     # This lock-step demo runs it on the simulated clock; for --realtime on an ordinary host

@@ -47,7 +47,6 @@ def cell(realtime: bool = False, **options) -> tuple[CellBackend, ModbusPlcBacke
         robot=PAINT6, control_period_s=DT, initial_q=traj.q[0], simulated_time=not realtime
     )
     options.setdefault("simulate", True)
-    options.setdefault("max_snapshot_age_s", 0.1)  # host hiccups of 20-45 ms are no PLC fault
     plc = ModbusPlcBackend.create(ModbusPlcOptions(**options), context)
     arm = FakeBackend.create(FakeOptions(), context)
     be = CellBackend({"arm": arm, "valve": plc, "io": plc})
@@ -152,7 +151,7 @@ def test_lock_step_run_completes_and_reports_modbus_figures(tmp_path):
     [
         ("no_answer", {}, LINK_FAILED),
         ("drop_connection", {}, LINK_FAILED),
-        ("slow_answers", {"delay_s": 0.06}, LINK_FAILED),
+        ("slow_answers", {"delay_s": 0.15}, LINK_FAILED),  # past the 100 ms request timeout
         ("exception", {"table": "discrete_input", "address": 2, "code": 4}, "exception 4"),
         ("valve_stuck_open", {}, "valve position disagrees"),
         ("pressure_drop", {"pressure_bar": 0.2}, "paint pressure low"),
@@ -213,6 +212,23 @@ def test_plc_killed_mid_stroke_in_real_time(tmp_path):
     assert not flowing
     assert closed - kill_t <= wd + GUN_CLOSE + 0.1  # + a scan and host hiccups
     assert "watchdog closes the valve" in json.dumps(events)
+
+
+def test_slow_answers_in_real_time_make_the_snapshot_too_old(tmp_path):
+    """Answers 50 ms late (a write takes two datastore calls: 100 ms), within the 300 ms
+    request timeout: an exchange takes 200 ms, so the snapshot ages past 100 ms; real time."""
+    summary, events, report, plc, arm_enabled = run(
+        tmp_path,
+        realtime=True,
+        timeout_s=0.3,
+        watchdog_s=0.5,
+        max_snapshot_age_s=0.1,
+        **fault("slow_answers", 1.0, delay_s=0.05),
+    )
+    stopped_safely(summary, events, plc, arm_enabled)
+    assert "no answer from PLC for" in summary.stop_reason
+    assert report["link_lost"] is None  # the link held: the valve was closed by command
+    assert not plc.plc.program.watchdog_trips
 
 
 def test_reset_after_a_lost_link_reconnects(tmp_path):

@@ -57,6 +57,9 @@ class ModbusPlcOptions(LinkOptions):
     register_map: RegisterMap = Field(default_factory=default_map)
     # a snapshot older than this is a fault ("no answer from PLC for 40 ms")
     max_snapshot_age_s: float = Field(0.04, gt=0, le=5)
+    # lock-step only: host time one exchange may take before it is a fault; None = until it
+    # completes or a request times out (host stalls on a shared machine are no PLC fault)
+    lockstep_deadline_s: float | None = Field(None, gt=0, le=60)
     # the PLC program's heartbeat watchdog (None: 3 control periods, at least 20 ms); the
     # simulated PLC runs it, for a real PLC it is what its program is declared to do
     watchdog_s: float | None = Field(None, ge=0.005, le=10)
@@ -435,9 +438,12 @@ class ModbusPlcBackend(Backend):
         if self.plc is not None:
             self.plc.advance_to(self._plc_time)
         if self.worker.running:
-            # lock-step: the exchange is part of the simulated step, but it gets no more host
-            # time than a real-time loop would give it before calling the snapshot stale
-            budget = self.options.max_snapshot_age_s
+            # lock-step: the exchange is part of the simulated step (simulated time stands
+            # still meanwhile); each request is bounded by timeout_s, so is the wait
+            o, w = self.options, self.worker
+            budget = o.lockstep_deadline_s
+            if budget is None:
+                budget = o.timeout_s * (len(w.commands) + len(w.blocks) + 1) + 1.0
             t0 = time.perf_counter()
             if not self.worker.step(self._plc_time, budget) and self.stall is None:
                 waited = time.perf_counter() - t0
