@@ -478,10 +478,14 @@ class SimulatedPlc:
         return None
 
     async def _scanner(self) -> None:
+        """Host clock: a scan every ``scan_period_s``. External clock: scans come from
+        :meth:`advance_to` and the requests only."""
+        if self.clock == "external":
+            await self._stop.wait()
+            return
         while not self._stop.is_set():
-            if self.clock == "host":
-                with self.lock:
-                    self._scan()
+            with self.lock:
+                self._scan()
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), self.options.scan_period_s)
 
