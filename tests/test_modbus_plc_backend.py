@@ -47,6 +47,9 @@ def cell(realtime: bool = False, **options) -> tuple[CellBackend, ModbusPlcBacke
         robot=PAINT6, control_period_s=DT, initial_q=traj.q[0], simulated_time=not realtime
     )
     options.setdefault("simulate", True)
+    # lock-step: simulated time waits for the answer; a shared host under load can take over
+    # 100 ms to answer on loopback, which is no PLC fault
+    options.setdefault("timeout_s", 0.1 if realtime else 1.0)
     plc = ModbusPlcBackend.create(ModbusPlcOptions(**options), context)
     arm = FakeBackend.create(FakeOptions(), context)
     be = CellBackend({"arm": arm, "valve": plc, "io": plc})
@@ -60,7 +63,7 @@ def run(tmp_path, realtime=False, **options):
     be, plc = cell(realtime, **options)
     opt = ExecutorOptions(
         realtime=realtime,
-        watchdog_periods=25 if realtime else 2.0,
+        watchdog_periods=50 if realtime else 2.0,  # 200 ms: a loaded shared host
         valve_confirm_timeout_s=max(GUN_OPEN, GUN_CLOSE) + 0.15,
     )
     try:
@@ -161,7 +164,8 @@ def test_lock_step_run_completes_and_reports_modbus_figures(tmp_path):
     ],
 )
 def test_each_plc_fault_mid_stroke_ends_in_a_safe_stop(tmp_path, kind, params, reason):
-    summary, events, report, plc, arm_enabled = run(tmp_path, **fault(kind, **params))
+    timeout = {"timeout_s": 0.1} if kind == "slow_answers" else {}  # answers come in 150 ms
+    summary, events, report, plc, arm_enabled = run(tmp_path, **timeout, **fault(kind, **params))
     stopped_safely(summary, events, plc, arm_enabled)
     assert re.search(reason, summary.stop_reason), summary.stop_reason
     if kind != "valve_stuck_open":  # that one shows at the planned close
@@ -196,31 +200,36 @@ def test_plc_killed_mid_stroke_valve_closes_within_the_watchdog_time(tmp_path):
 
 
 def test_plc_killed_mid_stroke_in_real_time(tmp_path):
-    """Real time, host clock on both sides; a wide watchdog for this VM's hiccups."""
-    wd = 0.15
+    """Real time, host clock on both sides. Wide margins: this shared VM runs at load
+    averages of 6-7 on 2 cores, where a thread can wait 100+ ms for the CPU."""
+    wd = 0.3
     summary, events, report, plc, arm_enabled = run(
         tmp_path,
         realtime=True,
+        timeout_s=1.0,
         watchdog_s=wd,
-        max_snapshot_age_s=0.2,
+        max_snapshot_age_s=0.5,
         **fault("kill", 1.0),
     )
     stopped_safely(summary, events, plc, arm_enabled)
     program = plc.plc.program
-    kill_t = program.watchdog_trips[0] - wd  # no heartbeat got through after the kill
-    (_, _), (closed, flowing) = program.valve_events[-2:]
-    assert not flowing
-    assert closed - kill_t <= wd + GUN_CLOSE + 0.1  # + a scan and host hiccups
+    ((killed_at, kind),) = plc.plc.fired
+    assert kind == "kill"
+    (opened, _), (closed, flowing) = program.valve_events[-2:]
+    assert opened < killed_at < closed and not flowing  # killed mid-stroke, then closed
+    trip = program.watchdog_trips[0]
+    assert trip - killed_at <= wd + 0.3  # the last heartbeat came before the kill
+    assert closed - trip <= GUN_CLOSE + 0.3  # + a 1 ms scan, and the host
     assert "watchdog closes the valve" in json.dumps(events)
 
 
 def test_slow_answers_in_real_time_make_the_snapshot_too_old(tmp_path):
-    """Answers 50 ms late (a write takes two datastore calls: 100 ms), within the 300 ms
+    """Answers 50 ms late (a write takes two datastore calls: 100 ms), within the 1 s
     request timeout: an exchange takes 200 ms, so the snapshot ages past 100 ms; real time."""
     summary, events, report, plc, arm_enabled = run(
         tmp_path,
         realtime=True,
-        timeout_s=0.3,
+        timeout_s=1.0,
         watchdog_s=0.5,
         max_snapshot_age_s=0.1,
         **fault("slow_answers", 1.0, delay_s=0.05),

@@ -306,6 +306,7 @@ class SimulatedPlc:
         self._hang: asyncio.Event | None = None
         self.address: tuple[str, int] | None = None
         self.killed = False
+        self.fired: list[tuple[float, str]] = []  # (PLC time, kind) of each applied fault
 
     # ------------------------------------------------------------------ clock
     def now(self) -> float:
@@ -360,6 +361,7 @@ class SimulatedPlc:
 
     def _apply(self, f: PlcFault) -> None:
         p = self.program
+        self.fired.append((self.now(), f.kind))
         log.warning("simulated PLC: fault %s at %.3f s", f.kind, self.now())
         if f.kind in ("no_answer", "slow_answers", "exception"):
             self._active[f.kind] = f
