@@ -306,6 +306,7 @@ class SimulatedPlc:
         self._hang: asyncio.Event | None = None
         self.address: tuple[str, int] | None = None
         self.killed = False
+        self.fired: list[tuple[float, str]] = []  # (PLC time, kind) of each applied fault
 
     # ------------------------------------------------------------------ clock
     def now(self) -> float:
@@ -360,6 +361,7 @@ class SimulatedPlc:
 
     def _apply(self, f: PlcFault) -> None:
         p = self.program
+        self.fired.append((self.now(), f.kind))
         log.warning("simulated PLC: fault %s at %.3f s", f.kind, self.now())
         if f.kind in ("no_answer", "slow_answers", "exception"):
             self._active[f.kind] = f
@@ -478,10 +480,14 @@ class SimulatedPlc:
         return None
 
     async def _scanner(self) -> None:
+        """Host clock: a scan every ``scan_period_s``. External clock: scans come from
+        :meth:`advance_to` and the requests only."""
+        if self.clock == "external":
+            await self._stop.wait()
+            return
         while not self._stop.is_set():
-            if self.clock == "host":
-                with self.lock:
-                    self._scan()
+            with self.lock:
+                self._scan()
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), self.options.scan_period_s)
 
