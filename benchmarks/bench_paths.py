@@ -2,7 +2,10 @@
 and coating throughput in point-samples per second.
 
 Run: .venv/bin/python benchmarks/bench_paths.py [--parts hood compound plate] [--json]
+     .venv/bin/python benchmarks/bench_paths.py --plan sim_configs/hood.yaml   (through IK + timing)
 Targets (issue 3): demo:hood ≥ 98 % of 200 points in 50 ± 10 µm; hood chain < 10 s.
+Issue 14 (--plan, the timed trajectory): hood ≥ 99.9 % of the painted area in tolerance, axis
+tilt < 0.2° on painted samples, film std ≤ 1.5 µm.
 """
 
 from __future__ import annotations
@@ -50,11 +53,40 @@ def bench(part: str) -> dict:
     }
 
 
+def bench_plan(cell: str) -> dict:
+    """`spraystack plan` on a cell: film over the painted area and axis tilt while painting."""
+    from pathlib import Path
+
+    from stack.cli.plan import load_cell
+    from stack.jobs.plan import plan_cell
+
+    cfg, base = load_cell(Path(cell))
+    t0 = time.perf_counter()
+    result = plan_cell(cfg, base)
+    wall = time.perf_counter() - t0
+    tilt = np.degrees(result.joint_path.angle_error_rad)[result.gun_path.valve_on]
+    report = result.report()
+    return {
+        "cell": cell,
+        "wall_s": round(wall, 2),
+        "ik_s": round(result.seconds.get("ik", float("nan")), 2),
+        "within_tolerance_200": report["thickness_um"]["within_tolerance_fraction"],
+        "area": report["coating"]["area"],
+        "transfer_efficiency": report["coating"]["transfer_efficiency"],
+        "tilt_painted_deg": {"mean": float(tilt.mean()), "max": float(tilt.max())},
+        "tool_speed_within_2pct_fraction": report["tool_speed_within_2pct_fraction"],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--parts", nargs="+", default=["hood", "compound", "plate"])
+    parser.add_argument("--plan", metavar="CELL.yaml", help="run plan on this cell instead")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    if args.plan:
+        print(json.dumps(bench_plan(args.plan), indent=None if not args.json else 2))
+        return
     rows = [bench(p) for p in args.parts]
     if args.json:
         print(json.dumps(rows, indent=2))
