@@ -261,3 +261,44 @@ def test_a_refused_run_puts_the_previous_one_back(tmp_path, plate_run):
     assert sorted(p.name for p in out.iterdir()) == ["run.json"]
     assert json.loads((out / "run.json").read_text()) == {"earlier": True}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.yaml", "o"]
+
+
+def test_run_of_a_saved_plan_does_not_plan_the_part_again(tmp_path, plate_run, monkeypatch):
+    """The plan saved its film points and prediction: `run --trajectory` only loads the
+    part, and reports the same planned film as the run that planned it."""
+    import stack.jobs.run as run_job
+
+    out, first = plate_run
+
+    def no_replanning(*args, **kwargs):
+        raise AssertionError("run --trajectory planned the part again")
+
+    monkeypatch.setattr(run_job, "plan_paths", no_replanning)
+    monkeypatch.setattr(run_job, "check_coating", no_replanning)
+    cfg = tmp_path / "cell.yaml"
+    cfg.write_text(PLATE_CELL.read_text().replace("meshcat: true", "meshcat: false"))
+    res = run_cli(
+        str(cfg), "--trajectory", str(out / "plan"), "--out", str(tmp_path / "o"), "--json"
+    )
+    assert res.returncode == 0, res.stderr
+    r = json.loads(res.stdout)
+    assert r["completed"] and "prediction" not in r["seconds"]
+    assert r["thickness_um"]["planned"] == first["thickness_um"]["planned"]
+    assert r["thickness_um"]["vertex_difference_um"]["max_abs"] < 1.0
+
+
+def test_an_edited_trajectory_is_predicted_again(tmp_path, plate_run):
+    """Saved film points belong to their trajectory: another file falls back to planning."""
+    import shutil
+
+    from stack.jobs.plan import FilmPoints
+    from stack.motion.trajectory import load_trajectory, write_trajectory
+
+    out, _ = plate_run
+    plan = tmp_path / "plan"
+    shutil.copytree(out / "plan", plan)
+    traj = load_trajectory(plan)
+    assert FilmPoints.load(plan, traj) is not None
+    traj.q[1:-1] += 1e-7  # a different trajectory (well within every check)
+    write_trajectory(plan, traj)
+    assert FilmPoints.load(plan, load_trajectory(plan)) is None

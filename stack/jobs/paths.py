@@ -153,6 +153,30 @@ class PathsResult:
         return out
 
 
+def load_part(
+    cfg: PathsConfig,
+    model: DepositionModel,
+    base: Path | None = None,
+    part: str | None = None,
+    units: str | None = None,
+) -> tuple[Workpiece, list[str]]:
+    """The workpiece as the config places it (and the warnings its loading raised)."""
+    wcfg = cfg.workpiece
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        workpiece = _load_workpiece(
+            part if part is not None else resolve_path(wcfg.mesh, base),
+            units=units or wcfg.units,
+            pose={"xyz": wcfg.pose.xyz, "rpy_deg": wcfg.pose.rpy_deg},
+            spray_side=wcfg.spray_side,
+            max_spray_angle_deg=wcfg.max_spray_angle_deg,
+            spray_radius_m=max(model.extent_m),
+            subdivide=wcfg.subdivide,
+            occlusion=wcfg.occlusion,
+        )
+    return workpiece, [str(w.message) for w in caught]
+
+
 def deposition_model(cfg: PathsConfig, base: Path | None) -> DepositionModel:
     """The configured model, fitted to a stripe test when one is given."""
     paint = cfg.paint
@@ -192,26 +216,15 @@ def plan_paths(
 
     seconds: dict[str, float] = {}
     notes: list[str] = []
-    wcfg = cfg.workpiece
     with _timed(seconds, "deposition"):
         model = deposition_model(cfg, base)
         standoff = cfg.raster.standoff_mm * MM
         overlap = optimise_overlap(
             at_standoff(model, standoff), cfg.paint.target_um, cfg.paint.tolerance_um
         )
-    with _timed(seconds, "workpiece"), warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        workpiece = _load_workpiece(
-            part if part is not None else resolve_path(wcfg.mesh, base),
-            units=units or wcfg.units,
-            pose={"xyz": wcfg.pose.xyz, "rpy_deg": wcfg.pose.rpy_deg},
-            spray_side=wcfg.spray_side,
-            max_spray_angle_deg=wcfg.max_spray_angle_deg,
-            spray_radius_m=max(model.extent_m),
-            subdivide=wcfg.subdivide,
-            occlusion=wcfg.occlusion,
-        )
-    notes += [str(w.message) for w in caught if str(w.message) not in workpiece.notes]
+    with _timed(seconds, "workpiece"):
+        workpiece, caught = load_part(cfg, model, base, part, units)
+    notes += [w for w in caught if w not in workpiece.notes]
     scfg = cfg.segmentation
     with _timed(seconds, "segmentation"):
         patches = segment(

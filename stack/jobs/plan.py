@@ -68,6 +68,74 @@ def planned_spray_program(
     return SprayProgram.from_samples(tcp, axes, time_s, flowing)
 
 
+FILM_POINTS = "film_points.npz"
+
+
+def trajectory_digest(traj) -> str:
+    """sha256 of a trajectory's samples (what a saved prediction belongs to)."""
+    h = hashlib.sha256()
+    for a in (traj.time_s, traj.q, traj.valve_open):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class FilmPoints:
+    """Where a run measures the film — the painted vertices, then the gauge points — with
+    the plan's prediction there. Saved with the plan (``film_points.npz``), so
+    ``run --trajectory`` needs neither the part re-planned nor the film re-predicted."""
+
+    vertex_ids: np.ndarray  # (V,) painted workpiece vertices
+    sample_points: np.ndarray  # (S, 3) gauge points, m
+    sample_normals: np.ndarray  # (S, 3)
+    planned_um: np.ndarray  # (V + S,) predicted film from the timed trajectory
+    painted_faces: np.ndarray  # faces in some patch (for the pictures)
+    trajectory_sha256: str
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertex_ids)
+
+    @classmethod
+    def of(cls, paths: PathsResult, coating: CoatingCheck, traj) -> FilmPoints:
+        return cls(
+            np.asarray(coating.vertex_ids),
+            np.asarray(coating.sample_points, float),
+            np.asarray(coating.sample_normals, float),
+            np.concatenate([coating.vertex_film_um, coating.sample_film_um]),
+            np.flatnonzero(paths.patches.face_patch >= 0),
+            trajectory_digest(traj),
+        )
+
+    def save(self, out: Path) -> None:
+        from stack.io import write_stream_atomic
+
+        arrays = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        arrays["trajectory_sha256"] = np.array(self.trajectory_sha256)
+        write_stream_atomic(Path(out) / FILM_POINTS, lambda f: np.savez_compressed(f, **arrays))
+
+    @classmethod
+    def load(cls, plan_dir: Path, traj) -> FilmPoints | None:
+        """The saved points, or None when the plan has none or they are for another
+        trajectory (an older plan, an edited file): then the part is planned again."""
+        path = Path(plan_dir)
+        path = (path if path.is_dir() else path.parent) / FILM_POINTS
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                fp = cls(*(z[k] for k in cls.__dataclass_fields__ if k != "trajectory_sha256"),
+                         str(z["trajectory_sha256"]))  # fmt: skip
+        except (OSError, ValueError, KeyError):
+            return None
+        if fp.trajectory_sha256 != trajectory_digest(traj):
+            return None
+        n = fp.n_vertices + len(fp.sample_points)
+        if fp.planned_um.shape != (n,) or fp.sample_normals.shape != fp.sample_points.shape:
+            return None
+        return fp
+
+
 @dataclass
 class PlanResult:
     paths: PathsResult
@@ -241,6 +309,7 @@ def write_plan_outputs(result: PlanResult, out: Path, warnings: list[str] | None
 
     write_trajectory(out, result.trajectory)
     paths, c = result.paths, result.coating
+    FilmPoints.of(paths, c, result.trajectory).save(out)
     q_d, tol = paths.config.paint.target_um, paths.config.paint.tolerance_um
     film = np.zeros(len(paths.workpiece.mesh.vertices))
     film[c.vertex_ids] = c.vertex_film_um

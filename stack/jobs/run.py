@@ -22,8 +22,9 @@ from stack.hal.executor import Executor, ExecutorOptions, RunSummary
 from stack.hal.interfaces import DriverContext, SimulatedCell
 from stack.hal.registry import build_cell
 from stack.io import write_json_atomic
-from stack.jobs.paths import PathsResult, check_coating, plan_paths
+from stack.jobs.paths import check_coating, deposition_model, load_part, plan_paths
 from stack.jobs.plan import (
+    FilmPoints,
     cell_identity,
     plan_cell,
     planned_spray_program,
@@ -68,14 +69,9 @@ class RunResult:
     out: Path
 
 
-def predicted_film(paths: PathsResult, traj: TrajectoryFile, model) -> np.ndarray:
-    """The planner's prediction for ``traj`` (commanded TCP path) at the part's painted
-    vertices, then its gauge points: the layout of the simulator's film points."""
-    program = planned_spray_program(
-        model, traj.time_s, traj.q, traj.valve_events, traj.valve_delays
-    )
-    check = check_coating(paths, program)
-    return np.concatenate([check.vertex_film_um, check.sample_film_um])
+def _planned_program(traj: TrajectoryFile, model):
+    """The gun as the file plans it (commanded TCP path, the file's valve delays)."""
+    return planned_spray_program(model, traj.time_s, traj.q, traj.valve_events, traj.valve_delays)
 
 
 def commission(
@@ -100,11 +96,24 @@ def commission(
     plan = None
     if trajectory is None:
         plan = plan_cell(cfg, base, progress=progress)
-        paths, traj, model = plan.paths, plan.trajectory, plan.robot
+        traj, model = plan.trajectory, plan.robot
+        workpiece, deposition = plan.paths.workpiece, plan.paths.model
+        points = FilmPoints.of(plan.paths, plan.coating, traj)
     else:
         traj = load_trajectory(trajectory, robot=desc)
-        paths = plan_paths(cfg, base, progress=progress)
-        model = build_robot_model(desc, base_pose=pose, workpiece=paths.workpiece.mesh)
+        points = FilmPoints.load(trajectory, traj)
+        if points is not None:  # saved with the plan: the part is only loaded
+            deposition = deposition_model(cfg, base)
+            workpiece, _ = load_part(cfg, deposition, base)
+        else:  # an older plan: plan the part again to find the points and predict there
+            paths = plan_paths(cfg, base, progress=progress)
+            workpiece, deposition = paths.workpiece, paths.model
+        model = build_robot_model(desc, base_pose=pose, workpiece=workpiece.mesh)
+        if points is None:
+            t0p = time.perf_counter()
+            check = check_coating(paths, _planned_program(traj, model))
+            points = FilmPoints.of(paths, check, traj)
+            seconds["prediction"] = time.perf_counter() - t0p
     seconds["plan"] = time.perf_counter() - t0
     for device in devices.values():
         step = getattr(device.options, "time_step_s", None)
@@ -118,26 +127,20 @@ def commission(
             (out / "plan").mkdir()
             write_plan_outputs(plan, out / "plan")
 
-        c = paths.coating
-        mesh = paths.workpiece.mesh
-        n_vertices = len(c.vertex_ids)
-        film_points = np.vstack([mesh.vertices[c.vertex_ids], c.sample_points])
-        film_normals = np.vstack([paths.workpiece.vertex_normals[c.vertex_ids], c.sample_normals])
-
-        if plan is not None:  # the plan already predicted these very points from its trajectory
-            planned = np.concatenate([plan.coating.vertex_film_um, plan.coating.sample_film_um])
-        else:
-            t0 = time.perf_counter()
-            planned = predicted_film(paths, traj, model)
-            seconds["prediction"] = time.perf_counter() - t0
+        mesh = workpiece.mesh
+        vertex_ids = points.vertex_ids
+        n_vertices = points.n_vertices
+        film_points = np.vstack([mesh.vertices[vertex_ids], points.sample_points])
+        film_normals = np.vstack([workpiece.vertex_normals[vertex_ids], points.sample_normals])
+        planned = points.planned_um
 
         t0 = time.perf_counter()
         context = DriverContext(
             robot=desc,
             control_period_s=traj.control_period_s,
             base_pose=pose,
-            workpiece=paths.workpiece,
-            deposition_model=paths.model,
+            workpiece=workpiece,
+            deposition_model=deposition,
             film_points=film_points,
             film_normals=film_normals,
             cell_id=cell_identity(cfg),
@@ -175,7 +178,7 @@ def commission(
                 if replay and film is not None:
                     t0 = time.perf_counter()
                     vertex_film = np.zeros(len(mesh.vertices))
-                    vertex_film[c.vertex_ids] = film[:n_vertices]
+                    vertex_film[vertex_ids] = film[:n_vertices]
                     simulator.save_replay(
                         out / "replay.html",
                         film_um=vertex_film,
@@ -233,7 +236,7 @@ def commission(
             "executor": summary.to_json(),
             "seconds": {k: round(v, 3) for k, v in seconds.items()},
         }
-        _plot_run(out, traj, paths, film, n_vertices, c.vertex_ids, q_d, tol, summary)
+        _plot_run(out, traj, workpiece, points, film, q_d, tol, summary)
         written = {p.name for p in out.iterdir() if not p.name.startswith(".")}
         report["files"] = sorted(written | {"run.json"})
         write_json_atomic(out / "run.json", report)
@@ -309,7 +312,7 @@ class _RunDirectory:
             shutil.rmtree(self.previous, ignore_errors=True)
 
 
-def _plot_run(out, traj, paths, film_um, n_vertices, vertex_ids, q_d, tol, summary) -> None:
+def _plot_run(out, traj, workpiece, points, film_um, q_d, tol, summary) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -318,18 +321,18 @@ def _plot_run(out, traj, paths, film_um, n_vertices, vertex_ids, q_d, tol, summa
     from stack.io import save_figure_atomic
     from stack.surface.coating import plot_thickness_map
 
-    mesh = paths.workpiece.mesh
+    mesh = workpiece.mesh
     if film_um is not None:
         film = np.zeros(len(mesh.vertices))
-        film[vertex_ids] = film_um[:n_vertices]
+        film[points.vertex_ids] = film_um[: points.n_vertices]
         plot_thickness_map(
             mesh,
-            np.flatnonzero(paths.patches.face_patch >= 0),
+            points.painted_faces,
             film,
             q_d,
             tol,
             out / "thickness_simulated.png",
-            title=f"{paths.workpiece.name}: film deposited by the simulated cell",
+            title=f"{workpiece.name}: film deposited by the simulated cell",
         )
     log = np.genfromtxt(
         out / "execution_log.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"
