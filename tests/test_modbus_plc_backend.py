@@ -272,3 +272,16 @@ def test_only_mapped_commands_are_written(tmp_path):
         assert plc.plc.program._get(plc.options.register_map.commands.flow_setpoint) == 0.7
     finally:
         be.close()
+
+
+def test_options_are_checked_in_one_line():
+    from pydantic import ValidationError
+
+    for bad, match in (
+        ({"plc": {"watchdog_s": 0.1}}, "set watchdog_s of the driver"),
+        ({"simulate": True, "transport": "rtu", "serial": {"port": "/dev/x"}}, "not RTU"),
+        ({"valve_lead_s": 2.0}, "valve_lead_s"),
+        ({"transport": "tls"}, "tls needs tls"),
+    ):
+        with pytest.raises(ValidationError, match=match):
+            ModbusPlcOptions(**bad)

@@ -78,6 +78,8 @@ class ModbusPlcOptions(LinkOptions):
     def _check_sim(self) -> ModbusPlcOptions:
         if self.simulate and self.transport == "rtu":
             raise ValueError("simulate: the simulated PLC serves TCP (or TLS), not RTU")
+        if self.plc.watchdog_s is not None:
+            raise ValueError("plc.watchdog_s: set watchdog_s of the driver (the PLC runs it)")
         if isinstance(self.valve_lead_s, float) and not 0 <= self.valve_lead_s <= 1:
             raise ValueError("valve_lead_s: must be 'measured' or between 0 and 1 s")
         return self
