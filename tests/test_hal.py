@@ -295,3 +295,32 @@ def test_spraystack_run_on_a_cell_that_names_the_fake_driver(tmp_path):
     assert "simulated" not in report["thickness_um"]  # no simulator: no simulated film
     assert report["cycles"] == report["executor"]["planned_cycles"]
     assert json.loads((out / "run.json").read_text())["completed"]
+
+
+def test_valve_commands_go_out_early_by_the_valve_drivers_link_latency(tmp_path):
+    """A valve behind a link with a measured 8 ms latency gets every command 2 periods early."""
+    from stack.hal.fake import FakeValve
+
+    class LinkedValve(FakeValve):
+        @property
+        def command_lead_s(self) -> float:
+            return 0.008
+
+    be = fake()
+    plain = Executor(be, sweep(), log_dir=tmp_path / "plain").run()
+    be = fake()
+    be.valve = LinkedValve(be, be.valve.open_delay_s, be.valve.close_delay_s)
+    assert be.valve.configure().ok and be.valve.activate().ok
+    early = Executor(be, sweep(), log_dir=tmp_path / "early").run()
+    assert plain.completed and early.completed
+
+    def valve_samples(d):
+        return [
+            json.loads(x)["sample"]
+            for x in (d / "events.jsonl").read_text().splitlines()
+            if json.loads(x)["event"] == "valve"
+        ]
+
+    a, b = valve_samples(tmp_path / "plain"), valve_samples(tmp_path / "early")
+    assert len(a) == len(b) == 2 and [x - y for x, y in zip(a, b, strict=True)] == [2, 2]
+    assert early.valve_commanded_open_s == pytest.approx(plain.valve_commanded_open_s)

@@ -416,9 +416,16 @@ class Executor:
             if approach is None
             else [_Step("approach", q, np.zeros(n), False, None) for q in approach]
         )
+        # valve commands go out early by the link latency the valve driver measured (whole
+        # periods), never before the first sample: the paint lands when it was planned to
+        lead = int(round(self.backend.valve.command_lead_s / traj.control_period_s))
+        valve = traj.valve_open.copy()
+        if lead > 0:
+            valve[:-lead] = traj.valve_open[lead:]
+            valve[-lead:] = traj.valve_open[-1]
+            valve[0] = traj.valve_open[0]
         steps += [
-            _Step("run", traj.q[k], traj.qd[k], bool(traj.valve_open[k]), k)
-            for k in range(len(traj.time_s))
+            _Step("run", traj.q[k], traj.qd[k], bool(valve[k]), k) for k in range(len(traj.time_s))
         ]
         return steps
 

@@ -270,6 +270,12 @@ class ValveInterface(Component, ABC):
     def set_flow(self, flow: float | None = None, atomising_air: float | None = None) -> Result:
         return Result.fail(f"{self.label}: no flow / atomising-air set-points")
 
+    @property
+    def command_lead_s(self) -> float:
+        """How much earlier than planned the executor sends valve commands, to make up for a
+        link latency the driver measured (a PLC round trip); 0 for a local valve."""
+        return 0.0
+
 
 class CellIOInterface(Component, ABC):
     @abstractmethod
