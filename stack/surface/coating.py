@@ -237,7 +237,9 @@ def _visible(ray, points, normals, guns, i, j, stride) -> np.ndarray:
     locations, ray_index, _ = ray.intersects_location(origins, directions, multiple_hits=False)
     if len(ray_index):
         hit_dist = np.linalg.norm(locations - origins[ray_index], axis=1)
-        blocked[ray_index[hit_dist < length[ray_index] - 1e-4]] = True
+        # a point on a concave corner lies on the wall too: its ray starts inside that wall
+        far = hit_dist > 2 * offset
+        blocked[ray_index[far & (hit_dist < length[ray_index] - 1e-4)]] = True
     return ~blocked[inverse]
 
 
@@ -388,3 +390,87 @@ def plot_thickness_histogram(
     fig.tight_layout()
     save_figure_atomic(path, lambda tmp, fmt: fig.savefig(tmp, format=fmt, dpi=110))
     plt.close(fig)
+
+
+@dataclass(frozen=True)
+class AreaFilm:
+    """Film judged over the whole painted surface, not only at gauge points.
+
+    From points spread uniformly by area over the painted faces (each stands for an equal
+    share of the area) plus every painted vertex for the extremes: ``in_tolerance`` is the
+    area share within target ± tolerance; ``min_at`` / ``max_at`` are where the thinnest and
+    thickest film is (m). ``film_on_part_ml`` is the film volume (1 µm·m² = 1 mL).
+    """
+
+    area_m2: float
+    in_tolerance: float
+    mean_um: float
+    std_um: float
+    min_um: float
+    min_at: tuple[float, float, float]
+    max_um: float
+    max_at: tuple[float, float, float]
+    film_on_part_ml: float
+    samples: int
+
+    def to_json(self) -> dict:
+        return {
+            "area_m2": self.area_m2,
+            "in_tolerance_area_fraction": self.in_tolerance,
+            "mean_um": self.mean_um,
+            "std_um": self.std_um,
+            "min_um": self.min_um,
+            "min_at_m": list(self.min_at),
+            "max_um": self.max_um,
+            "max_at_m": list(self.max_at),
+            "film_on_part_ml": self.film_on_part_ml,
+            "area_samples": self.samples,
+        }
+
+    @classmethod
+    def of(
+        cls,
+        area_m2: float,
+        points: np.ndarray,
+        film_um: np.ndarray,
+        extra_points: np.ndarray,
+        extra_film_um: np.ndarray,
+        target_um: float,
+        tolerance_um: float,
+    ) -> AreaFilm:
+        """``points`` uniform by area; ``extra_*`` (vertices) only count for min and max."""
+        film_um = np.asarray(film_um, float)
+        if film_um.size == 0:
+            raise ConfigError("no area samples to judge the coating on")
+        allp = np.vstack([points, extra_points])
+        allf = np.concatenate([film_um, extra_film_um])
+        lo, hi = int(np.argmin(allf)), int(np.argmax(allf))
+        mean = float(film_um.mean())
+        return cls(
+            area_m2=float(area_m2),
+            in_tolerance=float(np.mean(np.abs(film_um - target_um) <= tolerance_um)),
+            mean_um=mean,
+            std_um=float(film_um.std()),
+            min_um=float(allf[lo]),
+            min_at=tuple(round(float(c), 4) for c in allp[lo]),
+            max_um=float(allf[hi]),
+            max_at=tuple(round(float(c), 4) for c in allp[hi]),
+            film_on_part_ml=mean * float(area_m2),
+            samples=int(film_um.size),
+        )
+
+
+def area_samples(
+    mesh: trimesh.Trimesh,
+    vertex_normals: np.ndarray,
+    faces: np.ndarray,
+    count: int = 5000,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` points uniformly random by area over ``faces``, with interpolated normals."""
+    faces = np.asarray(faces)
+    sub = mesh.submesh([faces], append=True, repair=False)
+    points, tri = trimesh.sample.sample_surface(sub, count, seed=seed)
+    bary = trimesh.triangles.points_to_barycentric(sub.triangles[tri], points)
+    vn = np.asarray(vertex_normals)[mesh.faces[faces[tri]]]
+    return points, _unit(np.einsum("ij,ijk->ik", bary, vn))
