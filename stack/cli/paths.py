@@ -21,8 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from stack.jobs.paths import plan_paths, staged_directory, write_paths_outputs
+    from stack.jobs.outdir import check_output_directory, staged_output
+    from stack.jobs.paths import plan_paths, write_paths_outputs
 
+    check_output_directory(args.out, "paths")
     data = load_yaml(args.config) if args.config else {}
     cfg = parse_config(data, PathsConfig, str(args.config or "<defaults>"))
     base = args.config.resolve().parent if args.config else Path.cwd()
@@ -31,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
             update={"workpiece": cfg.workpiece.model_copy(update={"subdivide": True})}
         )
     result = plan_paths(cfg, base, part=args.part, units=args.units, progress=not args.json)
-    with staged_directory(args.out) as tmp:
+    with staged_output(args.out, "paths") as tmp:
         write_paths_outputs(result, tmp)
     summary = result.summary()
     summary["out"] = str(args.out)

@@ -103,18 +103,19 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
 
 
 def run(args: argparse.Namespace) -> int:
-    from stack.jobs.paths import staged_directory
+    from stack.jobs.outdir import check_output_directory, staged_output
     from stack.jobs.plan import plan_cell, write_plan_outputs
 
     if not 0 <= args.min_in_tolerance <= 100:
         raise ConfigError(f"--min-in-tolerance must be in [0, 100] %, got {args.min_in_tolerance}")
     cfg, base = load_cell(args.config)
+    check_output_directory(args.out, "plan")  # before the plan: a bad --out costs no plan
     result = plan_cell(cfg, base, progress=not args.json)
     warnings = plan_warnings(result.report(), cfg, args.min_in_tolerance)
     if args.strict and warnings:
         more = f" (and {len(warnings) - 1} more)" if len(warnings) > 1 else ""
         raise PlanningError(f"{warnings[0]}{more}; --strict: nothing written to {args.out}")
-    with staged_directory(args.out) as tmp:
+    with staged_output(args.out, "plan") as tmp:
         report = write_plan_outputs(result, tmp, warnings)
     if args.json:
         print(json.dumps(report))

@@ -7,8 +7,6 @@ stages (`plan`) start from the same :class:`PathsResult`.
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
 import warnings
 from contextlib import contextmanager
@@ -319,27 +317,6 @@ def load_strokes(path: str | Path) -> list[Stroke]:
         )
         for k, (a, b) in enumerate(zip(off[:-1], off[1:], strict=True))
     ]
-
-
-@contextmanager
-def staged_directory(out: str | Path):
-    """Write into a hidden sibling directory; it replaces ``out`` only when complete."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    try:
-        yield tmp
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def write_paths_outputs(result: PathsResult, out: Path) -> None:

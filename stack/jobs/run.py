@@ -9,7 +9,6 @@ and valve really did: tracking, valve on-time against the plan, the film deposit
 from __future__ import annotations
 
 import math
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from stack.errors import ConfigError
 from stack.hal.executor import Executor, ExecutorOptions, RunSummary
 from stack.hal.registry import create_backend
 from stack.io import write_json_atomic
+from stack.jobs.outdir import RunDirectory, check_output_directory
 from stack.jobs.paths import PathsResult, check_coating, plan_paths
 from stack.jobs.plan import (
     cell_identity,
@@ -121,7 +121,7 @@ def commission(
         },
         "sim.options",
     )
-    out = check_run_directory(out)  # before the plan: a bad --out must not cost a plan first
+    out = check_output_directory(out, "run")  # before the plan: a bad --out costs no plan
     t0 = time.perf_counter()
     desc = load_robot_description(robot_yaml(cfg, base))
     pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
@@ -139,7 +139,7 @@ def commission(
             f"trajectory control period {traj.control_period_s} s is not an integer "
             f"multiple of sim.time_step_s ({sim.time_step_s} s)"
         )
-    with _RunDirectory(out) as run_dir:
+    with RunDirectory(out) as run_dir:
         if plan is not None:
             (out / "plan").mkdir()
             write_plan_outputs(plan, out / "plan")
@@ -264,61 +264,6 @@ def _approach_check(model, clearance_m: float):
         return f"it brings {a} within {c.min_clearance_m * 1e3:.1f} mm of {b}"
 
     return check
-
-
-#: files that mark a directory as an earlier spray-stack run (safe to replace)
-RUN_MARKERS = ("run.json", "execution_log.csv", "events.jsonl")
-
-
-def check_run_directory(out: Path) -> Path:
-    """``out`` resolved; refused (one line) unless it is new, empty or an earlier run — a
-    run never replaces a folder it did not write."""
-    out = Path(out).resolve()
-    if out == Path.cwd() or out.parent == out:
-        raise ConfigError(f"--out {out}: name a directory for the run, not this one or /")
-    if out.exists():
-        if not out.is_dir():
-            raise ConfigError(f"--out {out} exists and is not a directory")
-        entries = [p for p in out.iterdir() if not p.name.startswith(".")]
-        if entries and not any((out / m).exists() for m in RUN_MARKERS):
-            raise ConfigError(
-                f"--out {out} holds files that are not a spray-stack run "
-                f"({', '.join(sorted(p.name for p in entries)[:3])}...); choose another directory"
-            )
-    return out
-
-
-class _RunDirectory:
-    """Where a run writes as it goes (a crash keeps what was written, so it is not staged).
-    An earlier run in it is moved aside to ``.<name>.previous`` and deleted when this run
-    ends; if this run never started moving (refused, failed before), the earlier one is put
-    back. Set ``executed`` once the executor has started."""
-
-    def __init__(self, out: Path):
-        self.out = check_run_directory(out)
-        self.previous: Path | None = None
-        self.executed = False
-
-    def __enter__(self) -> _RunDirectory:
-        out = self.out
-        if out.exists():
-            previous = out.with_name(f".{out.name}.previous")
-            if previous.is_dir():
-                shutil.rmtree(previous)
-            elif previous.exists():
-                previous.unlink()
-            out.rename(previous)
-            self.previous = previous
-        out.mkdir(parents=True)
-        return self
-
-    def __exit__(self, kind, exc, tb) -> None:
-        if kind is not None and not self.executed:
-            shutil.rmtree(self.out, ignore_errors=True)
-            if self.previous is not None:
-                self.previous.rename(self.out)
-        elif self.previous is not None:
-            shutil.rmtree(self.previous, ignore_errors=True)
 
 
 def _plot_run(out, traj, paths, vertex_film, vertex_ids, q_d, tol, summary) -> None:
