@@ -191,11 +191,40 @@ class CellInfo(_Section):
     name: str = "cell"
 
 
+class PlaceConfig(_Section):
+    """What `spraystack place` may try: mounts and bounds of the base pose (cell frame; None:
+    the part's box grown by the arm's reach), and how hard it looks."""
+
+    mounts: list[Literal["floor", "wall", "ceiling"]] = Field(["floor"], min_length=1)
+    x_m: tuple[float, float] | None = None
+    y_m: tuple[float, float] | None = None
+    z_m: tuple[float, float] | None = None
+    yaw_deg: tuple[float, float] = (-180.0, 180.0)
+    part_clearance_m: float = Field(0.2, ge=0)  # the base stays this far outside the part's box
+    min_reach_fraction: float = Field(0.99, gt=0, le=1)
+    joint_margin_deg: float = Field(5.0, ge=0, le=45)  # screen: stay this far inside limits
+    candidates: int = Field(400, ge=4, le=5000)  # coarse-screen base poses
+    refine: int = Field(8, ge=0, le=100)  # local tries around each of the best six
+    sample_poses: int = Field(48, ge=4, le=2000)  # target poses per candidate (medium stage)
+    dense_poses: int = Field(400, ge=10, le=20000)  # per finalist before the full check
+    full_checks: int = Field(3, ge=1, le=20)  # best candidates checked on every pose
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PlaceConfig:
+        for key in ("x_m", "y_m", "z_m", "yaw_deg"):
+            v = getattr(self, key)
+            if v is not None and not v[0] < v[1]:
+                raise ConfigError(f"robot.place.{key}: lower bound must be < upper, got {v}")
+        return self
+
+
 class RobotConfig(_Section):
     """``description``: a built-in robot name (``paint6``, ``orbit6``) or a robot.yaml path."""
 
     description: str = "paint6"
     base_pose: Pose = Pose(xyz=(-1.2, 0.0, -0.35))
+    place: PlaceConfig = PlaceConfig()
 
 
 class TTOIConfig(_Section):
@@ -228,6 +257,12 @@ class PlannerConfig(_Section):
         if self.timing:
             from stack.motion.timing import TimingOptions
 
+            if self.timing.get("allow_failed_poses"):
+                raise ConfigError(
+                    "planner.timing.allow_failed_poses: a plan paints every pose or refuses, "
+                    "it never skips part of the part; remove the key and move the robot "
+                    "(robot.base_pose, or `spraystack place`)"
+                )
             options_from(TimingOptions, self.timing, "planner.timing")
         return self
 

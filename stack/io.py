@@ -65,3 +65,14 @@ def save_figure_atomic(path: str | Path, save: Callable[[Path, str], None]) -> N
     with atomic_path(path) as tmp:
         fmt = path.suffix.lstrip(".") or "png"
         save(tmp, fmt)
+
+
+def shipped_dir(name: str) -> Path:
+    """A data folder shipped beside the ``stack`` package (``robots``, ``sim_configs``): the
+    checkout's, or the wheel's in site-packages. Found by path, never imported by its generic
+    name, so a user's own ``robots/`` folder in the working directory cannot shadow it."""
+    root = Path(__file__).resolve().parent.parent
+    path = root / name
+    if not path.is_dir():
+        raise ConfigError(f"spray-stack's {name}/ folder is missing beside {root / 'stack'}")
+    return path

@@ -163,3 +163,48 @@ def test_tour_cut_short_by_the_time_cap_is_flagged():
     assert w.startswith("ttoi: the search was cut short by planner.ttoi.time_limit_s")
     report["ttoi"]["stopped_by"] = "iterations"
     assert plan_warnings(report, cfg, 90.0) == []
+
+
+ROS_ARM = ROOT / "tests" / "data" / "ros_arm"
+
+
+def test_ros_style_urdf_plans_and_runs_unedited(tmp_path):
+    """World link, transmissions, STL meshes, package:// URIs, gun from robot.yaml: plan and
+    run take the ROS package as it is; Drake's parser warnings are one line and a log."""
+    urdf = ROS_ARM / "ros_arm_description" / "urdf" / "ros_arm.urdf"
+    before = urdf.read_bytes()
+    cell = ROS_ARM / "plate_cell.yaml"
+    res = run_cli(str(cell), "--out", str(tmp_path / "plan"))
+    assert res.returncode == 0, res.stderr
+    notes = [x for x in res.stderr.splitlines() if "parser" in x]
+    assert len(notes) == 1 and notes[0].startswith("spraystack plan: note: Drake's URDF parser"), (
+        res.stderr
+    )
+    assert "safety_controller" not in res.stderr.replace(notes[0], "")
+    log = tmp_path / "plan" / "drake_parser.log"
+    assert "safety_controller" in log.read_text()
+    report = json.loads((tmp_path / "plan" / "report.json").read_text())
+    assert report["ik_success_fraction"] == 1.0 and report["robot"]["name"] == "ros_arm"
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "run",
+            str(cell),
+            "--trajectory",
+            str(tmp_path / "plan"),
+            "--out",
+            str(tmp_path / "run"),
+            "--no-replay",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert run.returncode == 0, run.stderr
+    r = json.loads(run.stdout)
+    assert r["completed"] is True and r["robot"]["name"] == "ros_arm"
+    assert max(r["max_following_error_rad"].values()) < 0.01
+    assert urdf.read_bytes() == before  # the user's file is never edited

@@ -132,8 +132,13 @@ def test_yaml_errors_are_clear(tmp_path):
             )
         )
     bad = tmp_path / "pkg.urdf"
-    bad.write_text(urdf.read_text().replace("<robot name", "<!-- package://x --><robot name"))
-    with pytest.raises(ConfigError, match="package://"):
+    bad.write_text(
+        urdf.read_text().replace(
+            '<cylinder radius="0.25" length="0.4"/>', '<mesh filename="package://nopkg/m.stl"/>'
+        )
+    )
+    assert "package://nopkg" in bad.read_text()
+    with pytest.raises(ConfigError, match="package 'nopkg' not found .*add its parent folder"):
         load_robot_description(_write_yaml(tmp_path, BASE.format(urdf=bad, joints=_joints())))
     renamed = BASE.format(urdf=urdf, joints=_joints()).replace("joint_6:", "wrist_x:")
     with pytest.raises(ConfigError, match="do not match"):
@@ -174,3 +179,148 @@ def test_clearance_sees_workpiece_and_obstacles(paint6):
     m2 = build_robot_model(builtin_robot_yaml("paint6"), obstacles=[box])
     d2, pair2 = m2.clearance(m2.home)
     assert d2 < 0 and set(pair2) == {"gun_link", "obstacle"}
+
+
+# ---------------------------------------------------------------- ROS-style URDFs
+
+ROS_ARM = Path(__file__).resolve().parent / "data" / "ros_arm"
+
+
+@pytest.fixture()
+def cache(tmp_path, monkeypatch):
+    d = tmp_path / "cache"
+    monkeypatch.setenv("SPRAYSTACK_CACHE", str(d))
+    return d
+
+
+def _ros_arm_copy(tmp_path: Path) -> Path:
+    import shutil
+
+    dst = tmp_path / "ros_arm"
+    shutil.copytree(ROS_ARM, dst)
+    return dst
+
+
+def test_ros_urdf_loads_as_the_package_has_it(cache, capfd):
+    urdf = (ROS_ARM / "ros_arm_description" / "urdf" / "ros_arm.urdf").read_text()
+    for pattern in ("<transmission", '<link name="world"/>', "package://", ".stl"):
+        assert pattern in urdf  # the patterns this test is about are really there
+    assert 'name="gun"' not in urdf and 'name="tcp"' not in urdf  # robot.yaml adds them
+    d = load_robot_description(ROS_ARM / "robot.yaml")
+    assert d.model_urdf_path.is_relative_to(cache)
+    assert any("14 meshes converted to OBJ" in c for c in d.urdf_changes)
+    converted = sorted((cache / "meshes").glob("*.obj"))
+    assert len(converted) == 14  # visual and collision meshes of 7 links
+    m = build_robot_model(d, workpiece=synthetic_panel_mesh())
+    assert m.joint_names == tuple(f"joint{i}" for i in range(1, 7))
+    plant = m.plant
+    # Drake made the actuators of the transmissions; the model adds none
+    names = [plant.get_joint_actuator(i).name() for i in plant.GetJointActuatorIndices()]
+    assert names == [f"joint{i}_motor" for i in range(1, 7)]
+    # continuous joint6 takes its limits from robot.yaml
+    assert m.position_upper[5] == pytest.approx(2 * math.pi)
+    # the STL collision meshes are collision geometry (link2 to link1 etc. are filtered)
+    body = plant.GetBodyByName("link2")
+    assert len(plant.GetCollisionGeometriesForBody(body)) == 1
+    # the gun of robot.yaml: a collision body on the flange, TCP 30 deg off the flange axis
+    gun = plant.GetBodyByName("gun")
+    assert len(plant.GetCollisionGeometriesForBody(gun)) == 1
+    ctx = m._ctx()
+    plant.SetPositions(ctx, m.home)
+    flange = plant.GetFrameByName("tool0").CalcPoseInWorld(ctx).rotation().matrix()[:, 2]
+    spray = m.fk(m.home).rotation().matrix() @ m.spray_axis
+    assert math.degrees(math.acos(flange @ spray)) == pytest.approx(30, abs=1e-6)
+    d_flange = plant.GetFrameByName("tool0").CalcPoseInWorld(ctx).translation()
+    assert np.linalg.norm(m.fk(m.home).translation() - d_flange) == pytest.approx(
+        math.hypot(0.2 * math.sin(math.radians(30)), 0.02 + 0.2 * math.cos(math.radians(30)))
+    )
+    dist, pair = m.clearance(m.home, max_distance=5.0)
+    assert math.isfinite(dist) and pair is not None
+    # Drake's warnings (safety_controller, joint friction) are captured, not printed
+    assert len(m.parser_warnings) >= 6
+    assert "warning" not in capfd.readouterr().err
+    from stack.motion.plant import parser_summary
+
+    line = parser_summary(m.parser_warnings, "out/drake_parser.log")
+    assert "\n" not in line
+    assert line.startswith(f"Drake's URDF parser gave {len(m.parser_warnings)} warnings")
+    # prepared once: loading again reuses the cached URDF and meshes
+    stamp = d.model_urdf_path.stat().st_mtime_ns
+    again = load_robot_description(ROS_ARM / "robot.yaml")
+    assert again.model_urdf_path == d.model_urdf_path
+    assert again.model_urdf_path.stat().st_mtime_ns == stamp
+    assert again.robot_id == d.robot_id
+
+
+def test_ros_arm_in_the_simulated_cell_uses_drakes_actuators(cache):
+    from stack.sim.cell import SimCell
+    from stack.sim.options import SimOptions
+
+    d = load_robot_description(ROS_ARM / "robot.yaml")
+    cell = SimCell(d, options=SimOptions(meshcat=False))
+    plant = cell.plant
+    assert plant.num_actuators() == 6  # one per joint: the transmissions', none added
+    names = [plant.get_joint_actuator(i).name() for i in plant.GetJointActuatorIndices()]
+    assert names == [f"joint{i}_motor" for i in range(1, 7)]
+    assert np.all(np.isfinite(cell.effort_limits)) and cell.effort_limits[0] == 330
+
+
+def test_missing_joint_limit_names_the_joint(tmp_path, cache):
+    arm = _ros_arm_copy(tmp_path)
+    urdf = arm / "ros_arm_description" / "urdf" / "ros_arm.urdf"
+    text = urdf.read_text()
+    text = text.replace('<limit lower="-2.9671" upper="2.9671" effort="150"', '<limit effort="150"')
+    urdf.write_text(text)
+    with pytest.raises(ConfigError, match=r"joint 'joint3' has no finite position limits; add"):
+        build_robot_model(arm / "robot.yaml")
+    yaml_text = (arm / "robot.yaml").read_text().replace(", position_deg: [-360, 360]", "")
+    (arm / "robot.yaml").write_text(yaml_text)
+    with pytest.raises(ConfigError, match=r"joint 'joint3' \(and joint6\).*joints.joint3"):
+        build_robot_model(arm / "robot.yaml")
+
+
+def test_world_joint_to_another_link_is_refused_in_one_line(tmp_path, cache):
+    arm = _ros_arm_copy(tmp_path)
+    (arm / "robot.yaml").write_text(
+        (arm / "robot.yaml").read_text().replace("base_link: base_link", "base_link: link1")
+    )
+    with pytest.raises(ConfigError, match="welds 'base_link' to the world link; set base_link"):
+        load_robot_description(arm / "robot.yaml")
+
+
+def test_tool_mount_errors(tmp_path, cache):
+    arm = _ros_arm_copy(tmp_path)
+    text = (arm / "robot.yaml").read_text()
+    (arm / "robot.yaml").write_text(text.replace("flange: tool0", "flange: tool9"))
+    with pytest.raises(ConfigError, match="tool.flange: no link 'tool9'"):
+        load_robot_description(arm / "robot.yaml")
+    (arm / "robot.yaml").write_text(text.replace("box: [0.05, 0.05, 0.16]", "box: [0.05, 0.05]"))
+    with pytest.raises(ConfigError, match=r"tool.collision.0.box needs 3 sizes"):
+        load_robot_description(arm / "robot.yaml")
+    (arm / "robot.yaml").write_text(text.replace("link: gun", "link: link6"))
+    with pytest.raises(ConfigError, match="already has a link 'link6'"):
+        load_robot_description(arm / "robot.yaml")
+
+
+def test_a_robots_folder_in_the_working_directory_shadows_nothing(tmp_path):
+    """docs/robot.md tells users to make robots/myrobot/: the shipped robots and demo cells
+    are found by path beside the stack package, never imported by those generic names."""
+    import subprocess
+    import sys
+
+    for name in ("robots", "sim_configs"):
+        (tmp_path / name / "myrobot").mkdir(parents=True)
+        (tmp_path / name / "__init__.py").write_text("raise ImportError('the user folder')\n")
+    code = (
+        "from stack.motion.robot import builtin_robot_yaml; from stack.cli.plan import DEMO_CELL;"
+        "print(builtin_robot_yaml('paint6').is_file(), DEMO_CELL.is_file())"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert res.returncode == 0 and res.stdout.split() == ["True", "True"], res.stderr
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "plan", "--help"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0 and "cell YAML" in res.stdout, res.stderr

@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "stack.cli.order",
         "order trajectories into the shortest tour (TTOI, reference §2-3)",
     ),
+    "place": ("stack.cli.place", "search a robot base pose that reaches the part"),
     "plan": ("stack.cli.plan", "whole chain to a timed joint trajectory (IK + TOPP-RA)"),
     "run": ("stack.cli.run", "execute a trajectory on the simulated cell"),
 }

@@ -7,11 +7,11 @@ import json
 import sys
 from pathlib import Path
 
-import sim_configs
 from stack.config import CellConfig, load_yaml, parse_config
 from stack.errors import ConfigError, PlanningError
+from stack.io import shipped_dir
 
-DEMO_CELL = Path(sim_configs.__file__).resolve().parent / "hood.yaml"
+DEMO_CELL = shipped_dir("sim_configs") / "hood.yaml"
 #: below this share of gauge points in tolerance the plan is flagged (--min-in-tolerance)
 MIN_IN_TOLERANCE_PERCENT = 90.0
 
@@ -105,6 +105,7 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
 def run(args: argparse.Namespace) -> int:
     from stack.jobs.outdir import check_output_directory, staged_output
     from stack.jobs.plan import plan_cell, write_plan_outputs
+    from stack.motion.plant import PARSER_LOG, parser_summary
 
     if not 0 <= args.min_in_tolerance <= 100:
         raise ConfigError(f"--min-in-tolerance must be in [0, 100] %, got {args.min_in_tolerance}")
@@ -121,6 +122,9 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         print_summary(report, args.out)
+    note = parser_summary(result.robot.parser_warnings, args.out / PARSER_LOG)
+    if note:
+        print(f"spraystack plan: note: {note}", file=sys.stderr)
     for w in warnings:  # last, so they are what the user sees
         print(f"spraystack plan: WARNING: {w}", file=sys.stderr)
     return 0

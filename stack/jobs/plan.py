@@ -121,34 +121,19 @@ class PlanResult:
         }
 
 
-def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False) -> PlanResult:
+def ordered_gun_path(cfg: CellConfig, paths: PathsResult, model, method: str | None = None):
+    """TTOI tour of the strokes (``method`` overrides planner.ttoi.method) and the gun path
+    that flies it: (tour as reported, GunPath)."""
     from stack import ttoi
-    from stack.motion.kinematics import IKOptions, solve_gun_path, swept_clearance
-    from stack.motion.robot import build_robot_model, load_robot_description
-    from stack.motion.timing import TimingOptions, time_joint_path
-    from stack.motion.trajectory import from_timed
 
-    seconds: dict[str, float] = {}
-    t0 = time.perf_counter()
-    paths = plan_paths(cfg, base, progress=progress)
-    seconds.update({f"paths.{k}": v for k, v in paths.seconds.items()})
-    seconds["paths"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    desc = load_robot_description(robot_yaml(cfg, base))
-    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
-    mesh = paths.workpiece.mesh
-    model = build_robot_model(desc, base_pose=pose, workpiece=mesh)
-    seconds["robot_model"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
     tc = cfg.planner.ttoi
+    mesh = paths.workpiece.mesh
     home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
     obstacle = mesh if tc.avoid_part else None
     retract = tc.retract_mm * MM
     strokes = paths.strokes
     solver = {
-        "method": tc.method,
+        "method": method or tc.method,
         "retract": retract,
         "obstacle": obstacle,
         "home": home_tcp,
@@ -171,16 +156,64 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
         obstacle=obstacle,
         home=home_tcp,
     )
+    return tour_for_report, path
+
+
+def unreached_message(joint_path, path: GunPath, paths: PathsResult, model) -> str:
+    """The IK summary, then where and why poses are not reached, and what to do."""
+    from stack.jobs.place import diagnose_unreached, robot_reach
+
+    r = joint_path.report
+    patch_of = {k: int(s.patch) for k, s in enumerate(path.strokes)}
+    why = diagnose_unreached(
+        np.asarray(path.points),
+        np.asarray(path.stroke_id),
+        patch_of,
+        ~np.asarray(joint_path.success, bool),
+        model.X_WB.translation(),
+        robot_reach(model),
+        [i.limit_joints for i in r.issues],
+    )
+    return (
+        f"{r.summary()}; {why}; move the robot (robot.base_pose) — `spraystack place "
+        "CELL.yaml` searches a base pose that reaches the part"
+    )
+
+
+def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False) -> PlanResult:
+    from stack.jobs.place import early_reach_check
+    from stack.motion.kinematics import IKOptions, solve_gun_path, swept_clearance
+    from stack.motion.robot import build_robot_model, load_robot_description
+    from stack.motion.timing import TimingOptions, time_joint_path
+    from stack.motion.trajectory import from_timed
+
+    seconds: dict[str, float] = {}
+    t0 = time.perf_counter()
+    paths = plan_paths(cfg, base, progress=progress)
+    seconds.update({f"paths.{k}": v for k, v in paths.seconds.items()})
+    seconds["paths"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    desc = load_robot_description(robot_yaml(cfg, base))
+    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
+    mesh = paths.workpiece.mesh
+    model = build_robot_model(desc, base_pose=pose, workpiece=mesh)
+    seconds["robot_model"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    early_reach_check(model, cfg, paths)  # an unreachable cell fails in seconds, not minutes
+    seconds["reach_check"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    tour_for_report, path = ordered_gun_path(cfg, paths, model)
     seconds["ttoi"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     ik_options = options_from(IKOptions, cfg.planner.ik, "planner.ik")
     joint_path = solve_gun_path(model, path, ik_options, seed_q=model.home, progress=progress)
     seconds["ik"] = time.perf_counter() - t0
-    if joint_path.report.success_fraction < 1.0 and not cfg.planner.timing.get(
-        "allow_failed_poses", False
-    ):
-        raise PlanningError(joint_path.report.summary())
+    if joint_path.report.success_fraction < 1.0:
+        raise PlanningError(unreached_message(joint_path, path, paths, model))
 
     t0 = time.perf_counter()
     timing_options = options_from(TimingOptions, cfg.planner.timing, "planner.timing")
@@ -216,7 +249,7 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     planning = {
         "paint": cfg.paint.model_dump(mode="json"),
         "raster": cfg.raster.model_dump(mode="json"),
-        "ttoi": tc.model_dump(mode="json"),
+        "ttoi": cfg.planner.ttoi.model_dump(mode="json"),
         "speed_m_s": paths.overlap.speed_m_s,
         "spacing_m": paths.overlap.spacing_m,
         "valve_open_delay_s": open_delay,
@@ -275,9 +308,13 @@ def write_plan_outputs(result: PlanResult, out: Path, warnings: list[str] | None
             out / "ttoi_convergence.png",
             title=f"TTOI convergence ({result.tour.method})",
         )
+    from stack.motion.plant import write_parser_log
+
     report = result.report()
     if warnings is not None:
         report["warnings"] = warnings
+    report["drake_parser_warnings"] = len(result.robot.parser_warnings)
+    write_parser_log(out, result.robot.parser_warnings)
     write_json_atomic(out / "report.json", report)
     return report
 

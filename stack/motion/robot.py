@@ -13,6 +13,7 @@ Units inside: metres, radians, seconds. The YAML uses degrees where marked ``_de
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -22,8 +23,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-import robots
 from stack.errors import ConfigError
+from stack.io import shipped_dir
+from stack.motion.plant import tile_workpiece  # noqa: F401  (re-exported)
+from stack.motion.urdf import ToolMount, parse_tool, prepare_urdf
 
 #: Name of the movable IK target frame the model adds to the plant (see kinematics).
 IK_TARGET_FRAME = "spraystack_ik_target"
@@ -70,6 +73,15 @@ class RobotDescription:
     gun: GunSpec
     self_collision_pairs: tuple[tuple[str, str], ...] = ()
     urdf_sha256: str = ""
+    #: the URDF handed to Drake: ``urdf_path`` itself, or its prepared copy (stack.motion.urdf)
+    model_urdf_path: Path | None = None
+    urdf_changes: tuple[str, ...] = ()
+    package_path: tuple[Path, ...] = ()
+    tool: ToolMount | None = None
+
+    def __post_init__(self) -> None:
+        if self.model_urdf_path is None:
+            object.__setattr__(self, "model_urdf_path", self.urdf_path)
 
     @property
     def robot_id(self) -> RobotId:
@@ -106,8 +118,7 @@ def load_robot_description(yaml_path: str | Path) -> RobotDescription:
     if not urdf_path.is_file():
         raise _fail(path, f"urdf '{data['urdf']}' not found at {urdf_path}")
     urdf_bytes = urdf_path.read_bytes()
-    if b"package://" in urdf_bytes:
-        raise _fail(path, f"{urdf_path.name} uses package:// URIs; use paths relative to the URDF")
+    search = _package_search(path, urdf_path, data.get("package_path", []))
     joints = data["joints"]
     if not isinstance(joints, dict) or not joints:
         raise _fail(path, "'joints' must map joint name -> {velocity_deg_s, acceleration_deg_s2}")
@@ -163,6 +174,20 @@ def load_robot_description(yaml_path: str | Path) -> RobotDescription:
         if not isinstance(pair, list) or len(pair) != 2:
             raise _fail(path, "self_collision entries must be [link_a, link_b]")
         pairs.append((str(pair[0]), str(pair[1])))
+    known_top = {
+        "name", "urdf", "base_link", "tcp_frame", "spray_axis", "joints", "home_deg", "gun",
+        "self_collision", "package_path", "tool",
+    }  # fmt: skip
+    unknown_top = sorted(set(data) - known_top)
+    if unknown_top:
+        raise _fail(path, f"unknown keys {unknown_top} (known: {sorted(known_top)})")
+    tcp_frame = str(data["tcp_frame"])
+    tool = None
+    identity = urdf_bytes
+    if data.get("tool") is not None:
+        tool = parse_tool(path, data["tool"], tcp_frame, search)
+        identity += json.dumps(tool.to_dict(), sort_keys=True).encode()
+    prepared = prepare_urdf(urdf_path, path, str(data["base_link"]), tcp_frame, search, tool)
     return RobotDescription(
         name=str(data["name"]),
         yaml_path=path,
@@ -178,8 +203,32 @@ def load_robot_description(yaml_path: str | Path) -> RobotDescription:
         position_upper=np.array(hi) if any_pos else None,
         gun=GunSpec(**gun_kwargs),
         self_collision_pairs=tuple(pairs),
-        urdf_sha256=hashlib.sha256(urdf_bytes).hexdigest(),
+        urdf_sha256=hashlib.sha256(identity).hexdigest(),
+        model_urdf_path=prepared.path,
+        urdf_changes=prepared.changes,
+        package_path=tuple(search),
+        tool=tool,
     )
+
+
+def _package_search(yaml_path: Path, urdf_path: Path, extra: Any) -> list[Path]:
+    """Folders ``package://`` URIs are looked up in: robot.yaml's ``package_path`` (relative
+    to the YAML), then the robot's folder, the URDF's folder and their parents."""
+    if isinstance(extra, str):
+        extra = [extra]
+    if not isinstance(extra, list) or not all(isinstance(e, str) for e in extra):
+        raise _fail(yaml_path, "package_path must be a folder or a list of folders")
+    out: list[Path] = []
+    for e in extra:
+        p = (yaml_path.parent / e).resolve()
+        if not p.is_dir():
+            raise _fail(yaml_path, f"package_path: folder {e} not found at {p}")
+        out.append(p)
+    for folder in (yaml_path.parent, urdf_path.parent):
+        for p in (folder, *list(folder.parents)[:3]):
+            if p not in out:
+                out.append(p)
+    return out
 
 
 def as_transform(pose: Any = None):
@@ -201,37 +250,6 @@ def as_transform(pose: Any = None):
     if m.shape != (4, 4):
         raise ConfigError(f"pose must be a 4x4 matrix, got shape {m.shape}")
     return RigidTransform(m)
-
-
-def _obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
-    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    return "\n".join(lines) + "\n"
-
-
-def tile_workpiece(mesh, tile_m: float = 0.2, thickness_m: float = 0.005) -> list[np.ndarray]:
-    """Split a (possibly non-convex, open) surface mesh into convex pieces for collision.
-
-    Faces are grouped by the grid cell (edge ``tile_m``) of their centroid; each group
-    becomes the convex hull of its vertices plus the same vertices pushed ``thickness_m``
-    behind the surface (against the vertex normals, i.e. away from the gun side). The union
-    of the pieces covers the whole surface; each piece deviates from the surface by at most
-    the sagitta of a tile (about 1.7 mm for a 0.2 m tile on a 3 m crown radius). Returns a
-    list of (k, 3) point arrays, one per piece. No convex decomposition library is needed.
-    """
-    verts = np.asarray(mesh.vertices, dtype=float)
-    faces = np.asarray(mesh.faces, dtype=int)
-    if len(faces) == 0:
-        raise ConfigError("workpiece mesh has no faces")
-    normals = np.asarray(mesh.vertex_normals, dtype=float)
-    cells = np.floor(np.asarray(mesh.triangles_center) / tile_m).astype(np.int64)
-    _, group = np.unique(cells, axis=0, return_inverse=True)
-    pieces = []
-    for g in range(int(group.max()) + 1):
-        vid = np.unique(faces[group.ravel() == g])
-        pts = np.vstack([verts[vid], verts[vid] - thickness_m * normals[vid]])
-        pieces.append(pts)
-    return pieces
 
 
 @dataclass
@@ -256,6 +274,7 @@ class RobotModel:
     spray_axis: np.ndarray  # in TCP frame
     workpiece_geometry: int = 0
     obstacle_geometry: int = 0
+    parser_warnings: tuple[str, ...] = ()  # Drake's, captured (see stack.motion.plant)
     _context: Any = field(default=None, repr=False)
 
     @property
@@ -352,8 +371,11 @@ class RobotModel:
 
     def _geometry_owner(self, inspector, geometry_id) -> str:
         """A robot body's name, or "workpiece" / "obstacle" for the cell's geometry."""
+        from stack.motion.plant import ENVIRONMENT_FRAME
+
         body = self.plant.GetBodyFromFrameId(inspector.GetFrameId(geometry_id))
-        if body.index() != self.plant.world_body().index():
+        cell = body.index() == self.plant.world_body().index()
+        if not cell and body.name() != f"{ENVIRONMENT_FRAME}_body":
             return body.name()
         return inspector.GetName(geometry_id).rsplit("::", 1)[-1].rsplit("_", 1)[0]
 
@@ -364,6 +386,7 @@ def build_robot_model(
     workpiece: Any = None,
     obstacles: Sequence[Any] = (),
     tile_m: float = 0.2,
+    movable_environment: bool = False,
 ) -> RobotModel:
     """Weld the robot at ``base_pose`` (cell frame) and add collision geometry.
 
@@ -371,19 +394,15 @@ def build_robot_model(
     :func:`tile_workpiece`) or a list of meshes / (k, 3) point arrays taken as convex pieces.
     ``obstacles``: further convex pieces (meshes or point arrays), e.g. a floor or booth wall.
     Robot self-collision is filtered except for ``self_collision`` pairs in the YAML.
+    ``movable_environment``: the part and obstacles can be moved against the robot per context
+    (see :func:`stack.motion.plant.add_environment`).
     """
-    from pydrake.common import MemoryFile
-    from pydrake.geometry import (
-        CollisionFilterDeclaration,
-        Convex,
-        GeometrySet,
-        InMemoryMesh,
-    )
     from pydrake.math import RigidTransform
-    from pydrake.multibody.parsing import Parser
-    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
     from pydrake.multibody.tree import FixedOffsetFrame
     from pydrake.systems.framework import DiagramBuilder
+
+    from stack.motion.plant import add_environment, add_robot, filter_self_collision
 
     desc = (
         description
@@ -393,77 +412,16 @@ def build_robot_model(
     X_WB = as_transform(base_pose)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
-    parser = Parser(plant)
-    try:
-        (model,) = parser.AddModels(str(desc.urdf_path))
-    except Exception as exc:  # Drake raises RuntimeError with a multi-line message
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ConfigError(f"{desc.urdf_path}: cannot parse URDF: {first}") from exc
-    for frame_name in (desc.base_link, desc.tcp_frame):
-        if not plant.HasFrameNamed(frame_name, model):
-            raise ConfigError(
-                f"{desc.yaml_path}: frame '{frame_name}' not in {desc.urdf_path.name}"
-            )
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(desc.base_link, model), X_WB)
+    robot = add_robot(plant, desc, X_WB)
+    model = robot.model
     plant.AddFrame(FixedOffsetFrame(IK_TARGET_FRAME, plant.world_frame(), RigidTransform()))
-
-    def pieces_of(obj) -> list[np.ndarray]:
-        if obj is None:
-            return []
-        if hasattr(obj, "faces"):
-            return tile_workpiece(obj, tile_m)
-        out = []
-        for p in obj:
-            pts = np.asarray(p.vertices if hasattr(p, "vertices") else p, dtype=float)
-            if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 4:
-                raise ConfigError("a convex collision piece needs at least 4 points (k, 3)")
-            out.append(pts)
-        return out
-
-    def add_pieces(pieces: list[np.ndarray], label: str) -> int:
-        import trimesh
-
-        friction = CoulombFriction(0.5, 0.5)
-        n = 0
-        for i, pts in enumerate(pieces):
-            try:
-                hull = trimesh.convex.convex_hull(pts)
-            except Exception as exc:
-                raise ConfigError(f"{label} piece {i}: cannot build a convex hull ({exc})") from exc
-            if hull.volume <= 1e-12:
-                raise ConfigError(f"{label} piece {i} is flat; give it some thickness")
-            mf = MemoryFile(_obj_text(hull.vertices, hull.faces), ".obj", f"{label}_{i}.obj")
-            shape = Convex(InMemoryMesh(mesh_file=mf))
-            plant.RegisterCollisionGeometry(
-                plant.world_body(), RigidTransform(), shape, f"{label}_{i}", friction
-            )
-            n += 1
-        return n
-
-    n_work = add_pieces(pieces_of(workpiece), "workpiece")
-    n_obs = add_pieces(pieces_of(list(obstacles)), "obstacle")
+    env = add_environment(plant, workpiece, obstacles, tile_m, movable=movable_environment)
     plant.Finalize()
-
-    # Robot self-collision: filter all robot-internal pairs, then re-allow listed ones.
-    robot_bodies = [plant.get_body(b) for b in plant.GetBodyIndices(model)]
-    robot_geoms = [g for b in robot_bodies for g in plant.GetCollisionGeometriesForBody(b)]
-    cfm = scene_graph.collision_filter_manager()
-    if robot_geoms:
-        cfm.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(robot_geoms)))
-    for a, b in desc.self_collision_pairs:
-        for link in (a, b):
-            if not plant.HasBodyNamed(link, model):
-                raise ConfigError(f"{desc.yaml_path}: self_collision link '{link}' not in URDF")
-        ga = plant.GetCollisionGeometriesForBody(plant.GetBodyByName(a, model))
-        gb = plant.GetCollisionGeometriesForBody(plant.GetBodyByName(b, model))
-        if ga and gb:
-            cfm.Apply(CollisionFilterDeclaration().AllowBetween(GeometrySet(ga), GeometrySet(gb)))
+    filter_self_collision(plant, scene_graph, model, desc)
     diagram = builder.Build()
 
     _, plant_names, order = plant_joints(plant, model, desc)
     lower, upper = position_limits(plant, desc, order)
-    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        raise ConfigError(f"{desc.urdf_path.name}: every joint needs finite position limits")
     home = desc.home[order]
     if np.any(home < lower - 1e-9) or np.any(home > upper + 1e-9):
         raise ConfigError(f"{desc.yaml_path}: home_deg is outside the joint position limits")
@@ -480,13 +438,14 @@ def build_robot_model(
         acceleration_limits=desc.acceleration_limits[order],
         home=home,
         spray_axis=desc.spray_axis.copy(),
-        workpiece_geometry=n_work,
-        obstacle_geometry=n_obs,
+        workpiece_geometry=env.workpiece_geometry,
+        obstacle_geometry=env.obstacle_geometry,
+        parser_warnings=robot.parser_warnings,
     )
 
 
 #: Folder holding the robots shipped with spray-stack.
-ROBOTS_DIR = Path(robots.__file__).resolve().parent
+ROBOTS_DIR = shipped_dir("robots")
 
 
 def plant_joints(plant, model, desc: RobotDescription):
@@ -517,6 +476,16 @@ def position_limits(plant, desc: RobotDescription, order) -> tuple[np.ndarray, n
     if desc.position_lower is not None:
         lower = np.maximum(lower, desc.position_lower[order])
         upper = np.minimum(upper, desc.position_upper[order])
+    finite = np.isfinite(lower) & np.isfinite(upper)
+    open_ = [desc.joint_names[k] for i, k in enumerate(order) if not finite[i]]
+    if open_:
+        j = open_[0]
+        more = f" (and {', '.join(open_[1:])})" if len(open_) > 1 else ""
+        raise ConfigError(
+            f"{desc.urdf_path.name}: joint '{j}'{more} has no finite position limits; add "
+            f'<limit lower=".." upper=".."/> to it or joints.{j}.position_deg: [lo, hi] to '
+            f"{desc.yaml_path.name}"
+        )
     return lower, upper
 
 

@@ -31,23 +31,17 @@ simulated plant state while the simulated valve reports paint flowing.
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import tempfile
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from stack.errors import ConfigError
-from stack.motion.robot import (
-    RobotDescription,
-    as_transform,
-    plant_joints,
-    position_limits,
-    tile_workpiece,
-)
+from stack.motion.plant import add_environment, filter_self_collision
+from stack.motion.plant import add_robot as add_robot_to_plant
+from stack.motion.robot import RobotDescription, as_transform, plant_joints, position_limits
 from stack.sim.devices import CellIOModel, ValveModel
 from stack.sim.faults import (
     DoorOpen,
@@ -61,18 +55,6 @@ from stack.sim.film import FilmAccumulator
 from stack.sim.options import SimOptions, period_fits_step
 
 
-def urdf_effort_limits(urdf_path: Path) -> dict[str, float]:
-    """``<limit effort>`` (N·m) of every revolute joint in a URDF (inf where absent)."""
-    root = ET.parse(urdf_path).getroot()
-    out = {}
-    for joint in root.iter("joint"):
-        if joint.get("type") in ("revolute", "continuous"):
-            lim = joint.find("limit")
-            effort = float(lim.get("effort", "inf")) if lim is not None else math.inf
-            out[joint.get("name")] = effort if effort > 0 else math.inf
-    return out
-
-
 def _per_joint(value, n: int, name: str) -> np.ndarray:
     arr = (
         np.broadcast_to(np.asarray(value, float), (n,)).copy()
@@ -82,12 +64,6 @@ def _per_joint(value, n: int, name: str) -> np.ndarray:
     if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise ConfigError(f"SimOptions.{name}: need one value >= 0 or {n} of them, got {value!r}")
     return arr
-
-
-def _obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
-    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    return "\n".join(lines) + "\n"
 
 
 def _hermite(p0, v0, p1, v1, T: float, s: np.ndarray):
@@ -196,23 +172,14 @@ class SimCell:
 
     # ------------------------------------------------------------------ building
     def _build(self) -> None:
-        from pydrake.common import MemoryFile
         from pydrake.geometry import (
-            CollisionFilterDeclaration,
-            Convex,
-            GeometrySet,
-            InMemoryMesh,
-            Mesh,
             Meshcat,
             MeshcatParams,
             MeshcatVisualizer,
             MeshcatVisualizerParams,
         )
-        from pydrake.math import RigidTransform
-        from pydrake.multibody.parsing import Parser
         from pydrake.multibody.plant import (
             AddMultibodyPlant,
-            CoulombFriction,
             MultibodyPlant,
             MultibodyPlantConfig,
         )
@@ -223,22 +190,13 @@ class SimCell:
         from pydrake.systems.primitives import Saturation
 
         desc, opt = self.desc, self.opt
-        efforts = urdf_effort_limits(desc.urdf_path)
 
         def add_robot(plant):
-            (model,) = Parser(plant).AddModels(str(desc.urdf_path))
-            for frame_name in (desc.base_link, desc.tcp_frame):
-                if not plant.HasFrameNamed(frame_name, model):
-                    raise ConfigError(f"{desc.yaml_path}: frame '{frame_name}' not in the URDF")
-            plant.WeldFrames(
-                plant.world_frame(), plant.GetFrameByName(desc.base_link, model), self.X_WB
+            robot = add_robot_to_plant(
+                plant, desc, self.X_WB, actuate=True, effort_scale=opt.effort_limit_scale
             )
-            for j in plant.GetJointIndices(model):
-                joint = plant.get_joint(j)
-                if joint.num_velocities() == 1:
-                    limit = efforts.get(joint.name(), math.inf) * opt.effort_limit_scale
-                    plant.AddJointActuator(f"{joint.name()}_motor", joint, limit)
-            return model
+            self.parser_warnings = robot.parser_warnings
+            return robot.model
 
         builder = DiagramBuilder()
         config = MultibodyPlantConfig(
@@ -254,39 +212,15 @@ class SimCell:
             )
             plant.WeldFrames(plant.GetFrameByName(desc.tcp_frame, model), body.body_frame())
         if self.workpiece is not None:
-            mesh = self.workpiece.mesh
-            mf = MemoryFile(_obj_text(mesh.vertices, mesh.faces), ".obj", "workpiece.obj")
-            plant.RegisterVisualGeometry(
-                plant.world_body(),
-                RigidTransform(),
-                Mesh(InMemoryMesh(mesh_file=mf)),
-                "workpiece",
-                np.array([0.75, 0.75, 0.78, 1.0]),
+            add_environment(
+                plant,
+                self.workpiece.mesh,
+                workpiece_collision=opt.workpiece_collision,
+                workpiece_visual=True,
             )
-            if opt.workpiece_collision:
-                import trimesh
-
-                friction = CoulombFriction(0.5, 0.5)
-                for i, pts in enumerate(tile_workpiece(mesh)):
-                    hull = trimesh.convex.convex_hull(pts)
-                    piece = MemoryFile(_obj_text(hull.vertices, hull.faces), ".obj", f"wp{i}.obj")
-                    plant.RegisterCollisionGeometry(
-                        plant.world_body(),
-                        RigidTransform(),
-                        Convex(InMemoryMesh(mesh_file=piece)),
-                        f"workpiece_{i}",
-                        friction,
-                    )
         plant.Finalize()
-        robot_geoms = [
-            g
-            for b in plant.GetBodyIndices(model)
-            for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
-        ]
-        if robot_geoms:  # the planner checks self-collision; the sim only feels the part
-            scene_graph.collision_filter_manager().Apply(
-                CollisionFilterDeclaration().ExcludeWithin(GeometrySet(robot_geoms))
-            )
+        # the planner checks self-collision; the sim only feels the part
+        filter_self_collision(plant, scene_graph, model, desc, allowed=False)
 
         n = plant.num_positions()
         if plant.num_actuated_dofs() != n or plant.num_velocities() != n:

@@ -1,0 +1,287 @@
+"""One plant builder for the planner's model and the simulated cell.
+
+:func:`add_robot` parses the robot's (prepared) URDF into a ``MultibodyPlant``, checks the
+frames robot.yaml names and welds the base at the base pose; :func:`add_environment` adds the
+part (tiled into convex pieces, optionally also as one visual mesh) and obstacles on the world
+body; :func:`filter_self_collision` (after ``Finalize``) filters robot-internal pairs except
+the listed ones. Drake's parser warnings are captured, not printed: the caller reports one line
+and writes the full text to a log (:func:`write_parser_log`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from stack.errors import ConfigError
+
+#: name of the log file a command writes Drake's parser warnings to (in its --out)
+PARSER_LOG = "drake_parser.log"
+
+
+@contextmanager
+def captured_drake_log(records: list[str]):
+    """Collect Drake's log lines (pydrake routes spdlog to the ``drake`` logger) instead of
+    printing them."""
+
+    class _Collect(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            records.append(record.getMessage())
+
+    logger = logging.getLogger("drake")
+    saved = logger.handlers[:], logger.propagate
+    logger.handlers = [_Collect(logging.WARNING)]
+    logger.propagate = False
+    try:
+        yield records
+    finally:
+        logger.handlers, logger.propagate = saved
+
+
+def _first_line(exc: Exception) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+@dataclass
+class RobotInPlant:
+    model: Any  # ModelInstanceIndex
+    parser_warnings: tuple[str, ...]
+
+
+def add_robot(plant, desc, X_WB, actuate: bool = False, effort_scale: float = 1.0) -> RobotInPlant:
+    """Parse ``desc``'s URDF into ``plant``, check its frames and weld the base at ``X_WB``.
+
+    ``actuate``: give every 1-DOF joint an actuator — Drake's own where the URDF declares a
+    ``<transmission>``, else one added here with the URDF's effort limit times ``effort_scale``.
+    """
+    from pydrake.multibody.parsing import Parser
+
+    records: list[str] = []
+    try:
+        with captured_drake_log(records):
+            (model,) = Parser(plant).AddModels(str(desc.model_urdf_path))
+    except Exception as exc:  # Drake raises RuntimeError with a multi-line message
+        raise ConfigError(f"{desc.urdf_path}: cannot parse URDF: {_first_line(exc)}") from None
+    for frame_name in (desc.base_link, desc.tcp_frame):
+        if not plant.HasFrameNamed(frame_name, model):
+            where = f"{desc.yaml_path}: frame '{frame_name}'"
+            raise ConfigError(f"{where} not in {desc.urdf_path.name}")
+    base = plant.GetFrameByName(desc.base_link, model)
+    if base.body().index() == plant.world_body().index():
+        raise ConfigError(f"{desc.yaml_path}: base_link '{desc.base_link}' is the world link")
+    try:
+        plant.WeldFrames(plant.world_frame(), base, X_WB)
+    except Exception as exc:
+        raise ConfigError(
+            f"{desc.yaml_path}: cannot weld base_link '{desc.base_link}' at the base pose: "
+            f"{_first_line(exc)}"
+        ) from None
+    if actuate:
+        efforts = urdf_effort_limits(desc.urdf_path)
+        driven = {
+            plant.get_joint_actuator(a).joint().index() for a in plant.GetJointActuatorIndices()
+        }
+        for j in plant.GetJointIndices(model):
+            joint = plant.get_joint(j)
+            if joint.num_velocities() == 1 and joint.index() not in driven:
+                limit = efforts.get(joint.name(), math.inf) * effort_scale
+                plant.AddJointActuator(f"{joint.name()}_motor", joint, limit)
+    return RobotInPlant(model, tuple(records))
+
+
+def urdf_effort_limits(urdf_path: Path) -> dict[str, float]:
+    """``<limit effort>`` (N·m) of every revolute joint in a URDF (inf where absent)."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(urdf_path).getroot()
+    out = {}
+    for joint in root.iter("joint"):
+        if joint.get("type") in ("revolute", "continuous"):
+            lim = joint.find("limit")
+            effort = float(lim.get("effort", "inf")) if lim is not None else math.inf
+            out[joint.get("name")] = effort if effort > 0 else math.inf
+    return out
+
+
+def _obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    return "\n".join(lines) + "\n"
+
+
+def tile_workpiece(mesh, tile_m: float = 0.2, thickness_m: float = 0.005) -> list[np.ndarray]:
+    """Split a (possibly non-convex, open) surface mesh into convex pieces for collision.
+
+    Faces are grouped by the grid cell (edge ``tile_m``) of their centroid; each group
+    becomes the convex hull of its vertices plus the same vertices pushed ``thickness_m``
+    behind the surface (against the vertex normals, i.e. away from the gun side). The union
+    of the pieces covers the whole surface; each piece deviates from the surface by at most
+    the sagitta of a tile (about 1.7 mm for a 0.2 m tile on a 3 m crown radius). Returns a
+    list of (k, 3) point arrays, one per piece. No convex decomposition library is needed.
+    """
+    verts = np.asarray(mesh.vertices, dtype=float)
+    faces = np.asarray(mesh.faces, dtype=int)
+    if len(faces) == 0:
+        raise ConfigError("workpiece mesh has no faces")
+    normals = np.asarray(mesh.vertex_normals, dtype=float)
+    cells = np.floor(np.asarray(mesh.triangles_center) / tile_m).astype(np.int64)
+    _, group = np.unique(cells, axis=0, return_inverse=True)
+    pieces = []
+    for g in range(int(group.max()) + 1):
+        vid = np.unique(faces[group.ravel() == g])
+        pts = np.vstack([verts[vid], verts[vid] - thickness_m * normals[vid]])
+        pieces.append(pts)
+    return pieces
+
+
+def convex_pieces(obj, tile_m: float) -> list[np.ndarray]:
+    """A mesh (tiled by :func:`tile_workpiece`) or a list of meshes / (k, 3) point arrays."""
+    if obj is None:
+        return []
+    if hasattr(obj, "faces"):
+        return tile_workpiece(obj, tile_m)
+    out = []
+    for p in obj:
+        pts = np.asarray(p.vertices if hasattr(p, "vertices") else p, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 4:
+            raise ConfigError("a convex collision piece needs at least 4 points (k, 3)")
+        out.append(pts)
+    return out
+
+
+#: names of the frame and body that carry a movable environment (see add_environment)
+ENVIRONMENT_FRAME = "spraystack_environment"
+
+
+def _add_pieces(plant, pieces: list[np.ndarray], label: str, body=None) -> int:
+    import trimesh
+    from pydrake.common import MemoryFile
+    from pydrake.geometry import Convex, InMemoryMesh
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import CoulombFriction
+
+    friction = CoulombFriction(0.5, 0.5)
+    for i, pts in enumerate(pieces):
+        try:
+            hull = trimesh.convex.convex_hull(pts)
+        except Exception as exc:
+            raise ConfigError(f"{label} piece {i}: cannot build a convex hull ({exc})") from exc
+        if hull.volume <= 1e-12:
+            raise ConfigError(f"{label} piece {i} is flat; give it some thickness")
+        mf = MemoryFile(_obj_text(hull.vertices, hull.faces), ".obj", f"{label}_{i}.obj")
+        plant.RegisterCollisionGeometry(
+            body if body is not None else plant.world_body(),
+            RigidTransform(),
+            Convex(InMemoryMesh(mesh_file=mf)),
+            f"{label}_{i}",
+            friction,
+        )
+    return len(pieces)
+
+
+@dataclass
+class Environment:
+    workpiece_geometry: int = 0  # collision pieces of the part
+    obstacle_geometry: int = 0
+
+
+def add_environment(
+    plant,
+    workpiece: Any = None,
+    obstacles: Sequence[Any] = (),
+    tile_m: float = 0.2,
+    workpiece_collision: bool = True,
+    workpiece_visual: bool = False,
+    movable: bool = False,
+) -> Environment:
+    """The part and obstacles on the world body (before ``Finalize``).
+
+    ``workpiece``: a trimesh mesh in metres in the cell frame (collision: convex tiles) or a
+    list of convex pieces; ``workpiece_visual`` also adds the whole mesh as one visual.
+    ``movable``: put the collision pieces on a body welded to a ``FixedOffsetFrame`` named
+    :data:`ENVIRONMENT_FRAME` instead, whose pose is a context parameter — the whole cell
+    can then be moved relative to the robot without rebuilding (`spraystack place`).
+    """
+    env = Environment()
+    body = None
+    if movable:
+        from pydrake.math import RigidTransform
+        from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia
+
+        frame = plant.AddFrame(
+            FixedOffsetFrame(ENVIRONMENT_FRAME, plant.world_frame(), RigidTransform())
+        )
+        instance = plant.AddModelInstance(ENVIRONMENT_FRAME)
+        body = plant.AddRigidBody(f"{ENVIRONMENT_FRAME}_body", instance, SpatialInertia.Zero())
+        plant.WeldFrames(frame, body.body_frame())
+    if workpiece is not None and workpiece_visual and hasattr(workpiece, "faces"):
+        from pydrake.common import MemoryFile
+        from pydrake.geometry import InMemoryMesh, Mesh
+        from pydrake.math import RigidTransform
+
+        mf = MemoryFile(_obj_text(workpiece.vertices, workpiece.faces), ".obj", "workpiece.obj")
+        plant.RegisterVisualGeometry(
+            plant.world_body(),
+            RigidTransform(),
+            Mesh(InMemoryMesh(mesh_file=mf)),
+            "workpiece",
+            np.array([0.75, 0.75, 0.78, 1.0]),
+        )
+    if workpiece_collision:
+        pieces = convex_pieces(workpiece, tile_m)
+        env.workpiece_geometry = _add_pieces(plant, pieces, "workpiece", body)
+    obstacle_pieces = convex_pieces(list(obstacles), tile_m)
+    env.obstacle_geometry = _add_pieces(plant, obstacle_pieces, "obstacle", body)
+    return env
+
+
+def filter_self_collision(plant, scene_graph, model, desc, allowed: bool = True) -> None:
+    """After ``Finalize``: filter every robot-internal pair, then (``allowed``) re-allow the
+    ``self_collision`` pairs of robot.yaml."""
+    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+
+    def geoms(body):
+        return plant.GetCollisionGeometriesForBody(body)
+
+    robot_geoms = [g for b in plant.GetBodyIndices(model) for g in geoms(plant.get_body(b))]
+    cfm = scene_graph.collision_filter_manager()
+    if robot_geoms:
+        cfm.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(robot_geoms)))
+    if not allowed:
+        return
+    for a, b in desc.self_collision_pairs:
+        for link in (a, b):
+            if not plant.HasBodyNamed(link, model):
+                raise ConfigError(f"{desc.yaml_path}: self_collision link '{link}' not in URDF")
+        ga = geoms(plant.GetBodyByName(a, model))
+        gb = geoms(plant.GetBodyByName(b, model))
+        if ga and gb:
+            cfm.Apply(CollisionFilterDeclaration().AllowBetween(GeometrySet(ga), GeometrySet(gb)))
+
+
+def parser_summary(warnings: Sequence[str], log: Path | str | None = None) -> str | None:
+    """One line for Drake's parser warnings (None if there were none)."""
+    if not warnings:
+        return None
+    first = warnings[0].split(": warning: ", 1)[-1]
+    where = f"; all in {log}" if log else ""
+    return f"Drake's URDF parser gave {len(warnings)} warnings (first: {first}){where}"
+
+
+def write_parser_log(out: Path, warnings: Sequence[str]) -> Path | None:
+    """Drake's parser warnings, in full, to ``out/drake_parser.log`` (nothing if none)."""
+    if not warnings:
+        return None
+    from stack.io import write_text_atomic
+
+    path = Path(out) / PARSER_LOG
+    write_text_atomic(path, "\n".join(warnings) + "\n")
+    return path
