@@ -204,7 +204,8 @@ class PlaceConfig(_Section):
     min_reach_fraction: float = Field(0.99, gt=0, le=1)
     joint_margin_deg: float = Field(5.0, ge=0, le=45)  # screen: stay this far inside limits
     candidates: int = Field(400, ge=4, le=5000)  # coarse-screen base poses
-    refine: int = Field(8, ge=0, le=100)  # local tries around each of the best six
+    refine: int = Field(6, ge=0, le=100)  # local tries around each of the best four ...
+    refine_rounds: int = Field(3, ge=0, le=20)  # ... per round, closer each round
     sample_poses: int = Field(48, ge=4, le=2000)  # target poses per candidate (medium stage)
     dense_poses: int = Field(400, ge=10, le=20000)  # per finalist before the full check
     full_checks: int = Field(3, ge=1, le=20)  # best candidates checked on every pose

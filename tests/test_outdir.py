@@ -20,6 +20,7 @@ COMMANDS = {
     "paths": ["demo:plate"],
     "plan": [str(PLATE_CELL)],
     "run": [str(PLATE_CELL), "--no-replay"],
+    "place": [str(PLATE_CELL)],
 }
 
 

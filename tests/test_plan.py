@@ -97,6 +97,10 @@ def test_paint_flow_follows_valve_delays():
         ("planner: {ik: {angle_tol: 1}}\n", "planner.ik: unknown keys ['angle_tol']"),
         ("cell: {nam: x}\n", "cell.nam"),
         ("executor: {following_error_deg: -1}\n", "executor.following_error_deg"),
+        (
+            "planner: {timing: {allow_failed_poses: true}}\n",
+            "planner.timing.allow_failed_poses: a plan paints every pose or refuses",
+        ),
     ],
 )
 def test_bad_cell_configs(tmp_path, content, message):
@@ -207,3 +211,18 @@ def test_ros_style_urdf_plans_and_runs_unedited(tmp_path):
     assert r["completed"] is True and r["robot"]["name"] == "ros_arm"
     assert max(r["max_following_error_rad"].values()) < 0.01
     assert urdf.read_bytes() == before  # the user's file is never edited
+
+
+def test_unreachable_cell_fails_early_saying_where_and_why(tmp_path):
+    cfg = tmp_path / "cell.yaml"
+    text = (ROS_ARM / "plate_cell.yaml").read_text()
+    text = text.replace("description: robot.yaml", f"description: {ROS_ARM}/robot.yaml")
+    cfg.write_text(text.replace("[0.1142, -0.5213, -0.1609]", "[-0.85, 0, -0.2]"))
+    res = run_cli(str(cfg), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.startswith("spraystack plan: error: IK (first pass over 60 sampled poses):")
+    assert "poses not reached at x" in last and "(cell frame; strokes [" in last, last
+    assert "`spraystack place CELL.yaml` searches a base pose" in last, last
+    assert "IK:" not in res.stderr  # the full IK never started
+    assert not (tmp_path / "o").exists()

@@ -56,5 +56,6 @@ def run(args: argparse.Namespace) -> int:
     if not result.found:
         print(f"spraystack place: {result.message}", file=sys.stderr)
         return 1
-    print(f"spraystack place: {result.message}; plan it: spraystack plan {args.out}/cell.yaml")
+    if not args.json:
+        print(f"spraystack place: {result.message}; plan it: spraystack plan {args.out}/cell.yaml")
     return 0

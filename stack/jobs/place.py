@@ -355,6 +355,39 @@ def candidate_poses(
     return out
 
 
+def standard_poses(place: PlaceConfig, bounds: dict, lo, hi, reach: float) -> list[BasePose]:
+    """Where a cell designer would try first: hanging above the part's middle (a little off
+    it, at a few heights), standing or hanging at the middle of each side facing the part."""
+    c = 0.5 * (lo + hi)
+    out = []
+    for mount in place.mounts:
+        if mount == "ceiling":
+            for h in (0.45, 0.55, 0.65):
+                for dx, dy in ((0, 0), (0.06, 0), (-0.06, 0), (0, 0.06), (0, -0.06)):
+                    xyz = (c[0] + dx * reach, c[1] + dy * reach, hi[2] + h * reach)
+                    out += [BasePose(mount, xyz, yaw) for yaw in (0.0, 90.0)]
+            continue
+        for side in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            half = 0.5 * (hi - lo)[:2] @ np.abs(side)
+            facing = math.degrees(math.atan2(-side[1], -side[0]))
+            for gap in (0.25, 0.4):
+                for dz in (-0.3, 0.0, 0.3):
+                    d = half + place.part_clearance_m + gap * reach
+                    xyz = (c[0] + side[0] * d, c[1] + side[1] * d, c[2] + dz * reach)
+                    out.append(BasePose(mount, xyz, facing))
+    inside = [
+        p
+        for p in out
+        if mount_allowed(p.mount, p.xyz, lo, hi, place.part_clearance_m)
+        and all(
+            bounds[k][0] <= v <= bounds[k][1]
+            for k, v in zip(("x_m", "y_m", "z_m"), p.xyz, strict=True)
+        )
+        and place.yaw_deg[0] <= p.yaw_deg <= place.yaw_deg[1]
+    ]
+    return inside
+
+
 def _clip_pose(p: BasePose, place: PlaceConfig, bounds: dict) -> BasePose:
     x, y, z = (
         float(np.clip(v, *bounds[k])) for v, k in zip(p.xyz, ("x_m", "y_m", "z_m"), strict=True)
@@ -595,19 +628,22 @@ def place_robot(
 
         bar = tqdm(desc="place", unit="base pose", leave=False)
 
-    def run_stage(cands, stage, idx, restarts, prune=True):
+    def run_stage(cands, stage, idx, restarts, best_fail=None):
+        """Evaluate ``cands``; each is cut short once it fails more than the best so far."""
         p, a, v = targets(idx)
-        best_fail = None
         for c in cands:
-            ok = screen.evaluate(c, stage, p, a, v, best_fail if prune else None, restarts)
+            ok = screen.evaluate(c, stage, p, a, v, best_fail, restarts)
             if ok is not None:
                 fails = int((~ok).sum())
                 best_fail = fails if best_fail is None else min(best_fail, fails)
             if bar is not None:
                 bar.update()
+        return best_fail
 
     t0 = time.perf_counter()
-    cands = [Candidate(p) for p in candidate_poses(place, bounds, lo, hi, rng)]
+    poses = standard_poses(place, bounds, lo, hi, screen.reach)
+    poses += candidate_poses(place, bounds, lo, hi, rng)
+    cands = [Candidate(p) for p in poses]
     if not cands:
         raise ConfigError(
             "robot.place: no candidate base pose is clear of the part (floor and wall mounts "
@@ -626,16 +662,21 @@ def place_robot(
 
     t0 = time.perf_counter()
     top = _distinct(cands, 24, radius)
-    run_stage(top, "medium", medium, restarts=1)
-    refined = []
-    for c in _distinct(top, 6, radius):
-        for _ in range(place.refine):
-            d = rng.normal(0, 1, 4)
-            xyz = np.asarray(c.pose.xyz) + d[:3] * radius * (0.5 if len(refined) % 2 else 1.0)
-            if mount_allowed(c.pose.mount, xyz, lo, hi, place.part_clearance_m):
-                pose = BasePose(c.pose.mount, tuple(xyz), c.pose.yaw_deg + 20 * d[3])
-                refined.append(Candidate(_clip_pose(pose, place, bounds)))
-    run_stage(refined, "medium", medium, restarts=1)
+    best_fail = run_stage(top, "medium", medium, restarts=1)
+    refined: list[Candidate] = []
+    scale = 1.0
+    for _ in range(place.refine_rounds):  # around the best four, closer each round
+        batch = []
+        for c in _distinct(top + refined, 4, 0.5 * radius * scale):
+            for _ in range(place.refine):
+                d = rng.normal(0, 1, 4)
+                xyz = np.asarray(c.pose.xyz) + d[:3] * radius * scale
+                if mount_allowed(c.pose.mount, xyz, lo, hi, place.part_clearance_m):
+                    pose = BasePose(c.pose.mount, tuple(xyz), c.pose.yaw_deg + 30 * scale * d[3])
+                    batch.append(Candidate(_clip_pose(pose, place, bounds)))
+        best_fail = run_stage(batch, "medium", medium, 1, best_fail)
+        refined += batch
+        scale *= 0.5
     seconds["medium"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -664,8 +705,8 @@ def place_robot(
             c.cycle_time_s = float(timed.report.cycle_time_s)
             c.slowed_strokes = len(timed.report.speed_issues)
         checked[id(c)] = (jp, gp)
-        if c.full_fraction >= 1.0 and c.slowed_strokes == 0:
-            break
+        if c.full_fraction >= place.min_reach_fraction:
+            break  # the goal; a later finalist ranks lower on every sample
     if bar is not None:
         bar.close()
     seconds["full_check"] = time.perf_counter() - t0
