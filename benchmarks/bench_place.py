@@ -4,7 +4,8 @@
     PYTHONPATH=. python benchmarks/bench_place.py --cases hood-orbit6
 
 Cases: orbit6 on the demo hood (floor, wall, ceiling mounts allowed), the ROS-style test arm
-(tests/data/ros_arm) on the demo plate and on the demo hood (floor only: no pose exists).
+(tests/data/ros_arm) on the demo plate, and on the demo hood with every mount and with the
+floor only (no pose exists there).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ ROS = ROOT / "tests" / "data" / "ros_arm" / "robot.yaml"
 CASES = {
     "hood-orbit6": ("hood.yaml", "orbit6", ["floor", "wall", "ceiling"]),
     "plate-ros_arm": ("plate.yaml", str(ROS), ["floor"]),
+    "hood-ros_arm": ("hood.yaml", str(ROS), ["floor", "wall", "ceiling"]),
     "hood-ros_arm-floor": ("hood.yaml", str(ROS), ["floor"]),
 }
 

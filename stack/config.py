@@ -174,7 +174,10 @@ def load_yaml(path: str | Path) -> dict:
         problem = getattr(exc, "problem", None) or "invalid YAML"
         raise ConfigError(f"{path}{where}: {problem}") from None
     if data is None:
-        return {}
+        raise ConfigError(
+            f"{path}: the config file is empty; give at least the sections to change "
+            "(leave the file out to use the defaults)"
+        )
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: config must be a YAML mapping, got {type(data).__name__}")
     return data

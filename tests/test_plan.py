@@ -207,6 +207,9 @@ def test_ros_style_urdf_plans_and_runs_unedited(tmp_path):
         cwd=ROOT,
     )
     assert run.returncode == 0, run.stderr
+    warned = [x for x in run.stderr.splitlines() if x.startswith("spraystack run: WARNING:")]
+    assert any(x.startswith("spraystack run: WARNING: plan: film: only") for x in warned), warned
+    assert any("WARNING: film (simulated): only" in x for x in warned), warned
     r = json.loads(run.stdout)
     assert r["completed"] is True and r["robot"]["name"] == "ros_arm"
     assert max(r["max_following_error_rad"].values()) < 0.01
@@ -225,4 +228,138 @@ def test_unreachable_cell_fails_early_saying_where_and_why(tmp_path):
     assert "poses not reached at x" in last and "(cell frame; strokes [" in last, last
     assert "`spraystack place CELL.yaml` searches a base pose" in last, last
     assert "IK:" not in res.stderr  # the full IK never started
+    assert not (tmp_path / "o").exists()
+
+
+def _report(**timing):
+    return {
+        "thickness_um": {
+            "within_tolerance_fraction": 0.5,
+            "samples": 200,
+            "mean": 70.0,
+            "min": 40.0,
+            "max": 120.0,
+        },
+        "thickness_um_ideal_path": {"within_tolerance_fraction": 1.0},
+        "joint_limits_ok": False,
+        "timing": timing,
+        "strokes": 18,
+        "speed_mm_s": 370.8,
+    }
+
+
+def test_warnings_name_the_fix_and_which_speed_is_which():
+    from stack.cli.plan import load_cell, plan_warnings
+
+    cfg, _ = load_cell(PLATE_CELL)
+    slowed = [
+        {"target_speed_m_s": 0.3708, "reachable_speed_m_s": 0.30, "limiting": "x"},
+        {"target_speed_m_s": 0.927, "reachable_speed_m_s": 0.60, "limiting": "x"},
+    ]
+    film, limits = plan_warnings(_report(speed_issues=slowed), cfg, 90.0)
+    assert "slower than their target speeds (raster speed 371 mm/s, up to 927 mm/s where " in film
+    assert "planner.ik.joint_limit_margin_rad (now 0.02)" in limits
+    assert "robot.base_pose; `spraystack place` searches one" in limits
+    film, _ = plan_warnings(_report(speed_issues=slowed[:1]), cfg, 90.0)
+    assert "slower than the raster speed 371 mm/s this film needs" in film
+
+
+def test_empty_config_is_refused(tmp_path):
+    cfg = tmp_path / "cell.yaml"
+    cfg.write_text("# nothing yet\n")
+    res = run_cli(str(cfg), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2
+    assert "the config file is empty" in res.stderr.strip().splitlines()[-1]
+
+
+def test_paths_previews_a_cell_config(tmp_path):
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "paths",
+            "--config",
+            str(PLATE_CELL),
+            "--out",
+            str(tmp_path / "p"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["part"] == "demo:plate"
+    bad = tmp_path / "cell.yaml"
+    bad.write_text(PLATE_CELL.read_text().replace("cell: {name:", "cell: {nam:"))
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "paths",
+            "--config",
+            str(bad),
+            "--out",
+            str(tmp_path / "q"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert res.returncode == 2 and "cell.nam" in res.stderr  # checked as the cell it is
+
+
+def test_a_part_in_the_wrong_units_says_so_first(tmp_path):
+    part = ROOT / "tests" / "data" / "block_pocket_mm.stl"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "paths",
+            str(part),
+            "--units",
+            "m",
+            "--out",
+            str(tmp_path / "p"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert res.returncode == 2
+    last = res.stderr.strip().splitlines()[-1]
+    assert "m across read in m — wrong units?" in last and "--units mm" in last, last
+    assert "subdivide" not in last
+
+
+def test_ctrl_c_while_planning_says_so_in_one_line(tmp_path):
+    import signal
+    import time
+
+    err = tmp_path / "stderr"
+    with open(err, "w") as fh:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "stack.cli",
+                "plan",
+                str(PLATE_CELL),
+                "--out",
+                str(tmp_path / "o"),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=fh,
+            cwd=ROOT,
+        )
+        deadline = time.monotonic() + 120
+        while "IK:" not in err.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+    lines = [x for x in err.read_text().replace("\r", "\n").splitlines() if x.strip()]
+    assert lines[-1] == "spraystack plan: interrupted", lines[-3:]
     assert not (tmp_path / "o").exists()

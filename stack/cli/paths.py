@@ -10,7 +10,12 @@ from stack.config import PathsConfig, load_yaml, parse_config
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("part", help="mesh file (STL/OBJ/PLY/GLB/...) or demo:plate|hood|compound")
+    p.add_argument(
+        "part",
+        nargs="?",
+        help="mesh file (STL/OBJ/PLY/GLB/...) or demo:plate|hood|compound "
+        "(default: workpiece.mesh of --config)",
+    )
     p.add_argument("--units", choices=["mm", "m", "cm", "in"], help="units of the mesh file")
     p.add_argument(
         "--subdivide", action="store_true", help="refine a mesh too coarse for the spray radius"
@@ -20,13 +25,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
+def paths_config(data: dict, source: str) -> PathsConfig:
+    """A paths config, or a whole cell config (checked as one) whose paint, raster, ...
+    sections preview that cell's strokes."""
+    if set(data) - set(PathsConfig.model_fields):
+        from stack.config import CellConfig
+
+        cell = parse_config(data, CellConfig, source)
+        return PathsConfig(**{k: getattr(cell, k) for k in PathsConfig.model_fields})
+    return parse_config(data, PathsConfig, source)
+
+
 def run(args: argparse.Namespace) -> int:
     from stack.jobs.outdir import check_output_directory, staged_output
     from stack.jobs.paths import plan_paths, write_paths_outputs
 
     check_output_directory(args.out, "paths")
     data = load_yaml(args.config) if args.config else {}
-    cfg = parse_config(data, PathsConfig, str(args.config or "<defaults>"))
+    cfg = paths_config(data, str(args.config or "<defaults>"))
     base = args.config.resolve().parent if args.config else Path.cwd()
     if args.subdivide:
         cfg = cfg.model_copy(

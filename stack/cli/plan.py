@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from stack.config import CellConfig, load_yaml, parse_config
@@ -71,10 +73,17 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
             )
             # a longer lead-in helps an acceleration-limited stroke that is a little short
             lead = want / lo < 1.5 and any("lead-in" in i.get("limiting", "") for i in slowed)
+            raster = report["speed_mm_s"]
+            speeds = (
+                f"the raster speed {raster:.0f} mm/s"
+                if 1e3 * want <= 1.02 * raster
+                else f"their target speeds (raster speed {raster:.0f} mm/s, up to "
+                f"{1e3 * want:.0f} mm/s where seam tuning speeds the gun up)"
+            )
             text += (
-                f": {len(slowed)} of {report['strokes']} strokes were painted slower than the "
-                f"{1e3 * want:.0f} mm/s this film needs (reachable {reach} mm/s), so their "
-                f"film is up to {want / lo:.2g}x thicker; "
+                f": {len(slowed)} of {report['strokes']} strokes were painted slower than "
+                f"{speeds} this film needs (reachable {reach} mm/s), so their film is up to "
+                f"{want / lo:.2g}x thicker; "
                 + ("lengthen raster.lead_mm, " if lead else "")
                 + "lower the flow (paint.params.peak_rate_um_s) or raise paint.target_um so "
                 "the gun speed is reachable"
@@ -92,7 +101,12 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
             )
         out.append(text)
     if not report["joint_limits_ok"]:
-        out.append("the timed trajectory violates joint limits (see joints.png)")
+        margin = cfg.planner.ik.get("joint_limit_margin_rad", 0.02)
+        out.append(
+            "the timed trajectory violates joint limits (see joints.png): raise "
+            f"planner.ik.joint_limit_margin_rad (now {margin:g}) so the IK keeps further inside "
+            "them, or move the robot (robot.base_pose; `spraystack place` searches one)"
+        )
     out += [f"timing: {w}" for w in report["timing"].get("warnings", [])]
     if report.get("ttoi", {}).get("stopped_by") == "time_limit":
         out.append(
@@ -102,7 +116,50 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
     return out
 
 
+@contextmanager
+def interrupt_is_interrupt():
+    """Ctrl-C as KeyboardInterrupt whatever it lands in: inside an extension module's import
+    or a solver it can surface as another error (pybind: "ImportError: initialization
+    failed"); the CLI then answers with its one "interrupted" line and exit 130."""
+    hit = []
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.default_int_handler:  # ignored or handled by someone else
+        yield
+        return
+
+    def on_sigint(signum, frame):
+        hit.append(signum)
+        signal.default_int_handler(signum, frame)
+
+    signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    except KeyboardInterrupt:
+        _close_progress_bars()
+        raise
+    except BaseException as exc:
+        if hit:
+            _close_progress_bars()
+            raise KeyboardInterrupt from exc
+        raise
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _close_progress_bars() -> None:
+    """Close open tqdm bars now: one closed later clears the line the CLI's message is on."""
+    from tqdm import tqdm
+
+    for bar in list(getattr(tqdm, "_instances", ())):
+        bar.close()
+
+
 def run(args: argparse.Namespace) -> int:
+    with interrupt_is_interrupt():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from stack.jobs.outdir import check_output_directory, staged_output
     from stack.jobs.plan import plan_cell, write_plan_outputs
     from stack.motion.plant import PARSER_LOG, parser_summary

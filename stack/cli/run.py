@@ -78,4 +78,32 @@ def run(args: argparse.Namespace) -> int:
             f" µm, {100 * plan['within_tolerance_fraction']:.1f} % in tolerance"
         )
         print(f"wrote         {args.out}/ ({', '.join(r['files'])})")
+    for w in run_warnings(r, cfg, result.out, args.trajectory):  # last, so they are seen
+        print(f"spraystack run: WARNING: {w}", file=sys.stderr)
     return 0 if r["completed"] else 1
+
+
+def run_warnings(r: dict, cfg, out: Path, trajectory: Path | None) -> list[str]:
+    """The plan's warnings again (a run of a flawed plan must not look clean), then the
+    simulated film against the paint spec."""
+    from stack.cli.plan import MIN_IN_TOLERANCE_PERCENT, plan_warnings
+
+    out_lines = []
+    report_path = out / "plan" / "report.json"
+    if trajectory is not None and Path(trajectory).is_dir():
+        report_path = Path(trajectory) / "report.json"
+    if report_path.is_file():
+        try:
+            plan = json.loads(report_path.read_text())
+            out_lines += [f"plan: {w}" for w in plan_warnings(plan, cfg, MIN_IN_TOLERANCE_PERCENT)]
+        except (ValueError, KeyError, TypeError):
+            out_lines.append(f"plan: cannot read {report_path} to repeat its warnings")
+    sim = r["thickness_um"]["simulated"]
+    share = 100 * sim["within_tolerance_fraction"]
+    if share < MIN_IN_TOLERANCE_PERCENT:
+        q, tol = cfg.paint.target_um, cfg.paint.tolerance_um
+        out_lines.append(
+            f"film (simulated): only {share:.1f} % of {sim['samples']} points within {q:g} ± "
+            f"{tol:g} µm (mean {sim['mean']:.1f}, min {sim['min']:.1f}, max {sim['max']:.1f} µm)"
+        )
+    return out_lines

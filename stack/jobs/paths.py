@@ -221,15 +221,48 @@ def plan_paths(
     return result
 
 
-def _load_workpiece(*args, **kwargs) -> Workpiece:
+#: no paint-cell part is larger than this (m); a mesh that is has the wrong units
+MAX_PART_M = 20.0
+
+
+def _load_workpiece(spec, **kwargs) -> Workpiece:
     try:
-        return load_workpiece(*args, **kwargs)
+        return load_workpiece(spec, **kwargs)
     except MeshError as exc:
+        if "subdivide" in str(exc):
+            _check_part_size(spec, kwargs.get("units"))  # wrong units say so first
         text = str(exc).replace(
             "pass subdivide=True to refine it",
             "refine it with --subdivide (or workpiece.subdivide: true)",
         )
         raise MeshError(text) from None
+
+
+def _check_part_size(spec: str, units: str | None) -> None:
+    """A mesh 'too coarse for the spray radius' that is also kilometres across has the wrong
+    units, not too few triangles: say that."""
+    import trimesh
+
+    from stack.surface.workpiece import GUESS_MM_ABOVE, UNITS_TO_M
+
+    if str(spec).startswith("demo:"):
+        return
+    try:
+        mesh = trimesh.load(spec, force="mesh")
+        extent = float(np.ptp(np.asarray(mesh.vertices), axis=0).max())
+    except Exception:
+        return
+    file_units = {"meters": "m", "millimeters": "mm", "centimeters": "cm", "inches": "in"}.get(
+        str(getattr(mesh, "units", None) or "").lower()
+    )
+    used = units or file_units or ("mm" if extent > GUESS_MM_ABOVE else "m")
+    size = extent * UNITS_TO_M[used]
+    if size > MAX_PART_M:
+        fit = next((u for u in ("mm", "cm", "in") if extent * UNITS_TO_M[u] <= MAX_PART_M), "mm")
+        raise MeshError(
+            f"{spec}: the part is {size:.4g} m across read in {used} — wrong units? A paint-cell "
+            f"part is at most {MAX_PART_M:g} m; set workpiece.units: {fit} (paths: --units {fit})"
+        ) from None
 
 
 def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
