@@ -44,7 +44,12 @@ class WorkpieceConfig(_Section):
     pose: Pose = Pose()
     spray_side: list[tuple[float, float, float]] = [(0.0, 0.0, 1.0)]
     max_spray_angle_deg: float = Field(80.0, gt=0, le=90)
-    subdivide: bool = False
+    # auto: refine a mesh too coarse for the spray radius and say so; true: the same, asked
+    # for; false: refuse it (the opt-out)
+    subdivide: bool | Literal["auto"] = "auto"
+    # drop (and report) faces facing the gun that no spray side can see: covered by another
+    # body or an overhang; auto: only for files with several bodies
+    occlusion: bool | Literal["auto"] = True
 
     @field_validator("spray_side", mode="before")
     @classmethod
@@ -75,12 +80,17 @@ class RasterConfig(_Section):
     lead_mm: float = Field(80.0, ge=0)
     edge_overspray_mm: float | None = Field(None, ge=0)
     direction: tuple[float, float, float] | None = None
+    # holes narrower than this are crossed with the valve open (null: the spray spot width)
+    hole_bridge_mm: float | None = Field(None, ge=0)
 
 
 class SegmentationConfig(_Section):
     max_normal_deviation_deg: float = Field(45.0, gt=0, le=180)
     sharp_edge_deg: float = Field(30.0, gt=0, le=180)
     min_patch_area_m2: float = Field(0.005, ge=0)
+    # strips narrower than this merge into a neighbour: a width in mm, "spray" (the spray
+    # spot's width) or null (off)
+    min_patch_width_mm: float | Literal["spray"] | None = "spray"
     target_count: int | None = Field(None, ge=1)
     labels: list[int] | None = None
 
@@ -93,8 +103,12 @@ class SeamTuningConfig(_Section):
 
 class CoatingConfig(_Section):
     samples: int = Field(200, ge=10, le=100000)
+    # points spread uniformly by area that judge the film over the whole painted surface
+    area_samples: int = Field(5000, ge=100, le=1000000)
     seed: int = 0
     occlusion: bool = True
+    # volume solids of the paint: wet paint volume = film volume / volume_solids
+    volume_solids: float = Field(1.0, gt=0, le=1)
 
 
 class PathsConfig(_Section):

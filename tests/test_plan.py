@@ -331,6 +331,26 @@ def test_a_part_in_the_wrong_units_says_so_first(tmp_path):
     )
     assert res.returncode == 2
     last = res.stderr.strip().splitlines()[-1]
+    assert "200 x 120 x 40 m" in last and "check the units" in last, last
+    res = subprocess.run(  # refinement off: the size is checked before "too coarse"
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "paths",
+            str(part),
+            "--units",
+            "m",
+            "--no-subdivide",
+            "--out",
+            str(tmp_path / "p"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert res.returncode == 2
+    last = res.stderr.strip().splitlines()[-1]
     assert "m across read in m — wrong units?" in last and "--units mm" in last, last
     assert "subdivide" not in last
 

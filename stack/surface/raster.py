@@ -83,7 +83,10 @@ class RasterOptions:
     stays open (None: the footprint's along-stroke radius, so the edge gets full film); at a
     seam with another patch the valve shuts as the gun centre reaches the seam and the seam
     speeds are tuned instead. ``direction``: stroke direction in the cell frame (projected
-    onto each patch), None = the direction needing the fewest strokes. ``max_poses``: refuse
+    onto each patch), None = the direction needing the fewest strokes. ``hole_bridge_m``: a
+    stroke crosses a hole or gap narrower than this with the valve open (None: the footprint's
+    along-stroke diameter, below which two edge oversprays would overlap); across a wider one
+    the valve closes as at a free edge. ``max_poses``: refuse
     a patch whose raster would have more gun poses than this (estimated before allocating).
     """
 
@@ -92,6 +95,7 @@ class RasterOptions:
     lead_m: float = 0.080
     edge_overspray_m: float | None = None
     direction: tuple[float, float, float] | None = None
+    hole_bridge_m: float | None = None
     angle_step_deg: float = 5.0
     min_stroke_m: float = 0.02
     max_poses: int = MAX_POSES
@@ -112,6 +116,8 @@ class RasterOptions:
             raise ConfigError(f"raster max_poses must be >= 1, got {self.max_poses}")
         if not (np.isfinite(self.lead_m) and self.lead_m >= 0):
             raise ConfigError(f"raster lead_m must be >= 0, got {self.lead_m}")
+        if self.hole_bridge_m is not None and not self.hole_bridge_m >= 0:
+            raise ConfigError(f"raster hole_bridge_m must be >= 0, got {self.hole_bridge_m}")
         if self.edge_overspray_m is not None and not self.edge_overspray_m >= 0:
             raise ConfigError(f"raster edge_overspray_m must be >= 0, got {self.edge_overspray_m}")
         if self.direction is not None:
@@ -195,17 +201,22 @@ def _convex_seams(patches: Patches, index: int) -> dict[int, bool]:
     return out
 
 
+#: boundary neighbour code of a wall (an unpainted face rising from the patch)
+WALL = -2
+
+
 class _PatchSurface:
     """A patch's mesh with normal interpolation and boundary classification."""
 
     def __init__(self, patches: Patches, index: int):
-        self.sub = patches.submesh(index, local_normals=True)
+        self.sub = patches.submesh(index, local_normals=True, core=True)
         self.normals = np.asarray(self.sub.vertex_normals)
         vid = self.sub.metadata["vertex_index"]
         edges = self.sub.edges_sorted
         boundary_rows = trimesh.grouping.group_rows(edges, require_count=1)
         boundary = np.unique(edges[boundary_rows])
         neighbour = np.full(len(patches.workpiece.mesh.vertices), -1)
+        neighbour[patches.wall_vertices(index)] = WALL
         for seam in patches.seams:
             if index in seam.patches:
                 other = seam.patches[1] if seam.patches[0] == index else seam.patches[0]
@@ -231,6 +242,8 @@ class _PatchSurface:
             return "free"
         _, nearest = self.boundary_tree.query(points)
         nb = self.boundary_neighbour[np.atleast_1d(nearest)]
+        if (nb == WALL).mean() > 0.5:
+            return "owned"  # a stroke along the wall's foot: from beside it the wall shadows
         if (nb >= 0).mean() <= 0.5:
             return "free"
         other = int(np.bincount(nb[nb >= 0]).argmax())
@@ -353,6 +366,8 @@ def raster_patch(
     if not (np.isfinite(speed_m_s) and speed_m_s > 0):
         raise ConfigError(f"gun speed must be > 0, got {speed_m_s}")
     patch = patches[index]
+    if patches.whole_part:
+        return _whole_part_raster(patches, index, spacing_m, speed_m_s, model, options)
     surface = _PatchSurface(patches, index)
     vertices = surface.sub.vertices
     direction = _stroke_direction(patch, vertices, options)
@@ -385,15 +400,15 @@ def raster_patch(
         on_seam |= np.isclose(sigma_k, sigma_hi)
         o_k = np.where(np.isclose(sigma_k, sigma_hi), hi - inset, o_k)
 
+    bridge = 2.0 * model.extent_m[1] if options.hole_bridge_m is None else options.hole_bridge_m
     paths: list[tuple[np.ndarray | None, float, bool]] = []
     for o, sig, seam_stroke in zip(o_k, sigma_k, on_seam, strict=True):
         segments = trimesh.intersections.mesh_plane(surface.sub, cross, patch.centroid + o * cross)
-        pieces = [p for p in _chain(segments, 1e-7) if _length(p) >= options.min_stroke_m]
+        pieces = _bridge_gaps(_chain(segments, 1e-7), direction, bridge)
+        pieces = [p for p in pieces if _length(p) >= options.min_stroke_m]
         if not pieces:
             paths.append((None, sig, False))
         for piece in pieces:
-            if (piece[-1] - piece[0]) @ direction < 0:
-                piece = piece[::-1]
             paths.append((_resample(piece, options.step_m), sig, bool(seam_stroke)))
 
     guides = [(pts, sig) for pts, sig, _ in paths if pts is not None]
@@ -408,6 +423,16 @@ def raster_patch(
             piece = piece[::-1]
         sigma_mid = float(_extend(o_section, sigma_section, np.array([0.0]), True)[0])
         guides = [(_resample(piece, options.step_m), sigma_mid)]
+    # How far the part reaches along the stroke direction within one footprint radius across
+    # each stroke: the valve stays open one spray radius past that real edge, not past where
+    # the stroke's own plane section leaves a curved edge.
+    along_v = (vertices - patch.centroid) @ direction
+    reach_across = model.extent_m[0]
+    spans: dict[float, list[tuple[float, float]]] = {}
+    for pts, sig, _ in paths:
+        if pts is not None:
+            a, b = (pts[[0, -1]] - patch.centroid) @ direction
+            spans.setdefault(sig, []).append((float(a), float(b)))
     strokes: list[Stroke] = []
     for k, (surface_pts, sig, seam_stroke) in enumerate(paths):
         if surface_pts is None:
@@ -420,8 +445,19 @@ def raster_patch(
         else:
             normals = surface.normals_at(surface_pts, blended=seam_stroke)
             end_seam = tuple(surface.is_seam(surface_pts[[0, -1]]).tolist())
+        ends = (surface_pts[[0, -1]] - patch.centroid) @ direction
+        o_here = float(np.median((surface_pts - patch.centroid) @ cross))
+        shortfall = _edge_shortfall(
+            ends,
+            spans.get(sig, []),
+            along_v[np.abs(o_vertices - o_here) <= reach_across],
+            2.0 * reach_across,
+            overspray,
+        )
         strokes.append(
-            _finish_stroke(index, k, surface_pts, normals, end_seam, overspray, speed_m_s, options)
+            _finish_stroke(
+                index, k, surface_pts, normals, end_seam, overspray, speed_m_s, options, shortfall
+            )
         )
     return PatchRaster(
         index,
@@ -432,6 +468,113 @@ def raster_patch(
         float(sigma_hi - sigma_lo),
         seam_sides,
     )
+
+
+def _bridge_gaps(pieces: list[np.ndarray], direction: np.ndarray, bridge_m: float):
+    """Pieces of one plane section, oriented along ``direction`` and in order; a gap (a hole,
+    a notch) narrower than ``bridge_m`` is crossed with the valve open: its two pieces become
+    one stroke. Across a wider gap each piece keeps its own edge overspray and lead."""
+    oriented = [p[::-1] if (p[-1] - p[0]) @ direction < 0 else p for p in pieces]
+    oriented.sort(key=lambda p: float(p[0] @ direction))
+    out: list[np.ndarray] = []
+    for piece in oriented:
+        if out:
+            end = float(out[-1][-1] @ direction)
+            rest = piece[piece @ direction > end]  # overlapping branches of a broken section
+            if len(rest) == 0:
+                continue
+            if np.linalg.norm(rest[0] - out[-1][-1]) < bridge_m or len(rest) < len(piece):
+                out[-1] = np.vstack([out[-1], rest])
+                continue
+        out.append(piece)
+    return out
+
+
+def _edge_shortfall(ends, spans, along_near, limit, overspray) -> tuple[float, float]:
+    """How far past each end of a stroke the part still reaches within one footprint radius
+    across it (a curved edge), up to ``limit``; never so far that the valve stays open into
+    the next piece of the same section (across a hole), which paints its own edge."""
+    a, b = float(ends[0]), float(ends[1])
+    nxt = min((s for s, _ in spans if s > b + 1e-9), default=np.inf)
+    prv = max((e for _, e in spans if e < a - 1e-9), default=-np.inf)
+    fwd = along_near[(along_near > b) & (along_near < min(nxt, b + limit))]
+    bwd = along_near[(along_near < a) & (along_near > max(prv, a - limit))]
+    out = [float(a - bwd.min()) if len(bwd) else 0.0, float(fwd.max() - b) if len(fwd) else 0.0]
+    if np.isfinite(prv):
+        out[0] = min(out[0], max(0.0, a - prv - overspray))
+    if np.isfinite(nxt):
+        out[1] = min(out[1], max(0.0, nxt - b - overspray))
+    return out[0], out[1]
+
+
+def _whole_part_raster(
+    patches: Patches,
+    index: int,
+    spacing_m: float,
+    speed_m_s: float,
+    model: DepositionModel,
+    options: RasterOptions,
+) -> PatchRaster:
+    """Straight passes over one view of a small part, from a plane one standoff above its
+    highest face, overspray included (the spray spot is larger than the part's faces).
+
+    Film per pass scales as h₀/h with the gun distance h, so faces below the top get less:
+    the speed is scaled by the area-weighted mean of h₀/h to centre the film on target.
+    """
+    patch = patches[index]
+    mesh = patches.workpiece.mesh
+    faces = patch.faces
+    view = patch.normal
+    vertices = mesh.vertices[np.unique(mesh.faces[faces])]
+    direction = _stroke_direction(patch, vertices, options)
+    cross = np.cross(view, direction)
+    rel = vertices - patch.centroid
+    o_v, along_v, up_v = rel @ cross, rel @ direction, rel @ view
+    top = float(up_v.max())
+    depth = top - (mesh.triangles_center[faces] - patch.centroid) @ view
+    weights = mesh.area_faces[faces]
+    scale = float(weights @ (options.standoff_m / (options.standoff_m + depth)) / weights.sum())
+    width = float(np.ptp(o_v))
+    _check_pose_count(index, vertices, direction, width, spacing_m, model.extent_m[1], options)
+    # put a pass straight over the recessed faces (pocket floors, steps): walls shadow the
+    # oblique rays from passes beside them
+    centres = (mesh.triangles_center[faces] - patch.centroid) @ cross
+    recessed = depth > 0.02 * options.standoff_m
+    phase = (
+        float(np.average(centres[recessed], weights=weights[recessed]))
+        if recessed.any()
+        else (0.5 * float(o_v.min() + o_v.max()))
+    )
+    k_lo = int(np.floor((o_v.min() - phase) / spacing_m + 1e-9))
+    k_hi = int(np.ceil((o_v.max() - phase) / spacing_m - 1e-9))
+    o_k = phase + spacing_m * np.arange(k_lo, k_hi + 1)
+    reach = model.extent_m[0]
+    overspray = model.extent_m[1] if options.edge_overspray_m is None else options.edge_overspray_m
+    strokes = []
+    for o in o_k:
+        near = np.abs(o_v - o) <= reach
+        if not near.any():
+            continue
+        a, b = float(along_v[near].min()), float(along_v[near].max())
+        n = max(int(np.ceil((b - a) / options.step_m)), 1) + 1
+        line = np.linspace(a, b, n)
+        surface_pts = patch.centroid + o * cross + line[:, None] * direction + top * view
+        normals = np.tile(view, (n, 1))
+        strokes.append(
+            _finish_stroke(
+                index,
+                len(strokes),
+                surface_pts,
+                normals,
+                (False, False),
+                overspray,
+                speed_m_s * scale,
+                options,
+            )
+        )
+    if not strokes:
+        raise PlanningError(f"patch {index}: no pass could be laid across it")
+    return PatchRaster(index, strokes, direction, cross, spacing_m, width, ("free", "free"))
 
 
 def _check_pose_count(
@@ -474,12 +617,16 @@ def _finish_stroke(
     overspray: float,
     speed: float,
     options: RasterOptions,
+    shortfall: tuple[float, float] = (0.0, 0.0),
 ) -> Stroke:
-    """Add overspray (valve open) and lead (valve shut) straight on past both ends."""
+    """Add overspray (valve open) and lead (valve shut) straight on past both ends.
+
+    ``shortfall``: how much further (along the stroke direction) the part reaches near this
+    stroke than its ends; the valve stays open that much longer at a free end."""
     step = options.step_m
     parts_pts, parts_n, parts_on = [], [], []
     for end in (0, 1):
-        extra = 0.0 if end_seam[end] else overspray
+        extra = 0.0 if end_seam[end] else overspray + shortfall[end]
         total = extra + options.lead_m
         n = int(np.ceil(total / step - 1e-9))
         if n == 0:
@@ -524,6 +671,33 @@ def _finish_stroke(
     )
 
 
+def shut_valve_where_blocked(
+    strokes: list[Stroke], mesh: trimesh.Trimesh, standoff_m: float
+) -> tuple[list[Stroke], int]:
+    """Shut the valve where the gun's own aim ray meets the part well before the standoff:
+    the gun is inside or just above another body of the workpiece (a stroke of the base plate
+    running through a tank standing on it), where it would flood that body at point-blank
+    range and could not paint its aim point anyway. Returns (strokes, poses shut)."""
+    guns = np.vstack([s.points for s in strokes])
+    axes = np.vstack([s.axes for s in strokes])
+    valve = np.concatenate([s.valve_on for s in strokes])
+    idx = np.flatnonzero(valve)
+    blocked = np.zeros(len(guns), bool)
+    if len(idx):
+        locations, ray, _ = mesh.ray.intersects_location(guns[idx], axes[idx], multiple_hits=False)
+        if len(ray):
+            dist = np.einsum("ij,ij->i", locations - guns[idx][ray], axes[idx][ray])
+            blocked[idx[ray[dist < 0.8 * standoff_m]]] = True
+    if not blocked.any():
+        return strokes, 0
+    out, start = [], 0
+    for s in strokes:
+        stop = start + len(s.points)
+        out.append(replace(s, valve_on=s.valve_on & ~blocked[start:stop]))
+        start = stop
+    return out, int(blocked.sum())
+
+
 def program_from_strokes(strokes: list[Stroke]):
     """The gun following ``strokes`` ideally at their speeds, valve shut between strokes."""
     from stack.surface.coating import SprayProgram
@@ -566,7 +740,7 @@ def tune_seam_speeds(
     normals: np.ndarray | None = None,
     scope: str = "seams",
 ) -> tuple[list[Stroke], SeamTuning | None]:
-    """Re-time strokes near patch seams so the seams are neither starved nor flooded (§1).
+    """Re-time strokes near patch seams and walls so they are neither starved nor flooded (§1).
 
     Rasters of two patches overlap or leave a gap where they meet, the more so across a crease.
     Film scales as 1/v, so for every stroke pose within (footprint radius + one spacing) of a
@@ -579,14 +753,17 @@ def tune_seam_speeds(
 
     if scope not in ("seams", "all"):
         raise ConfigError(f"seam tuning scope must be 'seams' or 'all', got {scope!r}")
-    if not patches.seams and scope == "seams":
+    walls = np.zeros(0, np.int64) if patches.whole_part else patches.wall_vertices()
+    if not patches.seams and not len(walls) and scope == "seams":
         return strokes, None
     mesh = patches.workpiece.mesh
     if points is None:
         painted = np.unique(mesh.faces[patches.face_patch >= 0])
         points, normals = mesh.vertices[painted], patches.workpiece.vertex_normals[painted]
-    if patches.seams:
-        seam_vertices = np.unique(np.concatenate([s.edges.ravel() for s in patches.seams]))
+    if patches.seams or len(walls):
+        seam_vertices = np.unique(
+            np.concatenate([walls, *[s.edges.ravel() for s in patches.seams]])
+        ).astype(np.int64)
         seam_tree = cKDTree(mesh.vertices[seam_vertices])
     else:
         seam_tree = None
