@@ -98,8 +98,8 @@ def run_warnings(r: dict, cfg, out: Path, trajectory: Path | None) -> list[str]:
             out_lines += [f"plan: {w}" for w in plan_warnings(plan, cfg, MIN_IN_TOLERANCE_PERCENT)]
         except (ValueError, KeyError, TypeError):
             out_lines.append(f"plan: cannot read {report_path} to repeat its warnings")
-    sim = r["thickness_um"]["simulated"]
-    share = 100 * sim["within_tolerance_fraction"]
+    sim = (r.get("thickness_um") or {}).get("simulated")  # none without a film model
+    share = 100 * sim["within_tolerance_fraction"] if sim else 100.0
     if share < MIN_IN_TOLERANCE_PERCENT:
         q, tol = cfg.paint.target_um, cfg.paint.tolerance_um
         out_lines.append(

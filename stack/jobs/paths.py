@@ -418,6 +418,14 @@ def load_strokes(path: str | Path) -> list[Stroke]:
     ]
 
 
+def staged_directory(out: str | Path):
+    """A paths output written staged, under the --out rule of every command
+    (:func:`stack.jobs.outdir.staged_output`)."""
+    from stack.jobs.outdir import staged_output
+
+    return staged_output(out, "paths")
+
+
 def write_paths_outputs(result: PathsResult, out: Path) -> None:
     """patches.png, strokes.npz + strokes.json, thickness_map.png, thickness_hist.png,
     coating.json and summary.json, written into ``out`` (staged by the caller)."""

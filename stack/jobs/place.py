@@ -476,6 +476,12 @@ def diagnose_unreached(
             f"the farthest is {beyond:.2f} m beyond the arm's reach ({reach:.2f} m from the base "
             f"at {np.round(base_xyz, 2).tolist()})"
         )
+    else:
+        parts.append(
+            f"all are within the arm's reach ({reach:.2f} m; the nearest {dist.min():.2f} m from "
+            "the base): the arm cannot hold the gun as asked there (too close to the base or "
+            "its axis, a joint limit, or the part in the way)"
+        )
     if limit_joints:
         counts: dict[str, int] = {}
         for names in limit_joints:
