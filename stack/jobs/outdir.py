@@ -49,7 +49,7 @@ OUTPUTS: dict[str, tuple[tuple[str, ...], frozenset[str]]] = {
                 "joints.png",
                 "tcp_speed.png",
                 "ttoi_convergence.png",
-                "reachability.png",
+                "film_points.npz",
                 "drake_parser.log",
             }
         ),
