@@ -199,7 +199,10 @@ class RobotConfig(_Section):
 
 
 class TTOIConfig(_Section):
-    method: Literal["aco", "paper-aco", "exact", "greedy", "ga", "index", "lkh"] = "aco"
+    method: Literal["ils", "aco", "paper-aco", "exact", "greedy", "ga", "index", "lkh"] = "ils"
+    # robot_time: also order by estimated robot move time (IK at the stroke ends, joint
+    # trapezoids) and keep whichever order times shorter; distance: TCP air-move length only
+    cost: Literal["distance", "robot_time"] = "robot_time"
     granularity: Literal["stroke", "patch"] = "stroke"
     seed: int = 0
     # the search budget: same seed + iterations = same tour on any machine (None: solver

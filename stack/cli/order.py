@@ -77,9 +77,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("instance", help="instance JSON file (units, segments, optional home)")
     parser.add_argument(
         "--method",
-        default="aco",
+        default="ils",
         choices=list(METHODS),
-        help="solver (default aco): " + "; ".join(f"{k}: {v}" for k, v in METHODS.items()),
+        help="solver (default ils): " + "; ".join(f"{k}: {v}" for k, v in METHODS.items()),
     )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument(
@@ -87,8 +87,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="search budget of aco / paper-aco / ga (aco: iterations, default by instance"
-        " size; paper-aco: N_max, default 100; ga: generations, default 500): the same"
+        help="search budget of ils / aco / paper-aco / ga (ils: kicks, aco: iterations, default"
+        " by instance size; paper-aco: N_max, default 100; ga: generations, default 500): the same"
         " seed gives the same tour on any machine",
     )
     parser.add_argument(
@@ -114,8 +114,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     if args.iterations is not None and args.iterations < 1:
         raise ConfigError(f"--iterations must be >= 1, got {args.iterations}")
-    if args.convergence and args.method not in ("aco", "paper-aco", "ga"):
-        raise ConfigError("--convergence needs an iterative method (aco, paper-aco or ga)")
+    if args.convergence and args.method not in ("ils", "aco", "paper-aco", "ga"):
+        raise ConfigError("--convergence needs an iterative method (ils, aco, paper-aco or ga)")
     if args.convergence:
         from stack.ttoi.convergence import figure_format
 

@@ -80,6 +80,8 @@ class PlanResult:
     coating: CoatingCheck
     clearance: object = None  # kinematics.SweptClearance, None without collision geometry
     seconds: dict[str, float] = field(default_factory=dict)
+    # which TTOI order was kept and the cycle time of each (see order_candidates)
+    ttoi_choice: dict = field(default_factory=dict)
 
     def report(self) -> dict:
         t = self.timed.report
@@ -111,6 +113,7 @@ class PlanResult:
                 "seconds": float(self.tour.seconds),
                 "stopped_by": self.tour.stopped_by,
                 "iterations": self.tour.iterations,
+                **self.ttoi_choice,
             },
             "reachability": jp.to_dict(),
             "timing": t.to_dict(),
@@ -146,46 +149,47 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
     obstacle = mesh if tc.avoid_part else None
     retract = tc.retract_mm * MM
-    strokes = paths.strokes
-    solver = {
-        "method": tc.method,
-        "retract": retract,
-        "obstacle": obstacle,
-        "home": home_tcp,
-        "seed": tc.seed,
-        "iterations": tc.iterations,
-        "time_limit": tc.time_limit_s,
-    }
-    if tc.granularity == "patch":
-        rasters = [[s for s in strokes if s.patch == p] for p in range(len(paths.patches))]
-        rasters = [r for r in rasters if r]
-        tour_for_report = ttoi.order_patches(rasters, **solver)
-        strokes, tour = ttoi.expand_patch_tour(rasters, tour_for_report)
-    else:
-        tour = tour_for_report = ttoi.order_strokes(strokes, **solver)
-    path = ttoi.gun_path(
-        strokes,
-        tour,
-        retract=retract,
-        step=cfg.planner.air_step_mm * MM,
-        obstacle=obstacle,
-        home=home_tcp,
-    )
+    ik_options = options_from(IKOptions, cfg.planner.ik, "planner.ik")
+    candidates = order_candidates(cfg, paths, model, home_tcp, obstacle, ik_options)
     seconds["ttoi"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    ik_options = options_from(IKOptions, cfg.planner.ik, "planner.ik")
-    joint_path = solve_gun_path(model, path, ik_options, seed_q=model.home, progress=progress)
-    seconds["ik"] = time.perf_counter() - t0
-    if joint_path.report.success_fraction < 1.0 and not cfg.planner.timing.get(
-        "allow_failed_poses", False
-    ):
-        raise PlanningError(joint_path.report.summary())
-
-    t0 = time.perf_counter()
     timing_options = options_from(TimingOptions, cfg.planner.timing, "planner.timing")
-    timed = time_joint_path(model, path, joint_path, timing_options)
-    seconds["timing"] = time.perf_counter() - t0
+    allow_failed = cfg.planner.timing.get("allow_failed_poses", False)
+    timed_orders = []
+    for label, tour_rep, strokes, tour in candidates:
+        t0 = time.perf_counter()
+        path = ttoi.gun_path(
+            strokes,
+            tour,
+            retract=retract,
+            step=cfg.planner.air_step_mm * MM,
+            obstacle=obstacle,
+            home=home_tcp,
+        )
+        seconds["ttoi"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        joint_path = solve_gun_path(model, path, ik_options, seed_q=model.home, progress=progress)
+        seconds["ik"] = seconds.get("ik", 0.0) + time.perf_counter() - t0
+        if joint_path.report.success_fraction < 1.0 and not allow_failed:
+            if label == "distance":
+                raise PlanningError(joint_path.report.summary())
+            continue  # the time order is only an alternative: keep the distance order
+        t0 = time.perf_counter()
+        timed = time_joint_path(model, path, joint_path, timing_options)
+        seconds["timing"] = seconds.get("timing", 0.0) + time.perf_counter() - t0
+        timed_orders.append((label, tour_rep, path, joint_path, timed))
+    ttoi_choice = {"cost": tc.cost}
+    for label, *_, timed in timed_orders:
+        key = "distance" if label == "distance" else "time"
+        ttoi_choice[f"cycle_time_s_{key}_order"] = float(timed.report.cycle_time_s)
+    if tc.cost == "robot_time" and tc.granularity == "stroke":
+        if len(candidates) == 1:  # the robot-time order is the distance order
+            ttoi_choice["cycle_time_s_time_order"] = ttoi_choice["cycle_time_s_distance_order"]
+        ttoi_choice.setdefault("cycle_time_s_time_order", None)  # None: its IK failed
+    label, tour_for_report, path, joint_path, timed = min(
+        timed_orders, key=lambda o: (o[4].report.cycle_time_s, o[0] != "distance")
+    )
+    ttoi_choice["order_used"] = label
 
     clearance = None
     if model.has_collision_environment:
@@ -236,7 +240,60 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
         coating,
         clearance,
         seconds,
+        ttoi_choice,
     )
+
+
+# -- TTOI orders to time (issue 15): by TCP distance, and by estimated robot move time -----
+def stroke_end_configs(model, strokes, ik_options, home_q) -> np.ndarray:
+    """Joint configuration at both ends of every stroke (2k: start, 2k+1: end), then home:
+    one IK per end seeded from home (what the joint path starts from), the vertices in the
+    order :func:`stack.ttoi.stroke_instance` numbers them."""
+    from stack.motion.kinematics import GunPoseIK
+
+    ik = GunPoseIK(model, ik_options)
+    q = []
+    for s in strokes:
+        for i in (0, -1):
+            ik.set_target(s.points[i], s.axes[i])
+            q.append(ik.solve(home_q, trust=None).q)
+    q.append(np.asarray(home_q, float))
+    return np.array(q)
+
+
+def order_candidates(cfg: CellConfig, paths: PathsResult, model, home_tcp, obstacle, ik_options):
+    """[(label, tour for the report, strokes as run, stroke tour)]: the distance order, and
+    with ``planner.ttoi.cost: robot_time`` (stroke granularity) the robot-time order too,
+    unless it is the same tour."""
+    from stack import ttoi
+
+    tc = cfg.planner.ttoi
+    solver = {
+        "method": tc.method,
+        "home": home_tcp,
+        "seed": tc.seed,
+        "iterations": tc.iterations,
+        "time_limit": tc.time_limit_s,
+    }
+    strokes = paths.strokes
+    cost = ttoi.AirMoveCost(retract=tc.retract_mm * MM, obstacle=obstacle)
+    if tc.granularity == "patch":
+        rasters = [[s for s in strokes if s.patch == p] for p in range(len(paths.patches))]
+        rasters = [r for r in rasters if r]
+        rep = ttoi.order_patches(rasters, cost=cost, **solver)
+        flat, tour = ttoi.expand_patch_tour(rasters, rep)
+        return [("distance", rep, flat, tour)]
+    tour = ttoi.order_strokes(strokes, cost=cost, **solver)
+    out = [("distance", tour, strokes, tour)]
+    if tc.cost == "robot_time":
+        q = stroke_end_configs(model, strokes, ik_options, model.home)
+        if home_tcp is None:
+            q = q[:-1]
+        rt = ttoi.RobotTimeCost(q, model.velocity_limits, model.acceleration_limits)
+        tour_t = ttoi.order_strokes(strokes, cost=rt, **solver)
+        if tour_t.visits != tour.visits:
+            out.append(("robot_time", tour_t, strokes, tour_t))
+    return out
 
 
 def write_plan_outputs(result: PlanResult, out: Path, warnings: list[str] | None = None) -> dict:

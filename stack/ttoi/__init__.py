@@ -14,7 +14,7 @@ Typical use (all lengths in metres)::
     flat, stroke_tour = ttoi.expand_patch_tour(rasters, tour)
     path = ttoi.gun_path(flat, stroke_tour)
 
-Solvers: ``aco`` (default), ``paper-aco``, ``exact``, ``greedy``, ``ga``, ``index``,
+Solvers: ``ils`` (default), ``aco``, ``paper-aco``, ``exact``, ``greedy``, ``ga``, ``index``,
 ``lkh`` (optional elkai) - see :data:`METHODS`.
 """
 
@@ -34,13 +34,14 @@ from stack.ttoi.graph import (
     stroke_instance,
 )
 from stack.ttoi.gunpath import expand_patch_tour, gun_path
+from stack.ttoi.robot_time import RobotTimeCost, move_time
 from stack.ttoi.solvers import METHODS, Problem, solve_problem
 
 
 def solve(
     instance: Instance,
     cost=None,
-    method: str = "aco",
+    method: str = "ils",
     *,
     seed: int = 0,
     time_limit: float | None = None,
@@ -68,7 +69,7 @@ def solve(
 def order_strokes(
     strokes: Sequence,
     *,
-    method: str = "aco",
+    method: str = "ils",
     cost: TransitionCost | None = None,
     retract: float = 0.05,
     obstacle=None,
@@ -93,7 +94,7 @@ def order_strokes(
 def order_patches(
     rasters: Sequence[Sequence],
     *,
-    method: str = "aco",
+    method: str = "ils",
     cost: TransitionCost | None = None,
     retract: float = 0.05,
     obstacle=None,
@@ -121,6 +122,7 @@ __all__ = [
     "METHODS",
     "AirMoveCost",
     "EuclideanCost",
+    "RobotTimeCost",
     "Instance",
     "Problem",
     "Tour",
@@ -130,6 +132,7 @@ __all__ = [
     "endpoint_instance",
     "expand_patch_tour",
     "gun_path",
+    "move_time",
     "order_patches",
     "order_strokes",
     "patch_instance",

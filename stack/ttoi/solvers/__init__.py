@@ -18,12 +18,18 @@ from stack.ttoi.solvers.aco import (
 from stack.ttoi.solvers.baselines import genetic, greedy, index_order
 from stack.ttoi.solvers.common import STOP_REASONS, Deadline, LocalSearch, Problem
 from stack.ttoi.solvers.exact import MAX_SEGMENTS, solve_exact
+from stack.ttoi.solvers.ils import default_kicks, ils
 from stack.ttoi.solvers.lkh import solve_lkh
 from stack.ttoi.solvers.paper_aco import paper_aco
 
+#: ils hands instances with at most this many free segments to the exact DP (patch level)
+ILS_EXACT_UP_TO = 12
+
 #: method name -> one-line description (CLI help and docs)
 METHODS: dict[str, str] = {
-    "aco": "MAX-MIN ant colony + 2-opt/Or-opt with flips (default, scales to thousands)",
+    "ils": "iterated 2-opt/3-opt/Or-opt local search in numba (default; exact DP up to"
+    f" {ILS_EXACT_UP_TO} segments)",
+    "aco": "MAX-MIN ant colony + 2-opt/Or-opt with flips",
     "paper-aco": "the paper's ant system: one ant per vertex, NVV/VV/NVE/VE, a=1 b=5 r=0.5",
     "exact": f"dynamic programming over subsets with variant (<= {MAX_SEGMENTS} segments)",
     "greedy": "nearest neighbour from the start",
@@ -35,7 +41,7 @@ METHODS: dict[str, str] = {
 
 def solve_problem(
     P: Problem,
-    method: str = "aco",
+    method: str = "ils",
     *,
     seed: int = 0,
     time_limit: float | None = None,
@@ -45,7 +51,8 @@ def solve_problem(
     """Run one solver on a compiled problem; returns a :class:`Tour` in the cost's units.
 
     The iterative methods stop on *counts*, so the same seed gives the same tour on any
-    machine: ``iterations`` is aco's iteration budget (default
+    machine: ``iterations`` is ils' kicks (default :func:`default_kicks`; ils never looks
+    at the clock, so ``time_limit`` does not apply to it), aco's iteration budget (default
     :func:`default_iterations`; it also stops after ``stall`` iterations without
     improvement), ga's ``generations`` (default 500) and paper-aco's ``n_max`` (default
     100); the one-shot methods ignore it.  ``time_limit`` (s) is only a wall-clock safety
@@ -61,7 +68,15 @@ def solve_problem(
         iterations = check_iterations(iterations)
     t0 = time.perf_counter()
     history, info = None, {"iterations": None, "stopped_by": "complete"}
-    if method == "aco":
+    if method == "ils":
+        if P.n - 1 <= ILS_EXACT_UP_TO:
+            seq, var, best = solve_exact(P)
+            history = [best]
+        else:
+            seq, var, history, info = ils(
+                P, seed=seed, kicks=iterations, return_info=True, **options
+            )
+    elif method == "aco":
         dl = Deadline(default_time_limit(P.n) if time_limit is None else time_limit)
         seq, var, history, info = aco(
             P, seed=seed, deadline=dl, iterations=iterations, return_info=True, **options
@@ -112,10 +127,12 @@ __all__ = [
     "Problem",
     "aco",
     "default_iterations",
+    "default_kicks",
     "default_stall",
     "default_time_limit",
     "genetic",
     "greedy",
+    "ils",
     "index_order",
     "paper_aco",
     "solve_exact",

@@ -1,0 +1,756 @@
+"""The default: iterated local search (2-opt / Or-opt / corner change) compiled with numba.
+
+Why this and not the ant colony: on multi-patch parts the tour is decided by the order of
+the patches and the corner each is entered at, i.e. by moves that re-link a few long
+jumps far apart in the tour.  A colony rebuilding windows of the tour rarely finds them;
+an iterated local search whose kicks are *spatially* local finds them all the time:
+
+* start: nearest neighbour from the fixed segment;
+* local search on the segment sequence (every segment keeps its two ends adjacent - the
+  2n-node transform with forced segment edges, without ever removing one): 2-opt
+  (reverses a run of segments, flipping each), Or-opt of 1-3 segments in either
+  direction (a single patch raster in any of its corners), in-place variant change;
+  neighbour lists (the ``neighbours`` cheapest vertices of other segments) and a queue
+  of dirty segments (don't-look bits); cyclic array reversals on the shorter side;
+* kick: a double bridge (segment exchange A B C -> A C B) whose three cut points are a
+  random segment and two of its spatial neighbours' positions, then the local search
+  from the six segments next to the cuts; the result is kept if it is not longer, else
+  the touched range of the tour is restored (no full copies);
+* ``kicks`` (default :func:`default_kicks`) is a count, the random numbers come from
+  numba's own generator seeded with ``seed``: the same seed gives the same tour on any
+  machine and under any load.
+
+The compiled kernels are cached on disk (numba ``cache=True``); the first call in a fresh
+environment compiles them (~10 s), later processes load them in well under a second.
+"""
+
+# numba-compiled code draws from numba's own seeded generator through the legacy np.random API
+# ruff: noqa: NPY002
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from stack.ttoi.solvers.common import Problem
+
+
+def default_kicks(n_segments: int) -> int:
+    """Kick budget used when the caller gives none: 60 n, at least 2000, at most 60 000.
+
+    About 1 s of CPU at 500 strokes and 4 s at 2000 on the 2-core reference machine
+    (measured with ``time.process_time``; see docs/ttoi.md).
+    """
+    return int(min(60_000, max(2000, 60 * n_segments)))
+
+
+@njit(cache=True)
+def _neighbours(C, seg_of, k):
+    """For each vertex, the k cheapest vertices of other segments (self-padded)."""
+    M = C.shape[0]
+    out = np.empty((M, k), np.int64)
+    bd = np.empty(k)
+    for i in range(M):
+        for t in range(k):
+            bd[t] = np.inf
+            out[i, t] = i
+        if seg_of[i] < 0:
+            continue
+        for j in range(M):
+            if seg_of[j] < 0 or seg_of[j] == seg_of[i]:
+                continue
+            c = C[i, j]
+            if c < bd[k - 1]:
+                t = k - 1
+                while t > 0 and bd[t - 1] > c:
+                    bd[t] = bd[t - 1]
+                    out[i, t] = out[i, t - 1]
+                    t -= 1
+                bd[t] = c
+                out[i, t] = j
+    return out
+
+
+@njit(cache=True)
+def _mst(C, seg_of, pi):
+    """Prim's minimum spanning tree over the used vertices on C[i, j] + pi[i] + pi[j], with
+    every segment's own edges at 0 (they are in every tour: the forced edges of the 2n-node
+    transform).  Returns (parent, order, weight-to-parent, vertex list); order is Prim's."""
+    verts = np.flatnonzero(seg_of >= 0)
+    M = verts.shape[0]
+    parent = np.full(M, -1, np.int64)
+    order = np.empty(M, np.int64)
+    wpar = np.zeros(M)
+    key = np.full(M, np.inf)
+    done = np.zeros(M, np.bool_)
+    key[0] = 0.0
+    for t in range(M):
+        u, best = -1, np.inf
+        for i in range(M):
+            if not done[i] and key[i] < best:
+                best, u = key[i], i
+        done[u] = True
+        order[t] = u
+        wpar[u] = best
+        vu = verts[u]
+        for i in range(M):
+            if done[i]:
+                continue
+            vi = verts[i]
+            c = 0.0 if seg_of[vi] == seg_of[vu] else C[vu, vi] + pi[vu] + pi[vi]
+            if c < key[i]:
+                key[i] = c
+                parent[i] = u
+    return parent, order, wpar, verts
+
+
+@njit(cache=True)
+def _alpha_neighbours(C, seg_of, k, pi):
+    """For each vertex, the k vertices of other segments with the smallest alpha-nearness
+    (Helsgaun): alpha(i, j) = c(i, j) - the largest edge on the spanning-tree path i..j, the
+    cost increase of the cheapest spanning tree forced to contain (i, j).  Unlike plain
+    nearest neighbours it keeps the few edges that link one patch raster to the next."""
+    parent, order, wpar, verts = _mst(C, seg_of, pi)
+    M = verts.shape[0]
+    out = np.empty((C.shape[0], k), np.int64)
+    for i in range(C.shape[0]):
+        for t in range(k):
+            out[i, t] = i
+    beta = np.empty(M)
+    mark = np.full(M, -1, np.int64)
+    ba = np.empty(k)
+    bc = np.empty(k)
+    for i in range(M):
+        vi = verts[i]
+        # beta[j]: largest edge on the tree path from i to j
+        beta[i] = -np.inf
+        mark[i] = i
+        j = i
+        while parent[j] >= 0:
+            pj = parent[j]
+            beta[pj] = max(beta[j], wpar[j])
+            mark[pj] = i
+            j = pj
+        for t in range(k):
+            ba[t] = np.inf
+            bc[t] = np.inf
+        for o in range(M):
+            j = order[o]
+            if mark[j] != i:
+                beta[j] = max(beta[parent[j]], wpar[j])
+            vj = verts[j]
+            if seg_of[vj] == seg_of[vi]:
+                continue
+            c = C[vi, vj] + pi[vi] + pi[vj]
+            al = c - beta[j]
+            if al < ba[k - 1] or (al == ba[k - 1] and c < bc[k - 1]):
+                t = k - 1
+                while t > 0 and (ba[t - 1] > al or (ba[t - 1] == al and bc[t - 1] > c)):
+                    ba[t] = ba[t - 1]
+                    bc[t] = bc[t - 1]
+                    out[vi, t] = out[vi, t - 1]
+                    t -= 1
+                ba[t] = al
+                bc[t] = c
+                out[vi, t] = vj
+    return out
+
+
+@njit(cache=True)
+def _greedy(C, ent, ext, L, nvar, fixed):
+    n, V = ent.shape
+    seq = np.empty(n, np.int64)
+    var = np.zeros(n, np.int64)
+    used = np.zeros(n, np.bool_)
+    Lmin = np.empty(n)
+    for k in range(n):
+        Lmin[k] = L[k, 0]
+        for v in range(nvar[k]):
+            Lmin[k] = min(Lmin[k], L[k, v])
+    seq[0] = fixed
+    used[fixed] = True
+    cur = ext[fixed, 0]
+    for p in range(1, n):
+        best, bk, bv = np.inf, -1, 0
+        for k in range(n):
+            if used[k]:
+                continue
+            for v in range(nvar[k]):
+                c = C[cur, ent[k, v]] + L[k, v] - Lmin[k]
+                if c < best:
+                    best, bk, bv = c, k, v
+        seq[p], var[p] = bk, bv
+        used[bk] = True
+        cur = ext[bk, bv]
+    return seq, var
+
+
+@njit(cache=True)
+def _reverse(seq, var, a, b, pos, nvar, i, j, n, rng_lohi):
+    """Reverse the cyclic run of positions i .. j (forward), flipping every segment."""
+    m = (j - i) % n + 1
+    for t in range(m // 2):
+        p = (i + t) % n
+        q = (j - t) % n
+        sp, vp, ap, bp = seq[p], var[p], a[p], b[p]
+        seq[p], var[p], a[p], b[p] = seq[q], (var[q] ^ 1) % nvar[seq[q]], b[q], a[q]
+        seq[q], var[q], a[q], b[q] = sp, (vp ^ 1) % nvar[sp], bp, ap
+        pos[seq[p]] = p
+        pos[seq[q]] = q
+    if m % 2 == 1:
+        c = (i + m // 2) % n
+        var[c] = (var[c] ^ 1) % nvar[seq[c]]
+        a[c], b[c] = b[c], a[c]
+    # dirty range for undo
+    if i <= j:
+        rng_lohi[0] = min(rng_lohi[0], i)
+        rng_lohi[1] = max(rng_lohi[1], j)
+    else:
+        rng_lohi[0] = 0
+        rng_lohi[1] = n - 1
+
+
+@njit(cache=True)
+def _reverse_short(seq, var, a, b, pos, nvar, i, j, n, rng_lohi):
+    """2-opt execution: reverse i .. j or its complement, whichever is shorter (same cycle)."""
+    m = (j - i) % n + 1
+    if 2 * m <= n:
+        _reverse(seq, var, a, b, pos, nvar, i, j, n, rng_lohi)
+    else:
+        _reverse(seq, var, a, b, pos, nvar, (j + 1) % n, (i - 1) % n, n, rng_lohi)
+
+
+@njit(cache=True)
+def _move_block(seq, var, a, b, pos, nvar, s, e, j, forward, n, rng_lohi):
+    """Move positions s..e (cyclic) between j and j+1, forward or reversed, by reversals."""
+    m = (e - s) % n + 1
+    r1 = (j - e) % n
+    r2 = n - m - r1
+    if r1 <= r2:
+        _reverse(seq, var, a, b, pos, nvar, s, j, n, rng_lohi)  # X R1 -> R1' X'
+        if r1 > 0:
+            _reverse(seq, var, a, b, pos, nvar, s, (s + r1 - 1) % n, n, rng_lohi)
+        if forward:
+            _reverse(seq, var, a, b, pos, nvar, (s + r1) % n, j, n, rng_lohi)
+    else:
+        j1 = (j + 1) % n
+        _reverse(seq, var, a, b, pos, nvar, j1, e, n, rng_lohi)  # R2 X -> X' R2'
+        if r2 > 0:
+            _reverse(seq, var, a, b, pos, nvar, (j1 + m) % n, e, n, rng_lohi)
+        if forward:
+            _reverse(seq, var, a, b, pos, nvar, j1, (j1 + m - 1) % n, n, rng_lohi)
+
+
+@njit(cache=True)
+def _push(k, queue, inq, qstate, n):
+    if not inq[k]:
+        inq[k] = True
+        queue[(qstate[0] + qstate[1]) % n] = k
+        qstate[1] += 1
+
+
+@njit(cache=True)
+def _code(w, seg_of, pos, a, b):
+    """Endpoint code 2 * position + role (0 entry, 1 exit) of vertex w; -1 if w is not an
+    end of its segment as currently run (another corner of a patch raster)."""
+    q = pos[seg_of[w]]
+    if b[q] == w:
+        return 2 * q + 1
+    if a[q] == w:
+        return 2 * q
+    return -1
+
+
+@njit(cache=True)
+def _air(c, n):
+    """Code of the other end of the air edge at endpoint c."""
+    q = c >> 1
+    return 2 * ((q + 1) % n) if c & 1 else 2 * ((q - 1) % n) + 1
+
+
+@njit(cache=True)
+def _vert(c, a, b):
+    return b[c >> 1] if c & 1 else a[c >> 1]
+
+
+@njit(cache=True)
+def _reconnect(cuts, nc, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, execute):
+    """Remove the air edges after positions ``cuts[:nc]`` (sorted), add the edges ``E``
+    (pairs of endpoint codes).  True if that is one tour; with ``execute`` also apply it,
+    rewriting every block but the longest (which stays in place)."""
+    bs = np.empty(3, np.int64)
+    be = np.empty(3, np.int64)
+    bl = np.empty(3, np.int64)
+    for t in range(nc):
+        prev = cuts[(t - 1) % nc]
+        start = (prev + 1) % n
+        bs[t], be[t] = 2 * start, 2 * cuts[t] + 1
+        bl[t] = (cuts[t] - prev) % n
+        if bl[t] == 0:
+            bl[t] = n
+    f = 0
+    for t in range(nc):
+        if bl[t] > bl[f]:
+            f = t
+    order = np.empty(3, np.int64)
+    fwd = np.empty(3, np.bool_)
+    seen = np.zeros(3, np.bool_)
+    seen[f] = True
+    cur, cnt = be[f], 0
+    while True:
+        nxt = -1
+        for e in range(nc):
+            if E[e, 0] == cur:
+                nxt = E[e, 1]
+            elif E[e, 1] == cur:
+                nxt = E[e, 0]
+        if nxt < 0:
+            return False
+        t, st = -1, False
+        for u in range(nc):
+            if bs[u] == nxt:
+                t, st = u, True
+            elif be[u] == nxt:
+                t, st = u, False
+        if t < 0:
+            return False
+        if t == f:
+            if not st or cnt != nc - 1:
+                return False
+            break
+        if seen[t]:
+            return False
+        seen[t] = True
+        order[cnt], fwd[cnt] = t, st
+        cnt += 1
+        cur = be[t] if st else bs[t]
+    if not execute:
+        return True
+    m = 0
+    for o in range(cnt):
+        t = order[o]
+        p0, ln = bs[t] >> 1, bl[t]
+        for u in range(ln):
+            q = (p0 + u) % n if fwd[o] else (p0 + ln - 1 - u) % n
+            tmp[m, 0] = seq[q]
+            if fwd[o]:
+                tmp[m, 1], tmp[m, 2], tmp[m, 3] = var[q], a[q], b[q]
+            else:
+                tmp[m, 1], tmp[m, 2], tmp[m, 3] = (var[q] ^ 1) % nvar[seq[q]], b[q], a[q]
+            m += 1
+    w0 = (cuts[f] + 1) % n
+    for u in range(m):
+        q = (w0 + u) % n
+        seq[q], var[q], a[q], b[q] = tmp[u, 0], tmp[u, 1], tmp[u, 2], tmp[u, 3]
+        pos[seq[q]] = q
+    w1 = (w0 + m - 1) % n
+    if w0 <= w1:
+        rng_lohi[0] = min(rng_lohi[0], w0)
+        rng_lohi[1] = max(rng_lohi[1], w1)
+    else:
+        rng_lohi[0], rng_lohi[1] = 0, n - 1
+    return True
+
+
+@njit(cache=True)
+def _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp, touched):
+    """Sequential 2-opt / 3-opt from the air edges at both ends of position p, candidates
+    from the neighbour lists (gain criterion); applies the best and returns its change of
+    length (0 if none), the segments next to the changed edges in ``touched``."""
+    K = nb.shape[1]
+    best = eps
+    bcuts = np.empty(3, np.int64)
+    bE = np.empty((3, 2), np.int64)
+    cuts = np.empty(3, np.int64)
+    E = np.empty((3, 2), np.int64)
+    bnc = 0
+    for r1 in range(2):
+        c1 = 2 * p + r1
+        t1 = _vert(c1, a, b)
+        c2 = _air(c1, n)
+        t2 = _vert(c2, a, b)
+        g0 = C[t1, t2]
+        tail1 = p if r1 == 1 else (p - 1) % n
+        for i3 in range(K):
+            w3 = nb[t2, i3]
+            g1 = g0 - C[t2, w3]
+            if g1 <= eps:
+                continue
+            c3 = _code(w3, seg_of, pos, a, b)
+            if c3 < 0 or c3 == c1:
+                continue
+            tail2 = c3 >> 1 if c3 & 1 else ((c3 >> 1) - 1) % n
+            if tail2 == tail1:
+                continue
+            c4 = _air(c3, n)
+            t4 = _vert(c4, a, b)
+            g = g1 + C[w3, t4] - C[t4, t1]
+            if g > best:
+                cuts[0], cuts[1] = min(tail1, tail2), max(tail1, tail2)
+                E[0, 0], E[0, 1], E[1, 0], E[1, 1] = c2, c3, c4, c1
+                if _reconnect(cuts, 2, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, False):
+                    best, bnc = g, 2
+                    bcuts[:] = cuts
+                    bE[:] = E
+            for i5 in range(K):
+                w5 = nb[t4, i5]
+                g2 = g1 + C[w3, t4] - C[t4, w5]
+                if g2 <= eps:
+                    continue
+                c5 = _code(w5, seg_of, pos, a, b)
+                if c5 < 0:
+                    continue
+                tail3 = c5 >> 1 if c5 & 1 else ((c5 >> 1) - 1) % n
+                if tail3 == tail1 or tail3 == tail2:
+                    continue
+                c6 = _air(c5, n)
+                t6 = _vert(c6, a, b)
+                g = g2 + C[w5, t6] - C[t6, t1]
+                if g > best:
+                    cuts[0], cuts[1], cuts[2] = tail1, tail2, tail3
+                    cuts.sort()
+                    E[0, 0], E[0, 1], E[1, 0], E[1, 1] = c2, c3, c4, c5
+                    E[2, 0], E[2, 1] = c6, c1
+                    if _reconnect(cuts, 3, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, False):
+                        best, bnc = g, 3
+                        bcuts[:] = cuts
+                        bE[:] = E
+    if bnc == 0:
+        return 0.0
+    for e in range(bnc):
+        touched[2 * e] = seq[bE[e, 0] >> 1]
+        touched[2 * e + 1] = seq[bE[e, 1] >> 1]
+    _reconnect(bcuts, bnc, bE, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, True)
+    return -best
+
+
+@njit(cache=True)
+def _local_search(
+    C,
+    ent,
+    ext,
+    L,
+    nvar,
+    seg_of,
+    nb,
+    seq,
+    var,
+    a,
+    b,
+    pos,
+    queue,
+    inq,
+    qstate,
+    rng_lohi,
+    eps,
+    tmp,
+    touched,
+):
+    """Descend from the queued segments; returns the total change of tour length."""
+    n = seq.shape[0]
+    K = nb.shape[1]
+    total = 0.0
+    if n < 3:
+        return total
+    while qstate[1] > 0:
+        k = queue[qstate[0]]
+        qstate[0] = (qstate[0] + 1) % n
+        qstate[1] -= 1
+        inq[k] = False
+        p = pos[k]
+        pm, pp = (p - 1) % n, (p + 1) % n
+        # ---- in-place variant change
+        if nvar[k] > 1:
+            old = C[b[pm], a[p]] + C[b[p], a[pp]] + L[k, var[p]]
+            bv, bd = -1, -eps
+            for v in range(nvar[k]):
+                d = C[b[pm], ent[k, v]] + C[ext[k, v], a[pp]] + L[k, v] - old
+                if d < bd:
+                    bd, bv = d, v
+            if bv >= 0:
+                var[p], a[p], b[p] = bv, ent[k, bv], ext[k, bv]
+                rng_lohi[0] = min(rng_lohi[0], p)
+                rng_lohi[1] = max(rng_lohi[1], p)
+                total += bd
+                _push(seq[pm], queue, inq, qstate, n)
+                _push(seq[pp], queue, inq, qstate, n)
+                _push(k, queue, inq, qstate, n)
+                continue
+        # ---- sequential 2-opt / 3-opt from both ends of p
+        d = _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp, touched)
+        if d < 0.0:
+            total += d
+            for t in range(6):
+                if touched[t] >= 0:
+                    _push(touched[t], queue, inq, qstate, n)
+                touched[t] = -1
+            _push(k, queue, inq, qstate, n)
+            continue
+        # ---- Or-opt: blocks of 1-3 segments starting or ending at p
+        moved = False
+        for m in range(1, 4):
+            if n - m < 2 or moved:
+                break
+            for side in range(2 if m > 1 else 1):
+                s = p if side == 0 else (p - m + 1) % n
+                e = (s + m - 1) % n
+                sm, e1 = (s - 1) % n, (e + 1) % n
+                gain = C[b[sm], a[s]] + C[b[e], a[e1]] - C[b[sm], a[e1]]
+                if gain <= eps:
+                    continue
+                bd, bj, bfw, bvar = -eps, -1, True, -1
+                single_var = m == 1 and nvar[seq[s]] > 2
+                for end in range(2):
+                    x = a[s] if end == 0 else b[e]
+                    for t in range(K):
+                        w = nb[x, t]
+                        if C[x, w] >= gain:
+                            continue
+                        q = pos[seg_of[w]]
+                        for jj in range(2):
+                            j = q if jj == 0 else (q - 1) % n
+                            if (j - sm) % n <= m:  # j in s-1 .. e: not a move
+                                continue
+                            j1 = (j + 1) % n
+                            base = C[b[j], a[j1]]
+                            if single_var:
+                                kk = seq[s]
+                                for v in range(nvar[kk]):
+                                    d = (
+                                        C[b[j], ent[kk, v]]
+                                        + C[ext[kk, v], a[j1]]
+                                        + L[kk, v]
+                                        - L[kk, var[s]]
+                                        - base
+                                        - gain
+                                    )
+                                    if d < bd:
+                                        bd, bj, bfw, bvar = d, j, True, v
+                            else:
+                                d = C[b[j], a[s]] + C[b[e], a[j1]] - base - gain
+                                if d < bd:
+                                    bd, bj, bfw = d, j, True
+                                d = C[b[j], b[e]] + C[a[s], a[j1]] - base - gain
+                                if d < bd:
+                                    bd, bj, bfw = d, j, False
+                if bj >= 0:
+                    tch = (seq[sm], seq[s], seq[e], seq[e1], seq[bj], seq[(bj + 1) % n])
+                    if bvar >= 0:
+                        kk = seq[s]
+                        var[s], a[s], b[s] = bvar, ent[kk, bvar], ext[kk, bvar]
+                    _move_block(seq, var, a, b, pos, nvar, s, e, bj, bfw, n, rng_lohi)
+                    total += bd
+                    for kk in tch:
+                        _push(kk, queue, inq, qstate, n)
+                    moved = True
+                    break
+    return total
+
+
+@njit(cache=True)
+def _tour_cost(C, L, seq, var, a, b):
+    n = seq.shape[0]
+    c = 0.0
+    for p in range(n):
+        c += L[seq[p], var[p]] + C[b[p], a[(p + 1) % n]]
+    return c
+
+
+@njit(cache=True)
+def _long_edge(C, a, b, n, tournament):
+    """Tail position of the longest of ``tournament`` random air edges: biased towards the
+    jumps between patch rasters, which the neighbour lists rarely link."""
+    best, bp = -1.0, 0
+    for _ in range(tournament):
+        p = np.random.randint(0, n)
+        c = C[b[p], a[(p + 1) % n]]
+        if c > best:
+            best, bp = c, p
+    return bp
+
+
+@njit(cache=True)
+def _ils(
+    C, ent, ext, L, nvar, seg_of, nb, seq, var, kicks, seed, eps, long_share, tournament, slack
+):
+    np.random.seed(seed)
+    n = seq.shape[0]
+    K = nb.shape[1]
+    a = np.empty(n, np.int64)
+    b = np.empty(n, np.int64)
+    pos = np.empty(n, np.int64)
+    for p in range(n):
+        a[p], b[p] = ent[seq[p], var[p]], ext[seq[p], var[p]]
+        pos[seq[p]] = p
+    queue = np.empty(n, np.int64)
+    inq = np.zeros(n, np.bool_)
+    qstate = np.zeros(2, np.int64)  # head, length
+    rng_lohi = np.array([n, -1], np.int64)
+    for p in range(n):
+        _push(seq[p], queue, inq, qstate, n)
+    tmp = np.empty((n, 4), np.int64)
+    touched = np.full(6, -1, np.int64)
+    _local_search(
+        C,
+        ent,
+        ext,
+        L,
+        nvar,
+        seg_of,
+        nb,
+        seq,
+        var,
+        a,
+        b,
+        pos,
+        queue,
+        inq,
+        qstate,
+        rng_lohi,
+        eps,
+        tmp,
+        touched,
+    )
+    cur = _tour_cost(C, L, seq, var, a, b)
+    history = np.empty(kicks + 1)
+    history[0] = cur
+    if n < 8:
+        return seq, var, history[:1]
+    s0, v0, a0, b0 = seq.copy(), var.copy(), a.copy(), b.copy()
+    sb, vb, best = seq.copy(), var.copy(), cur
+    cuts = np.empty(3, np.int64)
+    for it in range(kicks):
+        rng_lohi[0], rng_lohi[1] = n, -1
+        # three cut positions: a random segment and spatial neighbours of it
+        if np.random.random() < long_share:
+            c1 = _long_edge(C, a, b, n, tournament)
+            c2 = _long_edge(C, a, b, n, tournament)
+            c3 = _long_edge(C, a, b, n, tournament)
+        else:
+            c1 = np.random.randint(0, n)
+            u = a[c1] if np.random.random() < 0.5 else b[c1]
+            c2 = pos[seg_of[nb[u, np.random.randint(0, K)]]]
+            u = a[c2] if np.random.random() < 0.5 else b[c2]
+            c3 = pos[seg_of[nb[u, np.random.randint(0, K)]]]
+        if c1 == c2:
+            c2 = (c1 + 1 + np.random.randint(0, 50)) % n
+        if c3 == c1 or c3 == c2:
+            c3 = (max(c1, c2) + 1 + np.random.randint(0, 50)) % n
+        if c1 == c2 or c2 == c3 or c1 == c3:
+            history[it + 1] = best
+            continue
+        cuts[0], cuts[1], cuts[2] = c1, c2, c3
+        cuts.sort()
+        x, y, z = cuts[0], cuts[1], cuts[2]
+        # blocks (x, y], (y, z], (z, x] - swap the two adjacent ones with the least work
+        lb, lc, la = y - x, z - y, n - (z - x)
+        d = (
+            C[b[x], a[(y + 1) % n]]
+            + C[b[z], a[(x + 1) % n]]
+            + C[b[y], a[(z + 1) % n]]
+            - C[b[x], a[(x + 1) % n]]
+            - C[b[y], a[(y + 1) % n]]
+            - C[b[z], a[(z + 1) % n]]
+        )
+        kt = (seq[x], seq[(x + 1) % n], seq[y], seq[(y + 1) % n], seq[z], seq[(z + 1) % n])
+        if la >= lb and la >= lc:  # swap B and C
+            s, e, j = (x + 1) % n, y, z
+        elif lb >= lc:  # B is the longest: move C after A
+            s, e, j = (y + 1) % n, z, x
+        else:  # C is the longest: move A after B
+            s, e, j = (z + 1) % n, x, y
+        _move_block(seq, var, a, b, pos, nvar, s, e, j, True, n, rng_lohi)
+        for kk in kt:
+            _push(kk, queue, inq, qstate, n)
+        d += _local_search(
+            C,
+            ent,
+            ext,
+            L,
+            nvar,
+            seg_of,
+            nb,
+            seq,
+            var,
+            a,
+            b,
+            pos,
+            queue,
+            inq,
+            qstate,
+            rng_lohi,
+            eps,
+            tmp,
+            touched,
+        )
+        lo, hi = rng_lohi[0], rng_lohi[1]
+        if d <= eps or cur + d <= best + slack:
+            cur += d
+            for p in range(lo, hi + 1):
+                s0[p], v0[p], a0[p], b0[p] = seq[p], var[p], a[p], b[p]
+            if cur < best - eps:
+                best = cur
+                sb[:], vb[:] = seq, var
+        else:
+            for p in range(lo, hi + 1):
+                seq[p], var[p], a[p], b[p] = s0[p], v0[p], a0[p], b0[p]
+                pos[seq[p]] = p
+        history[it + 1] = best
+    return sb, vb, history
+
+
+def ils(
+    P: Problem,
+    *,
+    seed: int = 0,
+    kicks: int | None = None,
+    neighbours: int = 8,
+    alpha: bool = True,
+    long_share: float = 0.5,
+    tournament: int = 16,
+    accept: float = 4.0,
+    start: tuple[np.ndarray, np.ndarray] | None = None,
+    pi: np.ndarray | None = None,
+    return_info: bool = False,
+):
+    """Returns the best (seq, var) and the tour length after each kick.
+
+    ``kicks`` (default :func:`default_kicks`) is the deterministic budget; ``start`` an
+    optional initial (seq, var) instead of the nearest-neighbour tour.
+    """
+    budget = default_kicks(P.n) if kicks is None else int(kicks)
+    C = np.ascontiguousarray(P.C, dtype=np.float64)
+    ent = np.ascontiguousarray(P.ent, dtype=np.int64)
+    ext = np.ascontiguousarray(P.ext, dtype=np.int64)
+    L = np.ascontiguousarray(P.L, dtype=np.float64)
+    nvar = np.ascontiguousarray(P.nvar, dtype=np.int64)
+    seg_of = np.ascontiguousarray(P.seg_of, dtype=np.int64)
+    k = int(max(1, min(neighbours, int((seg_of >= 0).sum()) - 2)))
+    pi = np.zeros(len(C)) if pi is None else np.ascontiguousarray(pi, np.float64)
+    nb = _alpha_neighbours(C, seg_of, k, pi) if alpha else _neighbours(C, seg_of, k)
+    if start is None:
+        seq, var = _greedy(C, ent, ext, L, nvar, int(P.fixed))
+    else:
+        seq, var = (np.array(x, np.int64) for x in start)
+    eps = 1e-10 * max(float(C.max()), 1.0)
+    slack = float(accept) * float(np.median(C[nb[:, 0], np.arange(len(C))]))
+    seq, var, history = _ils(
+        C,
+        ent,
+        ext,
+        L,
+        nvar,
+        seg_of,
+        nb,
+        seq,
+        var,
+        budget,
+        int(seed),
+        eps,
+        float(long_share),
+        int(tournament),
+        slack,
+    )
+    seq, var = P.canonical(seq, var)
+    info = {"iterations": len(history) - 1, "stopped_by": "iterations" if P.n >= 8 else "complete"}
+    return (seq, var, history, info) if return_info else (seq, var, history)
