@@ -36,12 +36,12 @@ from stack.ttoi.solvers.common import Problem
 
 
 def default_kicks(n_segments: int) -> int:
-    """Kick budget used when the caller gives none: 60 n, at least 2000, at most 60 000.
+    """Kick budget used when the caller gives none: 60 n, at least 2000, at most 70 000.
 
     About 1 s of CPU at 500 strokes and 4 s at 2000 on the 2-core reference machine
     (measured with ``time.process_time``; see docs/ttoi.md).
     """
-    return int(min(60_000, max(2000, 60 * n_segments)))
+    return int(min(70_000, max(2000, 60 * n_segments)))
 
 
 @njit(cache=True)
@@ -374,7 +374,7 @@ def _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp
         for i3 in range(K):
             w3 = nb[t2, i3]
             g1 = g0 - C[t2, w3]
-            if g1 <= eps:
+            if g1 < -eps:
                 continue
             c3 = _code(w3, seg_of, pos, a, b)
             if c3 < 0 or c3 == c1:
@@ -395,7 +395,7 @@ def _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp
             for i5 in range(K):
                 w5 = nb[t4, i5]
                 g2 = g1 + C[w3, t4] - C[t4, w5]
-                if g2 <= eps:
+                if g2 < -eps:
                     continue
                 c5 = _code(w5, seg_of, pos, a, b)
                 if c5 < 0:
@@ -504,7 +504,7 @@ def _local_search(
                     x = a[s] if end == 0 else b[e]
                     for t in range(K):
                         w = nb[x, t]
-                        if C[x, w] >= gain:
+                        if C[x, w] > gain + eps:
                             continue
                         q = pos[seg_of[w]]
                         for jj in range(2):
@@ -570,8 +570,36 @@ def _long_edge(C, a, b, n, tournament):
 
 
 @njit(cache=True)
+def _longest_around(C, a, b, n, p, window):
+    """Tail position of the longest air edge within ``window`` positions of p."""
+    best, bp = -1.0, p
+    for d in range(-window, window + 1):
+        q = (p + d) % n
+        c = C[b[q], a[(q + 1) % n]]
+        if c > best:
+            best, bp = c, q
+    return bp
+
+
+@njit(cache=True)
 def _ils(
-    C, ent, ext, L, nvar, seg_of, nb, seq, var, kicks, seed, eps, long_share, tournament, slack
+    C,
+    ent,
+    ext,
+    L,
+    nvar,
+    seg_of,
+    nb,
+    seq,
+    var,
+    kicks,
+    seed,
+    eps,
+    long_share,
+    tournament,
+    slack,
+    near_share,
+    window,
 ):
     np.random.seed(seed)
     n = seq.shape[0]
@@ -622,10 +650,18 @@ def _ils(
     for it in range(kicks):
         rng_lohi[0], rng_lohi[1] = n, -1
         # three cut positions: a random segment and spatial neighbours of it
-        if np.random.random() < long_share:
+        r = np.random.random()
+        if r < long_share:
             c1 = _long_edge(C, a, b, n, tournament)
             c2 = _long_edge(C, a, b, n, tournament)
             c3 = _long_edge(C, a, b, n, tournament)
+        elif r < long_share + near_share:
+            # a long edge, and the longest edges near two of its spatial neighbours
+            c1 = _long_edge(C, a, b, n, tournament)
+            u = a[(c1 + 1) % n] if np.random.random() < 0.5 else b[c1]
+            c2 = _longest_around(C, a, b, n, pos[seg_of[nb[u, np.random.randint(0, K)]]], window)
+            u = a[(c2 + 1) % n] if np.random.random() < 0.5 else b[c2]
+            c3 = _longest_around(C, a, b, n, pos[seg_of[nb[u, np.random.randint(0, K)]]], window)
         else:
             c1 = np.random.randint(0, n)
             u = a[c1] if np.random.random() < 0.5 else b[c1]
@@ -706,9 +742,12 @@ def ils(
     kicks: int | None = None,
     neighbours: int = 8,
     alpha: bool = True,
-    long_share: float = 0.5,
+    long_share: float = 0.1,
+    near_share: float = 0.7,
+    window: int = 12,
     tournament: int = 16,
-    accept: float = 4.0,
+    accept: float = 2.0,
+    jitter: float = 0.0,
     start: tuple[np.ndarray, np.ndarray] | None = None,
     pi: np.ndarray | None = None,
     return_info: bool = False,
@@ -720,6 +759,9 @@ def ils(
     """
     budget = default_kicks(P.n) if kicks is None else int(kicks)
     C = np.ascontiguousarray(P.C, dtype=np.float64)
+    if jitter > 0:
+        u = np.random.default_rng(12345).random(C.shape)
+        C = C * (1.0 + jitter * (u + u.T))
     ent = np.ascontiguousarray(P.ent, dtype=np.int64)
     ext = np.ascontiguousarray(P.ext, dtype=np.int64)
     L = np.ascontiguousarray(P.L, dtype=np.float64)
@@ -750,6 +792,8 @@ def ils(
         float(long_share),
         int(tournament),
         slack,
+        float(near_share),
+        int(window),
     )
     seq, var = P.canonical(seq, var)
     info = {"iterations": len(history) - 1, "stopped_by": "iterations" if P.n >= 8 else "complete"}
