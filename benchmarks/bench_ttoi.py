@@ -1,32 +1,28 @@
-"""TTOI benchmark: every solver on generated box- and car-like parts, vs the best known.
+"""TTOI benchmark: every solver on generated instances, vs an independent reference and a bound.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_ttoi.py              # full run (~9 min)
-    .venv/bin/python benchmarks/bench_ttoi.py --quick      # smaller, fewer reference runs (~2 min)
-    .venv/bin/python benchmarks/bench_ttoi.py --quick --stroke-sizes 100,500,2000  # ~3 min
-    .venv/bin/python benchmarks/bench_ttoi.py --out DIR    # where the PNGs / JSON go
+    .venv/bin/python benchmarks/bench_ttoi.py --quick      # ~1-2 min: the headline table
+    .venv/bin/python benchmarks/bench_ttoi.py              # + patch sizes 15, 30, GA, paper
+                                                           #   ACO, box / car rasters (~10 min)
+    .venv/bin/python benchmarks/bench_ttoi.py --out DIR    # where the PNGs / JSON / md go
 
-Every solver runs on an iteration budget (``aco``: its default, the other iterative
-methods the budgets in ``PATCH_BUDGETS`` / ``STROKE_BUDGETS``), so the tour lengths are
-the same on any machine and under any load; only the times vary.  The wall-clock cap
-(``CAP_S``) is a safety net: a row whose search it cut short says ``time_limit`` in the
-"stop" column and is not reproducible.
+Multi-patch stroke instances (the headline): ``benchmarks/ttoi_instances/multipatch_<n>.json``
+(100, 500, 2000 strokes in patches of 5-40 parallel strokes placed and turned at random
+in a 4.5 x 1.8 x 1.4 m volume; :func:`stack.ttoi.instances.multipatch`, seed 1) and next to
+each its ``.reference.json``: the best of several LKH-3 runs (elkai; not one of the methods
+here) and a Held-Karp lower bound, both computed once by
+``benchmarks/ttoi_instances/make_reference.py``.  Cost: Euclidean, as ``spraystack order``.
+Gaps are on the **air-move length** (what the order changes; the strokes are the same in
+every tour); a negative gap to the reference means a tour shorter than LKH's.
 
-Instances (generator below, deterministic): planar patches on the faces of a box
-(1.0 x 0.6 x 0.5 m) and of a car-like part (body 4.0 x 1.8 x 0.8 m + cabin), rastered
-with parallel strokes at a 100 mm standoff, all stored in the same direction (the index
-baseline runs them boustrophedon).  Patch level: 5-30 patches, one segment per patch,
-corners free; stroke level: 100 / 500 / 2000 strokes (the stroke spacing is scaled to hit
-the count).  Cost: air move with 50 mm retract, around the part (convex-hull detours) for
-patch level and up to 500 strokes, straight retract-move-approach at 2000 strokes.
+Patch-level instances (the paper's granularity): planar patches on a box (1.0 x 0.6 x
+0.5 m) and a car-like body + cabin, one segment per raster, corners free, air moves around
+the part; "best" is the exact DP optimum (<= 15 patches).
 
-"Best known" = exact optimum where the DP applies (<= 15 segments), else the best of all
-runs here including long reference runs of ``aco`` with several seeds.  A lower bound
-(segment lengths + half an assignment-problem relaxation of the transitions, valid for
-symmetric costs) is printed for stroke-level instances to show how far "best known" could
-still be from optimal.  If ``stack.surface.raster`` can produce strokes for ``demo:compound``, a
-Table-1-style comparison is printed too; otherwise the script says so.
+Every method runs on a count budget (ils: kicks, aco: iterations, ...), so the lengths are
+the same on any machine; seconds are wall-clock and CPU (``time.process_time``: this host
+is shared, the CPU time is what the method itself used).
 """
 
 from __future__ import annotations
@@ -56,6 +52,7 @@ CAP_S = 600.0  # wall-clock safety cap of every iterative run (s)
 # method -> iteration budget (None: the solver's default; ga: generations, paper-aco:
 # N_max).  Iterations, not seconds: the benchmark gives the same tours on any machine.
 PATCH_BUDGETS: dict[str, int | None] = {
+    "ils": None,
     "index": None,
     "greedy": None,
     "ga": 500,
@@ -63,6 +60,7 @@ PATCH_BUDGETS: dict[str, int | None] = {
     "aco": None,
 }
 STROKE_BUDGETS: dict[str, int | None] = {
+    "ils": None,
     "index": None,
     "greedy": None,
     "ga": 500,
@@ -222,11 +220,96 @@ def lower_bound(P: Problem) -> float:
     return float(P.L[:, 0].sum() + 0.5 * D[r, c].sum())
 
 
+CPU_S: dict[int, float] = {}  # id(tour) -> CPU seconds of the solve
+
+
 def run_methods(P: Problem, methods: dict[str, int | None], seed: int = 0) -> dict:
     """method -> Tour; ``methods`` maps each method to its iteration budget (None: default)."""
     out = {}
     for m, iters in methods.items():
+        c0 = time.process_time()
         out[m] = solve_problem(P, m, seed=seed, time_limit=CAP_S, iterations=iters)
+        CPU_S[id(out[m])] = time.process_time() - c0
+    return out
+
+
+# ---------------------------------------------------------------- multi-patch (headline)
+MULTIPATCH_SIZES = (100, 500, 2000)
+MULTIPATCH_METHODS: dict[str, int | None] = {"ils": None, "aco": None, "greedy": None}
+
+
+def bench_multipatch(quick: bool) -> list[dict]:
+    """Each method on the stored multi-patch instances, gaps to the stored LKH reference and
+    Held-Karp bound; ils with seeds 0-2 (the spread), the others with seed 0."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "ttoi_instances"))
+    from make_reference import file_sha256, instance_path, problem, reference_path
+
+    rows = []
+    for n in MULTIPATCH_SIZES:
+        ref = json.loads(reference_path(n).read_text())
+        if ref["instance_sha256"] != file_sha256(instance_path(n)):
+            raise SystemExit(f"{instance_path(n)} changed since its reference was computed")
+        t0 = time.perf_counter()
+        P = problem(n)
+        t_cost = time.perf_counter() - t0
+        seg = float(P.L[: P.n, 0].sum())
+        r_air, b_air = ref["reference"]["air_length_m"], ref["lower_bound"]["air_length_m"]
+        seeds = {"ils": (0,) if quick else (0, 1, 2)}
+        for m, iters in MULTIPATCH_METHODS.items():
+            for seed in seeds.get(m, (0,)):
+                c0 = time.process_time()
+                t = solve_problem(P, m, seed=seed, time_limit=CAP_S, iterations=iters)
+                cpu = time.process_time() - c0
+                air = t.total_length - seg
+                rows.append(
+                    {
+                        "level": "multipatch",
+                        "part": "random",
+                        "size": n,
+                        "method": m,
+                        "seed": seed,
+                        "total_m": t.total_length,
+                        "air_m": air,
+                        "gap_ref_pct": 100 * (air / r_air - 1),
+                        "gap_bound_pct": 100 * (air / b_air - 1),
+                        "seconds": t.seconds,
+                        "cpu_seconds": cpu,
+                        "reference_air_m": r_air,
+                        "bound_air_m": b_air,
+                        "cost_seconds": t_cost,
+                        "stopped_by": t.stopped_by,
+                        "iterations": t.iterations,
+                    }
+                )
+    return rows
+
+
+def multipatch_table(rows: list[dict]) -> list[str]:
+    out = [
+        "Multi-patch stroke instances (air-move length; reference = LKH-3, bound = Held-Karp):",
+        "",
+        "| strokes | method | seed | air / m | vs reference | vs bound | time / s | CPU / s"
+        " | budget |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        its = "" if r["iterations"] is None else r["iterations"]
+        out.append(
+            f"| {r['size']} | {r['method']} | {r['seed']} | {r['air_m']:.3f} |"
+            f" {r['gap_ref_pct']:+.2f} % | {r['gap_bound_pct']:+.2f} % | {r['seconds']:.2f} |"
+            f" {r['cpu_seconds']:.2f} | {its} |"
+        )
+    seen = set()
+    for r in rows:
+        if r["size"] in seen:
+            continue
+        seen.add(r["size"])
+        out.append(
+            f"{r['size']} strokes: reference {r['reference_air_m']:.3f} m, bound"
+            f" {r['bound_air_m']:.3f} m (reference"
+            f" {100 * (r['reference_air_m'] / r['bound_air_m'] - 1):.1f} % above it);"
+            f" cost matrix {r['cost_seconds']:.2f} s"
+        )
     return out
 
 
@@ -244,7 +327,10 @@ def bench_patch_level(quick: bool, out_dir: Path) -> list[dict]:
             P = Problem.build(inst, C)
             inst2, _ = patch_instance(rasters, cost, any_corner=False)
             P2 = Problem.build(inst2, cost_matrix(cost, inst2.points, inst2.axes))
-            res = run_methods(P, PATCH_BUDGETS)
+            budgets = dict(PATCH_BUDGETS)
+            if quick:
+                budgets = {m: b for m, b in budgets.items() if m not in ("ga",)}
+            res = run_methods(P, budgets)
             exact = None
             if len(rasters) <= MAX_SEGMENTS:
                 exact = solve_problem(P, "exact")
@@ -266,6 +352,7 @@ def bench_patch_level(quick: bool, out_dir: Path) -> list[dict]:
                         "gap_pct": 100 * (t.total_length / best - 1),
                         "air_gap_pct": 100 * (t.transition_length / best_t.transition_length - 1),
                         "seconds": t.seconds,
+                        "cpu_seconds": CPU_S.get(id(t), float("nan")),
                         "best_is_exact": exact is not None,
                         "fixed_corner_best_m": fixed,
                         "cost_seconds": t_cost,
@@ -323,6 +410,7 @@ def bench_stroke_level(quick: bool, out_dir: Path, sizes: list[int] | None = Non
                         "gap_pct": 100 * (t.total_length / best - 1),
                         "air_gap_pct": 100 * (t.transition_length / (best - seg) - 1),
                         "seconds": t.seconds,
+                        "cpu_seconds": CPU_S.get(id(t), float("nan")),
                         "best_m": best,
                         "lower_bound_m": lb,
                         "cost_seconds": t_cost,
@@ -423,12 +511,12 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--quick",
         action="store_true",
-        help="patch sizes 5, 10; strokes 100, 500; one reference run of a third the length",
+        help="multi-patch instances + patch level 5, 10 (no GA, no box/car stroke rasters)",
     )
     ap.add_argument(
         "--stroke-sizes",
         metavar="N,N,...",
-        help="stroke-level sizes to run (default 100,500,2000; --quick: 100,500)",
+        help="box/car stroke-raster sizes of the full run (default 100,500,2000)",
     )
     ap.add_argument("--out", default="benchmarks/out")
     args = ap.parse_args(argv)
@@ -441,19 +529,23 @@ def main(argv=None) -> int:
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    rows = bench_patch_level(args.quick, out_dir) + bench_stroke_level(args.quick, out_dir, sizes)
-    (out_dir / "bench_ttoi.json").write_text(json.dumps(rows, indent=1))
-    lines = [
+    mp_rows = bench_multipatch(args.quick)
+    rows = bench_patch_level(args.quick, out_dir)
+    if not args.quick:
+        rows += bench_stroke_level(False, out_dir, sizes)
+    (out_dir / "bench_ttoi.json").write_text(json.dumps(mp_rows + rows, indent=1))
+    lines = multipatch_table(mp_rows) + [""]
+    lines.append(
         "| level | part | size | method | total / m | air / m | gap total | gap air | time / s"
-        " | iterations | stop |"
-    ]
-    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
+        " | CPU / s | iterations | stop |"
+    )
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         its = "" if r["iterations"] is None else r["iterations"]
         lines.append(
             f"| {r['level']} | {r['part']} | {r['size']} | {r['method']} | {r['total_m']:.3f} |"
             f" {r['air_m']:.3f} | {r['gap_pct']:.2f} % | {r['air_gap_pct']:.2f} % |"
-            f" {r['seconds']:.3f} | {its} | {r['stopped_by']} |"
+            f" {r['seconds']:.3f} | {r['cpu_seconds']:.3f} | {its} | {r['stopped_by']} |"
         )
     seen = set()
     for r in rows:
@@ -476,11 +568,12 @@ def main(argv=None) -> int:
                 f" {r['reference_iterations']} iterations"
                 f" ({', '.join(r['reference_stopped_by'])})"
             )
-    convergence_figures(out_dir, lines)
-    table1(lines)
+    if not args.quick:
+        convergence_figures(out_dir, lines)
+        table1(lines)
     lines.append(f"\nbenchmark wall time {time.perf_counter() - t_start:.0f} s")
     text = "\n".join(lines)
-    (out_dir / "bench_ttoi.md").write_text(text + "\n")
+    (out_dir / ("bench_ttoi_quick.md" if args.quick else "bench_ttoi.md")).write_text(text + "\n")
     print(text)
     return 0
 

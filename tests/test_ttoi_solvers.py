@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import sys
-import types
 
 import numpy as np
 import pytest
@@ -155,27 +154,3 @@ def test_lkh_without_elkai_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "elkai", None)
     with pytest.raises(SprayStackError, match="elkai"):
         solve_problem(random_problem(4, 0), "lkh")
-
-
-def test_lkh_transform_with_fake_elkai(monkeypatch):
-    """The big-M transform + decoding is right: a brute-force TSP in elkai's place."""
-    import itertools
-
-    class DistanceMatrix:
-        def __init__(self, d):
-            self.d = np.array(d)
-
-        def solve_tsp(self, runs=10):
-            N = len(self.d)
-            best = min(
-                itertools.permutations(range(1, N)),
-                key=lambda p: sum(self.d[a, b] for a, b in zip((0, *p), (*p, 0), strict=True)),
-            )
-            return [0, *best, 0]
-
-    monkeypatch.setitem(sys.modules, "elkai", types.SimpleNamespace(DistanceMatrix=DistanceMatrix))
-    for home in (False, True):
-        P = random_problem(4, 9, home)
-        tour = solve_problem(P, "lkh")
-        assert sorted(v.segment for v in tour.visits) == list(range(4))
-        assert tour.total_length == pytest.approx(solve_exact(P)[2], rel=1e-4)

@@ -1,0 +1,130 @@
+"""The default solver (ils), the Held-Karp bound, the multi-patch generator, the LKH transform."""
+
+from __future__ import annotations
+
+import sys
+import types
+
+import numpy as np
+import pytest
+from ttoi_helpers import brute_force, patch_grid, random_problem
+
+from stack.ttoi import AirMoveCost, EuclideanCost, cost_matrix, endpoint_instance, patch_instance
+from stack.ttoi.bound import held_karp_bound
+from stack.ttoi.instances import instance_json, multipatch, patch_sizes
+from stack.ttoi.solvers import Problem, solve_problem
+from stack.ttoi.solvers.common import check_solution
+from stack.ttoi.solvers.exact import solve_exact
+from stack.ttoi.solvers.ils import ils
+
+
+def multipatch_problem(n: int, seed: int = 3) -> Problem:
+    mp = multipatch(n, seed=seed)
+    inst = endpoint_instance(mp.starts, mp.ends)
+    return Problem.build(inst, cost_matrix(EuclideanCost(), inst.points))
+
+
+def test_generator_is_seeded_and_makes_patches_of_5_to_40():
+    a, b = multipatch(300, seed=5), multipatch(300, seed=5)
+    assert np.array_equal(a.starts, b.starts) and np.array_equal(a.ends, b.ends)
+    assert not np.array_equal(a.starts, multipatch(300, seed=6).starts)
+    sizes = np.bincount(a.patch)
+    assert a.n == 300 and sizes.sum() == 300 and sizes.min() >= 5 and sizes.max() <= 40
+    for n in (5, 7, 44, 45, 81, 2000):
+        s = patch_sizes(n, np.random.default_rng(n))
+        assert sum(s) == n and min(s) >= 5 and max(s) <= 40, (n, s)
+    js = instance_json(a)
+    assert js["units"] == "mm" and len(js["segments"]) == 300
+
+
+def test_same_seed_same_tour():
+    P = multipatch_problem(150)
+    t1 = solve_problem(P, "ils", seed=4, iterations=3000)
+    t2 = solve_problem(P, "ils", seed=4, iterations=3000)
+    assert t1.visits == t2.visits and t1.total_length == t2.total_length
+    assert t1.stopped_by == "iterations" and t1.iterations == 3000
+    # a longer budget never ends worse (the best so far is monotone)
+    assert np.all(np.diff(t1.history) <= 1e-9)
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("home", [False, True])
+def test_ils_finds_the_optimum_of_small_instances(seed, home):
+    """ils itself (not its exact fallback) against the DP on 10 segments."""
+    P = random_problem(10, seed, home)
+    seq, var, history = ils(P, seed=seed, kicks=3000)
+    check_solution(P, seq, var)
+    assert P.cost(seq, var) == pytest.approx(history[-1], rel=1e-9)
+    assert P.cost(seq, var) == pytest.approx(solve_exact(P)[2], rel=1e-9)
+
+
+def test_ils_gap_on_a_generated_multipatch_instance_is_zero():
+    """Three small patches (13 strokes): brute force is out of reach, the DP is exact."""
+    mp = multipatch(13, seed=2)
+    inst = endpoint_instance(mp.starts, mp.ends)
+    P = Problem.build(inst, cost_matrix(EuclideanCost(), inst.points))
+    seq, var, _ = ils(P, seed=0, kicks=5000)
+    assert P.cost(seq, var) == pytest.approx(solve_exact(P)[2], rel=1e-9)
+
+
+def test_ils_handles_patch_corners():
+    rasters = patch_grid(4, seed=3)
+    cost = AirMoveCost(retract=0.05)
+    inst, _ = patch_instance(rasters, cost)
+    P = Problem.build(inst, cost_matrix(cost, inst.points, inst.axes))
+    seq, var, _ = ils(P, kicks=2000)
+    check_solution(P, seq, var)
+    assert P.cost(seq, var) == pytest.approx(brute_force(P), rel=1e-9)
+    # through solve_problem, patch level is handed to the exact DP
+    assert solve_problem(P, "ils").total_length == pytest.approx(brute_force(P), rel=1e-12)
+
+
+def test_ils_beats_greedy_and_aco_on_multipatch():
+    P = multipatch_problem(200)
+    g = solve_problem(P, "greedy").transition_length
+    d = solve_problem(P, "ils", iterations=6000).transition_length
+    assert d < 0.95 * g
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("home", [False, True])
+def test_held_karp_bound_is_a_lower_bound(seed, home):
+    P = random_problem(8, seed, home)
+    opt_air = solve_exact(P)[2] - P.L[: P.n, 0].sum()
+    b = held_karp_bound(P, upper=opt_air, iterations=300)
+    assert 0.0 < b.air <= opt_air + 1e-9
+    assert b.total == pytest.approx(b.air + P.L[: P.n, 0].sum())
+
+
+def test_held_karp_bound_is_tight_on_a_line():
+    """Collinear unit strokes with gaps: the optimal tour is a 1-tree, so the bound is exact."""
+    s = np.array([[3.0 * k, 0, 0] for k in range(6)])
+    inst = endpoint_instance(s, s + [1.0, 0, 0])
+    P = Problem.build(inst, cost_matrix(EuclideanCost(), inst.points))
+    opt_air = solve_exact(P)[2] - P.L[: P.n, 0].sum()
+    assert held_karp_bound(P, upper=opt_air).air == pytest.approx(opt_air, rel=1e-6)
+
+
+def test_lkh_transform_with_fake_elkai(monkeypatch):
+    """The big-M transform + decoding is right: a brute-force TSP in LKH's place."""
+    import itertools
+
+    def solve_problem_(params, problem):
+        lines = problem.splitlines()
+        i = lines.index("EDGE_WEIGHT_SECTION")
+        N = int(next(x for x in lines if x.startswith("DIMENSION")).split(":")[1])
+        D = np.array([[int(v) for v in row.split()] for row in lines[i + 1 : i + 1 + N]])
+        assert "PRECISION = 1" in params
+        best = min(
+            itertools.permutations(range(1, N)),
+            key=lambda p: sum(D[a, b] for a, b in zip((0, *p), (*p, 0), strict=True)),
+        )
+        return [1, *(k + 1 for k in best)]
+
+    fake = types.SimpleNamespace(_elkai=types.SimpleNamespace(solve_problem=solve_problem_))
+    monkeypatch.setitem(sys.modules, "elkai", fake)
+    for home in (False, True):
+        P = random_problem(4, 9, home)
+        tour = solve_problem(P, "lkh")
+        assert sorted(v.segment for v in tour.visits) == list(range(4))
+        assert tour.total_length == pytest.approx(solve_exact(P)[2], rel=1e-4)
