@@ -9,7 +9,10 @@ an iterated local search whose kicks are *spatially* local finds them all the ti
 * local search on the segment sequence (every segment keeps its two ends adjacent - the
   2n-node transform with forced segment edges, without ever removing one): 2-opt
   (reverses a run of segments, flipping each), Or-opt of 1-3 segments in either
-  direction (a single patch raster in any of its corners), in-place variant change;
+  direction (a single patch raster in any of its corners), in-place variant change, and
+  *re-phasing* a run of up to 48 segments (flip each in place, order kept: a
+  boustrophedon raster entered at the other corner of the same side - every 2-/3-opt
+  path to it is uphill);
   neighbour lists (the ``neighbours`` cheapest vertices of other segments) and a queue
   of dirty segments (don't-look bits); cyclic array reversals on the shorter side;
 * kick: a double bridge (segment exchange A B C -> A C B) whose three cut points are a
@@ -36,12 +39,12 @@ from stack.ttoi.solvers.common import Problem
 
 
 def default_kicks(n_segments: int) -> int:
-    """Kick budget used when the caller gives none: 60 n, at least 2000, at most 70 000.
+    """Kick budget used when the caller gives none: 40 n, at least 2000, at most 60 000.
 
     About 1 s of CPU at 500 strokes and 4 s at 2000 on the 2-core reference machine
-    (measured with ``time.process_time``; see docs/ttoi.md).
+    (``time.process_time``; see docs/ttoi.md for the quality it buys).
     """
-    return int(min(70_000, max(2000, 60 * n_segments)))
+    return int(min(60_000, max(2000, 40 * n_segments)))
 
 
 @njit(cache=True)
@@ -425,6 +428,48 @@ def _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp
 
 
 @njit(cache=True)
+def _try_mirror(p, C, seq, var, a, b, nvar, n, eps, rng_lohi, max_run, touched):
+    """Flip every segment of a run p..e (or s..p) in place, order kept: re-phases a
+    boustrophedon raster (enter it at the other corner of the same side), a move whose
+    every 2-/3-opt step on the way is uphill.  Applies the best run of at most ``max_run``
+    segments; returns its change of length (0 if none)."""
+    best, bs, be = -eps, -1, -1
+    m_max = min(max_run, n - 1)
+    for direction in range(2):
+        D = 0.0
+        for m in range(1, m_max + 1):
+            if direction == 0:
+                s_, e_ = p, (p + m - 1) % n
+                if m > 1:
+                    k = (e_ - 1) % n
+                    D += C[a[k], b[e_]] - C[b[k], a[e_]]
+            else:
+                s_, e_ = (p - m + 1) % n, p
+                if m > 1:
+                    k = (s_ + 1) % n
+                    D += C[a[s_], b[k]] - C[b[s_], a[k]]
+            sm, e1 = (s_ - 1) % n, (e_ + 1) % n
+            d = C[b[sm], b[s_]] + C[a[e_], a[e1]] - C[b[sm], a[s_]] - C[b[e_], a[e1]] + D
+            if d < best:
+                best, bs, be = d, s_, e_
+    if bs < 0:
+        return 0.0
+    m = (be - bs) % n + 1
+    for t in range(m):
+        q = (bs + t) % n
+        var[q] = (var[q] ^ 1) % nvar[seq[q]]
+        a[q], b[q] = b[q], a[q]
+    if bs <= be:
+        rng_lohi[0] = min(rng_lohi[0], bs)
+        rng_lohi[1] = max(rng_lohi[1], be)
+    else:
+        rng_lohi[0], rng_lohi[1] = 0, n - 1
+    touched[0], touched[1] = seq[(bs - 1) % n], seq[bs]
+    touched[2], touched[3] = seq[be], seq[(be + 1) % n]
+    return best
+
+
+@njit(cache=True)
 def _local_search(
     C,
     ent,
@@ -478,6 +523,16 @@ def _local_search(
                 continue
         # ---- sequential 2-opt / 3-opt from both ends of p
         d = _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp, touched)
+        if d < 0.0:
+            total += d
+            for t in range(6):
+                if touched[t] >= 0:
+                    _push(touched[t], queue, inq, qstate, n)
+                touched[t] = -1
+            _push(k, queue, inq, qstate, n)
+            continue
+        # ---- re-phase a run of segments (mirror it in place)
+        d = _try_mirror(p, C, seq, var, a, b, nvar, n, eps, rng_lohi, 48, touched)
         if d < 0.0:
             total += d
             for t in range(6):
