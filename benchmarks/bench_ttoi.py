@@ -241,10 +241,14 @@ MULTIPATCH_METHODS: dict[str, int | None] = {"ils": None, "aco": None, "greedy":
 def bench_multipatch(quick: bool) -> list[dict]:
     """Each method on the stored multi-patch instances, gaps to the stored LKH reference and
     Held-Karp bound; ils with seeds 0-2 (the spread), the others with seed 0."""
+    del quick  # the headline table is the same in both modes
     sys.path.insert(0, str(Path(__file__).resolve().parent / "ttoi_instances"))
     from make_reference import file_sha256, instance_path, problem, reference_path
 
     rows = []
+    t0 = time.perf_counter()  # numba: compile (or load the cached kernels) outside the timing
+    solve_problem(problem(MULTIPATCH_SIZES[0]), "ils", iterations=10)
+    print(f"ils warm-up (numba compile or cache load): {time.perf_counter() - t0:.1f} s")
     for n in MULTIPATCH_SIZES:
         ref = json.loads(reference_path(n).read_text())
         if ref["instance_sha256"] != file_sha256(instance_path(n)):
@@ -254,7 +258,7 @@ def bench_multipatch(quick: bool) -> list[dict]:
         t_cost = time.perf_counter() - t0
         seg = float(P.L[: P.n, 0].sum())
         r_air, b_air = ref["reference"]["air_length_m"], ref["lower_bound"]["air_length_m"]
-        seeds = {"ils": (0,) if quick else (0, 1, 2)}
+        seeds = {"ils": (0, 1, 2)}
         for m, iters in MULTIPATCH_METHODS.items():
             for seed in seeds.get(m, (0,)):
                 c0 = time.process_time()

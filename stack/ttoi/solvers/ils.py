@@ -13,12 +13,15 @@ an iterated local search whose kicks are *spatially* local finds them all the ti
   *re-phasing* a run of up to 48 segments (flip each in place, order kept: a
   boustrophedon raster entered at the other corner of the same side - every 2-/3-opt
   path to it is uphill);
-  neighbour lists (the ``neighbours`` cheapest vertices of other segments) and a queue
-  of dirty segments (don't-look bits); cyclic array reversals on the shorter side;
-* kick: a double bridge (segment exchange A B C -> A C B) whose three cut points are a
-  random segment and two of its spatial neighbours' positions, then the local search
-  from the six segments next to the cuts; the result is kept if it is not longer, else
-  the touched range of the tour is restored (no full copies);
+  candidate lists (the ``neighbours`` vertices of other segments with the smallest
+  alpha-nearness on the spanning tree with the segment edges forced in) and a queue of
+  dirty segments (don't-look bits); cyclic array reversals on the shorter side;
+* kick: a double bridge (segment exchange A B C -> A C B) whose three cuts are mostly
+  long air edges near each other in space (a long edge, then the longest edges around
+  two of its candidates' positions), else three long edges or a random segment and two
+  candidates; then the local search from the six segments next to the cuts; the result
+  is kept if it is at most ``accept`` x the median candidate distance longer than the
+  best tour (threshold acceptance), else the touched range is restored (no full copies);
 * ``kicks`` (default :func:`default_kicks`) is a count, the random numbers come from
   numba's own generator seeded with ``seed``: the same seed gives the same tour on any
   machine and under any load.
