@@ -11,20 +11,24 @@ and without film accumulation, and with a Meshcat recording.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # synthetic cases
+
 import argparse
 import gc
 import json
 import time
 
 import numpy as np
+from synthetic import synthetic_panel_mesh, synthetic_raster_path
 
 from stack.deposition.models import ParabolicModel
 from stack.hal.executor import Executor
 from stack.motion.kinematics import (
     IKOptions,
     solve_gun_path,
-    synthetic_panel_mesh,
-    synthetic_raster_path,
 )
 from stack.motion.robot import build_robot_model, builtin_robot_yaml
 from stack.motion.timing import time_joint_path
@@ -43,9 +47,9 @@ class TimedBackend:
         self.costs: list[float] = []
         inner = backend.cycle
 
-        def timed(period_s):
+        def timed(t_s, period_s):
             t = time.perf_counter()
-            result = inner(period_s)
+            result = inner(t_s, period_s)
             self.costs.append(time.perf_counter() - t)
             return result
 

@@ -278,16 +278,19 @@ def test_nothing_faces_the_gun():
         load_workpiece("demo:plate", spray_side=(1, 0, 0))
 
 
-def test_too_coarse_is_refused_then_subdivided_on_request():
+def test_too_coarse_is_refined_automatically_or_refused_on_opt_out():
     with pytest.raises(MeshError) as e:
-        load_workpiece(BLOCK, units="mm", spray_radius_m=0.06)
+        load_workpiece(BLOCK, units="mm", spray_radius_m=0.06, subdivide=False)
     msg = _one_line(e)
     assert msg.endswith(
         "block_pocket_mm.stl: mesh too coarse for the 60 mm spray radius (longest edge 87.4 mm"
-        " > 30.0 mm); pass subdivide=True to refine it"
+        " > 30.0 mm); refinement is switched off (subdivide=False)"
     )
     coarse = load_workpiece(BLOCK, units="mm")
+    auto = load_workpiece(BLOCK, units="mm", spray_radius_m=0.06)
+    assert any(n.startswith("refined automatically: longest edge 87.4 mm") for n in auto.notes)
     fine = load_workpiece(BLOCK, units="mm", spray_radius_m=0.06, subdivide=True)
+    assert len(fine.mesh.faces) == len(auto.mesh.faces)
     tri = fine.mesh.triangles[fine.paintable_faces]
     assert np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max() <= 0.03
     assert fine.repairs["subdivided_faces"] == len(fine.mesh.faces) - len(coarse.mesh.faces) > 0
@@ -434,3 +437,17 @@ def test_occlusion_drops_shadowed_faces():
     # nothing on the compound is shadowed from above
     compound = load_workpiece("demo:compound", occlusion=True)
     assert compound.paintable_faces.sum() == load_workpiece("demo:compound").paintable_faces.sum()
+
+
+def test_needle_triangle_takes_its_neighbours_normal():
+    # a fan corner nearly on the edge 0-1: the needle (0, 1, 4) is 1e-7 m high and 1e-5 m
+    # off the plane, so its own normal points sideways (90 deg off +z)
+    vertices = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 1e-7, 1e-5]]
+    faces = [[0, 1, 4], [0, 4, 2], [4, 1, 2], [0, 2, 3]]
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    assert abs(mesh.face_normals[0] @ [0, 0, 1]) < 0.1
+    wp = workpiece_from_mesh(mesh)
+    assert wp.repairs["needle_normals"] == 1
+    assert np.all(wp.face_normals @ [0, 0, 1] > 0.999) and wp.paintable_faces.all()
+    assert np.all(wp.vertex_normals @ [0, 0, 1] > 0.999)
+    assert any("needle triangles" in n for n in wp.notes)

@@ -26,16 +26,19 @@ Units: metres, seconds, radians.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
 from stack.errors import ConfigError, PlanningError
 from stack.motion.kinematics import JointPath
 from stack.motion.robot import RobotModel
+from stack.motion.trajectory import ValveDelays, ValveEvent
 from stack.surface.raster import GunPath
 
 logging.getLogger("toppra").setLevel(logging.ERROR)
@@ -46,6 +49,18 @@ MIN_CONTROL_PERIOD_S = 1e-4
 #: (a control period in s instead of ms, a gun speed or joint limit off by orders of magnitude)
 MAX_SAMPLES = 2_000_000
 _CHUNK = 100_000  # samples per block in the dense checks (bounds their memory)
+
+
+class SegmentKind(StrEnum):
+    STROKE = "stroke"  # the gun over a stroke (painting where the valve is open)
+    AIR = "air"  # an air move between strokes
+
+
+class UnreachableSpeed(StrEnum):
+    """What timing does when a stroke's gun speed cannot be held."""
+
+    REDUCE = "reduce"  # re-time the stroke at the reachable speed (reported)
+    RAISE = "raise"  # refuse the plan
 
 
 @dataclass(frozen=True)
@@ -59,7 +74,7 @@ class TimingOptions:
     speed_tolerance: float = 0.02  # allowed relative TCP speed error on painted samples
     grid_per_knot: int = 3  # TOPP-RA gridpoints per spline interval (>= 2: denser than knots)
     air_tcp_speed_m_s: float | None = 1.5  # TCP speed cap on air moves, None = joints only
-    on_unreachable_speed: str = "reduce"  # "reduce": re-time at the reachable speed; "raise"
+    on_unreachable_speed: str = UnreachableSpeed.REDUCE  # an UnreachableSpeed value
     speed_margin: float = 0.995  # reduced speed = margin * reachable speed
     allow_failed_poses: bool = False  # skip IK failures (reported) instead of raising
 
@@ -83,26 +98,11 @@ class TimingOptions:
             raise bad("grid_per_knot", "in [2, 50]")
         if self.air_tcp_speed_m_s is not None and not self.air_tcp_speed_m_s > 0:
             raise bad("air_tcp_speed_m_s", "> 0 or None")
-        if self.on_unreachable_speed not in ("reduce", "raise"):
+        if self.on_unreachable_speed not in tuple(UnreachableSpeed):
             raise bad("on_unreachable_speed", "'reduce' or 'raise'")
-
-
-@dataclass(frozen=True)
-class ValveEvent:
-    """Valve command: ``open`` at ``time_s`` (already advanced by the valve delay)."""
-
-    time_s: float
-    open: bool
-    stroke: int
-    paint_edge_time_s: float  # when the gun reaches the paint edge this command is for
-
-    def to_dict(self) -> dict:
-        return {
-            "time_s": self.time_s,
-            "open": self.open,
-            "stroke": self.stroke,
-            "paint_edge_time_s": self.paint_edge_time_s,
-        }
+        object.__setattr__(
+            self, "on_unreachable_speed", UnreachableSpeed(self.on_unreachable_speed)
+        )
 
 
 @dataclass(frozen=True)
@@ -146,7 +146,7 @@ class SpeedIssue:
 class SegmentTiming:
     """One rest-to-rest segment of the program."""
 
-    kind: str  # "stroke" or "air"
+    kind: SegmentKind
     stroke: int  # -1 for air
     pose_start: int  # first pose index (into the gun / joint path)
     pose_stop: int  # last pose index (inclusive)
@@ -219,6 +219,7 @@ class TimedTrajectory:
     valve_events: tuple[ValveEvent, ...]
     segments: tuple[SegmentTiming, ...]
     report: TimingReport = field(repr=False)
+    valve_delays: ValveDelays = ValveDelays()  # what the valve events were advanced by
 
     @property
     def duration_s(self) -> float:
@@ -247,7 +248,7 @@ class _SpeedCap:
 
 @dataclass
 class _Seg:
-    kind: str
+    kind: SegmentKind
     stroke: int
     idx: np.ndarray  # pose indices
     ss: np.ndarray  # path parameter at the kept waypoints
@@ -313,7 +314,7 @@ def _time_segment(seg: _Seg, model: RobotModel, opt: TimingOptions, vel, acc) ->
 
     cons = [constraint.JointVelocityConstraint(vel), constraint.JointAccelerationConstraint(acc)]
     ps = _tcp_ps_norm(model, seg.path, seg.grid)
-    if seg.kind == "stroke":
+    if seg.kind is SegmentKind.STROKE:
         cap = seg.v_target * seg.scale
     else:
         cap = np.full(len(seg.grid), opt.air_tcp_speed_m_s or math.inf)
@@ -329,7 +330,7 @@ def _time_segment(seg: _Seg, model: RobotModel, opt: TimingOptions, vel, acc) ->
     )
     _, sd, _ = inst.compute_parameterization(0.0, 0.0)
     if sd is None or np.any(~np.isfinite(sd)):
-        where = f"stroke {seg.stroke}" if seg.kind == "stroke" else "air move"
+        where = f"stroke {seg.stroke}" if seg.kind is SegmentKind.STROKE else "air move"
         raise PlanningError(
             f"TOPP-RA found no feasible timing for the {where} at poses "
             f"{int(seg.idx[0])}-{int(seg.idx[-1])} (return code {inst.problem_data.return_code})"
@@ -346,7 +347,7 @@ def _check_duration(seg: _Seg, dt: float) -> None:
     """Refuse a segment too long to sample at the control period (before sampling it)."""
     n = seg.duration / dt
     if n > MAX_SAMPLES:
-        where = f"stroke {seg.stroke}" if seg.kind == "stroke" else "an air move"
+        where = f"stroke {seg.stroke}" if seg.kind is SegmentKind.STROKE else "an air move"
         raise PlanningError(
             f"{where} (poses {int(seg.idx[0])}-{int(seg.idx[-1])}) takes {seg.duration:.4g} s: "
             f"{n:.3g} samples at the {1e3 * dt:g} ms control period exceed the limit of "
@@ -452,7 +453,7 @@ def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> lis
 
     def add(kind, stroke, idx):
         idx = np.asarray(idx, dtype=int)
-        if kind == "stroke":
+        if kind is SegmentKind.STROKE:
             p = np.array([pos[int(i)] for i in idx])
             d = np.linalg.norm(np.diff(p, axis=0), axis=1)
         else:
@@ -464,7 +465,7 @@ def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> lis
         ss = np.concatenate([[0.0], np.cumsum(d)])
         seg = _Seg(kind, stroke, idx, ss)
         seg.path = SplineInterpolator(ss, q[idx], bc_type="not-a-knot")
-        if kind == "stroke":
+        if kind is SegmentKind.STROKE:
             v = np.asarray(gun.speed_m_s, float)[idx]
             if not np.all(np.isfinite(v) & (v > 0)):
                 raise PlanningError(f"stroke {stroke}: speed_m_s must be > 0 on every pose")
@@ -486,24 +487,28 @@ def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> lis
         idx = kept[a:b]
         if s_id >= 0:
             if r > 0 and runs[r - 1][2] >= 0:  # stroke follows stroke: straight air move
-                add("air", -1, [kept[a - 1], kept[a]])
-            add("stroke", s_id, idx)
+                add(SegmentKind.AIR, -1, [kept[a - 1], kept[a]])
+            add(SegmentKind.STROKE, s_id, idx)
         else:
             lo = [kept[a - 1]] if a > 0 else []
             hi = [kept[b]] if b < len(kept) else []
-            add("air", -1, lo + list(idx) + hi)
+            add(SegmentKind.AIR, -1, lo + list(idx) + hi)
     return segs
 
 
-def valve_open_delay_s(model, opt: TimingOptions) -> float:
-    gun = model.description.gun
-    return gun.valve_open_delay_s if opt.valve_open_delay_s is None else opt.valve_open_delay_s
+def resolve_valve_delays(gun, opt: TimingOptions) -> ValveDelays:
+    """The valve delays a plan is made for: ``planner.timing`` overrides, else the gun spec.
+    The one place they are resolved; the trajectory file carries the result."""
+    return ValveDelays(
+        gun.valve_open_delay_s if opt.valve_open_delay_s is None else opt.valve_open_delay_s,
+        gun.valve_close_delay_s if opt.valve_close_delay_s is None else opt.valve_close_delay_s,
+    )
 
 
 def _start_dwell(first, open_delay_s: float, dt: float) -> float:
     """Rest (a whole number of periods) before the first segment so that its valve opens at
     the second sample at the earliest."""
-    if first.kind != "stroke" or not first.paint_spans:
+    if first.kind is not SegmentKind.STROKE or not first.paint_spans:
         return 0.0
     open_t = _t_at_s(first, first.paint_spans[0][0]) - open_delay_s
     return float(max(0, math.ceil((dt - open_t) / dt - 1e-9)) * dt)
@@ -515,10 +520,55 @@ def time_joint_path(
     joint_path: JointPath,
     options: TimingOptions | None = None,
 ) -> TimedTrajectory:
-    """TOPP-RA timing of a solved joint path, sampled and verified at the control period."""
+    """TOPP-RA timing of a solved joint path, sampled and verified at the control period:
+    segments → time each (re-time strokes whose speed cannot be held) → sample → valve
+    schedule → verify."""
     opt = options or TimingOptions()
     t_start = time.perf_counter()
-    dt = float(opt.control_period_s)
+    keep, skipped = _kept_poses(gun, joint_path, opt)
+    segs = _build_segments(model, gun, joint_path, keep)
+    issues = _time_segments(segs, model, gun, opt)
+    delays = resolve_valve_delays(model.description.gun, opt)
+    smp = _sample(segs, model, opt, delays)
+    warnings: list[str] = []
+    events, valve = _valve_schedule(segs, smp.times, delays, warnings)
+    report, seg_target = _verify(segs, smp, model, opt, issues, warnings, skipped)
+    report = dataclasses.replace(report, seconds=time.perf_counter() - t_start)
+    seg_infos = tuple(
+        SegmentTiming(
+            kind=s.kind,
+            stroke=s.stroke,
+            pose_start=int(s.idx[0]),
+            pose_stop=int(s.idx[-1]),
+            t_start_s=s.t0,
+            duration_s=s.duration,
+            speed_scale=s.scale,
+            gridpoints=len(s.grid),
+        )
+        for s in segs
+    )
+    return TimedTrajectory(
+        joint_names=model.joint_names,
+        control_period_s=float(opt.control_period_s),
+        time_s=smp.times,
+        q=smp.q,
+        qd=smp.qd,
+        qdd=smp.qdd,
+        valve_open=valve,
+        tcp_position_m=smp.tcp,
+        tcp_speed_m_s=smp.speed,
+        target_speed_m_s=seg_target,
+        stroke_id=smp.stroke_id,
+        painted=smp.painted,
+        valve_events=tuple(events),
+        segments=seg_infos,
+        report=report,
+        valve_delays=delays,
+    )
+
+
+def _kept_poses(gun: GunPath, joint_path: JointPath, opt: TimingOptions):
+    """Poses to time (IK solved) and the skipped ones (only with ``allow_failed_poses``)."""
     n_poses = len(gun.points)
     if joint_path.q.shape[0] != n_poses:
         raise PlanningError("joint path and gun path have different numbers of poses")
@@ -529,17 +579,22 @@ def time_joint_path(
             f"{len(skipped)} of {n_poses} poses have no IK solution (first: pose {skipped[0]}); "
             f"{joint_path.report.summary()}"
         )
+    return keep, skipped
+
+
+def _time_segments(segs, model: RobotModel, gun: GunPath, opt: TimingOptions) -> list[SpeedIssue]:
+    """TOPP-RA on every segment; a stroke whose gun speed cannot be held is re-timed at the
+    speed that can (``reduce``) or refused (``raise``). Returns the speed issues."""
+    dt = float(opt.control_period_s)
     vel = model.velocity_limits * opt.limit_margin
-    segs = _build_segments(model, gun, joint_path, keep)
     patches = {i: int(st.patch) for i, st in enumerate(gun.strokes)}
     issues: list[SpeedIssue] = []
-    warnings: list[str] = []
     for seg in segs:
         seg.grid = _grid(seg.ss, opt.grid_per_knot)
-        if seg.kind == "stroke":
+        if seg.kind is SegmentKind.STROKE:
             seg.v_target = np.interp(seg.grid, seg.ss, seg.v_way)
         _time_segment_checked(seg, model, opt)
-        if seg.kind != "stroke" or not seg.paint_spans:
+        if seg.kind is not SegmentKind.STROKE or not seg.paint_spans:
             continue
         ratio, s_bad, got, want = _check_stroke_speed(seg, model, dt)
         if ratio >= 1.0 - opt.speed_tolerance:
@@ -558,7 +613,7 @@ def time_joint_path(
                 held = True
                 break
             scale *= r2 * opt.speed_margin
-        retimed = held and opt.on_unreachable_speed == "reduce"
+        retimed = held and opt.on_unreachable_speed is UnreachableSpeed.REDUCE
         issue = SpeedIssue(
             stroke=seg.stroke,
             patch=patches.get(seg.stroke, -1),
@@ -570,17 +625,39 @@ def time_joint_path(
             limiting=limiting,
             retimed=retimed,
         )
-        if opt.on_unreachable_speed == "raise":
+        if opt.on_unreachable_speed is UnreachableSpeed.RAISE:
             raise PlanningError(
                 f"{issue.message()} (on_unreachable_speed is 'raise'; 'reduce' re-times the "
                 "stroke at the reachable speed)"
             )
         issues.append(issue)
 
+    return issues
+
+
+@dataclass
+class _Samples:
+    """The program sampled at the control period (sample k at k * period)."""
+
+    times: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    stroke_id: np.ndarray
+    painted: np.ndarray
+    which: np.ndarray  # segment of each sample
+    total: float  # program duration (s)
+    tcp: np.ndarray
+    speed: np.ndarray
+
+
+def _sample(segs, model: RobotModel, opt: TimingOptions, delays: ValveDelays) -> _Samples:
+    """Lay the segments end to end on one time axis and sample them every period."""
+    dt = float(opt.control_period_s)
     # Global time axis and sampling. A program that starts on a stroke whose valve would open
     # before the first control sample (short lead-in, valve delay) starts with a dwell at the
     # first pose instead: a trajectory always begins with the valve shut.
-    t = _start_dwell(segs[0], valve_open_delay_s(model, opt), dt)
+    t = _start_dwell(segs[0], delays.open_s, dt)
     for seg in segs:
         seg.t0 = t
         t += seg.duration
@@ -615,7 +692,7 @@ def time_joint_path(
         Q[m] = seg.traj(tl) if len(tl) > 1 else seg.path(s)
         QD[m] = qs * sd[:, None]
         QDD[m] = qss * (sd**2)[:, None] + qs * u[:, None]
-        if seg.kind == "stroke":
+        if seg.kind is SegmentKind.STROKE:
             S_ID[m] = seg.stroke
             pm = _painted_mask(seg, s)
             PAINT[np.nonzero(m)[0][pm]] = True
@@ -624,17 +701,15 @@ def time_joint_path(
     QD[times >= total] = 0.0
     QDD[times >= total] = 0.0
 
-    # TCP position and speed at every sample.
     P, PD = model.tcp_motion(Q, QD)
     V = np.linalg.norm(PD, axis=1)
+    return _Samples(times, Q, QD, QDD, S_ID, PAINT, which, float(total), P, V)
 
+
+def _valve_schedule(segs, times: np.ndarray, delays: ValveDelays, warnings: list[str]):
+    """Valve events advanced by the valve delays, and the valve command at every sample."""
     # Valve commands.
-    od = valve_open_delay_s(model, opt)
-    cd = (
-        model.description.gun.valve_close_delay_s
-        if opt.valve_close_delay_s is None
-        else opt.valve_close_delay_s
-    )
+    od, cd = delays.open_s, delays.close_s
     events: list[ValveEvent] = []
     for seg in segs:
         for a, b in seg.paint_spans:
@@ -660,6 +735,20 @@ def time_joint_path(
     for e_open, e_close in zip(events[0::2], events[1::2], strict=True):
         valve |= (times >= e_open.time_s) & (times < e_close.time_s)
 
+    return events, valve
+
+
+def _verify(segs, smp: _Samples, model, opt: TimingOptions, issues, warnings, skipped):
+    """Limits, tool speed on painted samples and path lengths, checked at the period."""
+    times, Q, QD, QDD = smp.times, smp.q, smp.qd, smp.qdd
+    PAINT, S_ID, which, total, P, V = (
+        smp.painted,
+        smp.stroke_id,
+        smp.which,
+        smp.total,
+        smp.tcp,
+        smp.speed,
+    )
     # Verification at the control period.
     lo, hi = model.position_lower, model.position_upper
     pos_ok = bool(np.all(Q >= lo - 1e-9) and np.all(Q <= hi + 1e-9))
@@ -701,35 +790,6 @@ def time_joint_path(
         speed_issues=tuple(issues),
         warnings=tuple(warnings),
         skipped_poses=skipped,
-        seconds=time.perf_counter() - t_start,
+        seconds=0.0,
     )
-    seg_infos = tuple(
-        SegmentTiming(
-            kind=s.kind,
-            stroke=s.stroke,
-            pose_start=int(s.idx[0]),
-            pose_stop=int(s.idx[-1]),
-            t_start_s=s.t0,
-            duration_s=s.duration,
-            speed_scale=s.scale,
-            gridpoints=len(s.grid),
-        )
-        for s in segs
-    )
-    return TimedTrajectory(
-        joint_names=model.joint_names,
-        control_period_s=dt,
-        time_s=times,
-        q=Q,
-        qd=QD,
-        qdd=QDD,
-        valve_open=valve,
-        tcp_position_m=P,
-        tcp_speed_m_s=V,
-        target_speed_m_s=seg_target,
-        stroke_id=S_ID,
-        painted=PAINT,
-        valve_events=tuple(events),
-        segments=seg_infos,
-        report=report,
-    )
+    return report, seg_target
