@@ -23,7 +23,7 @@ def solve_exact(P: Problem) -> tuple[np.ndarray, np.ndarray, float]:
     if m > MAX_SEGMENTS:
         raise ConfigError(
             f"exact method supports at most {MAX_SEGMENTS} segments"
-            f" (got {m}); use --method aco for larger instances"
+            f" (got {m}); use --method ils for larger instances"
         )
     valid = np.arange(V)[None, :] < P.nvar[:, None]
     Lf = np.where(valid[free], P.L[free], np.inf)  # (m, V)
