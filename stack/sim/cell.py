@@ -1,6 +1,6 @@
 """The simulated paint cell: a Drake diagram stepped in lock-step with the executor.
 
-Diagram (``SimCell.diagram``)::
+Diagram (``SimCell.diagram``, built by :mod:`stack.sim.diagram`; replay: :mod:`stack.sim.replay`)::
 
     desired_state (2n), desired_acceleration (n)      [exported inputs, set every plant step]
         └─► InverseDynamicsController ◄── plant robot state
@@ -30,19 +30,15 @@ simulated plant state while the simulated valve reports paint flowing.
 
 from __future__ import annotations
 
-import contextlib
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from stack.errors import ConfigError
-from stack.motion.plant import add_environment, filter_self_collision
-from stack.motion.plant import add_robot as add_robot_to_plant
-from stack.motion.robot import RobotDescription, as_transform, plant_joints, position_limits
+from stack.motion.robot import RobotDescription, as_transform
 from stack.sim.devices import CellIOModel, ValveModel
+from stack.sim.diagram import build_diagram
 from stack.sim.faults import (
     DoorOpen,
     EStop,
@@ -53,17 +49,7 @@ from stack.sim.faults import (
 )
 from stack.sim.film import FilmAccumulator
 from stack.sim.options import SimOptions, period_fits_step
-
-
-def _per_joint(value, n: int, name: str) -> np.ndarray:
-    arr = (
-        np.broadcast_to(np.asarray(value, float), (n,)).copy()
-        if np.ndim(value) == 0
-        else (np.asarray(value, float))
-    )
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ConfigError(f"SimOptions.{name}: need one value >= 0 or {n} of them, got {value!r}")
-    return arr
+from stack.sim.replay import save_replay
 
 
 def _hermite(p0, v0, p1, v1, T: float, s: np.ndarray):
@@ -175,114 +161,20 @@ class SimCell:
 
     # ------------------------------------------------------------------ building
     def _build(self) -> None:
-        from pydrake.geometry import (
-            Meshcat,
-            MeshcatParams,
-            MeshcatVisualizer,
-            MeshcatVisualizerParams,
+        d = build_diagram(self.desc, self.X_WB, self.workpiece, self.opt)
+        self.parser_warnings = d.parser_warnings
+        self.diagram, self.plant, self.scene_graph, self.model = (
+            d.diagram,
+            d.plant,
+            d.scene_graph,
+            d.model,
         )
-        from pydrake.multibody.plant import (
-            AddMultibodyPlant,
-            MultibodyPlant,
-            MultibodyPlantConfig,
-        )
-        from pydrake.multibody.tree import SpatialInertia
-        from pydrake.systems.analysis import Simulator
-        from pydrake.systems.controllers import InverseDynamicsController
-        from pydrake.systems.framework import DiagramBuilder
-        from pydrake.systems.primitives import Saturation
-
-        desc, opt = self.desc, self.opt
-
-        def add_robot(plant):
-            robot = add_robot_to_plant(
-                plant, desc, self.X_WB, actuate=True, effort_scale=opt.effort_limit_scale
-            )
-            self.parser_warnings = robot.parser_warnings
-            return robot.model
-
-        builder = DiagramBuilder()
-        config = MultibodyPlantConfig(
-            time_step=self.h, contact_model="point", discrete_contact_approximation="lagged"
-        )
-        plant, scene_graph = AddMultibodyPlant(config, builder)
-        model = add_robot(plant)
-        if opt.unmodelled_payload_kg > 0:
-            body = plant.AddRigidBody(
-                "unmodelled_payload",
-                model,
-                SpatialInertia.SolidSphereWithMass(opt.unmodelled_payload_kg, 0.05),
-            )
-            plant.WeldFrames(plant.GetFrameByName(desc.tcp_frame, model), body.body_frame())
-        if self.workpiece is not None:
-            add_environment(
-                plant,
-                self.workpiece.mesh,
-                workpiece_collision=opt.workpiece_collision,
-                workpiece_visual=True,
-            )
-        plant.Finalize()
-        # the planner checks self-collision; the sim only feels the part
-        filter_self_collision(plant, scene_graph, model, desc, allowed=False)
-
-        n = plant.num_positions()
-        if plant.num_actuated_dofs() != n or plant.num_velocities() != n:
-            raise ConfigError(f"{desc.urdf_path.name}: only 1-DOF revolute joints are supported")
-        joints, names, order = plant_joints(plant, model, desc)
-        lower, upper = position_limits(plant, desc, order)
-        effort = np.array(
-            [plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()]
-        )
-        # actuator order == velocity order for this plant (one actuator per joint, added in
-        # joint order); check rather than assume
-        act_joint = [
-            plant.get_joint_actuator(i).joint().velocity_start()
-            for i in plant.GetJointActuatorIndices()
-        ]
-        if act_joint != list(range(n)):
-            raise ConfigError("actuators are not in joint velocity order")
-
-        control_plant = MultibodyPlant(0.0)
-        add_robot(control_plant)
-        control_plant.Finalize()
-        kp = _per_joint(opt.kp, n, "kp")
-        kd = _per_joint(opt.kd, n, "kd")
-        ki = _per_joint(opt.ki, n, "ki")
-        idc = builder.AddSystem(InverseDynamicsController(control_plant, kp, ki, kd, True))
-        idc.set_name("inverse_dynamics_controller")
-        sat = builder.AddSystem(Saturation(-effort, effort))
-        sat.set_name("effort_limits")
-        builder.Connect(plant.get_state_output_port(model), idc.get_input_port_estimated_state())
-        builder.Connect(idc.get_output_port_control(), sat.get_input_port())
-        builder.Connect(sat.get_output_port(), plant.get_actuation_input_port(model))
-        builder.ExportInput(idc.get_input_port_desired_state(), "desired_state")
-        builder.ExportInput(idc.get_input_port_desired_acceleration(), "desired_acceleration")
-        builder.ExportOutput(plant.get_state_output_port(model), "robot_state")
-        builder.ExportOutput(idc.get_output_port_control(), "control_torque")
-
-        if opt.meshcat:
-            # Loopback only: Drake's default host "*" would listen on every interface.
-            self.meshcat = Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
-            self.visualizer = MeshcatVisualizer.AddToBuilder(
-                builder,
-                scene_graph,
-                self.meshcat,
-                MeshcatVisualizerParams(publish_period=1.0 / opt.meshcat_fps),
-            )
-        self.diagram = builder.Build()
-        self.plant, self.scene_graph, self.model = plant, scene_graph, model
-        self.control_plant = control_plant
-        self.controller = idc
-        self.joint_names = tuple(names)
-        self.joints = joints
-        self.n = n
-        self.lower, self.upper = lower, upper
-        self.velocity_limits = desc.velocity_limits[order]
-        self.acceleration_limits = desc.acceleration_limits[order]
-        self.effort_limits = effort
-        self.home = desc.home[order]
-        self.tcp = plant.GetFrameByName(desc.tcp_frame, model)
-        self.simulator = Simulator(self.diagram)
+        self.control_plant, self.controller = d.control_plant, d.controller
+        self.joint_names, self.joints, self.n = d.joint_names, d.joints, d.n
+        self.lower, self.upper = d.lower, d.upper
+        self.velocity_limits, self.acceleration_limits = d.velocity_limits, d.acceleration_limits
+        self.effort_limits, self.home, self.tcp = d.effort_limits, d.home, d.tcp
+        self.simulator, self.meshcat, self.visualizer = d.simulator, d.meshcat, d.visualizer
         self._in_state = self.diagram.GetInputPort("desired_state")
         self._in_accel = self.diagram.GetInputPort("desired_acceleration")
         self._out_torque = self.diagram.GetOutputPort("control_torque")
@@ -522,64 +414,18 @@ class SimCell:
         target_um: float | None = None,
         tolerance_um: float | None = None,
     ) -> Path:
-        """Write the Meshcat recording as a self-contained HTML file (atomically).
-
-        The part is overlaid with a mesh coloured by film thickness at the end: ``film_um``
-        per workpiece vertex, or per film point (mapped to the nearest vertex); default: the
-        accumulated film. Colour scale: target ± 2·tolerance if given, else 0 … max.
-        """
+        """The Meshcat recording as a self-contained HTML file (see stack.sim.replay)."""
         if self.meshcat is None:
             raise ConfigError(
                 "no Meshcat recording: build the backend with SimOptions(meshcat=True)"
             )
-        self.visualizer.StopRecording()
-        self.visualizer.PublishRecording()
         if film_um is None:
             film_um = self.film_um()
-        if self.workpiece is not None and film_um is not None:
-            self._show_film(np.asarray(film_um, float), target_um, tolerance_um)
-        html = self.meshcat.StaticHtml()
-        out = Path(path)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(html)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, out)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
-        return out
-
-    def _show_film(self, film: np.ndarray, target_um, tolerance_um) -> None:
-        import matplotlib
-
-        mesh = self.workpiece.mesh
-        verts = np.asarray(mesh.vertices)
-        if len(film) != len(verts):
-            if self.film is None or len(film) != len(self.film.points):
-                raise ConfigError(
-                    f"film_um has {len(film)} values: need one per workpiece vertex "
-                    f"({len(verts)}) or per film point"
-                )
-            from scipy.spatial import cKDTree
-
-            _, nearest = cKDTree(self.film.points).query(verts)
-            film = film[nearest]
-        if target_um is not None and tolerance_um:
-            lo, hi = target_um - 2 * tolerance_um, target_um + 2 * tolerance_um
-        else:
-            lo, hi = 0.0, max(float(film.max()), 1e-9)
-        colors = matplotlib.colormaps["RdYlBu_r"](np.clip((film - lo) / (hi - lo), 0, 1))[:, :3]
-        lifted = verts + 1e-3 * np.asarray(self.workpiece.vertex_normals)  # above the grey part
-        self.meshcat.SetTriangleColorMesh(
-            "/film_thickness",
-            np.asfortranarray(lifted.T),
-            np.asfortranarray(np.asarray(mesh.faces, np.int32).T),
-            np.asfortranarray(colors.T),
-        )
+        points = None if self.film is None else self.film.points
+        return save_replay(
+            self.meshcat, self.visualizer, self.workpiece, points, path, film_um, target_um,
+            tolerance_um,
+        )  # fmt: skip
 
     def close(self) -> None:
         """Release the simulator, diagram and Meshcat (the film accumulator survives)."""
