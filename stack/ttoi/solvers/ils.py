@@ -280,13 +280,11 @@ def _vert(c, a, b):
 
 
 @njit(cache=True)
-def _reconnect(cuts, nc, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, execute):
+def _reconnect(cuts, nc, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, execute, sc):
     """Remove the air edges after positions ``cuts[:nc]`` (sorted), add the edges ``E``
     (pairs of endpoint codes).  True if that is one tour; with ``execute`` also apply it,
     rewriting every block but the longest (which stays in place)."""
-    bs = np.empty(3, np.int64)
-    be = np.empty(3, np.int64)
-    bl = np.empty(3, np.int64)
+    bs, be, bl = sc[8:11], sc[11:14], sc[14:17]
     for t in range(nc):
         prev = cuts[(t - 1) % nc]
         start = (prev + 1) % n
@@ -298,18 +296,17 @@ def _reconnect(cuts, nc, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, execute
     for t in range(nc):
         if bl[t] > bl[f]:
             f = t
-    order = np.empty(3, np.int64)
-    fwd = np.empty(3, np.bool_)
-    seen = np.zeros(3, np.bool_)
-    seen[f] = True
+    order, fwd, seen = sc[17:20], sc[20:23], sc[23:26]
+    seen[0] = seen[1] = seen[2] = 0
+    seen[f] = 1
     cur, cnt = be[f], 0
     while True:
         nxt = -1
         for e in range(nc):
-            if E[e, 0] == cur:
-                nxt = E[e, 1]
-            elif E[e, 1] == cur:
-                nxt = E[e, 0]
+            if E[2 * e] == cur:
+                nxt = E[2 * e + 1]
+            elif E[2 * e + 1] == cur:
+                nxt = E[2 * e]
         if nxt < 0:
             return False
         t, st = -1, False
@@ -326,8 +323,8 @@ def _reconnect(cuts, nc, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, execute
             break
         if seen[t]:
             return False
-        seen[t] = True
-        order[cnt], fwd[cnt] = t, st
+        seen[t] = 1
+        order[cnt], fwd[cnt] = t, 1 if st else 0
         cnt += 1
         cur = be[t] if st else bs[t]
     if not execute:
@@ -365,10 +362,7 @@ def _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp
     length (0 if none), the segments next to the changed edges in ``touched``."""
     K = nb.shape[1]
     best = eps
-    bcuts = np.empty(3, np.int64)
-    bE = np.empty((3, 2), np.int64)
-    cuts = np.empty(3, np.int64)
-    E = np.empty((3, 2), np.int64)
+    bcuts, cuts, E, bE = touched[26:29], touched[29:32], touched[32:38], touched[38:44]
     bnc = 0
     for r1 in range(2):
         c1 = 2 * p + r1
@@ -393,11 +387,15 @@ def _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp
             g = g1 + C[w3, t4] - C[t4, t1]
             if g > best:
                 cuts[0], cuts[1] = min(tail1, tail2), max(tail1, tail2)
-                E[0, 0], E[0, 1], E[1, 0], E[1, 1] = c2, c3, c4, c1
-                if _reconnect(cuts, 2, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, False):
+                E[2 * 0], E[2 * 0 + 1], E[2 * 1], E[2 * 1 + 1] = c2, c3, c4, c1
+                if _reconnect(
+                    cuts, 2, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, False, touched
+                ):
                     best, bnc = g, 2
-                    bcuts[:] = cuts
-                    bE[:] = E
+                    for t in range(3):
+                        bcuts[t] = cuts[t]
+                    for t in range(6):
+                        bE[t] = E[t]
             for i5 in range(K):
                 w5 = nb[t4, i5]
                 g2 = g1 + C[w3, t4] - C[t4, w5]
@@ -413,20 +411,28 @@ def _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp
                 t6 = _vert(c6, a, b)
                 g = g2 + C[w5, t6] - C[t6, t1]
                 if g > best:
-                    cuts[0], cuts[1], cuts[2] = tail1, tail2, tail3
-                    cuts.sort()
-                    E[0, 0], E[0, 1], E[1, 0], E[1, 1] = c2, c3, c4, c5
-                    E[2, 0], E[2, 1] = c6, c1
-                    if _reconnect(cuts, 3, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, False):
+                    x0, x1, x2 = tail1, tail2, tail3
+                    if x0 > x1:
+                        x0, x1 = x1, x0
+                    if x1 > x2:
+                        x1, x2 = x2, x1
+                    if x0 > x1:
+                        x0, x1 = x1, x0
+                    cuts[0], cuts[1], cuts[2] = x0, x1, x2
+                    E[2 * 0], E[2 * 0 + 1], E[2 * 1], E[2 * 1 + 1] = c2, c3, c4, c5
+                    E[2 * 2], E[2 * 2 + 1] = c6, c1
+                    if _reconnect(
+                        cuts, 3, E, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, False, touched
+                    ):
                         best, bnc = g, 3
                         bcuts[:] = cuts
                         bE[:] = E
     if bnc == 0:
         return 0.0
     for e in range(bnc):
-        touched[2 * e] = seq[bE[e, 0] >> 1]
-        touched[2 * e + 1] = seq[bE[e, 1] >> 1]
-    _reconnect(bcuts, bnc, bE, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, True)
+        touched[2 * e] = seq[bE[2 * e] >> 1]
+        touched[2 * e + 1] = seq[bE[2 * e + 1] >> 1]
+    _reconnect(bcuts, bnc, bE, seq, var, a, b, pos, nvar, n, rng_lohi, tmp, True, touched)
     return -best
 
 
@@ -675,7 +681,7 @@ def _ils(
     for p in range(n):
         _push(seq[p], queue, inq, qstate, n)
     tmp = np.empty((n, 4), np.int64)
-    touched = np.full(6, -1, np.int64)
+    touched = np.full(48, -1, np.int64)  # [0:6] touched segments, then scratch
     _local_search(
         C,
         ent,
