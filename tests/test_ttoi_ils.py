@@ -79,7 +79,7 @@ def test_ils_handles_patch_corners():
     assert solve_problem(P, "ils").total_length == pytest.approx(brute_force(P), rel=1e-12)
 
 
-def test_ils_beats_greedy_and_aco_on_multipatch():
+def test_ils_beats_greedy_on_multipatch():
     P = multipatch_problem(200)
     g = solve_problem(P, "greedy").transition_length
     d = solve_problem(P, "ils", iterations=6000).transition_length
