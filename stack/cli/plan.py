@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
-import sim_configs
 from stack.config import CellConfig, load_yaml, parse_config
 from stack.errors import ConfigError, PlanningError
+from stack.io import shipped_dir
 
-DEMO_CELL = Path(sim_configs.__file__).resolve().parent / "hood.yaml"
+DEMO_CELL = shipped_dir("sim_configs") / "hood.yaml"
 #: below this share of gauge points in tolerance the plan is flagged (--min-in-tolerance)
 MIN_IN_TOLERANCE_PERCENT = 90.0
 
@@ -71,10 +73,17 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
             )
             # a longer lead-in helps an acceleration-limited stroke that is a little short
             lead = want / lo < 1.5 and any("lead-in" in i.get("limiting", "") for i in slowed)
+            raster = report["speed_mm_s"]
+            speeds = (
+                f"the raster speed {raster:.0f} mm/s"
+                if 1e3 * want <= 1.02 * raster
+                else f"their target speeds (raster speed {raster:.0f} mm/s, up to "
+                f"{1e3 * want:.0f} mm/s where seam tuning speeds the gun up)"
+            )
             text += (
-                f": {len(slowed)} of {report['strokes']} strokes were painted slower than the "
-                f"{1e3 * want:.0f} mm/s this film needs (reachable {reach} mm/s), so their "
-                f"film is up to {want / lo:.2g}x thicker; "
+                f": {len(slowed)} of {report['strokes']} strokes were painted slower than "
+                f"{speeds} this film needs (reachable {reach} mm/s), so their film is up to "
+                f"{want / lo:.2g}x thicker; "
                 + ("lengthen raster.lead_mm, " if lead else "")
                 + "lower the flow (paint.params.peak_rate_um_s) or raise paint.target_um so "
                 "the gun speed is reachable"
@@ -92,7 +101,12 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
             )
         out.append(text)
     if not report["joint_limits_ok"]:
-        out.append("the timed trajectory violates joint limits (see joints.png)")
+        margin = cfg.planner.ik.get("joint_limit_margin_rad", 0.02)
+        out.append(
+            "the timed trajectory violates joint limits (see joints.png): raise "
+            f"planner.ik.joint_limit_margin_rad (now {margin:g}) so the IK keeps further inside "
+            "them, or move the robot (robot.base_pose; `spraystack place` searches one)"
+        )
     out += [f"timing: {w}" for w in report["timing"].get("warnings", [])]
     if report.get("ttoi", {}).get("stopped_by") == "time_limit":
         out.append(
@@ -102,24 +116,72 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
     return out
 
 
+@contextmanager
+def interrupt_is_interrupt():
+    """Ctrl-C as KeyboardInterrupt whatever it lands in: inside an extension module's import
+    or a solver it can surface as another error (pybind: "ImportError: initialization
+    failed"); the CLI then answers with its one "interrupted" line and exit 130."""
+    hit = []
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.default_int_handler:  # ignored or handled by someone else
+        yield
+        return
+
+    def on_sigint(signum, frame):
+        hit.append(signum)
+        signal.default_int_handler(signum, frame)
+
+    signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    except KeyboardInterrupt:
+        _close_progress_bars()
+        raise
+    except BaseException as exc:
+        if hit:
+            _close_progress_bars()
+            raise KeyboardInterrupt from exc
+        raise
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _close_progress_bars() -> None:
+    """Close open tqdm bars now: one closed later clears the line the CLI's message is on."""
+    from tqdm import tqdm
+
+    for bar in list(getattr(tqdm, "_instances", ())):
+        bar.close()
+
+
 def run(args: argparse.Namespace) -> int:
-    from stack.jobs.paths import staged_directory
+    with interrupt_is_interrupt():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from stack.jobs.outdir import check_output_directory, staged_output
     from stack.jobs.plan import plan_cell, write_plan_outputs
+    from stack.motion.plant import PARSER_LOG, parser_summary
 
     if not 0 <= args.min_in_tolerance <= 100:
         raise ConfigError(f"--min-in-tolerance must be in [0, 100] %, got {args.min_in_tolerance}")
     cfg, base = load_cell(args.config)
+    check_output_directory(args.out, "plan")  # before the plan: a bad --out costs no plan
     result = plan_cell(cfg, base, progress=not args.json)
     warnings = plan_warnings(result.report(), cfg, args.min_in_tolerance)
     if args.strict and warnings:
         more = f" (and {len(warnings) - 1} more)" if len(warnings) > 1 else ""
         raise PlanningError(f"{warnings[0]}{more}; --strict: nothing written to {args.out}")
-    with staged_directory(args.out) as tmp:
+    with staged_output(args.out, "plan") as tmp:
         report = write_plan_outputs(result, tmp, warnings)
     if args.json:
         print(json.dumps(report))
     else:
         print_summary(report, args.out)
+    note = parser_summary(result.robot.parser_warnings, args.out / PARSER_LOG)
+    if note:
+        print(f"spraystack plan: note: {note}", file=sys.stderr)
     for w in warnings:  # last, so they are what the user sees
         print(f"spraystack plan: WARNING: {w}", file=sys.stderr)
     return 0

@@ -7,8 +7,6 @@ stages (`plan`) start from the same :class:`PathsResult`.
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
 import warnings
 from contextlib import contextmanager
@@ -153,6 +151,30 @@ class PathsResult:
         return out
 
 
+def load_part(
+    cfg: PathsConfig,
+    model: DepositionModel,
+    base: Path | None = None,
+    part: str | None = None,
+    units: str | None = None,
+) -> tuple[Workpiece, list[str]]:
+    """The workpiece as the config places it (and the warnings its loading raised)."""
+    wcfg = cfg.workpiece
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        workpiece = _load_workpiece(
+            part if part is not None else resolve_path(wcfg.mesh, base),
+            units=units or wcfg.units,
+            pose={"xyz": wcfg.pose.xyz, "rpy_deg": wcfg.pose.rpy_deg},
+            spray_side=wcfg.spray_side,
+            max_spray_angle_deg=wcfg.max_spray_angle_deg,
+            spray_radius_m=max(model.extent_m),
+            subdivide=wcfg.subdivide,
+            occlusion=wcfg.occlusion,
+        )
+    return workpiece, [str(w.message) for w in caught]
+
+
 def deposition_model(cfg: PathsConfig, base: Path | None) -> DepositionModel:
     """The configured model, fitted to a stripe test when one is given."""
     paint = cfg.paint
@@ -192,26 +214,15 @@ def plan_paths(
 
     seconds: dict[str, float] = {}
     notes: list[str] = []
-    wcfg = cfg.workpiece
     with _timed(seconds, "deposition"):
         model = deposition_model(cfg, base)
         standoff = cfg.raster.standoff_mm * MM
         overlap = optimise_overlap(
             at_standoff(model, standoff), cfg.paint.target_um, cfg.paint.tolerance_um
         )
-    with _timed(seconds, "workpiece"), warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        workpiece = _load_workpiece(
-            part if part is not None else resolve_path(wcfg.mesh, base),
-            units=units or wcfg.units,
-            pose={"xyz": wcfg.pose.xyz, "rpy_deg": wcfg.pose.rpy_deg},
-            spray_side=wcfg.spray_side,
-            max_spray_angle_deg=wcfg.max_spray_angle_deg,
-            spray_radius_m=max(model.extent_m),
-            subdivide=wcfg.subdivide,
-            occlusion=wcfg.occlusion,
-        )
-    notes += [str(w.message) for w in caught if str(w.message) not in workpiece.notes]
+    with _timed(seconds, "workpiece"):
+        workpiece, caught = load_part(cfg, model, base, part, units)
+    notes += [w for w in caught if w not in workpiece.notes]
     scfg = cfg.segmentation
     with _timed(seconds, "segmentation"):
         patches = segment(
@@ -271,15 +282,48 @@ def _min_width(width_mm: float | str | None, model: DepositionModel) -> float | 
     return None if width_mm is None else float(width_mm) * MM
 
 
-def _load_workpiece(*args, **kwargs) -> Workpiece:
+#: no paint-cell part is larger than this (m); a mesh that is has the wrong units
+MAX_PART_M = 20.0
+
+
+def _load_workpiece(spec, **kwargs) -> Workpiece:
     try:
-        return load_workpiece(*args, **kwargs)
+        return load_workpiece(spec, **kwargs)
     except MeshError as exc:
+        if "subdivide" in str(exc):
+            _check_part_size(spec, kwargs.get("units"))  # wrong units say so first
         text = str(exc).replace(
             "refinement is switched off (subdivide=False)",
             "refinement is switched off (--no-subdivide / workpiece.subdivide: false)",
         )
         raise MeshError(text) from None
+
+
+def _check_part_size(spec: str, units: str | None) -> None:
+    """A mesh 'too coarse for the spray radius' that is also kilometres across has the wrong
+    units, not too few triangles: say that."""
+    import trimesh
+
+    from stack.surface.workpiece import GUESS_MM_ABOVE, UNITS_TO_M
+
+    if str(spec).startswith("demo:"):
+        return
+    try:
+        mesh = trimesh.load(spec, force="mesh")
+        extent = float(np.ptp(np.asarray(mesh.vertices), axis=0).max())
+    except Exception:
+        return
+    file_units = {"meters": "m", "millimeters": "mm", "centimeters": "cm", "inches": "in"}.get(
+        str(getattr(mesh, "units", None) or "").lower()
+    )
+    used = units or file_units or ("mm" if extent > GUESS_MM_ABOVE else "m")
+    size = extent * UNITS_TO_M[used]
+    if size > MAX_PART_M:
+        fit = next((u for u in ("mm", "cm", "in") if extent * UNITS_TO_M[u] <= MAX_PART_M), "mm")
+        raise MeshError(
+            f"{spec}: the part is {size:.4g} m across read in {used} — wrong units? A paint-cell "
+            f"part is at most {MAX_PART_M:g} m; set workpiece.units: {fit} (paths: --units {fit})"
+        ) from None
 
 
 def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
@@ -387,25 +431,12 @@ def load_strokes(path: str | Path) -> list[Stroke]:
     ]
 
 
-@contextmanager
 def staged_directory(out: str | Path):
-    """Write into a hidden sibling directory; it replaces ``out`` only when complete."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    try:
-        yield tmp
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    """A paths output written staged, under the --out rule of every command
+    (:func:`stack.jobs.outdir.staged_output`)."""
+    from stack.jobs.outdir import staged_output
+
+    return staged_output(out, "paths")
 
 
 def write_paths_outputs(result: PathsResult, out: Path) -> None:

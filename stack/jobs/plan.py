@@ -68,6 +68,74 @@ def planned_spray_program(
     return SprayProgram.from_samples(tcp, axes, time_s, flowing)
 
 
+FILM_POINTS = "film_points.npz"
+
+
+def trajectory_digest(traj) -> str:
+    """sha256 of a trajectory's samples (what a saved prediction belongs to)."""
+    h = hashlib.sha256()
+    for a in (traj.time_s, traj.q, traj.valve_open):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class FilmPoints:
+    """Where a run measures the film — the painted vertices, then the gauge points — with
+    the plan's prediction there. Saved with the plan (``film_points.npz``), so
+    ``run --trajectory`` needs neither the part re-planned nor the film re-predicted."""
+
+    vertex_ids: np.ndarray  # (V,) painted workpiece vertices
+    sample_points: np.ndarray  # (S, 3) gauge points, m
+    sample_normals: np.ndarray  # (S, 3)
+    planned_um: np.ndarray  # (V + S,) predicted film from the timed trajectory
+    painted_faces: np.ndarray  # faces in some patch (for the pictures)
+    trajectory_sha256: str
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertex_ids)
+
+    @classmethod
+    def of(cls, paths: PathsResult, coating: CoatingCheck, traj) -> FilmPoints:
+        return cls(
+            np.asarray(coating.vertex_ids),
+            np.asarray(coating.sample_points, float),
+            np.asarray(coating.sample_normals, float),
+            np.concatenate([coating.vertex_film_um, coating.sample_film_um]),
+            np.flatnonzero(paths.patches.face_patch >= 0),
+            trajectory_digest(traj),
+        )
+
+    def save(self, out: Path) -> None:
+        from stack.io import write_stream_atomic
+
+        arrays = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        arrays["trajectory_sha256"] = np.array(self.trajectory_sha256)
+        write_stream_atomic(Path(out) / FILM_POINTS, lambda f: np.savez_compressed(f, **arrays))
+
+    @classmethod
+    def load(cls, plan_dir: Path, traj) -> FilmPoints | None:
+        """The saved points, or None when the plan has none or they are for another
+        trajectory (an older plan, an edited file): then the part is planned again."""
+        path = Path(plan_dir)
+        path = (path if path.is_dir() else path.parent) / FILM_POINTS
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                fp = cls(*(z[k] for k in cls.__dataclass_fields__ if k != "trajectory_sha256"),
+                         str(z["trajectory_sha256"]))  # fmt: skip
+        except (OSError, ValueError, KeyError):
+            return None
+        if fp.trajectory_sha256 != trajectory_digest(traj):
+            return None
+        n = fp.n_vertices + len(fp.sample_points)
+        if fp.planned_um.shape != (n,) or fp.sample_normals.shape != fp.sample_points.shape:
+            return None
+        return fp
+
+
 @dataclass
 class PlanResult:
     paths: PathsResult
@@ -125,8 +193,68 @@ class PlanResult:
         }
 
 
+def ordered_gun_path(cfg: CellConfig, paths: PathsResult, model, method: str | None = None):
+    """TTOI tour of the strokes (``method`` overrides planner.ttoi.method) and the gun path
+    that flies it: (tour as reported, GunPath)."""
+    from stack import ttoi
+
+    tc = cfg.planner.ttoi
+    mesh = paths.workpiece.mesh
+    home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
+    obstacle = mesh if tc.avoid_part else None
+    retract = tc.retract_mm * MM
+    strokes = paths.strokes
+    solver = {
+        "method": method or tc.method,
+        "retract": retract,
+        "obstacle": obstacle,
+        "home": home_tcp,
+        "seed": tc.seed,
+        "iterations": tc.iterations,
+        "time_limit": tc.time_limit_s,
+    }
+    if tc.granularity == "patch":
+        rasters = [[s for s in strokes if s.patch == p] for p in range(len(paths.patches))]
+        rasters = [r for r in rasters if r]
+        tour_for_report = ttoi.order_patches(rasters, **solver)
+        strokes, tour = ttoi.expand_patch_tour(rasters, tour_for_report)
+    else:
+        tour = tour_for_report = ttoi.order_strokes(strokes, **solver)
+    path = ttoi.gun_path(
+        strokes,
+        tour,
+        retract=retract,
+        step=cfg.planner.air_step_mm * MM,
+        obstacle=obstacle,
+        home=home_tcp,
+    )
+    return tour_for_report, path
+
+
+def unreached_message(joint_path, path: GunPath, paths: PathsResult, model) -> str:
+    """The IK summary, then where and why poses are not reached, and what to do."""
+    from stack.jobs.place import diagnose_unreached, robot_reach
+
+    r = joint_path.report
+    patch_of = {k: int(s.patch) for k, s in enumerate(path.strokes)}
+    why = diagnose_unreached(
+        np.asarray(path.points),
+        np.asarray(path.stroke_id),
+        patch_of,
+        ~np.asarray(joint_path.success, bool),
+        model.X_WB.translation(),
+        robot_reach(model),
+        [i.limit_joints for i in r.issues],
+    )
+    return (
+        f"{r.summary()}; {why}; move the robot (robot.base_pose) — `spraystack place "
+        "CELL.yaml` searches a base pose that reaches the part"
+    )
+
+
 def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False) -> PlanResult:
     from stack import ttoi
+    from stack.jobs.place import early_reach_check
     from stack.motion.kinematics import IKOptions, solve_gun_path, swept_clearance
     from stack.motion.robot import build_robot_model, load_robot_description
     from stack.motion.timing import TimingOptions, time_joint_path
@@ -146,6 +274,10 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     seconds["robot_model"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    early_reach_check(model, cfg, paths)  # an unreachable cell fails in seconds, not minutes
+    seconds["reach_check"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     tc = cfg.planner.ttoi
     home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
     obstacle = mesh if tc.avoid_part else None
@@ -155,7 +287,6 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     seconds["ttoi"] = time.perf_counter() - t0
 
     timing_options = options_from(TimingOptions, cfg.planner.timing, "planner.timing")
-    allow_failed = cfg.planner.timing.get("allow_failed_poses", False)
     timed_orders = []
     for label, tour_rep, strokes, tour in candidates:
         t0 = time.perf_counter()
@@ -171,9 +302,9 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
         t0 = time.perf_counter()
         joint_path = solve_gun_path(model, path, ik_options, seed_q=model.home, progress=progress)
         seconds["ik"] = seconds.get("ik", 0.0) + time.perf_counter() - t0
-        if joint_path.report.success_fraction < 1.0 and not allow_failed:
+        if joint_path.report.success_fraction < 1.0:
             if label == "distance":
-                raise PlanningError(joint_path.report.summary())
+                raise PlanningError(unreached_message(joint_path, path, paths, model))
             continue  # the time order is only an alternative: keep the distance order
         t0 = time.perf_counter()
         timed = time_joint_path(model, path, joint_path, timing_options)
@@ -215,7 +346,7 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     planning = {
         "paint": cfg.paint.model_dump(mode="json"),
         "raster": cfg.raster.model_dump(mode="json"),
-        "ttoi": tc.model_dump(mode="json"),
+        "ttoi": cfg.planner.ttoi.model_dump(mode="json"),
         "speed_m_s": paths.overlap.speed_m_s,
         "spacing_m": paths.overlap.spacing_m,
         "base_pose": pose,
@@ -298,6 +429,7 @@ def write_plan_outputs(result: PlanResult, out: Path, warnings: list[str] | None
 
     write_trajectory(out, result.trajectory)
     paths, c = result.paths, result.coating
+    FilmPoints.of(paths, c, result.trajectory).save(out)
     q_d, tol = paths.config.paint.target_um, paths.config.paint.tolerance_um
     film = np.zeros(len(paths.workpiece.mesh.vertices))
     film[c.vertex_ids] = c.vertex_film_um
@@ -325,9 +457,13 @@ def write_plan_outputs(result: PlanResult, out: Path, warnings: list[str] | None
             out / "ttoi_convergence.png",
             title=f"TTOI convergence ({result.tour.method})",
         )
+    from stack.motion.plant import write_parser_log
+
     report = result.report()
     if warnings is not None:
         report["warnings"] = warnings
+    report["drake_parser_warnings"] = len(result.robot.parser_warnings)
+    write_parser_log(out, result.robot.parser_warnings)
     write_json_atomic(out / "report.json", report)
     return report
 
