@@ -436,8 +436,11 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
         master = Cia402Master(
             can.Bus(interface="udp_multicast", channel=channel, port=UDP_PORT),
             joints,
-            # a shared 2-core VM: allow a few late cycles across processes
-            MasterSettings(period_s=P, bitrate=1_000_000, heartbeat_ms=500, tpdo_max_age_cycles=10),
+            # a shared 2-core VM stalls a process for up to ~0.1 s now and then: supervise
+            # with margins here (the supervision itself is tested in simulated time above)
+            MasterSettings(
+                period_s=P, bitrate=1_000_000, heartbeat_ms=1000, tpdo_max_age_cycles=50
+            ),
             trace,
         )
         master.configure()
