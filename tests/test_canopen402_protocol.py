@@ -426,6 +426,7 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
          "--ready-file", str(ready)],
         env={**os.environ},
     )  # fmt: skip
+    master = None
     try:
         deadline = time.monotonic() + 20
         while not ready.exists():
@@ -483,7 +484,8 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
         syncs = [m for m in frames if m.arbitration_id == 0x80]
         assert syncs and not any(m.is_rx for m in syncs)  # udp_multicast echoes: not traced
         assert len([m for m in frames if m.arbitration_id == 0x181]) >= len(syncs) - 5
-        master.close()
     finally:
+        if master is not None:
+            master.close()
         proc.terminate()
         proc.wait(10)
