@@ -148,6 +148,8 @@ class PlanResult:
     coating: CoatingCheck
     clearance: object = None  # kinematics.SweptClearance, None without collision geometry
     seconds: dict[str, float] = field(default_factory=dict)
+    # which TTOI order was kept and the cycle time of each (see order_candidates)
+    ttoi_choice: dict = field(default_factory=dict)
 
     def report(self) -> dict:
         t = self.timed.report
@@ -180,6 +182,7 @@ class PlanResult:
                 "seconds": float(self.tour.seconds),
                 "stopped_by": self.tour.stopped_by,
                 "iterations": self.tour.iterations,
+                **self.ttoi_choice,
             },
             "reachability": jp.to_dict(),
             "timing": t.to_dict(),
@@ -190,34 +193,19 @@ class PlanResult:
         }
 
 
-def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False) -> PlanResult:
+def ordered_gun_path(cfg: CellConfig, paths: PathsResult, model, method: str | None = None):
+    """TTOI tour of the strokes (``method`` overrides planner.ttoi.method) and the gun path
+    that flies it: (tour as reported, GunPath)."""
     from stack import ttoi
-    from stack.motion.kinematics import IKOptions, solve_gun_path, swept_clearance
-    from stack.motion.robot import build_robot_model, load_robot_description
-    from stack.motion.timing import TimingOptions, time_joint_path
-    from stack.motion.trajectory import from_timed
 
-    seconds: dict[str, float] = {}
-    t0 = time.perf_counter()
-    paths = plan_paths(cfg, base, progress=progress)
-    seconds.update({f"paths.{k}": v for k, v in paths.seconds.items()})
-    seconds["paths"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    desc = load_robot_description(robot_yaml(cfg, base))
-    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
-    mesh = paths.workpiece.mesh
-    model = build_robot_model(desc, base_pose=pose, workpiece=mesh)
-    seconds["robot_model"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
     tc = cfg.planner.ttoi
+    mesh = paths.workpiece.mesh
     home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
     obstacle = mesh if tc.avoid_part else None
     retract = tc.retract_mm * MM
     strokes = paths.strokes
     solver = {
-        "method": tc.method,
+        "method": method or tc.method,
         "retract": retract,
         "obstacle": obstacle,
         "home": home_tcp,
@@ -240,21 +228,100 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
         obstacle=obstacle,
         home=home_tcp,
     )
+    return tour_for_report, path
+
+
+def unreached_message(joint_path, path: GunPath, paths: PathsResult, model) -> str:
+    """The IK summary, then where and why poses are not reached, and what to do."""
+    from stack.jobs.place import diagnose_unreached, robot_reach
+
+    r = joint_path.report
+    patch_of = {k: int(s.patch) for k, s in enumerate(path.strokes)}
+    why = diagnose_unreached(
+        np.asarray(path.points),
+        np.asarray(path.stroke_id),
+        patch_of,
+        ~np.asarray(joint_path.success, bool),
+        model.X_WB.translation(),
+        robot_reach(model),
+        [i.limit_joints for i in r.issues],
+    )
+    return (
+        f"{r.summary()}; {why}; move the robot (robot.base_pose) — `spraystack place "
+        "CELL.yaml` searches a base pose that reaches the part"
+    )
+
+
+def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False) -> PlanResult:
+    from stack import ttoi
+    from stack.jobs.place import early_reach_check
+    from stack.motion.kinematics import IKOptions, solve_gun_path, swept_clearance
+    from stack.motion.robot import build_robot_model, load_robot_description
+    from stack.motion.timing import TimingOptions, time_joint_path
+    from stack.motion.trajectory import from_timed
+
+    seconds: dict[str, float] = {}
+    t0 = time.perf_counter()
+    paths = plan_paths(cfg, base, progress=progress)
+    seconds.update({f"paths.{k}": v for k, v in paths.seconds.items()})
+    seconds["paths"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    desc = load_robot_description(robot_yaml(cfg, base))
+    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
+    mesh = paths.workpiece.mesh
+    model = build_robot_model(desc, base_pose=pose, workpiece=mesh)
+    seconds["robot_model"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    early_reach_check(model, cfg, paths)  # an unreachable cell fails in seconds, not minutes
+    seconds["reach_check"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    tc = cfg.planner.ttoi
+    home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
+    obstacle = mesh if tc.avoid_part else None
+    retract = tc.retract_mm * MM
+    ik_options = options_from(IKOptions, cfg.planner.ik, "planner.ik")
+    candidates = order_candidates(cfg, paths, model, home_tcp, obstacle, ik_options)
     seconds["ttoi"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    ik_options = options_from(IKOptions, cfg.planner.ik, "planner.ik")
-    joint_path = solve_gun_path(model, path, ik_options, seed_q=model.home, progress=progress)
-    seconds["ik"] = time.perf_counter() - t0
-    if joint_path.report.success_fraction < 1.0 and not cfg.planner.timing.get(
-        "allow_failed_poses", False
-    ):
-        raise PlanningError(joint_path.report.summary())
-
-    t0 = time.perf_counter()
     timing_options = options_from(TimingOptions, cfg.planner.timing, "planner.timing")
-    timed = time_joint_path(model, path, joint_path, timing_options)
-    seconds["timing"] = time.perf_counter() - t0
+    timed_orders = []
+    for label, tour_rep, strokes, tour in candidates:
+        t0 = time.perf_counter()
+        path = ttoi.gun_path(
+            strokes,
+            tour,
+            retract=retract,
+            step=cfg.planner.air_step_mm * MM,
+            obstacle=obstacle,
+            home=home_tcp,
+        )
+        seconds["ttoi"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        joint_path = solve_gun_path(model, path, ik_options, seed_q=model.home, progress=progress)
+        seconds["ik"] = seconds.get("ik", 0.0) + time.perf_counter() - t0
+        if joint_path.report.success_fraction < 1.0:
+            if label == "distance":
+                raise PlanningError(unreached_message(joint_path, path, paths, model))
+            continue  # the time order is only an alternative: keep the distance order
+        t0 = time.perf_counter()
+        timed = time_joint_path(model, path, joint_path, timing_options)
+        seconds["timing"] = seconds.get("timing", 0.0) + time.perf_counter() - t0
+        timed_orders.append((label, tour_rep, path, joint_path, timed))
+    ttoi_choice = {"cost": tc.cost}
+    for label, *_, timed in timed_orders:
+        key = "distance" if label == "distance" else "time"
+        ttoi_choice[f"cycle_time_s_{key}_order"] = float(timed.report.cycle_time_s)
+    if tc.cost == "robot_time" and tc.granularity == "stroke":
+        if len(candidates) == 1:  # the robot-time order is the distance order
+            ttoi_choice["cycle_time_s_time_order"] = ttoi_choice["cycle_time_s_distance_order"]
+        ttoi_choice.setdefault("cycle_time_s_time_order", None)  # None: its IK failed
+    label, tour_for_report, path, joint_path, timed = min(
+        timed_orders, key=lambda o: (o[4].report.cycle_time_s, o[0] != "distance")
+    )
+    ttoi_choice["order_used"] = label
 
     clearance = None
     if model.has_collision_environment:
@@ -279,7 +346,7 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     planning = {
         "paint": cfg.paint.model_dump(mode="json"),
         "raster": cfg.raster.model_dump(mode="json"),
-        "ttoi": tc.model_dump(mode="json"),
+        "ttoi": cfg.planner.ttoi.model_dump(mode="json"),
         "speed_m_s": paths.overlap.speed_m_s,
         "spacing_m": paths.overlap.spacing_m,
         "base_pose": pose,
@@ -297,7 +364,60 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
         coating,
         clearance,
         seconds,
+        ttoi_choice,
     )
+
+
+# -- TTOI orders to time (issue 15): by TCP distance, and by estimated robot move time -----
+def stroke_end_configs(model, strokes, ik_options, home_q) -> np.ndarray:
+    """Joint configuration at both ends of every stroke (2k: start, 2k+1: end), then home:
+    one IK per end seeded from home (what the joint path starts from), the vertices in the
+    order :func:`stack.ttoi.stroke_instance` numbers them."""
+    from stack.motion.kinematics import GunPoseIK
+
+    ik = GunPoseIK(model, ik_options)
+    q = []
+    for s in strokes:
+        for i in (0, -1):
+            ik.set_target(s.points[i], s.axes[i])
+            q.append(ik.solve(home_q, trust=None).q)
+    q.append(np.asarray(home_q, float))
+    return np.array(q)
+
+
+def order_candidates(cfg: CellConfig, paths: PathsResult, model, home_tcp, obstacle, ik_options):
+    """[(label, tour for the report, strokes as run, stroke tour)]: the distance order, and
+    with ``planner.ttoi.cost: robot_time`` (stroke granularity) the robot-time order too,
+    unless it is the same tour."""
+    from stack import ttoi
+
+    tc = cfg.planner.ttoi
+    solver = {
+        "method": tc.method,
+        "home": home_tcp,
+        "seed": tc.seed,
+        "iterations": tc.iterations,
+        "time_limit": tc.time_limit_s,
+    }
+    strokes = paths.strokes
+    cost = ttoi.AirMoveCost(retract=tc.retract_mm * MM, obstacle=obstacle)
+    if tc.granularity == "patch":
+        rasters = [[s for s in strokes if s.patch == p] for p in range(len(paths.patches))]
+        rasters = [r for r in rasters if r]
+        rep = ttoi.order_patches(rasters, cost=cost, **solver)
+        flat, tour = ttoi.expand_patch_tour(rasters, rep)
+        return [("distance", rep, flat, tour)]
+    tour = ttoi.order_strokes(strokes, cost=cost, **solver)
+    out = [("distance", tour, strokes, tour)]
+    if tc.cost == "robot_time":
+        q = stroke_end_configs(model, strokes, ik_options, model.home)
+        if home_tcp is None:
+            q = q[:-1]
+        rt = ttoi.RobotTimeCost(q, model.velocity_limits, model.acceleration_limits)
+        tour_t = ttoi.order_strokes(strokes, cost=rt, **solver)
+        if tour_t.visits != tour.visits:
+            out.append(("robot_time", tour_t, strokes, tour_t))
+    return out
 
 
 def write_plan_outputs(result: PlanResult, out: Path, warnings: list[str] | None = None) -> dict:
@@ -337,9 +457,13 @@ def write_plan_outputs(result: PlanResult, out: Path, warnings: list[str] | None
             out / "ttoi_convergence.png",
             title=f"TTOI convergence ({result.tour.method})",
         )
+    from stack.motion.plant import write_parser_log
+
     report = result.report()
     if warnings is not None:
         report["warnings"] = warnings
+    report["drake_parser_warnings"] = len(result.robot.parser_warnings)
+    write_parser_log(out, result.robot.parser_warnings)
     write_json_atomic(out / "report.json", report)
     return report
 
