@@ -31,7 +31,7 @@ def _error(data: dict) -> str:
 def test_default_map_parses_and_groups_feedback_in_contiguous_blocks():
     m = default_map()
     blocks = {(b.table, b.address, b.count) for b in m.read_blocks()}
-    assert blocks == {("discrete_input", 0, 4), ("input_register", 0, 4)}
+    assert blocks == {("discrete_input", 0, 7), ("input_register", 0, 4)}
     assert set(m.command_points()) >= {"valve_open", "heartbeat", "flow_setpoint"}
 
 

@@ -269,8 +269,10 @@ class SimulatedPlc:
         gun_open_delay_s: float = 0.06,
         gun_close_delay_s: float = 0.04,
         clock: Literal["host", "external"] = "host",
+        listen: tuple[str, int] = ("127.0.0.1", 0),
     ):
         self.options = opt = options or PlcSimOptions()
+        self.listen = (str(listen[0]), int(listen[1]))  # (host, port); port 0: ephemeral
         self.register_map = register_map
         self.device_id = device_id
         self.clock = clock
@@ -490,9 +492,9 @@ class SimulatedPlc:
             if self.options.tls_cert:
                 ctx = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
                 ctx.load_cert_chain(self.options.tls_cert, self.options.tls_key)
-                self._server = ModbusTlsServer(self._device(), address=("127.0.0.1", 0), sslctx=ctx)
+                self._server = ModbusTlsServer(self._device(), address=self.listen, sslctx=ctx)
             else:
-                self._server = ModbusTcpServer(self._device(), address=("127.0.0.1", 0))
+                self._server = ModbusTcpServer(self._device(), address=self.listen)
             await self._server.serve_forever(background=True)
             self.address = self._server.transport.sockets[0].getsockname()[:2]
         except Exception as exc:

@@ -133,6 +133,9 @@ class Commands(_Model):
     flow_setpoint: Point | None = None  # fraction of full flow, as the map scales it
     atomising_air_setpoint: Point | None = None
     fan_air_setpoint: Point | None = None
+    # production-line handshake (spraystack deploy serve, docs/deploy.md)
+    cycle_done: Point | None = None  # the stack: program finished, result_code is valid
+    result_code: Point | None = None  # the stack: 0 = good part, else the exit code
 
 
 class Feedback(_Model):
@@ -145,6 +148,10 @@ class Feedback(_Model):
     paint_pressure: Point  # in the point's unit (bar in the default map)
     flow: Point | None = None
     fault_code: Point | None = None
+    # production-line handshake (spraystack deploy serve, docs/deploy.md)
+    part_present: Point | None = None  # a part is in the booth, fixtured
+    cycle_start: Point | None = None  # the line asks for a cycle (rising edge)
+    operator_reset: Point | None = None  # the operator acknowledged a fault (rising edge)
 
 
 class RegisterMap(_Model):
