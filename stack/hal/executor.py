@@ -712,6 +712,8 @@ class Executor:
                 break
             if state.enabled:
                 return None
+            if self.opt.realtime:  # drives on a bus answer in wall-clock time: pace the SYNCs
+                self.clock.sleep(dt)
             r = be.cycle(self._t, dt)
             if not r:
                 break
