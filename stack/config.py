@@ -349,6 +349,20 @@ class CellConfig(PathsConfig):
     executor: ExecutorConfig = ExecutorConfig()
     sim: SimConfig = Field(default_factory=SimConfig)
     hardware: HardwareConfig | None = None
+    # `spraystack deploy` settings (stack.jobs.deploy.DeployOptions) and what the virtual cell
+    # replaces of hardware: (drivers.virtual_cell.options.VirtualCellOptions); typed below
+    deploy: dict[str, Any] = {}
+    virtual_cell: dict[str, Any] | None = None
+
+    @model_validator(mode="after")
+    def _typed_deploy_sections(self) -> CellConfig:
+        from drivers.virtual_cell.options import virtual_cell_options
+        from stack.jobs.deploy import deploy_options
+
+        deploy_options(self)
+        if self.virtual_cell is not None:
+            virtual_cell_options(self)
+        return self
 
     def devices(self) -> dict[str, DeviceConfig]:
         """The driver of each device: ``hardware:``, or the ``sim:`` shorthand."""

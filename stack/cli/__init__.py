@@ -27,6 +27,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "plan": ("stack.cli.plan", "whole chain to a timed joint trajectory (IK + TOPP-RA)"),
     "run": ("stack.cli.run", "execute a trajectory on the simulated cell"),
+    "deploy": ("stack.cli.deploy", "check, rehearse, commission and run a real cell (stages)"),
+    "virtual-cell": ("stack.cli.virtual_cell", "the cell's drives, PLC and arm in a process"),
 }
 
 

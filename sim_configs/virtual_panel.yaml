@@ -1,0 +1,71 @@
+# A small panel (0.36 m x 0.2 m, 4 strokes, ~11 s) on a cell wired as a real one: paint6 on six
+# CiA 402 drives on SocketCAN can0, the spray valve and cell I/O on the paint-supply PLC at
+# 192.168.10.20:502. `spraystack virtual-cell` serves the same cell in a process of its own on
+# the transports under virtual_cell.replaces (CAN over udp_multicast on loopback, the PLC on
+# 127.0.0.1:15020); `spraystack deploy ... --virtual` talks to those instead. Nothing else
+# differs between the two. Commissioning procedure: docs/deploy.md.
+cell: {name: virtual-panel-cell}
+workpiece:
+  mesh: virtual_panel.obj
+  units: m
+  pose: {xyz: [0, 0, 0], rpy_deg: [0, 0, 0]}
+  spray_side: [0, 0, 1]
+robot:
+  description: paint6
+  base_pose: {xyz: [-1.2, 0, -0.35], rpy_deg: [0, 0, 0]}
+paint: {model: parabolic, radius_mm: 60, target_um: 50, tolerance_um: 10}
+raster: {standoff_mm: 100, step_mm: 10, lead_mm: 80}
+planner:
+  ttoi: {method: aco, granularity: stroke, seed: 0, retract_mm: 50}
+  ik: {angle_tol_deg: 1.0}
+  timing: {control_period_s: 0.004}
+# the stack runs in real time against another process on an ordinary host (20-45 ms hiccups):
+# wide margins everywhere (a 40 ms late TPDO at 1.4 rad/s is 3 deg of following error);
+# on a real-time kernel use watchdog_periods 2 and following_error_deg 3
+executor: {watchdog_periods: 10, following_error_deg: 8}  # 3 on a real-time host
+hardware:
+  arm:
+    driver: canopen-402
+    bus: {interface: socketcan, channel: can0, bitrate: 1000000}
+    joints:
+      joint_1: {node_id: 1, counts_per_rev: 1048576, gear_ratio: 120, sign: 1}
+      joint_2: {node_id: 2, counts_per_rev: 1048576, gear_ratio: 120, sign: -1}
+      joint_3: {node_id: 3, counts_per_rev: 1048576, gear_ratio: 100, sign: 1}
+      joint_4: {node_id: 4, counts_per_rev: 1048576, gear_ratio: 80, sign: 1}
+      joint_5: {node_id: 5, counts_per_rev: 1048576, gear_ratio: 80, sign: -1}
+      joint_6: {node_id: 6, counts_per_rev: 1048576, gear_ratio: 50, sign: 1}
+    heartbeat_ms: 100
+    tpdo_max_age_cycles: 15           # 60 ms: a TPDO older than that is a fault
+    sync_loss_timeout_ms: 300         # the drives stop when SYNC stops this long
+    following_error_timeout_ms: 100
+    boot_timeout_s: 3.0
+  valve: &plc
+    driver: modbus-plc
+    host: 192.168.10.20
+    port: 502
+    device_id: 1
+    timeout_s: 0.2
+    max_snapshot_age_s: 0.15          # older PLC feedback is a fault
+    watchdog_s: 0.3                   # the PLC closes the valve 300 ms after the heartbeat stops
+    paint_pressure_min: 1.5
+    round_trip_samples: 50
+    atomising_air_setpoint: 0.6
+    fan_air_setpoint: 0.5
+    plc: {scan_period_s: 0.004}       # the virtual cell's PLC: one scan per control period
+  io: *plc
+deploy:
+  directory: deploy/virtual-panel     # relative to the working directory (--dir overrides)
+  realtime_scheduling: optional       # a real cell: required
+  speed_overrides_pct: [10, 50, 100]
+  valve_test: {q_deg: [0, -10, 20, 0, 50, 0], open_s: 0.5}
+virtual_cell:
+  replaces:
+    # python-can binds udp_multicast to a port on every group: its own port isolates this bus
+    arm: {bus: {interface: udp_multicast, channel: 239.74.163.20, port: 43120, bitrate: 1000000}}
+    valve: {host: 127.0.0.1, port: 15020}
+  control_port: 15021
+  start_q_deg: [0, -10, 20, 0, 50, 0]   # power-on pose, clear of the part
+  # the simulated arm: 2 plant steps per control period (host time is shared); set-points
+  # arrive with the host's jitter, so no acceleration feed-forward from their differences
+  sim: {time_step_s: 0.002, options: {acceleration_feedforward: false}}
+  line: {auto: false, part_interval_s: 0.5}

@@ -1,0 +1,57 @@
+"""`spraystack virtual-cell CELL.yaml`: the cell's drives, PLC and simulated arm in this
+process, served on the transports ``virtual_cell.replaces`` names, until SIGINT / SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", type=Path, help="cell YAML with hardware: and virtual_cell:")
+    p.add_argument("--out", type=Path, default=Path("out/virtual_cell"), help="log directory")
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.virtual_cell.cell import VirtualCell
+    from stack.cli.plan import load_cell
+
+    cfg, base = load_cell(args.config)
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(out / "virtual_cell.log", mode="w", encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    stop = threading.Event()
+    received: list[str] = []
+
+    def on_signal(signum, frame):
+        received.append(signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    cell = VirtualCell(cfg, base, out)
+    try:
+        ep = cell.start()
+        can, mb, ctl = ep["can"], ep["modbus"], ep["control"]
+        nodes = ",".join(str(n) for n in can["nodes"])
+        print(f"virtual-cell: CAN {can['interface']}:{can['channel']} (drives, nodes {nodes})")
+        print(f"virtual-cell: Modbus TCP {mb['host']}:{mb['port']} (PLC, device {mb['device_id']})")
+        print(f"virtual-cell: control {ctl['host']}:{ctl['port']} (JSON lines)")
+        print(f"virtual-cell: log {out}/virtual_cell.log")
+        print("virtual-cell: ready", flush=True)
+        cell.run_until(stop)
+    finally:
+        cell.close()
+        handler.flush()
+    why = received[0] if received else "stop command"
+    print(f"virtual-cell: stopped ({why}); film in {out}/film.npz", flush=True)
+    sys.stdout.flush()
+    return 0
