@@ -18,11 +18,11 @@ raster: {standoff_mm: 100, step_mm: 10, lead_mm: 80}
 planner:
   ttoi: {method: aco, granularity: stroke, seed: 0, retract_mm: 50}
   ik: {angle_tol_deg: 1.0}
-  timing: {control_period_s: 0.004}
+  # 8 ms: the virtual cell and the stack share a 2-core host with other work (a real cell: 4 ms)
+  timing: {control_period_s: 0.008}
 # the stack runs in real time against another process on an ordinary host (20-45 ms hiccups):
 # wide margins everywhere (a 40 ms late TPDO at 1.4 rad/s is 3 deg of following error);
-# on a real-time kernel use watchdog_periods 2 and following_error_deg 3
-executor: {watchdog_periods: 10, following_error_deg: 8}  # 3 on a real-time host
+executor: {watchdog_periods: 20, following_error_deg: 8}  # 2 and 3 on a real-time host
 hardware:
   arm:
     driver: canopen-402
@@ -34,8 +34,8 @@ hardware:
       joint_4: {node_id: 4, counts_per_rev: 1048576, gear_ratio: 80, sign: 1}
       joint_5: {node_id: 5, counts_per_rev: 1048576, gear_ratio: 80, sign: -1}
       joint_6: {node_id: 6, counts_per_rev: 1048576, gear_ratio: 50, sign: 1}
-    heartbeat_ms: 100
-    tpdo_max_age_cycles: 15           # 60 ms: a TPDO older than that is a fault
+    heartbeat_ms: 250                 # consumer limit 1.5 x: 375 ms (a loaded host misses 100 ms)
+    tpdo_max_age_cycles: 20           # 160 ms: a TPDO older than that is a fault
     sync_loss_timeout_ms: 300         # the drives stop when SYNC stops this long
     following_error_timeout_ms: 100
     boot_timeout_s: 3.0
@@ -44,9 +44,9 @@ hardware:
     host: 192.168.10.20
     port: 502
     device_id: 1
-    timeout_s: 0.2
-    max_snapshot_age_s: 0.15          # older PLC feedback is a fault
-    watchdog_s: 0.3                   # the PLC closes the valve 300 ms after the heartbeat stops
+    timeout_s: 0.25
+    max_snapshot_age_s: 0.3           # older PLC feedback is a fault (real cell: 0.04)
+    watchdog_s: 0.5                   # the PLC closes the valve 500 ms after the heartbeat stops
     paint_pressure_min: 1.5
     round_trip_samples: 50
     atomising_air_setpoint: 0.6

@@ -33,6 +33,9 @@ from .options import VirtualCellOptions, VirtualFault, virtual_cell_options, vir
 
 log = logging.getLogger("virtual_cell")
 
+#: CAN function codes a drive sends (EMCY, TPDO 1-4, SDO answer, heartbeat)
+_FROM_DRIVES = frozenset({0x080, 0x180, 0x280, 0x380, 0x480, 0x580, 0x700})
+
 #: no SYNC for this long: the plant steps on the wall clock (a late SYNC is not a quiet bus)
 QUIET_BUS_S = 0.05
 
@@ -92,6 +95,37 @@ def _synced_drives_class():
             super().dispatch(msg, t)
             if msg.arbitration_id == o.SYNC_COB and not msg.is_error_frame:
                 self._on_sync()
+
+        def start_thread(self, clock=None) -> None:
+            """The base class's serving thread, lighter: udp_multicast hands every frame a
+            process sends back to it, so the drives' own TPDOs / heartbeats / SDO answers are
+            dropped unread, and the drives' timers tick once per millisecond, not per frame."""
+            if self._thread is not None:
+                return
+            t0 = time.monotonic()
+            clock = clock or (lambda: time.monotonic() - t0)
+            self._stop.clear()
+            own = set(self.drives)
+
+            def serve() -> None:
+                last_tick = -1.0
+                while not self._stop.is_set():
+                    msg = self.bus.recv(0.001)
+                    t = clock()
+                    self.now = t
+                    if t - last_tick >= 0.001:
+                        last_tick = t
+                        for drive in self.drives.values():
+                            drive.tick(t)
+                    if msg is None:
+                        continue
+                    cid = msg.arbitration_id
+                    if cid & 0x7F in own and cid & 0x780 in _FROM_DRIVES:
+                        continue
+                    self.dispatch(msg, t)
+
+            self._thread = threading.Thread(target=serve, name="sim-drives", daemon=True)
+            self._thread.start()
 
     return SyncedDrives
 
@@ -385,15 +419,27 @@ class VirtualCell:
         self.event("fault injected", fault=what)
         return what
 
-    def clear(self, kind: str) -> str:
-        """Undo an E-stop, door, pressure drop (a drive fault is reset by the stack)."""
+    def clear(self, kind: str, joint: str | None = None) -> str:
+        """Undo an E-stop, door, pressure drop, or a drive's heartbeat / silence (a drive
+        fault with EMCY is reset by the stack: CiA 402 fault reset)."""
         plc_kind = {"estop": "estop", "door_open": "door_open", "pressure_drop": "pressure_drop"}
-        if kind not in plc_kind:
+        if kind in ("heartbeat_loss", "drive_silent"):
+            node = next((j.node_id for j in self.joints if j.name == joint), None)
+            if node is None:
+                raise ConfigError(f"clear {kind}: no drive for joint {joint!r}")
+            d = self.drives.drives[node]
+            if kind == "heartbeat_loss":
+                d._no_heartbeat = False
+            else:
+                d._silent = False
+        elif kind in plc_kind:
+            self.plc.clear(plc_kind[kind])
+        else:
             raise ConfigError(
-                f"clear: {kind!r} cannot be cleared (estop, door_open, pressure_drop)"
+                f"clear: {kind!r} cannot be cleared (estop, door_open, pressure_drop, "
+                "heartbeat_loss, drive_silent)"
             )
-        self.plc.clear(plc_kind[kind])
-        self.event("fault cleared", fault=kind)
+        self.event("fault cleared", fault=kind, joint=joint)
         return kind
 
     # ------------------------------------------------------------------ reports

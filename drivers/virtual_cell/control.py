@@ -5,7 +5,8 @@ Commands (``{"cmd": NAME, ...}``):
 
 ``status``                              drives, PLC, line, film so far
 ``fault`` ``kind`` [``joint``, ``emcy_code``]   inject now (kinds: options.FaultKind)
-``clear`` ``kind``                       release an E-stop, close the door, restore pressure
+``clear`` ``kind`` [``joint``]           release an E-stop, close the door, restore pressure,
+                                        a drive's heartbeat
 ``line`` [``part_present``, ``cycle_start``, ``operator_reset``]   set the line's inputs
 ``film`` [``path``]                     write the film laid so far (npz) and return figures
 ``film_reset``                          zero the film (a new part)
@@ -74,7 +75,7 @@ class ControlServer:
             fault = VirtualFault.model_validate({k: v for k, v in msg.items() if k != "cmd"})
             return {"injected": cell.inject(fault)}
         if cmd == "clear":
-            return {"cleared": cell.clear(str(msg["kind"]))}
+            return {"cleared": cell.clear(str(msg["kind"]), msg.get("joint"))}
         if cmd == "line":
             for key in ("part_present", "cycle_start", "operator_reset"):
                 if key in msg:

@@ -1,0 +1,414 @@
+"""`spraystack deploy` against `spraystack virtual-cell` in another process: CAN frames over
+python-can udp_multicast on loopback, the PLC over Modbus TCP on 127.0.0.1, faults injected
+through the virtual cell's control port mid-stroke. Every process started here is killed in
+a fixture's teardown."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "sim_configs" / "virtual_panel.yaml"
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return s.getsockname()[1]
+
+
+def udp_multicast_unavailable(port: int) -> str | None:
+    """Why python-can's udp_multicast cannot carry frames between two buses here, or None."""
+    try:
+        import can
+        import msgpack  # noqa: F401
+    except ImportError as exc:
+        return f"udp_multicast needs msgpack: {exc}"
+    try:
+        a = can.Bus(interface="udp_multicast", channel="239.74.163.99", port=port)
+        b = can.Bus(interface="udp_multicast", channel="239.74.163.99", port=port)
+        try:
+            a.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                msg = b.recv(0.1)
+                if msg is not None and msg.arbitration_id == 0x123:
+                    return None
+        finally:
+            a.shutdown()
+            b.shutdown()
+    except Exception as exc:  # no multicast route, no loopback, a sandbox
+        return f"udp_multicast not usable on this host: {exc}"
+    return "udp_multicast: no loopback delivery between two buses"
+
+
+def write_config(tmp: Path, **deploy) -> Path:
+    """The demo virtual cell with ports of its own (tests may run beside other buses)."""
+    data = yaml.safe_load(CONFIG.read_text(encoding="utf-8"))
+    data["workpiece"]["mesh"] = str(ROOT / "sim_configs" / "virtual_panel.obj")
+    vc = data["virtual_cell"]
+    vc["replaces"]["arm"]["bus"]["port"] = _free_udp_port()
+    vc["replaces"]["valve"]["port"] = _free_tcp_port()
+    vc["control_port"] = _free_tcp_port()
+    data["deploy"].update({"directory": str(tmp / "deploy"), **deploy})
+    path = tmp / "cell.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return path
+
+
+class VirtualCell:
+    """`spraystack virtual-cell` as a subprocess."""
+
+    def __init__(self, config: Path, out: Path):
+        self.config, self.out = config, out
+        data = yaml.safe_load(config.read_text())
+        self.port = data["virtual_cell"]["control_port"]
+        self.proc: subprocess.Popen | None = None
+
+    def start(self, timeout_s: float = 120.0) -> VirtualCell:
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.stdout = open(self.out / "stdout.txt", "w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "stack.cli", "virtual-cell", str(self.config),
+             "--out", str(self.out)],
+            stdout=self.stdout, stderr=subprocess.STDOUT, env={**os.environ},
+        )  # fmt: skip
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            assert self.proc.poll() is None, (self.out / "stdout.txt").read_text()
+            try:
+                self.request("status")
+                return self
+            except OSError:
+                time.sleep(0.2)
+        raise AssertionError("virtual cell did not answer on its control port")
+
+    def request(self, cmd: str, **params) -> dict:
+        from drivers.virtual_cell.control import request
+
+        return request(self.port, cmd, **params)
+
+    def stop(self) -> None:
+        if self.proc is None:
+            return
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+        self.stdout.close()
+
+
+def deploy(
+    config: Path, stage: str, *args: str, timeout: float = 300
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "stack.cli", "deploy", str(config), stage, "--virtual", *args],
+        capture_output=True, text=True, timeout=timeout, env={**os.environ},
+    )  # fmt: skip
+
+
+def deploy_background(config: Path, stage: str, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "stack.cli", "deploy", str(config), stage, "--virtual", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ},
+    )  # fmt: skip
+
+
+def manifest(config: Path) -> dict:
+    data = yaml.safe_load(config.read_text())
+    return json.loads((Path(data["deploy"]["directory"]) / "manifest.json").read_text())
+
+
+def wait_for_paint(cell: VirtualCell, timeout_s: float = 60.0, extra_s: float = 0.3) -> None:
+    """Until paint flows at the virtual PLC's gun (mid-stroke), then ``extra_s`` more."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cell.request("status")["plc"]["valve_flowing"]:
+            time.sleep(extra_s)
+            return
+        time.sleep(0.02)
+    raise AssertionError("the valve never opened")
+
+
+def assert_logs_complete(run_dir: Path) -> None:
+    """execution_log.csv: every line whole, the stop rows there; events.jsonl ends with the
+    summary."""
+    text = (run_dir / "execution_log.csv").read_text()
+    assert text.endswith("\n")
+    lines = text.splitlines()
+    width = len(lines[0].split(","))
+    assert all(len(line.split(",")) == width for line in lines)
+    assert any(",stop," in line for line in lines), "no safe-stop cycles in the log"
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    kinds = [e["event"] for e in events]
+    assert "fault" in kinds and kinds[-1] == "summary"
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    """A virtual cell for the module (check has planned the program once)."""
+    tmp = tmp_path_factory.mktemp("deploy")
+    config = write_config(tmp, speed_overrides_pct=[50, 100])
+    data = yaml.safe_load(config.read_text())
+    reason = udp_multicast_unavailable(_free_udp_port())
+    if reason:
+        pytest.skip(reason)
+    vc = VirtualCell(config, tmp / "virtual_cell")
+    try:
+        vc.start()
+        yield vc
+    finally:
+        vc.stop()
+    assert data
+
+
+def _stage(config: Path, stage: str) -> dict:
+    return manifest(config)["stages"][stage]
+
+
+def test_check_then_run_then_estop_mid_stroke(cell):
+    """The default-run end-to-end test: check passes (drives' identities and firmware, the
+    PLC's answers in the manifest), a production run completes and lays film, and an E-stop
+    mid-stroke ends in a safe stop with the valve shut."""
+    r = deploy(cell.config, "check")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "✗" not in r.stdout and "checks passed" in r.stdout
+    m = manifest(cell.config)
+    assert m["target"] == "virtual cell"
+    assert [d["firmware"] for d in m["devices"]["drives"]] == ["1.0.0"] * 6
+    assert m["devices"]["drives"][0]["vendor_id"] == 0x00535053
+    assert m["devices"]["plc"]["answers"]["plc_ready"] is True
+    assert len(m["config"]["sha256"]) == 64 and len(m["urdf"]["sha256"]) == 64
+    assert m["trajectory"]["sha256"] and m["versions"]["python-can"]
+
+    cell.request("film_reset")
+    r = deploy(cell.config, "run")
+    assert r.returncode == 0, r.stdout + r.stderr
+    run = _stage(cell.config, "run")
+    assert run["result"] == "OK" and run["steps"][-1]["completed"]
+    assert run["steps"][-1]["valve_reported_open_s"] > 3.0
+    assert (Path(run["dir"]) / "bus_trace.log").stat().st_size > 0
+    film = cell.request("film")
+    assert 40 < film["samples"]["mean"] < 60  # laid from the PLC valve's real state
+
+    proc = deploy_background(cell.config, "run")
+    try:
+        wait_for_paint(cell)
+        cell.request("fault", kind="estop")
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        cell.request("clear", kind="estop")
+    assert proc.returncode == 1, out
+    run = _stage(cell.config, "run")
+    assert run["result"] == "SAFE_STOP"
+    assert "E-stop" in run["steps"][-1]["stop_reason"]
+    assert run["steps"][-1]["final_valve_open"] is False
+    assert not cell.request("status")["plc"]["valve_flowing"]
+    assert_logs_complete(Path(run["dir"]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("fault", "expect"),
+    [
+        ({"kind": "drive_fault", "joint": "joint_3", "emcy_code": 0x2310}, "2310"),
+        ({"kind": "heartbeat_loss", "joint": "joint_2"}, "heartbeat"),
+        ({"kind": "plc_link_drop"}, "PLC"),
+    ],
+    ids=["drive-emcy", "heartbeat-loss", "plc-link-drop"],
+)
+def test_fault_mid_stroke_ends_in_a_safe_stop(cell, fault, expect):
+    proc = deploy_background(cell.config, "run")
+    try:
+        wait_for_paint(cell)
+        cell.request("fault", **fault)
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if fault["kind"] == "heartbeat_loss":
+            cell.request("clear", kind="heartbeat_loss", joint=fault["joint"])
+    assert proc.returncode in (1, 5), out
+    run = _stage(cell.config, "run")
+    step = run["steps"][-1]
+    assert expect in step["stop_reason"] or any(expect in f for f in step["faults"]), step
+    time.sleep(0.8)  # the PLC watchdog: 500 ms without heartbeat
+    status = cell.request("status")
+    assert not status["plc"]["valve_flowing"]  # shut by command or by the PLC watchdog
+    if fault["kind"] == "plc_link_drop":
+        assert status["plc"]["watchdog_trips_s"], "the PLC watchdog should have closed it"
+    assert_logs_complete(Path(run["dir"]))
+
+
+@pytest.mark.slow
+def test_dry_run_commission_and_serve(cell):
+    r = deploy(cell.config, "check")
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = deploy(cell.config, "dry-run")
+    assert r.returncode == 0, r.stdout + r.stderr
+    cmp = _stage(cell.config, "dry-run")["comparison"]
+    assert cmp["film_um"]["max_abs_difference"] <= cmp["film_um"]["limit"]
+
+    cell.request("film_reset")
+    r = deploy(cell.config, "commission", "--yes")
+    assert r.returncode == 0, r.stdout + r.stderr
+    com = _stage(cell.config, "commission")
+    names = [s["step"] for s in com["steps"]]
+    assert "program 50 % valve locked" in names and "program 100 % valve locked" in names
+    assert names[-1] == "valve test"
+    for s in com["steps"]:
+        if "max_tcp_speed_mm_s" in s:
+            assert s["max_tcp_speed_mm_s"] <= 250
+        if "valve locked" in s["step"]:
+            assert s["valve_commanded_open_s"] == 0 and s["completed"]
+    slow = next(s for s in com["steps"] if s["step"] == "program 50 % valve locked")
+    assert slow["duration_s"] == pytest.approx(2 * com["steps"][-3]["duration_s"], rel=0.01)
+    assert com["steps"][-1]["valve_reported_open_s"] > 0.3  # the valve test sprayed
+    assert cell.request("film")["samples"]["max"] < 1.0  # ... at the safe pose, not the part
+
+    cell.request("line", part_present=True, cycle_start=True)
+    proc = deploy_background(cell.config, "serve", "--cycles", "2", "--idle-timeout", "60")
+    try:
+        deadline = time.monotonic() + 150
+        done = 0
+        while proc.poll() is None and time.monotonic() < deadline:
+            line = cell.request("status")["line"]
+            if line["cycles_done"] > done:  # the line takes the part and brings the next
+                done = line["cycles_done"]
+                cell.request("line", part_present=False, cycle_start=False)
+                time.sleep(0.3)
+                cell.request("line", part_present=True, cycle_start=True)
+            time.sleep(0.05)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        cell.request("line", part_present=False, cycle_start=False)
+    assert proc.returncode == 0, out
+    line = cell.request("status")["line"]
+    assert line["results"][-2:] == [0, 0]
+    serve = _stage(cell.config, "serve")
+    assert [c["result_code"] for c in serve["cycles"]] == [0, 0]
+
+
+def test_missing_devices_are_refused_at_check_one_line_each(tmp_path):
+    """No virtual cell running: each ✗ names the device, with its fix; exit 6."""
+    config = write_config(tmp_path)
+    reason = udp_multicast_unavailable(_free_udp_port())
+    if reason:
+        pytest.skip(reason)
+    r = deploy(config, "check", timeout=120)
+    assert r.returncode == 6, r.stdout + r.stderr
+    bad = [line for line in r.stdout.splitlines() if line.startswith("✗")]
+    assert any("PLC" in line and "reachable" in line for line in bad), r.stdout
+    assert any("drives answer" in line and "boot-up" in line for line in bad), r.stdout
+    fixes = [line for line in r.stdout.splitlines() if line.strip().startswith("fix:")]
+    assert len(fixes) == len(bad)
+    assert manifest(config)["stages"]["check"]["ok"] is False
+
+
+@pytest.mark.parametrize(
+    ("edit", "expect"),
+    [
+        (
+            lambda d: d["deploy"].update(speed_overrides_pct=[0, 100]),
+            "deploy.speed_overrides_pct.0",
+        ),
+        (lambda d: d["deploy"].update(reduced_speed_mm_s=400), "deploy.reduced_speed_mm_s"),
+        (lambda d: d["virtual_cell"]["replaces"]["arm"].update(driver="fake"), "driver stays"),
+        (
+            lambda d: d["virtual_cell"]["replaces"]["arm"]["bus"].update(bitrate=5_000_000),
+            "virtual_cell.replaces",
+        ),
+        (
+            lambda d: d["virtual_cell"].update(
+                faults=[{"kind": "drive_fault", "joint": "joint_9"}]
+            ),
+            "joint_9",
+        ),
+    ],  # fmt: skip
+    ids=["override-0", "fast-reduced-speed", "virtual-driver", "bitrate", "fault-joint"],
+)
+def test_bad_configs_are_refused_with_one_line(tmp_path, cli, edit, expect):
+    config = write_config(tmp_path)
+    data = yaml.safe_load(config.read_text())
+    edit(data)
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    r = cli("deploy", str(config), "check", "--virtual")
+    assert r.returncode == 2, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+
+
+def test_virtual_without_a_virtual_cell_section_is_refused(tmp_path, cli):
+    config = write_config(tmp_path)
+    data = yaml.safe_load(config.read_text())
+    del data["virtual_cell"]
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    r = cli("deploy", str(config), "check", "--virtual")
+    assert r.returncode == 2 and "no virtual_cell: section" in r.stderr
+
+
+def test_time_scaling_keeps_the_path_and_scales_valve_events(planned_plate):
+    from stack.jobs.deploy import time_scaled
+    from stack.motion.trajectory import load_trajectory
+
+    traj = load_trajectory(planned_plate)
+    half = time_scaled(traj, 0.5, lock_valve=False)
+    assert half.duration_s == pytest.approx(2 * traj.duration_s, abs=traj.control_period_s)
+    assert abs(half.qd).max() == pytest.approx(0.5 * abs(traj.qd).max(), rel=0.02)
+    assert [e.time_s for e in half.valve_events] == pytest.approx(
+        [2 * e.time_s for e in traj.valve_events]
+    )
+    assert (half.q[-1] == traj.q[-1]).all() and (half.q[0] == traj.q[0]).all()
+    locked = time_scaled(traj, 0.1, lock_valve=True)
+    assert locked.valve_events == [] and not locked.valve_open.any()
+    assert len(locked.planning["locked_valve_events"]) == len(traj.valve_events)
+
+
+@pytest.mark.slow
+def test_virtual_cell_killed_mid_stroke_ends_in_a_safe_stop(tmp_path):
+    config = write_config(tmp_path)
+    reason = udp_multicast_unavailable(_free_udp_port())
+    if reason:
+        pytest.skip(reason)
+    vc = VirtualCell(config, tmp_path / "virtual_cell")
+    proc = None
+    try:
+        vc.start()
+        r = deploy(config, "check")
+        assert r.returncode == 0, r.stdout + r.stderr
+        proc = deploy_background(config, "run")
+        wait_for_paint(vc)
+        vc.proc.kill()  # SIGKILL: no goodbye on the bus or the socket
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+        vc.stop()
+    assert proc.returncode in (1, 5), out
+    step = _stage(config, "run")["steps"][-1]
+    text = " ".join([step["stop_reason"], *step["faults"]])
+    assert "heartbeat" in text or "TPDO" in text or "PLC" in text, text
+    assert_logs_complete(Path(_stage(config, "run")["dir"]))
