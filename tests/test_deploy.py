@@ -138,10 +138,13 @@ def manifest(config: Path) -> dict:
     return json.loads((Path(data["deploy"]["directory"]) / "manifest.json").read_text())
 
 
-def wait_for_paint(cell: VirtualCell, timeout_s: float = 60.0, extra_s: float = 0.3) -> None:
+def wait_for_paint(
+    cell: VirtualCell, proc: subprocess.Popen, timeout_s: float = 60.0, extra_s: float = 0.3
+) -> None:
     """Until paint flows at the virtual PLC's gun (mid-stroke), then ``extra_s`` more."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[0]
         if cell.request("status")["plc"]["valve_flowing"]:
             time.sleep(extra_s)
             return
@@ -175,6 +178,8 @@ def cell(tmp_path_factory):
     vc = VirtualCell(config, tmp / "virtual_cell")
     try:
         vc.start()
+        r = deploy(config, "check")  # plans the program into the deployment directory
+        assert r.returncode == 0, r.stdout + r.stderr
         yield vc
     finally:
         vc.stop()
@@ -212,7 +217,7 @@ def test_check_then_run_then_estop_mid_stroke(cell):
 
     proc = deploy_background(cell.config, "run")
     try:
-        wait_for_paint(cell)
+        wait_for_paint(cell, proc)
         cell.request("fault", kind="estop")
         out, _ = proc.communicate(timeout=120)
     finally:
@@ -241,7 +246,7 @@ def test_check_then_run_then_estop_mid_stroke(cell):
 def test_fault_mid_stroke_ends_in_a_safe_stop(cell, fault, expect):
     proc = deploy_background(cell.config, "run")
     try:
-        wait_for_paint(cell)
+        wait_for_paint(cell, proc)
         cell.request("fault", **fault)
         out, _ = proc.communicate(timeout=120)
     finally:
@@ -400,7 +405,7 @@ def test_virtual_cell_killed_mid_stroke_ends_in_a_safe_stop(tmp_path):
         r = deploy(config, "check")
         assert r.returncode == 0, r.stdout + r.stderr
         proc = deploy_background(config, "run")
-        wait_for_paint(vc)
+        wait_for_paint(vc, proc)
         vc.proc.kill()  # SIGKILL: no goodbye on the bus or the socket
         out, _ = proc.communicate(timeout=120)
     finally:
