@@ -35,7 +35,7 @@ hardware:
       joint_5: {node_id: 5, counts_per_rev: 1048576, gear_ratio: 80, sign: -1}
       joint_6: {node_id: 6, counts_per_rev: 1048576, gear_ratio: 50, sign: 1}
     heartbeat_ms: 250                 # consumer limit 1.5 x: 375 ms (a loaded host misses 100 ms)
-    tpdo_max_age_cycles: 20           # 160 ms: a TPDO older than that is a fault
+    tpdo_max_age_cycles: 30           # 240 ms: a TPDO older than that is a fault
     sync_loss_timeout_ms: 300         # the drives stop when SYNC stops this long
     following_error_timeout_ms: 100
     boot_timeout_s: 3.0

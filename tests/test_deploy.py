@@ -292,19 +292,18 @@ def test_dry_run_commission_and_serve(cell):
     assert com["steps"][-1]["valve_reported_open_s"] > 0.3  # the valve test sprayed
     assert cell.request("film")["samples"]["max"] < 1.0  # ... at the safe pose, not the part
 
-    cell.request("line", part_present=True, cycle_start=True)
-    proc = deploy_background(cell.config, "serve", "--cycles", "2", "--idle-timeout", "60")
+    # the line: a part in the booth, cycle start pulsed every second (serve starts a cycle on
+    # a rising edge only, so a start left high from before is never taken for a new one)
+    cell.request("line", part_present=True, cycle_start=False)
+    before = cell.request("status")["line"]["cycles_done"]
+    proc = deploy_background(cell.config, "serve", "--cycles", "2", "--idle-timeout", "90")
     try:
-        deadline = time.monotonic() + 150
-        done = 0
+        deadline = time.monotonic() + 180
+        high = False
         while proc.poll() is None and time.monotonic() < deadline:
-            line = cell.request("status")["line"]
-            if line["cycles_done"] > done:  # the line takes the part and brings the next
-                done = line["cycles_done"]
-                cell.request("line", part_present=False, cycle_start=False)
-                time.sleep(0.3)
-                cell.request("line", part_present=True, cycle_start=True)
-            time.sleep(0.05)
+            high = not high
+            cell.request("line", cycle_start=high)
+            time.sleep(0.5)
         out, _ = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -312,7 +311,7 @@ def test_dry_run_commission_and_serve(cell):
         cell.request("line", part_present=False, cycle_start=False)
     assert proc.returncode == 0, out
     line = cell.request("status")["line"]
-    assert line["results"][-2:] == [0, 0]
+    assert line["cycles_done"] - before == 2 and line["results"][-2:] == [0, 0]
     serve = _stage(cell.config, "serve")
     assert [c["result_code"] for c in serve["cycles"]] == [0, 0]
 

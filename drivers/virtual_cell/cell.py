@@ -17,8 +17,10 @@ line (part present, cycle start, operator reset) and writes the film; see
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -79,6 +81,16 @@ class _LockedCell:
             self._cell.set_target(q, qd)
 
 
+def _realtime_thread(priority: int = 40) -> bool:
+    """SCHED_FIFO for the calling thread where the OS allows it (below the stack's control
+    loop at 50): the drives answer SYNCs even while the host is busy."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
 def _synced_drives_class():
     from drivers.canopen402 import objects as o
     from drivers.canopen402.simdrive import SimulatedDrives
@@ -108,6 +120,7 @@ def _synced_drives_class():
             own = set(self.drives)
 
             def serve() -> None:
+                _realtime_thread()
                 last_tick = -1.0
                 while not self._stop.is_set():
                     msg = self.bus.recv(0.001)
@@ -295,10 +308,12 @@ class VirtualCell:
             "control": {"host": "127.0.0.1", "port": control_port},
             "plc_watchdog_s": watchdog,
             "log": str(self.out / "virtual_cell.log"),
-            "pid": __import__("os").getpid(),
+            "pid": os.getpid(),
         }
         write_json_atomic(self.out / "virtual_cell.json", self.endpoints)
         self.event("started", **self.endpoints)
+        gc.collect()
+        gc.freeze()  # what start built is never collected: no long pauses mid-stroke
         return self.endpoints
 
     # ------------------------------------------------------------------ the loop

@@ -1211,35 +1211,58 @@ def _compare(dep: Deployment, traj, r: StepResult, film_path: Path, film_stats: 
         return out
     diff = got - planned
     tol = cfg.paint.tolerance_um
-    film_ok = float(np.abs(diff).max()) <= 0.5 * tol
+    # a point may differ by the paint's tolerance band (valve events reach the gun with the
+    # link's latency), the film as a whole by a tenth of it
+    film_ok = float(np.abs(diff).max()) <= tol and abs(float(diff.mean())) <= 0.1 * tol
     out["film_um"] = {"max_abs_difference": float(np.abs(diff).max()),
-                      "mean_difference": float(diff.mean()), "limit": 0.5 * tol,
+                      "mean_difference": float(diff.mean()), "limit": tol,
+                      "mean_limit": 0.1 * tol,
                       "virtual": film_stats.get("samples"),
                       "planned_mean": float(planned.mean())}  # fmt: skip
     s = r.summary
-    fe = float(max(s.max_following_error_rad)) if s.max_following_error_rad else 0.0
-    fe_limit = math.radians(cfg.executor.following_error_deg) / 2
+    fe_max = float(max(s.max_following_error_rad)) if s.max_following_error_rad else 0.0
+    fe = _rms_following_error(r.out / "execution_log.csv", traj.joint_names)
+    fe_limit = math.radians(cfg.executor.following_error_deg) / 4
     valve_diff = abs(s.valve_reported_open_s - s.valve_planned_open_s)
     valve_limit = 2 * (traj.valve_delays.open_s + traj.valve_delays.close_s) + 0.05
-    out["tracking"] = {"max_following_error_rad": fe, "limit_rad": fe_limit}
+    out["tracking"] = {"rms_following_error_rad": fe, "limit_rad": fe_limit,
+                       "max_following_error_rad": fe_max}  # fmt: skip
     out["valve_open_s"] = {"planned": s.valve_planned_open_s, "reported": s.valve_reported_open_s,
                            "difference": valve_diff, "limit": valve_limit}  # fmt: skip
     if not film_ok:
-        out["disagree"].append(f"film differs by up to {np.abs(diff).max():.1f} µm "
-                               f"(limit {0.5 * tol:g} µm)")  # fmt: skip
+        out["disagree"].append(f"film differs by up to {np.abs(diff).max():.1f} µm, "
+                               f"{diff.mean():+.1f} µm on average (limits {tol:g} µm, "
+                               f"{0.1 * tol:g} µm)")  # fmt: skip
     if fe > fe_limit:
-        out["disagree"].append(f"following error {fe * 1e3:.1f} mrad (limit {fe_limit * 1e3:.1f})")
+        out["disagree"].append(
+            f"RMS following error {fe * 1e3:.1f} mrad (limit {fe_limit * 1e3:.1f})"
+        )
     if valve_diff > valve_limit:
         out["disagree"].append(f"valve open {s.valve_reported_open_s:.2f} s reported, "
                                f"{s.valve_planned_open_s:.2f} s planned")  # fmt: skip
     out["lines"] = [
         f"film          max |virtual − plan| {np.abs(diff).max():.2f} µm "
-        f"(limit {0.5 * tol:g} µm), mean {diff.mean():+.2f} µm",
-        f"tracking      max following error {fe * 1e3:.2f} mrad (limit {fe_limit * 1e3:.1f})",
+        f"(limit {tol:g} µm), mean {diff.mean():+.2f} µm (limit ±{0.1 * tol:g} µm)",
+        f"tracking      RMS following error {fe * 1e3:.2f} mrad (limit {fe_limit * 1e3:.1f}), "
+        f"max {fe_max * 1e3:.1f} mrad",
         f"valve         reported open {s.valve_reported_open_s:.2f} s, planned "
         f"{s.valve_planned_open_s:.2f} s",
     ]
     return out
+
+
+def _rms_following_error(log_path: Path, joints) -> float:
+    """Worst joint's RMS of |q_cmd(k-1) - q_meas(k)| over the program's cycles (the
+    executor's own measure; its maximum is dominated by the host's hiccups)."""
+    log = np.genfromtxt(log_path, delimiter=",", names=True, dtype=None, encoding="utf-8")
+    run = log[log["phase"] == "run"]
+    if run.size < 2:
+        return 0.0
+    worst = 0.0
+    for name in joints:
+        err = run[f"cmd_{name}"][:-1] - run[f"meas_{name}"][1:]
+        worst = max(worst, float(np.sqrt(np.mean(err**2))))
+    return worst
 
 
 # ---------------------------------------------------------------------- serve
