@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +33,7 @@ from .simdrive import EDS_PATH
 from .statemachine import (
     CW_DISABLE_VOLTAGE,
     CW_FAULT_RESET,
+    CW_QUICK_STOP,
     CW_SHUTDOWN,
     CW_SWITCH_ON,
     POWERED,
@@ -172,6 +174,9 @@ class Cia402Master:
         self._booted: set[int] = set()
         self._sync_count = 0
         self._sync_t: list[float] = [0.0]
+        self._sync_log: deque[tuple[int, float, float]] = deque(maxlen=64)
+        self.real_time = False  # set by the owner: TPDO due-ness on the wall clock
+        self.age_samples: list[float] = []  # oldest TPDO at each supervision (s)
         self._now = 0.0
         self.goal = State.SWITCHED_ON
         self.bus_load = 0.0
@@ -191,11 +196,17 @@ class Cia402Master:
             self._notifier.stop(1.0)
             self._notifier = None
 
-    def check_bus_load(self) -> None:
+    def compute_bus_load(self):
+        """Worst-case load of the cyclic traffic (SYNC + every node's RPDOs and TPDOs)."""
         ff = self.s.velocity_feedforward
         sizes = [[6, 6] + ([4, 4] if ff else []) for _ in self.joints]
         load = cyclic_load(sizes, self.s.period_s, self.s.bitrate)
         self.bus_load = load.fraction
+        return load
+
+    def check_bus_load(self) -> None:
+        ff = self.s.velocity_feedforward
+        load = self.compute_bus_load()
         if load.fraction > self.s.bus_load_max:
             raise Refused(
                 f"CAN bus load {load.fraction:.0%} (worst case {load.bits_per_cycle} bits per "
@@ -386,6 +397,19 @@ class Cia402Master:
             ax.fault = None
         self.goal = State.SWITCHED_ON
 
+    def quick_stop_by_sdo(self) -> list[str]:
+        """Outside the loop: every drive still powered is quick-stopped to SWITCH ON
+        DISABLED by SDO (blocking, bounded). Returns the problems."""
+        errors = []
+        for j, node in zip(self.joints, self.nodes, strict=True):
+            try:
+                if self._state_by_sdo(j, node) in POWERED:
+                    self._sdo_write(j, node, o.CONTROLWORD, 0, "<H", CW_QUICK_STOP)
+                    self._wait_state(j, node, {State.SWITCH_ON_DISABLED}, "quick stop")
+            except Refused as exc:
+                errors.append(str(exc))
+        return errors
+
     def _state_by_sdo(self, j, node) -> State | None:
         return state_of(self._sdo_read(j, node, o.STATUSWORD, 0, "<H"))
 
@@ -484,6 +508,7 @@ class Cia402Master:
         for ax in self.axes:
             ax.heartbeat_t = t
         self._sync_t = [t]
+        self._sync_log.clear()
         self._sync_count = 0
         for ax in self.axes:
             ax.answered_sync, ax.answered_t = 0, t
@@ -496,8 +521,21 @@ class Cia402Master:
         while (msg := self.bus.recv(0.0)) is not None:
             self._receive(msg)
 
+    def _due_syncs(self, t: float) -> int:
+        """SYNCs sent at least a period ago: their TPDOs should be here. On the wall clock
+        in real time, so a host that stalled and then cycles back to back does not count
+        its own burst of SYNCs as missing answers."""
+        period = self.s.period_s
+        wall = time.monotonic()
+        for count, t_sync, wall_sync in reversed(self._sync_log):
+            if (wall - wall_sync if self.real_time else t - t_sync) >= period - 1e-9:
+                return count
+        return 0
+
     def supervise(self, t: float) -> None:
         limit = 1.5 * self.s.heartbeat_ms * 1e-3
+        due = self._due_syncs(t)
+        self.age_samples.append(max(t - a.answered_t for a in self.axes))
         for i, (j, ax) in enumerate(zip(self.joints, self.axes, strict=True)):
             if ax.heartbeat_t is not None and t - ax.heartbeat_t > limit + 1e-9:
                 self._fault(
@@ -505,10 +543,11 @@ class Cia402Master:
                     f"{j.label}: no heartbeat for {t - ax.heartbeat_t:.3f} s "
                     f"(> 1.5 x {self.s.heartbeat_ms} ms)",
                 )
-            if self._sync_count - ax.answered_sync >= self.s.tpdo_max_age_cycles:
+            missing = due - ax.answered_sync
+            if missing >= self.s.tpdo_max_age_cycles:
                 self._fault(
                     i,
-                    f"{j.label}: no TPDO for {self._sync_count - ax.answered_sync} SYNCs "
+                    f"{j.label}: no TPDO for {missing} SYNCs "
                     f"(TPDO {t - ax.answered_t:.3f} s old > {self.s.tpdo_max_age_cycles} cycles)",
                 )
             age = t - ax.answered_t
@@ -561,6 +600,7 @@ class Cia402Master:
             return self.write_error
         self._sync_count += 1
         self._sync_t.append(t)
+        self._sync_log.append((self._sync_count, t, time.monotonic()))
         self.written = False
         if len(self._sync_t) > 64:
             del self._sync_t[:-8]

@@ -21,8 +21,10 @@ simulated-time mode in which every answer to a SYNC is on the bus before ``pump`
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import signal
 import struct
 import threading
@@ -168,6 +170,18 @@ class SimulatedDrive:
         self.node.add_read_callback(self._on_read)
         self.node.sdo.network = _Tx(self)
         self.node.set_data = _store_unless_ignored(self.node.set_data)
+        self._dynamic = {  # objects whose value is the drive's state, read when asked
+            o.STATUSWORD: self.statusword,
+            o.POSITION_ACTUAL: lambda: int(round(self.axis.sample()[0])),
+            o.VELOCITY_ACTUAL: lambda: int(round(self.axis.sample()[1])),
+            o.POSITION_DEMAND: lambda: int(round(self.demand)),
+            o.FOLLOWING_ERROR_ACTUAL: lambda: int(round(self.following_error)),
+            o.MODES_OF_OPERATION_DISPLAY: lambda: self.param(o.MODES_OF_OPERATION),
+            o.ERROR_CODE: lambda: self.error_code,
+            o.ERROR_REGISTER: lambda: self.error_register,
+            o.CONTROLWORD: lambda: self.controlword,
+            o.TARGET_POSITION: lambda: self.target,
+        }
         self._identity = identity
         self._refuse = dict(refuse or {})
         self._fixed_mapping = fixed_mapping
@@ -240,19 +254,8 @@ class SimulatedDrive:
         return value
 
     def _on_read(self, index: int, subindex: int, od) -> int | None:
-        dynamic = {
-            o.STATUSWORD: self.statusword,
-            o.POSITION_ACTUAL: lambda: int(round(self.axis.sample()[0])),
-            o.VELOCITY_ACTUAL: lambda: int(round(self.axis.sample()[1])),
-            o.POSITION_DEMAND: lambda: int(round(self.demand)),
-            o.FOLLOWING_ERROR_ACTUAL: lambda: int(round(self.following_error)),
-            o.MODES_OF_OPERATION_DISPLAY: lambda: self.param(o.MODES_OF_OPERATION),
-            o.ERROR_CODE: lambda: self.error_code,
-            o.ERROR_REGISTER: lambda: self.error_register,
-            o.CONTROLWORD: lambda: self.controlword,
-            o.TARGET_POSITION: lambda: self.target,
-        }.get(index)
-        return None if dynamic is None else dynamic()
+        value = self._dynamic.get(index)
+        return None if value is None else value()
 
     def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
         """Checks a real drive makes before it takes a value (raise = SDO abort)."""
@@ -659,9 +662,10 @@ class SimulatedDrives:
             self.dispatch(msg, t)
 
     # ------------------------------------------------------------------ threaded mode
-    def start_thread(self, clock=None) -> None:
+    def start_thread(self, clock=None, realtime: bool = False) -> None:
         """Serve the bus from a thread; ``clock()`` gives drive time (default: seconds since
-        this call, wall clock)."""
+        this call, wall clock). ``realtime``: SCHED_FIFO for that thread where the OS allows
+        it (the drives stand in for hardware with its own processor)."""
         if self._thread is not None:
             return
         t0 = time.monotonic()
@@ -669,6 +673,9 @@ class SimulatedDrives:
         self._stop.clear()
 
         def serve() -> None:
+            if realtime:
+                with contextlib.suppress(AttributeError, OSError):
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
             while not self._stop.is_set():
                 msg = self.bus.recv(0.001)
                 t = clock()
@@ -698,10 +705,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--interface", required=True)
     parser.add_argument("--channel", required=True)
     parser.add_argument("--bitrate", type=int, default=1_000_000)
+    parser.add_argument("--port", type=int, help="udp_multicast: UDP port (default 43113)")
     parser.add_argument("--nodes", required=True, help="comma-separated node ids")
     parser.add_argument("--positions", help="comma-separated start positions (counts)")
     parser.add_argument("--faults", default="[]", help="JSON list of {kind, ...}")
     parser.add_argument("--ready-file", help="written once the bus is open")
+    parser.add_argument("--realtime", action="store_true", help="SCHED_FIFO where allowed")
     args = parser.parse_args(argv)
     from .faults import DriveFault as _DF
 
@@ -714,7 +723,8 @@ def main(argv: list[str] | None = None) -> int:
         "reboot": NodeReboot,
     }
     faults = [kinds[f.pop("kind")](**f) for f in json.loads(args.faults)]
-    bus = can.Bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate)
+    extra = {"port": args.port} if args.port else {}
+    bus = can.Bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate, **extra)
     nodes = [int(n) for n in args.nodes.split(",")]
     start = [float(c) for c in args.positions.split(",")] if args.positions else [0.0] * len(nodes)
     drives = SimulatedDrives(
@@ -724,7 +734,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    drives.start_thread()
+    drives.start_thread(realtime=args.realtime)
     if args.ready_file:
         Path(args.ready_file).write_text("ready")
     try:

@@ -57,6 +57,9 @@ class ModbusPlcOptions(LinkOptions):
     register_map: RegisterMap = Field(default_factory=default_map)
     # a snapshot older than this is a fault ("no answer from PLC for 40 ms")
     max_snapshot_age_s: float = Field(0.04, gt=0, le=5)
+    # lock-step only: host time one exchange may take before it is a fault; None = until it
+    # completes or a request times out (host stalls on a shared machine are no PLC fault)
+    lockstep_deadline_s: float | None = Field(None, gt=0, le=60)
     # the PLC program's heartbeat watchdog (None: 3 control periods, at least 20 ms); the
     # simulated PLC runs it, for a real PLC it is what its program is declared to do
     watchdog_s: float | None = Field(None, ge=0.005, le=10)
@@ -96,8 +99,8 @@ def _stats_ms(samples) -> dict:
 class _ValveLog:
     """Valve transitions for the per-stroke report: (time, open) in each time base."""
 
-    commanded: list[tuple[float, bool]] = field(default_factory=list)  # executor t
-    reported: list[tuple[float, bool]] = field(default_factory=list)  # feedback, executor t
+    commanded: list[tuple[float, bool]] = field(default_factory=list)  # write(t): executor t
+    reported: list[tuple[float, bool]] = field(default_factory=list)  # read(t) feedback
 
 
 class ModbusValve(ValveInterface):
@@ -133,7 +136,7 @@ class ModbusValve(ValveInterface):
         if open_ and self.state is not Lifecycle.ACTIVE:
             return Result.fail(f"modbus-plc valve: cannot open while {self.state}")
         if w.lost is not None:
-            w.desired["valve_open"] = False
+            w.set_command("valve_open", False)
             return Result.fail(
                 f"modbus-plc valve: link to the PLC lost ({w.lost}); the valve cannot be "
                 f"commanded: the PLC heartbeat watchdog closes the valve after "
@@ -159,6 +162,12 @@ class ModbusValve(ValveInterface):
             w.set_command(name, float(value))
         return OK
 
+    @property
+    def command_lead_s(self) -> float:
+        """How much earlier than planned a valve event should be written to reach the valve
+        on time (``valve_lead_s``: the measured round-trip p50, or as configured)."""
+        return self._be.valve_lead
+
     def simulated_open(self, t: float | None = None) -> bool | None:
         """Simulation only: whether paint really flows at the simulated PLC, for a simulated
         arm that lays film (at simulated time ``t`` in a lock-step run: the end of its
@@ -171,8 +180,7 @@ class ModbusValve(ValveInterface):
     def _on_error(self, reason: str) -> None:
         w = self._be.worker
         if w is not None:
-            w.desired["valve_open"] = False
-            w._kick.set()
+            w.set_command("valve_open", False)
 
 
 class ModbusCellIO(CellIOInterface):
@@ -430,9 +438,12 @@ class ModbusPlcBackend(Backend):
         if self.plc is not None:
             self.plc.advance_to(self._plc_time)
         if self.worker.running:
-            # lock-step: the exchange is part of the simulated step, but it gets no more host
-            # time than a real-time loop would give it before calling the snapshot stale
-            budget = self.options.max_snapshot_age_s
+            # lock-step: the exchange is part of the simulated step (simulated time stands
+            # still meanwhile); each request is bounded by timeout_s, so is the wait
+            o, w = self.options, self.worker
+            budget = o.lockstep_deadline_s
+            if budget is None:
+                budget = o.timeout_s * (len(w.commands) + len(w.blocks) + 1) + 1.0
             t0 = time.perf_counter()
             if not self.worker.step(self._plc_time, budget) and self.stall is None:
                 waited = time.perf_counter() - t0

@@ -49,6 +49,7 @@ log = logging.getLogger(__name__)
 #: PLC fault codes of the simulated program (docs/plc.md)
 FAULT_CODES = {0: "no fault", 1: "heartbeat watchdog tripped", 2: "valve position disagrees"}
 
+_TABLES = ("coil", "discrete_input", "holding_register", "input_register")
 _TABLE_OF_FC = {1: "coil", 5: "coil", 15: "coil", 2: "discrete_input", 4: "input_register"}
 _TABLE_OF_FC.update({fc: "holding_register" for fc in (3, 6, 16, 22, 23)})
 
@@ -307,6 +308,7 @@ class SimulatedPlc:
         self._hang: asyncio.Event | None = None
         self.address: tuple[str, int] | None = None
         self.killed = False
+        self.fired: list[tuple[float, str]] = []  # (PLC time, kind) of each applied fault
 
     # ------------------------------------------------------------------ clock
     def now(self) -> float:
@@ -361,6 +363,7 @@ class SimulatedPlc:
 
     def _apply(self, f: PlcFault) -> None:
         p = self.program
+        self.fired.append((self.now(), f.kind))
         log.warning("simulated PLC: fault %s at %.3f s", f.kind, self.now())
         if f.kind in ("no_answer", "slow_answers", "exception"):
             self._active[f.kind] = f
@@ -479,10 +482,14 @@ class SimulatedPlc:
         return None
 
     async def _scanner(self) -> None:
+        """Host clock: a scan every ``scan_period_s``. External clock: scans come from
+        :meth:`advance_to` and the requests only."""
+        if self.clock == "external":
+            await self._stop.wait()
+            return
         while not self._stop.is_set():
-            if self.clock == "host":
-                with self.lock:
-                    self._scan()
+            with self.lock:
+                self._scan()
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), self.options.scan_period_s)
 
@@ -553,6 +560,3 @@ class SimulatedPlc:
 
     def __exit__(self, *exc) -> None:
         self.stop()
-
-
-_TABLES: tuple[str, ...] = ("coil", "discrete_input", "holding_register", "input_register")
