@@ -118,10 +118,11 @@ class VirtualCell:
 
 
 def deploy(
-    config: Path, stage: str, *args: str, timeout: float = 300
+    config: Path, stage: str, *args: str, timeout: float = 300, virtual: bool = True
 ) -> subprocess.CompletedProcess:
+    where = ["--virtual"] if virtual else []
     return subprocess.run(
-        [sys.executable, "-m", "stack.cli", "deploy", str(config), stage, "--virtual", *args],
+        [sys.executable, "-m", "stack.cli", "deploy", str(config), stage, *where, *args],
         capture_output=True, text=True, timeout=timeout, env={**os.environ},
     )  # fmt: skip
 
@@ -330,6 +331,24 @@ def test_missing_devices_are_refused_at_check_one_line_each(tmp_path):
     fixes = [line for line in r.stdout.splitlines() if line.strip().startswith("fix:")]
     assert len(fixes) == len(bad)
     assert manifest(config)["stages"]["check"]["ok"] is False
+
+
+def test_the_real_cell_absent_is_refused_at_check_with_the_fixes(tmp_path):
+    """Without --virtual: no can0 here, nothing listening at the PLC's address."""
+    config = write_config(tmp_path)
+    data = yaml.safe_load(config.read_text())
+    data["hardware"]["valve"].update(host="127.0.0.1", port=_free_tcp_port(), reconnect_tries=1)
+    data["hardware"]["io"] = data["hardware"]["valve"]
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    r = deploy(config, "check", timeout=120, virtual=False)
+    assert r.returncode == 6, r.stdout + r.stderr
+    bad = [line for line in r.stdout.splitlines() if line.startswith("✗")]
+    assert any("CAN socketcan:can0" in line and "/sys/class/net" in line for line in bad)
+    assert any("PLC 127.0.0.1" in line and "reachable" in line for line in bad)
+    assert any("drives answer" in line and "cannot open CAN bus" in line for line in bad)
+    fixes = [line for line in r.stdout.splitlines() if line.strip().startswith("fix:")]
+    assert len(fixes) == len(bad)
+    assert manifest(config)["target"] == "real cell"
 
 
 @pytest.mark.parametrize(

@@ -19,9 +19,7 @@ import datetime as _dt
 import hashlib
 import importlib.metadata
 import math
-import os
 import platform
-import shutil
 import socket
 import subprocess
 import sys
@@ -501,9 +499,8 @@ def _fix_for(driver: str) -> str:
     return "see the driver's documentation"
 
 
-def _sdo(node, index: int, sub: int):
-    raw = node.sdo.upload(index, sub)
-    return raw
+def _sdo(node, index: int, sub: int) -> bytes:
+    return node.sdo.upload(index, sub)
 
 
 def _drive_items(be, facts: dict) -> list[Item]:
@@ -663,7 +660,9 @@ def reduced_speed_move(model, desc, q0, q1, period_s: float, tcp_mm_s: float,
     s = np.linspace(0.0, 1.0, 201)
     pts, _ = model.tcp_points_axes(q0 + np.outer(0.5 * (1 - np.cos(math.pi * s)), dq))
     dp_ds = np.linalg.norm(np.diff(pts, axis=0), axis=1).max() * (len(s) - 1)
-    duration = max(t_joint, t_acc, 0.9 * 0 + dp_ds * math.pi / 2 / (0.9 * tcp_mm_s * 1e-3), 0.2)
+    # peak of ds/dt is pi / (2 T): keep |dp/ds| * that under 90 % of the limit
+    t_tcp = dp_ds * math.pi / 2 / (0.9 * tcp_mm_s * 1e-3)
+    duration = max(t_joint, t_acc, t_tcp, 0.2)
     n = int(math.ceil(duration / period_s))
     T = n * period_s
     t = np.arange(n + 1) * period_s
@@ -995,12 +994,7 @@ def stage_run(dep: Deployment, printer=print) -> int:
     finally:
         code = _finish(dep, "run", started, steps, out, session)
         session.close()
-    _rename(out / "run.json.tmp", None)
     return code
-
-
-def _rename(a, b) -> None:
-    return None
 
 
 def _step_line(r: StepResult) -> str:
@@ -1376,10 +1370,3 @@ def stage_serve(dep: Deployment, printer=print, max_cycles: int | None = None,
         session.close()
     printer(f"serve: {len(cycles)} cycles, {ok_cycles} good; stopped by {entry['stopped_by']}")
     return int(code)
-
-
-def remove_tree(path: Path) -> None:
-    shutil.rmtree(path, ignore_errors=True)
-
-
-__all__ = ["Deployment", "Exit", "StageFailed", "check", "deploy_options", "os"]
