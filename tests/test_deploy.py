@@ -435,3 +435,54 @@ def test_virtual_cell_killed_mid_stroke_ends_in_a_safe_stop(tmp_path):
     text = " ".join([step["stop_reason"], *step["faults"]])
     assert "heartbeat" in text or "TPDO" in text or "PLC" in text, text
     assert_logs_complete(Path(_stage(config, "run")["dir"]))
+
+
+@pytest.mark.slow
+def test_serve_stops_on_a_fault_until_operator_reset(cell):
+    """A drive faults mid-stroke in cycle 1: result code 1 to the PLC, no cycle starts until
+    the operator reset; then cycle 2 is good."""
+    cell.request("line", part_present=True, cycle_start=False, operator_reset=False)
+    before = cell.request("status")["line"]["cycles_done"]
+    proc = deploy_background(cell.config, "serve", "--cycles", "2", "--idle-timeout", "90")
+    try:
+        deadline = time.monotonic() + 90
+        high, flip = False, 0.0
+        while cell.request("status")["line"]["cycles_done"] == before:  # start cycle 1
+            assert proc.poll() is None and time.monotonic() < deadline
+            if time.monotonic() > flip:  # cycle start pulsed until a cycle runs
+                high, flip = not high, time.monotonic() + 0.5
+                cell.request("line", cycle_start=high)
+            if cell.request("status")["plc"]["valve_flowing"]:
+                time.sleep(0.3)
+                cell.request("fault", kind="drive_fault", joint="joint_2", emcy_code=0x7305)
+                break
+            time.sleep(0.05)
+        while cell.request("status")["line"]["cycles_done"] == before:
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        line = cell.request("status")["line"]
+        assert line["results"][-1] == 1  # SAFE_STOP reported to the PLC
+        cell.request("line", cycle_start=False)
+        time.sleep(1.0)
+        cell.request("line", cycle_start=True)  # refused: not reset yet
+        time.sleep(2.0)
+        assert cell.request("status")["line"]["cycles_done"] == before + 1
+        assert not cell.request("status")["arm_enabled"]
+        cell.request("line", cycle_start=False, operator_reset=True)
+        time.sleep(1.0)
+        cell.request("line", operator_reset=False)
+        high = False
+        while proc.poll() is None and time.monotonic() < deadline + 120:
+            high = not high
+            cell.request("line", cycle_start=high)
+            time.sleep(0.5)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        cell.request("line", part_present=False, cycle_start=False, operator_reset=False)
+    assert proc.returncode == 1, out
+    assert cell.request("status")["line"]["results"][-2:] == [1, 0], out
+    serve = _stage(cell.config, "serve")
+    assert [c["result_code"] for c in serve["cycles"]] == [1, 0]
+    assert "7305" in " ".join(serve["cycles"][0]["steps"][-1]["faults"])

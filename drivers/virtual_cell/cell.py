@@ -320,11 +320,13 @@ class VirtualCell:
     def _paint_flowing(self) -> bool:
         return self.plc.valve_flowing()
 
-    def step(self) -> None:
-        """One control period of the plant (film, valve, E-stop timers included)."""
+    def step(self, on_sync: bool = True) -> None:
+        """One control period of the plant (film, valve, E-stop timers included); a SYNC
+        more than 3 periods after the last step counts as late."""
         with self.lock:
             now = time.monotonic()
-            if self._last_step is not None and now - self._last_step > 3 * self.period_s:
+            last = self._last_step
+            if on_sync and last is not None and 3 * self.period_s < now - last < QUIET_BUS_S:
                 self.late_steps += 1
                 self.max_late_s = max(self.max_late_s, now - self._last_step)
             self._last_step = now
@@ -343,7 +345,7 @@ class VirtualCell:
             stop.wait(period)
             last = self._last_step
             if last is None or time.monotonic() - last > QUIET_BUS_S:
-                self.step()
+                self.step(on_sync=False)
             self._supervise()
 
     def _supervise(self) -> None:

@@ -28,6 +28,7 @@ def run(args: argparse.Namespace) -> int:
     root = logging.getLogger()
     root.addHandler(handler)
     root.setLevel(logging.INFO)
+    logging.getLogger("canopen").setLevel(logging.WARNING)  # not every SDO transfer
     stop = threading.Event()
     received: list[str] = []
 

@@ -845,16 +845,16 @@ class CellSession:
         return None
 
     def recover(self) -> str | None:
-        """After a fault: reset the drivers and activate again; a reason if it fails."""
+        """After a fault: the drivers' fault reset, then deactivate / activate again (the
+        drives walk their state machine anew, fault reset included); a reason if it fails."""
         from stack.hal.interfaces import Lifecycle
 
         cell = self.cell
+        steps = [cell.reset]
         if cell.state is Lifecycle.ACTIVE:
-            r = cell.reset()
-            if not r:
-                return r.error
-            return None
-        for step in (cell.reset, cell.activate):
+            steps.append(cell.deactivate)
+        steps.append(cell.activate)
+        for step in steps:
             r = step()
             if not r:
                 return r.error
