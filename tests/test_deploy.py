@@ -486,3 +486,32 @@ def test_serve_stops_on_a_fault_until_operator_reset(cell):
     serve = _stage(cell.config, "serve")
     assert [c["result_code"] for c in serve["cycles"]] == [1, 0]
     assert "7305" in " ".join(serve["cycles"][0]["steps"][-1]["faults"])
+
+
+@pytest.mark.slow
+def test_fault_from_the_virtual_cell_config(tmp_path):
+    """virtual_cell.faults fire at_s after the drives were first enabled: the booth door
+    opens mid-program, the PLC de-energises the valve and the stack stops."""
+    reason = udp_multicast_unavailable(_free_udp_port())
+    if reason:
+        pytest.skip(reason)
+    config = write_config(tmp_path)
+    data = yaml.safe_load(config.read_text())
+    data["virtual_cell"]["start_q_deg"] = [0, 0, 0, 0, 45, 0]  # the program's start: no move
+    data["virtual_cell"]["faults"] = [{"kind": "door_open", "at_s": 6.0}]
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    vc = VirtualCell(config, tmp_path / "virtual_cell")
+    try:
+        vc.start()
+        r = deploy(config, "check")
+        assert r.returncode == 0, r.stdout + r.stderr
+        r = deploy(config, "run")
+        status = vc.request("status")
+    finally:
+        vc.stop()
+    assert r.returncode == 1, r.stdout + r.stderr
+    step = _stage(config, "run")["steps"][-1]
+    assert step["step"] == "program" and "door" in step["stop_reason"].lower(), step
+    assert not status["plc"]["door_closed"] and not status["plc"]["valve_flowing"]
+    events = json.loads((tmp_path / "virtual_cell" / "virtual_cell_events.json").read_text())
+    assert any(e["event"] == "fault injected" and e["fault"] == "door_open" for e in events)
