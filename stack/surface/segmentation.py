@@ -11,7 +11,9 @@ Algorithm (all on the paintable faces):
    area-weighted patch normal.
 3. Slivers (area < ``min_patch_area_m2``) are merged, smallest first, into the adjacent patch
    with the most similar mean normal; a sliver with no painted neighbour (an island, e.g. a
-   lone facet between unpainted walls) is left unpainted and reported in ``notes``.
+   pocket floor between unpainted walls) is left unpainted and reported in ``notes``.
+   When no patch reaches the minimum (a small part: every face smaller than the spray spot)
+   the part is painted by whole-part passes: one patch per spray side ("view"), noted.
 4. Overrides: ``labels`` (per-face patch ids, -1 = not painted) replace 1-3; ``target_count``
    merges the most similar adjacent pair (the pair whose union has the smallest worst-face
    deviation from its mean normal) until the count is reached; when there are too few
@@ -42,6 +44,11 @@ class SegmentationOptions:
     max_normal_deviation_deg: float = 45.0
     sharp_edge_deg: float = 30.0
     min_patch_area_m2: float = 0.005
+    #: a patch narrower than this (mean width 2 area / perimeter) between others is merged
+    #: into its most similar neighbour when the union stays within the normal deviation;
+    #: None = off. The planner passes the spray width: a strip narrower than the spot cannot
+    #: carry a raster of its own and starves or floods between its neighbours'.
+    min_patch_width_m: float | None = None
 
     def __post_init__(self):
         if not 0 < self.max_normal_deviation_deg <= 180:
@@ -52,6 +59,8 @@ class SegmentationOptions:
             raise ConfigError(f"sharp_edge_deg must be in (0, 180], got {self.sharp_edge_deg}")
         if not self.min_patch_area_m2 >= 0:
             raise ConfigError(f"min_patch_area_m2 must be >= 0, got {self.min_patch_area_m2}")
+        if self.min_patch_width_m is not None and not self.min_patch_width_m >= 0:
+            raise ConfigError(f"min_patch_width_m must be >= 0, got {self.min_patch_width_m}")
 
 
 @dataclass(frozen=True)
@@ -95,6 +104,9 @@ class Patches:
     seams: tuple[Seam, ...]
     options: SegmentationOptions
     notes: tuple[str, ...] = ()
+    #: every patch was smaller than the minimum: each patch is one view of the whole part
+    #: (faces facing one spray side, possibly disconnected), painted by straight passes
+    whole_part: bool = False
 
     def __len__(self) -> int:
         return len(self.patches)
@@ -109,18 +121,48 @@ class Patches:
         key = (min(a, b), max(a, b))
         return next((s for s in self.seams if s.patches == key), None)
 
-    def submesh(self, i: int, local_normals: bool = True) -> trimesh.Trimesh:
+    def core_faces(self, i: int) -> np.ndarray:
+        """The faces of patch ``i`` within ``max_normal_deviation_deg`` of its normal: what its
+        raster is laid on. Slivers merged into the patch across a sharp edge (a hole's wall, a
+        narrow bevel) are painted by those strokes' overspray, not followed by them."""
+        patch = self.patches[i]
+        cos_max = np.cos(np.radians(self.options.max_normal_deviation_deg))
+        core = patch.faces[self.workpiece.face_normals[patch.faces] @ patch.normal >= cos_max]
+        if self.workpiece.mesh.area_faces[core].sum() < 0.5 * patch.area_m2:
+            return patch.faces
+        return core
+
+    def wall_vertices(self, index: int | None = None) -> np.ndarray:
+        """Vertices where a painted face (of patch ``index``, or any) meets an unpainted face
+        rising from it (a concave edge sharper than 45 deg: a tray's or a pocket's wall).
+        The wall shadows oblique spray, so the raster lays a stroke along its foot."""
+        mesh = self.workpiece.mesh
+        fp, normals = self.face_patch, self.workpiece.face_normals
+        pairs = mesh.face_adjacency
+        concave = ~mesh.face_adjacency_convex
+        out = []
+        for x, y in ((pairs[:, 0], pairs[:, 1]), (pairs[:, 1], pairs[:, 0])):
+            mine = fp[x] >= 0 if index is None else fp[x] == index
+            steep = np.einsum("ij,ij->i", normals[x], normals[y]) < np.cos(np.radians(45.0))
+            out.append(mesh.face_adjacency_edges[mine & (fp[y] < 0) & concave & steep])
+        return np.unique(np.concatenate(out).ravel())
+
+    def submesh(self, i: int, local_normals: bool = True, core: bool = False) -> trimesh.Trimesh:
         """Patch ``i`` as its own mesh; ``metadata["vertex_index"]`` maps to workpiece vertices.
 
         With ``local_normals`` the vertex normals are re-weighted over this patch's faces only,
         so a seam vertex carries this patch's normal rather than a blend across the crease.
+        ``core`` keeps only :meth:`core_faces`.
         """
         mesh = self.workpiece.mesh
-        faces = mesh.faces[self.patches[i].faces]
+        faces = mesh.faces[self.core_faces(i) if core else self.patches[i].faces]
         used, inverse = np.unique(faces, return_inverse=True)
         sub = trimesh.Trimesh(mesh.vertices[used], inverse.reshape(-1, 3), process=False)
         if local_normals:
-            normals = angle_weighted_vertex_normals(sub)
+            source = self.core_faces(i) if core else self.patches[i].faces
+            normals = angle_weighted_vertex_normals(
+                sub, face_normals=self.workpiece.face_normals[source]
+            )
         else:
             normals = self.workpiece.vertex_normals[used]
         sub.vertex_normals = normals
@@ -160,10 +202,14 @@ def segment(
         graph = _FaceGraph(workpiece)
         face_patch = _grow_and_merge(graph, options, notes)
         if face_patch.max() < 0:
-            raise ConfigError(
-                f"{workpiece.source}: every patch is smaller than min_patch_area_m2 = "
-                f"{options.min_patch_area_m2:g}"
+            face_patch = _views(workpiece)
+            notes.append(
+                f"every patch is smaller than min_patch_area_m2 = {options.min_patch_area_m2:g}"
+                f": painted by whole-part passes, one set per view ({face_patch.max() + 1})"
             )
+            return _build(workpiece, face_patch, options, notes, whole_part=True)
+        if options.min_patch_width_m and target_count is None:
+            face_patch = _merge_narrow(graph, options, face_patch, notes)
         if target_count is not None:
             if int(target_count) != target_count or target_count < 1:
                 raise ConfigError(f"target_count must be a positive integer, got {target_count}")
@@ -186,11 +232,13 @@ class _FaceGraph:
         pairs = mesh.face_adjacency
         keep = self.paint[pairs[:, 0]] & self.paint[pairs[:, 1]]
         self.pairs = pairs[keep]
-        self.angles = mesh.face_adjacency_angles[keep]
+        n_a, n_b = wp.face_normals[self.pairs[:, 0]], wp.face_normals[self.pairs[:, 1]]
+        self.angles = np.arccos(np.clip(np.einsum("ij,ij->i", n_a, n_b), -1.0, 1.0))
         edges = mesh.face_adjacency_edges[keep]
         self.edge_len = np.linalg.norm(
             mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1
         )
+        self.perimeter = mesh.edges_unique_length[mesh.faces_unique_edges].sum(axis=1)
 
     def smooth_csr(self, sharp_deg: float) -> sp.csr_matrix:
         smooth = self.angles <= np.radians(sharp_deg)
@@ -309,6 +357,12 @@ def _patch_pairs(g: _FaceGraph, face_patch: np.ndarray):
     return uniq, np.bincount(inv.ravel(), g.edge_len[sel])
 
 
+def _views(wp: Workpiece) -> np.ndarray:
+    """Paintable faces grouped by the spray side they face most (one patch per view)."""
+    side = np.argmax(wp.face_normals @ wp.spray_side.T, axis=1)
+    return _compact(np.where(wp.paintable_faces, side, -1))
+
+
 def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
     face_patch = _compact(face_patch)
     while True:
@@ -328,21 +382,81 @@ def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
             break
         if not merged:
             islands = [p for p in small if not (pairs == p).any()]
-            if islands and notes is not None:
+            big = np.flatnonzero(area >= min_area)
+            if islands and len(big) and notes is not None:
                 notes.append(
                     f"{len(islands)} isolated sliver(s) below {min_area:g} m^2 left unpainted "
                     f"({area[islands].sum():.3g} m^2)"
                 )
-            face_patch[np.isin(face_patch, islands)] = -1
+            if islands and len(big):
+                face_patch[np.isin(face_patch, islands)] = -1
+            elif islands:  # nothing big: the caller paints the whole part by views
+                face_patch[:] = -1
             return _compact(face_patch)
         face_patch = _compact(face_patch)
+
+
+def _merge_narrow(g: _FaceGraph, opt: SegmentationOptions, face_patch, notes) -> np.ndarray:
+    """Merge strips narrower than ``min_patch_width_m`` into a neighbour, narrowest first: the
+    one sharing the longest seam, then the largest, whose union with the strip keeps every
+    face within the normal deviation of the union's mean normal."""
+    cos_max = np.cos(np.radians(opt.max_normal_deviation_deg))
+    merged = []
+    tried: set[int] = set()
+    while True:
+        area, nsum = _patch_stats(g, face_patch)
+        pairs, seam_len = _patch_pairs(g, face_patch)
+        painted = face_patch >= 0
+        k = len(area)
+        outline = np.bincount(face_patch[painted], g.perimeter[painted], minlength=k)
+        same = (face_patch[g.pairs[:, 0]] == face_patch[g.pairs[:, 1]]) & (
+            face_patch[g.pairs[:, 0]] >= 0
+        )
+        inside = np.bincount(face_patch[g.pairs[same, 0]], g.edge_len[same], minlength=k)
+        width = 2.0 * area / np.maximum(outline - 2.0 * inside, 1e-12)
+        done = False
+        for p in np.argsort(width):
+            if width[p] >= opt.min_patch_width_m:
+                break
+            key = int(face_patch[np.flatnonzero(face_patch == p)[0]])
+            touch = (pairs == p).any(axis=1)
+            if not touch.any() or key in tried:
+                continue
+            others = pairs[touch].sum(axis=1) - p
+            # the neighbour sharing the longest seam (then the largest) whose union with the
+            # strip stays within the deviation: the strip becomes the margin of its raster
+            best = None
+            for j in np.lexsort((-area[others], -seam_len[touch])):
+                q = int(others[j])
+                union = (face_patch == p) | (face_patch == q)
+                if np.all(g.normals[union] @ _unit(nsum[p] + nsum[q]) >= cos_max - 1e-9):
+                    best = q
+                    break
+            if best is not None:
+                merged.append((float(width[p]), float(area[p])))
+                face_patch = _compact(np.where(face_patch == p, best, face_patch))
+                done = True
+            if done:
+                break
+            tried.add(key)
+        if not done:
+            break
+    if merged and notes is not None:
+        notes.append(
+            f"{len(merged)} strip patch(es) narrower than {opt.min_patch_width_m * 1e3:.0f} mm "
+            f"(the spray width; {', '.join(f'{w * 1e3:.0f} mm' for w, _ in merged)}) merged "
+            "into a neighbour"
+        )
+    return face_patch
 
 
 def _reach_count(g, opt, face_patch, target, notes) -> np.ndarray:
     dev = opt.max_normal_deviation_deg
     while face_patch.max() + 1 < target and dev > 5.0:
         dev *= 0.75
-        tighter = SegmentationOptions(dev, opt.sharp_edge_deg, opt.min_patch_area_m2)
+        tighter = SegmentationOptions(
+            dev, opt.sharp_edge_deg, opt.min_patch_area_m2, opt.min_patch_width_m
+        )
         face_patch = _grow_and_merge(g, tighter)
     have = int(face_patch.max()) + 1
     if have < target:
@@ -382,7 +496,7 @@ def _compact(face_patch: np.ndarray) -> np.ndarray:
     return out
 
 
-def _build(wp: Workpiece, face_patch, opt, notes) -> Patches:
+def _build(wp: Workpiece, face_patch, opt, notes, whole_part: bool = False) -> Patches:
     mesh = wp.mesh
     areas = mesh.area_faces
     painted = face_patch >= 0
@@ -398,7 +512,8 @@ def _build(wp: Workpiece, face_patch, opt, notes) -> Patches:
     sel = (la != lb) & (la >= 0) & (lb >= 0)
     key = np.column_stack([np.minimum(la[sel], lb[sel]), np.maximum(la[sel], lb[sel])])
     seam_edges = mesh.face_adjacency_edges[sel]
-    seam_angles = mesh.face_adjacency_angles[sel]
+    na, nb = wp.face_normals[pairs[sel, 0]], wp.face_normals[pairs[sel, 1]]
+    seam_angles = np.arccos(np.clip(np.einsum("ij,ij->i", na, nb), -1.0, 1.0))
 
     order = np.argsort(face_patch, kind="stable")
     start = np.searchsorted(face_patch[order], np.arange(k + 1))
@@ -442,7 +557,9 @@ def _build(wp: Workpiece, face_patch, opt, notes) -> Patches:
                     angle_deg=float(np.degrees(np.arccos(np.clip(normals[a] @ normals[b], -1, 1)))),
                 )
             )
-    return Patches(wp, face_patch, tuple(patches), tuple(seams), opt, tuple(notes))
+    if whole_part:
+        seams = []  # views overlap in space, they do not share seams to tune
+    return Patches(wp, face_patch, tuple(patches), tuple(seams), opt, tuple(notes), whole_part)
 
 
 def _chain(edges: np.ndarray) -> tuple[np.ndarray, ...]:
