@@ -1189,15 +1189,19 @@ def stage_dry_run(dep: Deployment, printer=print) -> int:
 
 def _compare(dep: Deployment, traj, r: StepResult, film_path: Path, film_stats: dict) -> dict:
     """Film (virtual cell vs plan, at the same points), tracking and valve time."""
-    from stack.jobs.paths import plan_paths
-    from stack.jobs.run import predicted_film
+    from stack.jobs.paths import check_coating, plan_paths
+    from stack.jobs.plan import planned_spray_program
     from stack.motion.robot import build_robot_model
 
     cfg = dep.cfg
     paths = plan_paths(cfg, dep.base)
     model = build_robot_model(dep.robot(), base_pose=dep.base_pose(),
                               workpiece=paths.workpiece.mesh)  # fmt: skip
-    planned = predicted_film(paths, traj, model)
+    program = planned_spray_program(
+        model, traj.time_s, traj.q, traj.valve_events, traj.valve_delays
+    )
+    c = check_coating(paths, program)  # the plan's prediction at the virtual cell's points
+    planned = np.concatenate([c.vertex_film_um, c.sample_film_um])
     got = np.load(film_path)["film_um"]
     out: dict = {"disagree": [], "lines": []}
     if got.shape != planned.shape:
