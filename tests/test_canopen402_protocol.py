@@ -426,6 +426,7 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
          "--ready-file", str(ready)],
         env={**os.environ},
     )  # fmt: skip
+    master = None
     try:
         deadline = time.monotonic() + 20
         while not ready.exists():
@@ -436,8 +437,11 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
         master = Cia402Master(
             can.Bus(interface="udp_multicast", channel=channel, port=UDP_PORT),
             joints,
-            # a shared 2-core VM: allow a few late cycles across processes
-            MasterSettings(period_s=P, bitrate=1_000_000, heartbeat_ms=500, tpdo_max_age_cycles=10),
+            # a shared 2-core VM stalls a process for up to ~0.1 s now and then: supervise
+            # with margins here (the supervision itself is tested in simulated time above)
+            MasterSettings(
+                period_s=P, bitrate=1_000_000, heartbeat_ms=1000, tpdo_max_age_cycles=50
+            ),
             trace,
         )
         master.configure()
@@ -480,7 +484,8 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
         syncs = [m for m in frames if m.arbitration_id == 0x80]
         assert syncs and not any(m.is_rx for m in syncs)  # udp_multicast echoes: not traced
         assert len([m for m in frames if m.arbitration_id == 0x181]) >= len(syncs) - 5
-        master.close()
     finally:
+        if master is not None:
+            master.close()
         proc.terminate()
         proc.wait(10)
