@@ -246,13 +246,14 @@ def test_plan_warnings_name_the_cause():
         "thickness_um": {**film, "samples": 200},
         "thickness_um_ideal_path": good,
         "strokes": 10,
+        "speed_mm_s": 900.0,
         "joint_limits_ok": True,
         "timing": {"speed_issues": [issue], "warnings": []},
     }
     (w,) = plan_warnings(report, cfg, 90.0)
     assert w.startswith(
         "film: only 20.0 % of 200 points within 50 ± 10 µm (mean 80.0, min 70.0, max 90.0 µm; "
-        "--min-in-tolerance 90 %): 1 of 10 strokes were painted slower than the 900 mm/s this "
+        "--min-in-tolerance 90 %): 1 of 10 strokes were painted slower than the raster speed 900 mm/s this "
         "film needs (reachable 450 mm/s), so their film is up to 2x thicker; lower the flow "
         "(paint.params.peak_rate_um_s) or raise paint.target_um so the gun speed is reachable"
     )
@@ -270,7 +271,8 @@ def test_plan_warnings_name_the_cause():
     report["joint_limits_ok"] = False
     film_w, limits_w, _ = plan_warnings(report, cfg, 90.0)
     assert "the strokes miss it before timing too (20.0 % on the ideal path)" in film_w
-    assert limits_w == "the timed trajectory violates joint limits (see joints.png)"
+    assert limits_w.startswith("the timed trajectory violates joint limits (see joints.png)")
+    assert "planner.ik.joint_limit_margin_rad" in limits_w and "spraystack place" in limits_w
 
 
 THIN_FILM = {  # plate.yaml with a 2 µm film: its 9.3 m/s gun speed is far out of reach
@@ -319,7 +321,10 @@ def test_infeasible_paint_spec_is_loud(thin_film_plans):
     assert warning.startswith(
         "spraystack plan: WARNING: film: only 0.0 % of 200 points within 2 ± 1 µm (mean "
     )
-    assert "10 of 10 strokes were painted slower than the 9269 mm/s this film needs" in warning
+    assert (
+        "10 of 10 strokes were painted slower than the raster speed 9269 mm/s this film needs"
+        in warning
+    )
     assert warning.endswith(
         "x thicker; lower the flow (paint.params.peak_rate_um_s) or raise paint.target_um so "
         "the gun speed is reachable"
