@@ -207,13 +207,22 @@ def test_ros_style_urdf_plans_and_runs_unedited(tmp_path):
         cwd=ROOT,
     )
     assert run.returncode == 0, run.stderr
-    warned = [x for x in run.stderr.splitlines() if x.startswith("spraystack run: WARNING:")]
-    assert any(x.startswith("spraystack run: WARNING: plan: film: only") for x in warned), warned
-    assert any("WARNING: film (simulated): only" in x for x in warned), warned
     r = json.loads(run.stdout)
     assert r["completed"] is True and r["robot"]["name"] == "ros_arm"
     assert max(r["max_following_error_rad"].values()) < 0.01
     assert urdf.read_bytes() == before  # the user's file is never edited
+    from stack.jobs.outdir import check_output_directory
+
+    # every file plan and run wrote is one of theirs: the next plan / run may replace them
+    check_output_directory(tmp_path / "plan", "plan")
+    check_output_directory(tmp_path / "run", "run")
+
+
+def test_a_plan_output_is_recognised_as_one(plate_plan):
+    from stack.jobs.outdir import check_output_directory
+
+    out, _ = plate_plan
+    assert check_output_directory(out, "plan") == out.resolve()
 
 
 def test_unreachable_cell_fails_early_saying_where_and_why(tmp_path):
@@ -383,3 +392,18 @@ def test_ctrl_c_while_planning_says_so_in_one_line(tmp_path):
     lines = [x for x in err.read_text().replace("\r", "\n").splitlines() if x.strip()]
     assert lines[-1] == "spraystack plan: interrupted", lines[-3:]
     assert not (tmp_path / "o").exists()
+
+
+def test_run_repeats_the_plans_warnings(tmp_path):
+    from stack.cli.plan import load_cell
+    from stack.cli.run import run_warnings
+
+    cfg, _ = load_cell(PLATE_CELL)
+    (tmp_path / "plan").mkdir()
+    (tmp_path / "plan" / "report.json").write_text(json.dumps(_report()))
+    film = {"within_tolerance_fraction": 0.0, "samples": 200, "mean": 5.0, "min": 0.0, "max": 9.0}
+    lines = run_warnings({"thickness_um": {"simulated": film}}, cfg, tmp_path, None)
+    assert lines[0].startswith("plan: film: only 50.0 % of 200 points"), lines
+    assert lines[1].startswith("plan: the timed trajectory violates joint limits"), lines
+    assert lines[2].startswith("film (simulated): only 0.0 % of 200 points within 50 ± 10"), lines
+    assert run_warnings({"thickness_um": {}}, cfg, tmp_path / "none", None) == []
