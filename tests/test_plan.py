@@ -266,11 +266,11 @@ def test_warnings_name_the_fix_and_which_speed_is_which():
         {"target_speed_m_s": 0.927, "reachable_speed_m_s": 0.60, "limiting": "x"},
     ]
     film, limits = plan_warnings(_report(speed_issues=slowed), cfg, 90.0)
-    assert "slower than their target speeds (raster speed 371 mm/s, up to 927 mm/s where " in film
+    assert "slower than their target speeds (371 mm/s raster speed, up to 927 mm/s where " in film
     assert "planner.ik.joint_limit_margin_rad (now 0.02)" in limits
     assert "robot.base_pose; `spraystack place` searches one" in limits
     film, _ = plan_warnings(_report(speed_issues=slowed[:1]), cfg, 90.0)
-    assert "slower than the raster speed 371 mm/s this film needs" in film
+    assert "slower than the 371 mm/s this film needs" in film
 
 
 def test_empty_config_is_refused(tmp_path):

@@ -270,7 +270,8 @@ def test_plan_warnings_name_the_cause():
     report["joint_limits_ok"] = False
     film_w, limits_w, _ = plan_warnings(report, cfg, 90.0)
     assert "the strokes miss it before timing too (20.0 % on the ideal path)" in film_w
-    assert limits_w == "the timed trajectory violates joint limits (see joints.png)"
+    assert limits_w.startswith("the timed trajectory violates joint limits (see joints.png): ")
+    assert "planner.ik.joint_limit_margin_rad" in limits_w  # and the fix (issue 9)
 
 
 THIN_FILM = {  # plate.yaml with a 2 µm film: its 9.3 m/s gun speed is far out of reach

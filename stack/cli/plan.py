@@ -73,11 +73,11 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
             )
             # a longer lead-in helps an acceleration-limited stroke that is a little short
             lead = want / lo < 1.5 and any("lead-in" in i.get("limiting", "") for i in slowed)
-            raster = report["speed_mm_s"]
+            raster = report.get("speed_mm_s")
             speeds = (
-                f"the raster speed {raster:.0f} mm/s"
-                if 1e3 * want <= 1.02 * raster
-                else f"their target speeds (raster speed {raster:.0f} mm/s, up to "
+                f"the {1e3 * want:.0f} mm/s"
+                if raster is None or 1e3 * want <= 1.02 * raster
+                else f"their target speeds ({raster:.0f} mm/s raster speed, up to "
                 f"{1e3 * want:.0f} mm/s where seam tuning speeds the gun up)"
             )
             text += (
