@@ -246,7 +246,10 @@ class RobotConfig(_Section):
 
 
 class TTOIConfig(_Section):
-    method: Literal["aco", "paper-aco", "exact", "greedy", "ga", "index", "lkh"] = "aco"
+    method: Literal["ils", "aco", "paper-aco", "exact", "greedy", "ga", "index", "lkh"] = "ils"
+    # robot_time: also order by estimated robot move time (IK at the stroke ends, joint
+    # trapezoids) and keep whichever order times shorter; distance: TCP air-move length only
+    cost: Literal["distance", "robot_time"] = "robot_time"
     granularity: Literal["stroke", "patch"] = "stroke"
     seed: int = 0
     # the search budget: same seed + iterations = same tour on any machine (None: solver
@@ -402,6 +405,20 @@ class CellConfig(PathsConfig):
     executor: ExecutorConfig = ExecutorConfig()
     sim: SimConfig = Field(default_factory=SimConfig)
     hardware: HardwareConfig | None = None
+    # `spraystack deploy` settings (stack.jobs.deploy.DeployOptions) and what the virtual cell
+    # replaces of hardware: (drivers.virtual_cell.options.VirtualCellOptions); typed below
+    deploy: dict[str, Any] = {}
+    virtual_cell: dict[str, Any] | None = None
+
+    @model_validator(mode="after")
+    def _typed_deploy_sections(self) -> CellConfig:
+        from drivers.virtual_cell.options import virtual_cell_options
+        from stack.jobs.deploy import deploy_options
+
+        deploy_options(self)
+        if self.virtual_cell is not None:
+            virtual_cell_options(self)
+        return self
 
     def devices(self) -> dict[str, DeviceConfig]:
         """The driver of each device: ``hardware:``, or the ``sim:`` shorthand."""
