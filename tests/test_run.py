@@ -302,3 +302,17 @@ def test_an_edited_trajectory_is_predicted_again(tmp_path, plate_run):
     traj.q[1:-1] += 1e-7  # a different trajectory (well within every check)
     write_trajectory(plan, traj)
     assert FilmPoints.load(plan, load_trajectory(plan)) is None
+
+
+def test_run_reports_paint_used_and_transfer_efficiency(plate_run):
+    """Transfer efficiency of the simulated gun next to the plan's: the same program on the
+    same part lays the same paint, and a flat plate painted one spray radius past its edges
+    keeps well under all of what was sprayed."""
+    _, r = plate_run
+    planned, simulated = r["paint"]["planned"], r["paint"]["simulated"]
+    assert 0.3 < simulated["transfer_efficiency"] < 0.95
+    assert simulated["transfer_efficiency"] == pytest.approx(
+        planned["transfer_efficiency"], rel=0.02
+    )
+    assert simulated["film_on_part_ml"] == pytest.approx(planned["film_on_part_ml"], rel=0.01)
+    assert simulated["paint_used_ml"] >= simulated["film_sprayed_ml"] > 0

@@ -233,6 +233,9 @@ def commission(
                 "paint_flowing_simulated": spray_time,
             },
             "thickness_um": thickness,
+            "paint": _paint_use(
+                cfg, traj, workpiece, points, deposition, planned, film, spray_time
+            ),
             "executor": summary.to_json(),
             "seconds": {k: round(v, 3) for k, v in seconds.items()},
         }
@@ -241,6 +244,41 @@ def commission(
         report["files"] = sorted(written | {"run.json"})
         write_json_atomic(out / "run.json", report)
     return RunResult(summary, report, out)
+
+
+def _paint_use(cfg, traj, workpiece, points, deposition, planned, film, spray_time) -> dict:
+    """Paint on the part against paint sprayed (transfer efficiency), for the plan and for
+    what the simulated gun laid: film volume from the painted vertices, each standing for a
+    third of its painted faces (1 µm over 1 m² is 1 mL); sprayed = flow x paint time."""
+    mesh = workpiece.mesh
+    faces = np.asarray(points.painted_faces, int)
+    share = np.zeros(len(mesh.vertices))
+    np.add.at(
+        share, np.asarray(mesh.faces)[faces].ravel(), np.repeat(mesh.area_faces[faces] / 3, 3)
+    )
+    area = share[points.vertex_ids]
+    flow = deposition.flow_um_m2_s()
+    solids = cfg.coating.volume_solids
+
+    def use(film_um, paint_s):
+        sprayed = flow * paint_s
+        on_part = float(np.dot(area, film_um[: points.n_vertices]))
+        return {
+            "film_on_part_ml": on_part,
+            "film_sprayed_ml": sprayed,
+            "transfer_efficiency": on_part / sprayed if sprayed > 0 else 0.0,
+            "paint_used_ml": sprayed / solids,
+        }
+
+    # paint flows from each open command + open delay to its close command + close delay
+    d = traj.valve_delays
+    opens = sum(1 for e in traj.valve_events if e.open)
+    planned_s = float(np.count_nonzero(traj.valve_open)) * traj.control_period_s
+    planned_s -= opens * (d.open_s - d.close_s)
+    out = {"planned": use(planned, planned_s), "volume_solids": solids}
+    if film is not None and spray_time is not None:
+        out["simulated"] = use(film, spray_time)
+    return out
 
 
 def _approach_check(model, clearance_m: float):
