@@ -324,3 +324,28 @@ def test_a_robots_folder_in_the_working_directory_shadows_nothing(tmp_path):
         cwd=tmp_path,
     )
     assert res.returncode == 0 and "cell YAML" in res.stdout, res.stderr
+
+
+def test_a_drivers_folder_in_the_working_directory_shadows_no_driver(tmp_path):
+    """`python -m stack.cli` from a folder holding its own `drivers` package still loads the
+    installed fieldbus drivers (the entry points name `drivers.*`)."""
+    import subprocess
+    import sys
+
+    (tmp_path / "drivers").mkdir()
+    (tmp_path / "drivers" / "__init__.py").write_text("raise ImportError('the user folder')\n")
+    cfg = tmp_path / "cell.yaml"
+    cfg.write_text(
+        "hardware:\n  arm: {driver: canopen-402, no_such_key: 1}\n"
+        "  valve: {driver: fake}\n  io: {driver: fake}\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "plan", str(cfg), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert res.returncode == 2, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert "hardware.arm.bus: Field required" in last, last  # the real driver's options
+    assert "cannot be loaded" not in last and "user folder" not in res.stderr
