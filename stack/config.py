@@ -435,20 +435,16 @@ class CellConfig(PathsConfig):
         if self.hardware is not None and "sim" in self.model_fields_set:
             raise ConfigError("sim: give either hardware: (a driver per device) or sim:, not both")
         from stack.motion.timing import TimingOptions
-        from stack.sim.options import period_fits_step
 
-        for role, device in self.devices().items():
-            step = getattr(device.options, "time_step_s", None)
-            if device.driver != "drake-sim" or step is None:
+        for role, device in self.devices().items():  # a driver that constrains the period
+            check = getattr(device.options, "control_period_problem", None)
+            if check is None:
                 continue
             timing = options_from(TimingOptions, self.planner.timing, "planner.timing")
             period = timing.control_period_s
-            if not period_fits_step(period, step):
-                key = "sim.time_step_s" if self.hardware is None else f"hardware.{role}.time_step_s"
-                raise ConfigError(
-                    f"planner.timing.control_period_s: {period} s is not an integer multiple of "
-                    f"{key} ({step} s)"
-                )
+            problem = check(period, "sim" if self.hardware is None else f"hardware.{role}")
+            if problem:
+                raise ConfigError(f"planner.timing.control_period_s: {period} s {problem}")
         return self
 
 

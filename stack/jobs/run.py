@@ -85,7 +85,6 @@ def commission(
     progress: bool = False,
 ) -> RunResult:
     from stack.motion.robot import build_robot_model, load_robot_description
-    from stack.sim.options import period_fits_step
 
     seconds: dict[str, float] = {}
     devices = cfg.devices()  # typed and checked when the config was parsed
@@ -115,13 +114,11 @@ def commission(
             points = FilmPoints.of(paths, check, traj)
             seconds["prediction"] = time.perf_counter() - t0p
     seconds["plan"] = time.perf_counter() - t0
-    for device in devices.values():
-        step = getattr(device.options, "time_step_s", None)
-        if device.driver == "drake-sim" and not period_fits_step(traj.control_period_s, step):
-            raise ConfigError(
-                f"trajectory control period {traj.control_period_s} s is not an integer "
-                f"multiple of sim.time_step_s ({step} s)"
-            )
+    for device in devices.values():  # a driver that constrains the period says so
+        check = getattr(device.options, "control_period_problem", None)
+        problem = check(traj.control_period_s) if check else None
+        if problem:
+            raise ConfigError(f"trajectory control period {traj.control_period_s} s {problem}")
     with RunDirectory(out) as run_dir:
         if plan is not None:
             (out / "plan").mkdir()

@@ -92,6 +92,13 @@ class DrakeSimOptions(BaseModel):
             self.sim_options()
         return self
 
+    def control_period_problem(self, period_s: float, key: str = "sim") -> str | None:
+        """Why a control period does not suit this simulator (it steps a whole number of
+        plant steps per period), or None. Drivers with such a constraint offer this method."""
+        if period_fits_step(period_s, self.time_step_s):
+            return None
+        return f"is not an integer multiple of {key}.time_step_s ({self.time_step_s} s)"
+
     def sim_options(self, replay: bool = True, realtime: bool = False) -> SimOptions:
         """The simulator's options (checked: one-line errors naming ``sim.options.<key>``)."""
         from stack.config import options_from, sim_faults
