@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import ClassVar
 
@@ -37,6 +36,7 @@ from stack.hal.interfaces import (
     Lifecycle,
     Result,
 )
+from stack.motion.plant import urdf_position_limits
 
 from .faults import BusWriteError
 from .master import Cia402Master, JointDrive, MasterSettings, Refused
@@ -46,16 +46,6 @@ from .statemachine import State
 from .trace import BusTrace
 
 TRACE_NAME = "bus_trace.log"
-
-
-def urdf_position_limits(urdf_path: Path) -> dict[str, tuple[float, float]]:
-    """Joint position limits (rad) from a URDF, by joint name."""
-    out = {}
-    for joint in ET.parse(urdf_path).getroot().iter("joint"):
-        limit = joint.find("limit")
-        if limit is not None and "lower" in limit.attrib and "upper" in limit.attrib:
-            out[joint.get("name")] = (float(limit.get("lower")), float(limit.get("upper")))
-    return out
 
 
 class _FaultyBus:
@@ -241,16 +231,8 @@ class CanOpen402Backend(Backend):
         missing = [n for n in names if n not in options.joints]
         if missing:
             raise ConfigError(f"hardware.arm.joints: no drive for {', '.join(missing)}")
-        urdf = urdf_position_limits(desc.urdf_path)
-        lower, upper = [], []
-        for k, name in enumerate(names):
-            lo, hi = urdf.get(name, (-math.pi, math.pi))
-            if desc.position_lower is not None:
-                lo = max(lo, float(desc.position_lower[k]))
-            if desc.position_upper is not None:
-                hi = min(hi, float(desc.position_upper[k]))
-            lower.append(lo)
-            upper.append(hi)
+        # drives need finite software limits: ±pi where the URDF gives none
+        lower, upper = (a.tolist() for a in urdf_position_limits(desc, missing=math.pi))
         joints = []
         for k, name in enumerate(names):
             o = options.joints[name]

@@ -13,8 +13,6 @@ at run time with :meth:`FakeBackend.inject`.
 
 from __future__ import annotations
 
-import math
-import xml.etree.ElementTree as ET
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -34,6 +32,7 @@ from stack.hal.interfaces import (
     ValveInterface,
     ValveState,
 )
+from stack.motion.plant import urdf_position_limits
 
 
 class FakeFault(BaseModel):
@@ -55,22 +54,6 @@ class FakeOptions(BaseModel):
     valve_close_delay_s: float | None = Field(None, ge=0)
     start: Literal["trajectory", "home"] = "trajectory"
     faults: list[FakeFault] = []
-
-
-def urdf_position_limits(urdf_path, joint_names) -> tuple[np.ndarray, np.ndarray]:
-    """``<limit lower upper>`` of the named joints (±inf where absent)."""
-    root = ET.parse(urdf_path).getroot()
-    found = {}
-    for joint in root.iter("joint"):
-        lim = joint.find("limit")
-        if lim is not None:
-            found[joint.get("name")] = (
-                float(lim.get("lower", "-inf")),
-                float(lim.get("upper", "inf")),
-            )
-    lower = np.array([found.get(j, (-math.inf, math.inf))[0] for j in joint_names])
-    upper = np.array([found.get(j, (-math.inf, math.inf))[1] for j in joint_names])
-    return lower, upper
 
 
 class FakeArm(ArmInterface):
@@ -232,10 +215,7 @@ class FakeBackend(Backend):
         super().__init__(name="fake", robot_id=robot.robot_id.to_dict(), cell_id=cell_id)
         self.opt = options or FakeOptions()
         names = tuple(robot.joint_names)
-        lower, upper = urdf_position_limits(robot.urdf_path, names)
-        if robot.position_lower is not None:
-            lower = np.maximum(lower, robot.position_lower)
-            upper = np.minimum(upper, robot.position_upper)
+        lower, upper = urdf_position_limits(robot)
         limits = JointLimits(lower, upper, robot.velocity_limits, robot.acceleration_limits)
         q0 = robot.home if initial_q is None else np.asarray(initial_q, float)
         gun = robot.gun

@@ -479,17 +479,17 @@ class CellBackend(Backend):
         return ()  # the drivers own their parts
 
     def _configure_device(self) -> Result | None:
-        return self._all("configure", self.drivers)
+        return _each(self.drivers, "configure")
 
     def _activate_device(self) -> Result | None:
-        return self._all("activate", self.drivers)
+        return _each(self.drivers, "activate")
 
     def _deactivate_device(self) -> Result | None:
         errors = [r.error for d in reversed(self.drivers) if not (r := d.deactivate())]
         return Result.fail("; ".join(errors)) if errors else OK
 
     def _cleanup_device(self) -> Result | None:
-        return self._all("cleanup", self.drivers)
+        return _each(self.drivers, "cleanup")
 
     def _reset_device(self) -> Result | None:
         for d in self.drivers:
@@ -507,13 +507,6 @@ class CellBackend(Backend):
         for d in reversed(self.drivers):
             with contextlib.suppress(Exception):
                 d.close()
-
-    def _all(self, method: str, drivers) -> Result:
-        for d in drivers:
-            r = getattr(d, method)()
-            if not r:
-                return r
-        return OK
 
     def cycle(self, t: float, period: float) -> Result:
         if self.state is not Lifecycle.ACTIVE:

@@ -26,6 +26,7 @@ from stack.jobs.paths import check_coating, deposition_model, load_part, plan_pa
 from stack.jobs.plan import (
     FilmPoints,
     cell_identity,
+    paint_flow,
     plan_cell,
     planned_spray_program,
     robot_yaml,
@@ -267,11 +268,9 @@ def _paint_use(cfg, traj, workpiece, points, deposition, planned, film, spray_ti
             "paint_used_ml": sprayed / solids,
         }
 
-    # paint flows from each open command + open delay to its close command + close delay
-    d = traj.valve_delays
-    opens = sum(1 for e in traj.valve_events if e.open)
-    planned_s = float(np.count_nonzero(traj.valve_open)) * traj.control_period_s
-    planned_s -= opens * (d.open_s - d.close_s)
+    # the planned paint time: each open command + its delay to each close command + its delay
+    flowing = paint_flow(traj.time_s, traj.valve_events, traj.valve_delays)
+    planned_s = float(np.count_nonzero(flowing)) * traj.control_period_s
     out = {"planned": use(planned, planned_s), "volume_solids": solids}
     if film is not None and spray_time is not None:
         out["simulated"] = use(film, spray_time)

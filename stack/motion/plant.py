@@ -111,6 +111,27 @@ def urdf_effort_limits(urdf_path: Path) -> dict[str, float]:
     return out
 
 
+def urdf_position_limits(desc, missing: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
+    """``<limit lower upper>`` (rad) of the robot's joints in ``desc.joint_names`` order,
+    narrowed by robot.yaml's ``position_deg``; ``±missing`` where the URDF gives none. No
+    Drake: for drivers that need the limits before (or without) a plant."""
+    import xml.etree.ElementTree as ET
+
+    found = {}
+    for joint in ET.parse(desc.urdf_path).getroot().iter("joint"):
+        lim = joint.find("limit")
+        if lim is not None and "lower" in lim.attrib and "upper" in lim.attrib:
+            found[joint.get("name")] = (float(lim.get("lower")), float(lim.get("upper")))
+    names = desc.joint_names
+    lower = np.array([found.get(j, (-missing, missing))[0] for j in names], float)
+    upper = np.array([found.get(j, (-missing, missing))[1] for j in names], float)
+    if desc.position_lower is not None:
+        lower = np.maximum(lower, desc.position_lower)
+    if desc.position_upper is not None:
+        upper = np.minimum(upper, desc.position_upper)
+    return lower, upper
+
+
 def _obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
     lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
