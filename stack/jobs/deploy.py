@@ -860,6 +860,23 @@ class CellSession:
                 return r.error
         return None
 
+    def move_then_run(self, traj, out: Path, steps: list, printer=None) -> StepResult | None:
+        """Move to the program's start (if not there), then run it unless the move failed;
+        every step goes into ``steps`` (and to ``printer``). The program's result, or None
+        when it was not run."""
+        r = self.move_to("move to start", traj.q[0], out / "move_to_start")
+        if r is not None:
+            steps.append(r)
+            if printer:
+                printer(_step_line(r))
+            if r.exit_code != Exit.OK:
+                return None
+        r = self.execute("program", traj, out)
+        steps.append(r)
+        if printer:
+            printer(_step_line(r))
+        return r
+
     def execute(self, name: str, traj, out: Path, realtime: bool = True) -> StepResult:
         from stack.hal.executor import Executor, PreflightError
         from stack.jobs.run import executor_options
@@ -983,14 +1000,7 @@ def stage_run(dep: Deployment, printer=print) -> int:
     steps: list[StepResult] = []
     session = CellSession(dep, traj, out)
     try:
-        r = session.move_to("move to start", traj.q[0], out / "move_to_start")
-        if r is not None:
-            steps.append(r)
-            printer(_step_line(r))
-        if r is None or r.exit_code == Exit.OK:
-            r = session.execute("program", traj, out)
-            steps.append(r)
-            printer(_step_line(r))
+        session.move_then_run(traj, out, steps, printer)
     finally:
         code = _finish(dep, "run", started, steps, out, session)
         session.close()
@@ -1154,14 +1164,8 @@ def stage_dry_run(dep: Deployment, printer=print) -> int:
         request(port, "film_reset")
         session = CellSession(dep, traj, out)
         try:
-            r = session.move_to("move to start", traj.q[0], out / "move_to_start")
+            r = session.move_then_run(traj, out, steps, printer)
             if r is not None:
-                steps.append(r)
-                printer(_step_line(r))
-            if r is None or r.exit_code == Exit.OK:
-                r = session.execute("program", traj, out)
-                steps.append(r)
-                printer(_step_line(r))
                 film = request(port, "film", path=str(out / "film_virtual.npz"))
                 comparison = _compare(dep, traj, r, out / "film_virtual.npz", film)
         finally:
@@ -1332,11 +1336,7 @@ def stage_serve(dep: Deployment, printer=print, max_cycles: int | None = None,
             w.set_command("cycle_done", False)
             cdir = out / f"cycle_{n:04d}"
             cstep: list[StepResult] = []
-            r = session.move_to("move to start", traj.q[0], cdir / "move_to_start")
-            if r is not None:
-                cstep.append(r)
-            if r is None or r.exit_code == Exit.OK:
-                cstep.append(session.execute("program", traj, cdir))
+            session.move_then_run(traj, cdir, cstep)
             result = next((s.exit_code for s in cstep if s.exit_code != Exit.OK), Exit.OK)
             steps += cstep
             w.set_command("result_code", int(result))
