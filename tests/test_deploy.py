@@ -83,7 +83,7 @@ class VirtualCell:
 
     def start(self, timeout_s: float = 120.0) -> VirtualCell:
         self.out.mkdir(parents=True, exist_ok=True)
-        self.stdout = open(self.out / "stdout.txt", "w")
+        self.stdout = open(self.out / "virtual_cell.stdout", "w")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "stack.cli", "virtual-cell", str(self.config),
              "--out", str(self.out)],
@@ -91,7 +91,7 @@ class VirtualCell:
         )  # fmt: skip
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            assert self.proc.poll() is None, (self.out / "stdout.txt").read_text()
+            assert self.proc.poll() is None, (self.out / "virtual_cell.stdout").read_text()
             try:
                 self.request("status")
                 return self

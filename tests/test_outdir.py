@@ -178,3 +178,25 @@ def test_a_refused_run_puts_the_earlier_one_back(tmp_path):
         raise ConfigError("refused before moving")
     assert (out / "run.json").read_text() == "earlier"
     assert [p.name for p in tmp_path.iterdir()] == ["r"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (["deploy", "{cfg}", "check", "--dir", "{out}"], "--dir"),
+        (["virtual-cell", "{cfg}", "--out", "{out}"], "--out"),
+    ],
+)
+def test_deploy_and_virtual_cell_never_write_into_a_users_folder(tmp_path, cli, argv, flag):
+    """A deployment directory or a virtual cell's --out holding a user's file (or a folder
+    named like a stage) is refused before anything starts; nothing in it is touched."""
+    cfg = ROOT / "sim_configs" / "virtual_panel.yaml"
+    out = tmp_path / "mine"
+    (out / "run").mkdir(parents=True)  # a user's own folder named like a deploy stage
+    (out / "notes.txt").write_text("mine")
+    res = cli(*[a.format(cfg=cfg, out=out) for a in argv])
+    assert res.returncode == 2, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert f"{flag} {out} holds files that are not a spray-stack" in last
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "run"]
+    assert (out / "notes.txt").read_text() == "mine"

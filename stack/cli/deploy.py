@@ -34,9 +34,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from stack.cli.plan import load_cell
     from stack.jobs import deploy as d
+    from stack.jobs.outdir import check_output_directory
 
     cfg, base = load_cell(args.config)
     dep = d.Deployment(args.config.resolve(), cfg, base, args.virtual, args.dir, args.trajectory)
+    # new, empty or an earlier deployment directory: a user's files are never moved into
+    # stage copies or written over
+    check_output_directory(dep.directory, "deploy", "--dir")
 
     def say(text: str) -> None:
         print(text, flush=True)

@@ -19,9 +19,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from drivers.virtual_cell.cell import VirtualCell
     from stack.cli.plan import load_cell
+    from stack.jobs.outdir import check_output_directory
 
     cfg, base = load_cell(args.config)
-    out = args.out.resolve()
+    out = check_output_directory(args.out, "virtual-cell")  # never a user's own folder
     out.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(out / "virtual_cell.log", mode="w", encoding="utf-8")
     handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))

@@ -1,4 +1,5 @@
-"""Output directories of `spraystack paths | plan | run | place` (``--out``).
+"""Output directories of `spraystack paths | plan | run | place | virtual-cell` (``--out``)
+and of `spraystack deploy` (``--dir``).
 
 One rule for every command: ``--out`` must be new, empty, or an earlier output of the *same*
 command, and nothing else is ever moved or deleted. An earlier output is recognised by its
@@ -74,8 +75,37 @@ OUTPUTS: dict[str, tuple[tuple[str, ...], frozenset[str]]] = {
         frozenset({"place.json", "cell.yaml", "reachability.png", "drake_parser.log"}),
     ),
 }
+OUTPUTS["virtual-cell"] = (
+    # virtual_cell.stdout: `deploy dry-run` starts the cell with its output captured there
+    ("virtual_cell.json", "virtual_cell.log", "virtual_cell.stdout"),
+    frozenset(
+        {
+            "virtual_cell.stdout",
+            "virtual_cell.log",
+            "virtual_cell.json",
+            "virtual_cell_events.json",
+            "film.npz",
+            "replay.html",
+        }
+    ),
+)
+#: a deployment directory gathers its stages over days: manifest, plan, one folder per stage
+#: (an earlier one of the same stage kept as ``<stage>.<n>``)
+DEPLOY_STAGES = ("check", "dry-run", "commission", "run", "serve")
+OUTPUTS["deploy"] = (
+    ("manifest.json", "plan"),  # a check that stopped after planning left only the plan
+    frozenset({"manifest.json", "plan", *DEPLOY_STAGES}),
+)
 #: inside a run's output, these folders are outputs of another command
-_NESTED = {("run", "plan"): "plan"}
+_NESTED = {("run", "plan"): "plan", ("deploy", "plan"): "plan"}
+#: folders a command writes itself, whatever they hold, under their name or ``<name>.<n>``
+_OWN_FOLDERS = {"deploy": frozenset(DEPLOY_STAGES)}
+
+
+def _own_folder(command: str, name: str) -> bool:
+    base, _, n = name.rpartition(".")
+    own = _OWN_FOLDERS.get(command, frozenset())
+    return name in own or (base in own and n.isdigit())
 
 
 def _is_output_of(path: Path, command: str) -> bool:
@@ -85,6 +115,8 @@ def _is_output_of(path: Path, command: str) -> bool:
         return False
     for p in entries:
         if p.name.startswith(".") and p.name.endswith(".part"):  # our atomic-write temp files
+            continue
+        if p.is_dir() and _own_folder(command, p.name):
             continue
         if p.name not in names:
             return False
@@ -97,17 +129,17 @@ def _is_output_of(path: Path, command: str) -> bool:
     return True
 
 
-def _probe_writable(folder: Path, out: Path) -> None:
+def _probe_writable(folder: Path, out: Path, flag: str = "--out") -> None:
     """Create and remove a scratch directory in ``folder``: the only test that also catches
     read-only file systems and root on a sysfs (``os.access`` says yes to both)."""
     try:
         Path(tempfile.mkdtemp(prefix=".spraystack-probe.", dir=folder)).rmdir()
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
-        raise ConfigError(f"--out {out}: cannot write in {folder} ({reason})") from None
+        raise ConfigError(f"{flag} {out}: cannot write in {folder} ({reason})") from None
 
 
-def check_output_directory(out: str | Path, command: str) -> Path:
+def check_output_directory(out: str | Path, command: str, flag: str = "--out") -> Path:
     """``out`` resolved, after refusing (one line) anything but a new or empty directory or
     an earlier output of ``command``, and anything that cannot be written."""
     if command not in OUTPUTS:
@@ -116,12 +148,12 @@ def check_output_directory(out: str | Path, command: str) -> Path:
     cwd = Path.cwd().resolve()
     if out == cwd or out.parent == out or out in cwd.parents:
         raise ConfigError(
-            f"--out {out}: name a directory for the {command} output, not this one or / "
+            f"{flag} {out}: name a directory for the {command} output, not this one or / "
             "(or a folder holding this one)"
         )
     if out.exists() or out.is_symlink():
         if not out.is_dir():
-            raise ConfigError(f"--out {out} exists and is not a directory; choose another name")
+            raise ConfigError(f"{flag} {out} exists and is not a directory; choose another name")
         entries = sorted(p.name for p in out.iterdir())
         if entries and not _is_output_of(out, command):
             names = OUTPUTS[command][1]
@@ -130,18 +162,18 @@ def check_output_directory(out: str | Path, command: str) -> Path:
             others = [c for c in OUTPUTS if c != command and _is_output_of(out, c)]
             what = f" (it is a {others[0]} output)" if others else ""
             raise ConfigError(
-                f"--out {out} holds files that are not a spray-stack {command} "
+                f"{flag} {out} holds files that are not a spray-stack {command} "
                 f"({', '.join(entries[:3])}...){what}; choose another directory"
             )
-        _probe_writable(out, out)
-        _probe_writable(out.parent, out)
+        _probe_writable(out, out, flag)
+        _probe_writable(out.parent, out, flag)
         return out
     ancestor = out.parent
     while not ancestor.exists():
         ancestor = ancestor.parent
     if not ancestor.is_dir():
-        raise ConfigError(f"--out {out}: {ancestor} is a file, not a directory")
-    _probe_writable(ancestor, out)
+        raise ConfigError(f"{flag} {out}: {ancestor} is a file, not a directory")
+    _probe_writable(ancestor, out, flag)
     return out
 
 
