@@ -1,7 +1,7 @@
 # A small panel (0.36 m x 0.2 m, 4 strokes, ~11 s) on a cell wired as a real one: paint6 on six
 # CiA 402 drives on SocketCAN can0, the spray valve and cell I/O on the paint-supply PLC at
 # 192.168.10.20:502. `spraystack virtual-cell` serves the same cell in a process of its own on
-# the transports under virtual_cell.replaces (CAN over udp_multicast on loopback, the PLC on
+# the transports under virtual_cell.replaces (CAN served on 127.0.0.1 only, the PLC on
 # 127.0.0.1:15020); `spraystack deploy ... --virtual` talks to those instead. Nothing else
 # differs between the two. Commissioning procedure: docs/deploy.md.
 cell: {name: virtual-panel-cell}
@@ -60,8 +60,10 @@ deploy:
   valve_test: {q_deg: [0, -10, 20, 0, 50, 0], open_s: 0.5}
 virtual_cell:
   replaces:
-    # python-can binds udp_multicast to a port on every group: its own port isolates this bus
-    arm: {bus: {interface: udp_multicast, channel: 239.74.163.20, port: 43120, bitrate: 1000000}}
+    # the drives' bus, served by the virtual cell on loopback (python-can-remote; nothing
+    # leaves the machine): port 0 = an ephemeral port of this cell's own, printed and written
+    # to virtual_cell.json; `deploy --virtual` asks the control port below for it
+    arm: {bus: {interface: remote, channel: 'ws://127.0.0.1:0/', bitrate: 1000000}}
     valve: {host: 127.0.0.1, port: 15020}
   control_port: 15021
   start_q_deg: [0, -10, 20, 0, 50, 0]   # power-on pose, clear of the part

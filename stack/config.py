@@ -126,7 +126,8 @@ def _format(error: ValidationError, source: str) -> str:
     first = error.errors()[0]
     where = ".".join(str(p) for p in first["loc"]) or "(top level)"
     more = f" (and {error.error_count() - 1} more)" if error.error_count() > 1 else ""
-    return f"{source}: {where}: {first['msg']}{more}"
+    msg = first["msg"].removeprefix("Value error, ")  # a validator's own text
+    return f"{source}: {where}: {msg}{more}"
 
 
 def parse_config(data: dict | None, model: type[BaseModel], source: str = "<config>"):

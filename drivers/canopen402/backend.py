@@ -300,10 +300,10 @@ class CanOpen402Backend(Backend):
     def _configure_device(self) -> Result | None:
         opt = self.options
         period = self.context.control_period_s
-        bus_kwargs = opt.bus.model_dump()
+        bus_kwargs = opt.bus.can_kwargs()
         try:
             bus = can.Bus(**bus_kwargs)
-        except (can.CanError, OSError, ValueError, ImportError) as exc:
+        except Exception as exc:  # python-can backends raise their own kinds (remote: HTTP)
             return Result.fail(
                 f"canopen-402: cannot open CAN bus {opt.bus.interface}:{opt.bus.channel}: {exc}"
             )
@@ -386,7 +386,7 @@ class CanOpen402Backend(Backend):
         ]
         b = self.options.bus
         try:
-            bus = can.Bus(**b.model_dump())
+            bus = can.Bus(**b.can_kwargs())
         except (can.CanError, OSError, ValueError) as exc:
             return Result.fail(f"canopen-402: simulated drives cannot open the bus: {exc}")
         self.drives = SimulatedDrives(bus, drives, faults)

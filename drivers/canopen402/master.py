@@ -180,7 +180,7 @@ class Cia402Master:
         self._now = 0.0
         self.goal = State.SWITCHED_ON
         self.bus_load = 0.0
-        self.write_error: str | None = None
+        self.write_error: str | None = None  # the bus refused a frame, or is gone
         self.written = False  # RPDOs sent since the last SYNC
         self._by_node = {j.node_id: i for i, j in enumerate(self.joints)}
         #: COB-IDs only this master sends on (NMT, SYNC, RPDOs, SDO requests)
@@ -434,7 +434,7 @@ class Cia402Master:
     # ================================================================ receive
     def _receive(self, msg: can.Message) -> None:
         if msg.arbitration_id in self._tx_ids and not msg.is_error_frame:
-            return  # our own frame echoed back (udp_multicast loops them): traced as sent
+            return  # our own frame echoed (udp_multicast, receive_own_messages): traced as sent
         if self.trace is not None:
             self.trace.add(msg.arbitration_id, bytes(msg.data), rx=True, wall=msg.timestamp)
         if msg.is_error_frame:
@@ -526,7 +526,15 @@ class Cia402Master:
         self._now = t
         if self.trace is not None:
             self.trace.cycle(t)
-        while (msg := self.bus.recv(0.0)) is not None:
+        while True:
+            try:
+                msg = self.bus.recv(0.0)
+            except Exception as exc:  # the bus is gone (remote: the server closed the link)
+                text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                self.write_error = self.write_error or f"CAN bus receive failed: {text}"
+                return
+            if msg is None:
+                return
             self._receive(msg)
 
     def _due_syncs(self, t: float) -> int:

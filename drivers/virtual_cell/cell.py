@@ -2,8 +2,10 @@
 
 * the CiA 402 drives (:mod:`drivers.canopen402.simdrive`, one per ``hardware.arm.joints``
   entry, same node ids, scaling and EDS) on the CAN bus named by
-  ``virtual_cell.replaces.arm.bus`` (python-can ``udp_multicast`` on loopback: another
-  process's master reaches them), on their own thread and the wall clock;
+  ``virtual_cell.replaces.arm.bus``: served here on loopback
+  (:class:`drivers.canopen402.loopback.LoopbackCanServer`, python-can-remote on a ``virtual``
+  channel the drives attach to; another process's master connects as a ``remote`` client),
+  on their own thread and the wall clock;
 * the paint-supply PLC (:mod:`drivers.modbus_plc.plc_sim`, same register map, heartbeat
   watchdog, valve delays) as a Modbus TCP server on ``virtual_cell.replaces.valve.host/port``;
 * the Drake-simulated arm (:class:`stack.sim.backend.DrakeSimBackend`) that the drives move
@@ -109,9 +111,9 @@ def _synced_drives_class():
                 self._on_sync()
 
         def start_thread(self, clock=None) -> None:
-            """The base class's serving thread, lighter: udp_multicast hands every frame a
-            process sends back to it, so the drives' own TPDOs / heartbeats / SDO answers are
-            dropped unread, and the drives' timers tick once per millisecond, not per frame."""
+            """The base class's serving thread, lighter: the drives' own TPDOs / heartbeats /
+            SDO answers are dropped unread (udp_multicast hands every frame a process sends
+            back to it), and the drives' timers tick once per millisecond, not per frame."""
             if self._thread is not None:
                 return
             t0 = time.monotonic()
@@ -190,7 +192,7 @@ class VirtualCell:
         self._enabled_at: float | None = None
         self._pending: list[VirtualFault] = sorted(self.opts.faults, key=lambda f: f.at_s)
         self._t0 = time.monotonic()
-        self.sim = self.drives = self.plc = self.control = None
+        self.sim = self.drives = self.plc = self.control = self.can_server = None
         self.steps = 0
         self._last_step: float | None = None
         self.late_steps = 0
@@ -203,6 +205,7 @@ class VirtualCell:
         import can
 
         from drivers.canopen402.backend import CanOpen402Backend, PlantAxis, _PlantGroup
+        from drivers.canopen402.loopback import LoopbackCanServer, serve_address
         from drivers.canopen402.simdrive import SimulatedDrive
         from drivers.modbus_plc.plc_sim import SimulatedPlc, watchdog_time_s
         from stack.config import options_from
@@ -286,13 +289,20 @@ class VirtualCell:
         drives = [
             SimulatedDrive(j.node_id, PlantAxis(group, i, j)) for i, j in enumerate(be.joints)
         ]
-        bus_opt = self.arm_opt.bus.model_dump()
+        bus_opt = self.arm_opt.bus.can_kwargs()
         try:
-            bus = can.Bus(**bus_opt)
+            if bus_opt["interface"] == "remote":  # served here on loopback, drives attached
+                self.can_server = LoopbackCanServer(*serve_address(str(bus_opt["channel"])))
+                bus = self.can_server.bus()
+                bus_opt["channel"] = self.can_server.url
+            else:  # udp_multicast (allow_off_host): a simulation spread over machines
+                bus = can.Bus(**bus_opt)
         except Exception as exc:  # python-can raises many kinds for a bus it cannot open
             self.plc.stop()
+            if self.can_server is not None:
+                self.can_server.close()
             raise ConfigError(
-                f"virtual_cell: cannot open CAN bus {bus_opt['interface']}:{bus_opt['channel']}: "
+                f"virtual_cell: cannot serve CAN bus {bus_opt['interface']}:{bus_opt['channel']}: "
                 f"{exc}"
             ) from None
         self.drives = _SyncedDrives(bus, drives, self.step)
@@ -570,6 +580,8 @@ class VirtualCell:
             self.control.stop()
         if self.drives is not None:
             self.drives.close()
+        if self.can_server is not None:
+            self.can_server.close()
         if self.plc is not None:
             self.plc.stop()
         if self.sim is not None:

@@ -4,6 +4,7 @@ reply per line (``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``).
 Commands (``{"cmd": NAME, ...}``):
 
 ``status``                              drives, PLC, line, film so far
+``endpoints``                           where it serves (as in virtual_cell.json)
 ``fault`` ``kind`` [``joint``, ``emcy_code``]   inject now (kinds: options.FaultKind)
 ``clear`` ``kind`` [``joint``]           release an E-stop, close the door, restore pressure,
                                         a drive's heartbeat
@@ -71,6 +72,8 @@ class ControlServer:
         cmd = msg.get("cmd")
         if cmd == "status":
             return cell.status()
+        if cmd == "endpoints":
+            return dict(cell.endpoints)
         if cmd == "fault":
             fault = VirtualFault.model_validate({k: v for k, v in msg.items() if k != "cmd"})
             return {"injected": cell.inject(fault)}

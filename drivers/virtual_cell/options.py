@@ -4,9 +4,11 @@ it behaves.
 The cell config describes the real cell (``hardware.arm.bus: {interface: socketcan, ...}``,
 ``hardware.valve.host: 10.0.0.20``). ``virtual_cell.replaces.<role>`` names the keys of
 ``hardware.<role>`` that the virtual cell serves instead (each key given replaces that key:
-``{bus: {interface: udp_multicast, channel: 239.74.163.20}}``, ``{host: 127.0.0.1, port:
+``{bus: {interface: remote, channel: ws://127.0.0.1:PORT/}}``, ``{host: 127.0.0.1, port:
 15020}``). ``spraystack virtual-cell`` serves on those, ``spraystack deploy --virtual`` talks
-to them; everything else in the file is the same for both.
+to them; everything else in the file is the same for both. The CAN bus is served on loopback
+only (:mod:`drivers.canopen402.loopback`); port 0 (or none) takes an ephemeral port, which
+the stack asks the running virtual cell for on its control port (:func:`served_hardware`).
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from stack.errors import ConfigError
+from drivers.canopen402.options import LOOPBACK_BUS_HINT
+from stack.errors import ConfigError, SprayStackError
 
 _STRICT = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
@@ -99,7 +102,24 @@ def virtual_cell_options(cfg) -> VirtualCellOptions:
     for role, keys in opts.replaces.items():
         if "driver" in keys:
             raise ConfigError(f"virtual_cell.replaces.{role}.driver: the driver stays the same")
-    virtual_hardware(cfg, opts)  # the replaced entries must still be valid driver options
+    bus = virtual_hardware(cfg, opts)["arm"].options.bus
+    if bus.interface == "remote":
+        from drivers.canopen402.loopback import serve_address
+
+        try:
+            _, port = serve_address(str(bus.channel))
+        except ValueError as exc:
+            raise ConfigError(f"virtual_cell.replaces.arm.bus.channel: {exc}") from None
+        if port == 0 and opts.control_port == 0:
+            raise ConfigError(
+                "virtual_cell.control_port: 0 (ephemeral) with an ephemeral CAN port: name a "
+                "control port, where the stack asks the virtual cell for its CAN port"
+            )
+    elif bus.interface != "udp_multicast":  # udp_multicast: with allow_off_host only
+        raise ConfigError(
+            f"virtual_cell.replaces.arm.bus.interface: {bus.interface!r} is not served by the "
+            f"virtual cell; name its loopback bus {LOOPBACK_BUS_HINT}"
+        )
     joints = set(arm.get("joints", {}))
     for i, f in enumerate(opts.faults):
         if f.joint is not None and f.joint not in joints:
@@ -107,9 +127,12 @@ def virtual_cell_options(cfg) -> VirtualCellOptions:
     return opts
 
 
-def virtual_hardware(cfg, opts: VirtualCellOptions | None = None) -> dict:
+def virtual_hardware(
+    cfg, opts: VirtualCellOptions | None = None, can_channel: str | None = None
+) -> dict:
     """The devices of the cell with the virtual cell's transports in place: ``{role:
-    DeviceConfig}``. The I/O shares the valve's replacement when both are one PLC."""
+    DeviceConfig}``. The I/O shares the valve's replacement when both are one PLC.
+    ``can_channel``: the CAN bus the running virtual cell serves (its ephemeral port)."""
     from stack.config import HardwareConfig
 
     opts = opts or virtual_cell_options(cfg)
@@ -118,8 +141,32 @@ def virtual_hardware(cfg, opts: VirtualCellOptions | None = None) -> dict:
     replaces = dict(opts.replaces)
     if "io" not in replaces and raw["io"] == raw["valve"] and "valve" in replaces:
         replaces["io"] = replaces["valve"]
+    if can_channel is not None:
+        arm = dict(replaces.get("arm", {}))
+        arm["bus"] = {**arm.get("bus", raw["arm"].get("bus", {})), "channel": can_channel}
+        replaces["arm"] = arm
     merged = {role: {**entry, **replaces.get(role, {})} for role, entry in raw.items()}
     try:
         return HardwareConfig.model_validate(merged).devices()
     except ConfigError as exc:
         raise ConfigError(f"virtual_cell.replaces: {exc}") from None
+
+
+def served_hardware(cfg) -> dict:
+    """:func:`virtual_hardware` as the stack reaches the running virtual cell: a CAN bus
+    named with port 0 (ephemeral) gets the port the virtual cell reports on its control
+    port; when none answers there the port stays 0 and opening the bus fails."""
+    from drivers.canopen402.loopback import serve_address
+
+    opts = virtual_cell_options(cfg)
+    devices = virtual_hardware(cfg, opts)
+    bus = devices["arm"].options.bus
+    if bus.interface != "remote" or serve_address(str(bus.channel))[1] != 0:
+        return devices
+    from .control import request
+
+    try:
+        channel = request(opts.control_port, "endpoints", timeout_s=2.0)["can"]["channel"]
+    except (OSError, ValueError, KeyError, SprayStackError):
+        return devices
+    return virtual_hardware(cfg, opts, can_channel=channel)

@@ -44,7 +44,9 @@ def run(args: argparse.Namespace) -> int:
         ep = cell.start()
         can, mb, ctl = ep["can"], ep["modbus"], ep["control"]
         nodes = ",".join(str(n) for n in can["nodes"])
-        print(f"virtual-cell: CAN {can['interface']}:{can['channel']} (drives, nodes {nodes})")
+        where = "loopback only" if can["interface"] == "remote" else "leaves this machine"
+        bus = f"{can['interface']}:{can['channel']}"
+        print(f"virtual-cell: CAN {bus} (drives, nodes {nodes}; {where})")
         print(f"virtual-cell: Modbus TCP {mb['host']}:{mb['port']} (PLC, device {mb['device_id']})")
         print(f"virtual-cell: control {ctl['host']}:{ctl['port']} (JSON lines)")
         print(f"virtual-cell: log {out}/virtual_cell.log")

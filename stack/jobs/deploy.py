@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
 from typing import Literal
+from urllib.parse import urlsplit
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -115,7 +116,7 @@ PACKAGES = (
     "python-can",
     "canopen",
     "pymodbus",
-    "msgpack",
+    "python-can-remote",
 )
 
 
@@ -167,9 +168,9 @@ class Deployment:
     # ------------------------------------------------------------------ config facts
     def devices(self) -> dict:
         if self.virtual:
-            from drivers.virtual_cell.options import virtual_hardware
+            from drivers.virtual_cell.options import served_hardware
 
-            return virtual_hardware(self.cfg)
+            return served_hardware(self.cfg)  # an ephemeral CAN port: the cell's own
         return self.cfg.devices()
 
     @property
@@ -306,8 +307,8 @@ def _ip_link(name: str) -> dict | None:
         return None
 
 
-def _can_items(bus) -> list[Item]:
-    """The CAN interface the arm's driver will open."""
+def _can_items(bus, virtual: bool = False) -> list[Item]:
+    """The CAN interface the arm's driver will open (``virtual``: the virtual cell's)."""
     iface, channel, bitrate = bus.interface, str(bus.channel), bus.bitrate
     name = f"CAN {iface}:{channel}"
     if iface == "socketcan":
@@ -338,14 +339,22 @@ def _can_items(bus) -> list[Item]:
         return items
     if iface == "virtual":
         return [Item("machine", name, False, "python-can's virtual bus reaches this process only",
-                     "name the real interface (socketcan ...) or the virtual cell's "
-                     "(udp_multicast) in the config")]  # fmt: skip
+                     "name the real interface (socketcan ...) or the virtual cell's loopback "
+                     "bus (interface: remote) in the config")]  # fmt: skip
+    if iface == "udp_multicast" and not virtual:  # allowed by allow_off_host: never a cell's
+        return [Item("machine", name, False, "udp_multicast is a simulation bus that leaves "
+                     "this machine (allow_off_host), not a real cell's CAN interface",
+                     "name the cell's CAN interface (socketcan can0 ...)")]  # fmt: skip
     if iface == "udp_multicast":
         try:
             import msgpack  # noqa: F401
         except ImportError:
             return [Item("machine", name, False, "python-can udp_multicast needs msgpack",
-                         "pip install msgpack")]  # fmt: skip
+                         "pip install 'spray-stack[off-host]'")]  # fmt: skip
+    if iface == "remote" and virtual and not urlsplit(channel).port:  # ephemeral, not found
+        return [Item("machine", name, False, "no virtual cell answered on its control port "
+                     "with the port it serves CAN on",
+                     "start `spraystack virtual-cell CELL.yaml` first")]  # fmt: skip
     import can
 
     try:
@@ -366,6 +375,7 @@ def _can_items(bus) -> list[Item]:
 
 def _bus_extra(bus) -> dict:
     extra = bus.model_dump(exclude={"interface", "channel"})
+    extra.pop("allow_off_host", None)
     if bus.interface in ("udp_multicast", "virtual"):
         extra.pop("bitrate", None)
     return extra
@@ -413,7 +423,7 @@ def check(dep: Deployment, plan_if_missing: bool = True) -> tuple[list[Item], di
     devices = dep.devices()
     arm, valve = devices["arm"], devices["valve"]
     if arm.driver == "canopen-402":
-        items += _can_items(arm.options.bus)
+        items += _can_items(arm.options.bus, dep.virtual)
     if valve.driver == "modbus-plc" and valve.options.transport != "rtu":
         items.append(_plc_reach_item(valve.options))
 
