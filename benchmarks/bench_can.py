@@ -1,8 +1,10 @@
 """CAN arm in real time: 6 simulated CiA 402 drives, the executor streaming a program at a
 fixed control rate through the canopen-402 driver, exactly as it would to real drives (no
-``simulate:`` in the driver; the drives run in a second process over python-can's
-``udp_multicast`` bus; with ``--drives thread`` they are the driver's own simulated drives
-on the in-process virtual bus, on their thread).
+``simulate:`` in the driver; the drives run in a second process that serves the bus on
+loopback, ``simdrive --serve 127.0.0.1:0``, and the driver connects to it as the stack does
+to the virtual cell, ``{interface: remote, channel: ws://127.0.0.1:PORT/}``; with
+``--drives thread`` they are the driver's own simulated drives on the in-process virtual
+bus, on their thread).
 
 Measured from the bus trace (host send / receive times on the run clock):
 SYNC period error |period - nominal| p50 / p99 / max, TPDO age (master side), CPU time per
@@ -10,10 +12,16 @@ cycle of the master process and of the drives' process, and the highest rate tha
 (completed, p99 SYNC period error < 0.5 ms, p99 TPDO age <= 2 periods) on short sweeps.
 The supervision is loosened (executor watchdog 50 periods, following error 0.2 rad, TPDO
 age 100 cycles, drive SYNC watchdog 1 s) so a shared host's stalls are measured, not
-stopped at.
+stopped at. Then the transport itself (``--round-trips N`` at 250 Hz): SYNC -> all 12 TPDOs
+of the six drives, from the SYNC's send to the last answer's receipt in the master process,
+p50 / p99 / max.
+
+The host's load average (``os.getloadavg``) is printed before and after: on a shared host
+the figures are only as good as the machine was quiet.
 
 Run: .venv/bin/python benchmarks/bench_can.py [--trajectory plan/trajectory.npz]
-     [--drives process|thread] [--rates 250,500,1000,2000] [--sweep-s 10] [--json]
+     [--drives process|thread] [--rates 250,500,1000,2000] [--sweep-s 10]
+     [--round-trips 2500] [--json]
 (without --trajectory the demo hood is planned first, ~20 s). Results also go to
 benchmarks/out/bench_can.json.
 """
@@ -49,8 +57,26 @@ PAINT6 = load_robot_description(builtin_robot_yaml("paint6"))
 _groups = itertools.count(20)
 
 
-def _port() -> int:
-    return 40000 + (os.getpid() * 7 + next(_groups)) % 20000
+def _load() -> str:
+    return " / ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def start_drives(log_dir: Path, nodes: list[int], counts: list[int] | None = None):
+    """``simdrive --serve 127.0.0.1:0`` in a second process; (process, bus options)."""
+    ready = log_dir / "drives.ready"
+    positions = [f"--positions={','.join(map(str, counts))}"] if counts else []
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drivers.canopen402.simdrive", "--serve", "127.0.0.1:0",
+         "--nodes", ",".join(map(str, nodes)), *positions, "--ready-file", str(ready),
+         "--realtime"],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + 30
+    while not ready.exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise SystemExit("the drive process did not start")
+        time.sleep(0.05)
+    return proc, json.loads(ready.read_text())
 
 
 def _proc_cpu_s(pid: int) -> float:
@@ -79,19 +105,11 @@ def _load_figure_only(master: Cia402Master) -> None:
     master.compute_bus_load()
 
 
-def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
-    period = traj.control_period_s
-    table = joint_table()
-    if drives == "process":
-        # its own port: Linux hands a multicast datagram to every socket on the port
-        channel = f"239.74.163.{next(_groups)}"
-        bus = {"interface": "udp_multicast", "channel": channel, "port": _port()}
-    else:
-        bus = {"interface": "virtual", "channel": f"bench{next(_groups)}"}
+def arm_backend(bus: dict, period: float, ctx: DriverContext, simulate: dict | None):
     options = CanOpen402Options.model_validate(
         {
             "bus": {**bus, "bitrate": 1_000_000},
-            "joints": table,
+            "joints": joint_table(),
             "velocity_feedforward": period >= 0.004,
             "bus_load_max": 1.0,  # a host-side benchmark: rates beyond one 1 Mbit/s bus too
             "heartbeat_ms": 200,
@@ -100,9 +118,14 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
             # this shared host would otherwise end the run at its first occurrence)
             "tpdo_max_age_cycles": 100,
             "sync_loss_timeout_ms": 1000,  # the drives' watchdog: host stalls of > 100 ms
-            "simulate": None if drives == "process" else {"motion": "follower"},
+            "simulate": simulate,
         }
     )
+    return CanOpen402Backend.create(options, ctx)
+
+
+def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
+    period = traj.control_period_s
     ctx = DriverContext(
         robot=PAINT6,
         control_period_s=period,
@@ -110,25 +133,15 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
         log_dir=log_dir,
         simulated_time=False,
     )
-    arm = CanOpen402Backend.create(options, ctx)
     proc = None
     if drives == "process":
-        counts = [
-            str(j.to_counts(float(traj.q[0][PAINT6.joint_names.index(j.name)]))) for j in arm.joints
-        ]
-        ready = log_dir / "drives.ready"
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "drivers.canopen402.simdrive", "--interface", "udp_multicast",
-             "--channel", bus["channel"], "--port", str(bus["port"]),
-             "--nodes", ",".join(str(j.node_id) for j in arm.joints),
-             f"--positions={','.join(counts)}", "--ready-file", str(ready), "--realtime"],
-            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-        )  # fmt: skip
-        deadline = time.monotonic() + 30
-        while not ready.exists():
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise SystemExit("the drive process did not start")
-            time.sleep(0.05)
+        joints = arm_backend({"interface": "virtual", "channel": "-"}, period, ctx, None).joints
+        counts = [j.to_counts(float(traj.q[0][k])) for k, j in enumerate(joints)]
+        proc, bus = start_drives(log_dir, [j.node_id for j in joints], counts)
+        arm = arm_backend(bus, period, ctx, None)
+    else:
+        bus = {"interface": "virtual", "channel": f"bench{next(_groups)}"}
+        arm = arm_backend(bus, period, ctx, {"motion": "follower"})
     fake = FakeBackend.create(FakeOptions(), ctx)
     cell = CellBackend({"arm": arm, "valve": fake, "io": fake})
     # The host is measured past what one 1 Mbit/s bus carries (the driver refuses that on a
@@ -190,6 +203,71 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
     }
 
 
+def round_trips(n: int, log_dir: Path, period: float = 0.004) -> dict:
+    """SYNC -> all TPDOs over the loopback bus to the drives' process, ``n`` SYNCs at
+    ``1 / period`` (a SYNC waits for the last answer to the one before, up to 0.25 s):
+    from the SYNC's send to the receipt of the last of the 12 TPDOs in this process."""
+    from stack.hal.executor import _raise_priority, _restore_priority
+
+    ctx = DriverContext(
+        robot=PAINT6, control_period_s=period, initial_q=PAINT6.home, log_dir=log_dir,
+        simulated_time=False,
+    )  # fmt: skip
+    joints = arm_backend({"interface": "virtual", "channel": "-"}, period, ctx, None).joints
+    counts = [j.to_counts(float(PAINT6.home[k])) for k, j in enumerate(joints)]
+    proc, bus = start_drives(log_dir, [j.node_id for j in joints], counts)
+    arm = arm_backend(bus, period, ctx, None)
+    fake = FakeBackend.create(FakeOptions(), ctx)
+    cell = CellBackend({"arm": arm, "valve": fake, "io": fake})
+    rtt, late = [], 0
+    previous = None
+    try:
+        for step in (cell.configure, cell.activate):
+            r = step()
+            if not r:
+                raise SystemExit(r.error)
+        m = arm.master
+        want = 2 * len(m.axes)  # TPDO1 (statusword, position) + TPDO2 (velocity)
+        previous = _raise_priority()
+        t0 = time.monotonic()
+        due = t0
+        for _ in range(n):
+            t = time.monotonic() - t0
+            m.pump(t)
+            m.write(t, None, None)
+            sent = time.perf_counter()
+            m.sync(t)
+            got = 0
+            while got < want and time.perf_counter() - sent < 0.25:
+                msg = m.bus.recv(0.0005)
+                if msg is not None and (msg.arbitration_id & 0x780) in (0x180, 0x280):
+                    got += 1
+                    m._receive(msg)
+            if got < want:
+                late += 1
+            else:
+                rtt.append(time.perf_counter() - sent)
+            due = max(due + period, time.monotonic())
+            time.sleep(max(0.0, due - time.monotonic()))
+    finally:
+        if previous is not None:
+            _restore_priority(previous)
+        cell.close()
+        proc.terminate()
+        proc.wait(10)
+    ms = 1e3 * np.array(rtt)
+    return {
+        "syncs": n,
+        "answered": len(rtt),
+        "unanswered_within_250_ms": late,
+        "sync_to_all_tpdos_ms": {
+            "p50": round(float(np.percentile(ms, 50)), 3),
+            "p99": round(float(np.percentile(ms, 99)), 3),
+            "max": round(float(ms.max()), 3),
+        },
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--trajectory", type=Path, help="program (default: plan the hood)")
@@ -197,9 +275,12 @@ def main() -> None:
     parser.add_argument("--rates", default="250,500,1000,2000")
     parser.add_argument("--sweep-s", type=float, default=10.0)
     parser.add_argument("--skip-program", action="store_true")
+    parser.add_argument("--round-trips", type=int, default=2500, help="0: none")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     rows = []
+    load_before = _load()
+    print(f"load average {load_before} (1 / 5 / 15 min) at the start", file=sys.stderr)
     with tempfile.TemporaryDirectory() as tmp:
         if not args.skip_program:
             if args.trajectory is None:
@@ -213,7 +294,7 @@ def main() -> None:
             out = Path(tmp) / "program"
             out.mkdir()
             rows.append({"run": "hood program", **run_once(traj, args.drives, out)})
-        for rate in (int(r) for r in args.rates.split(",")):
+        for rate in (int(r) for r in args.rates.split(",") if r):
             out = Path(tmp) / f"rate{rate}"
             out.mkdir()
             row = run_once(sweep(1.0 / rate, args.sweep_s), args.drives, out)
@@ -223,10 +304,18 @@ def main() -> None:
                 and row["tpdo_age_ms"]["p99"] <= 2e3 / rate + 1e-6
             )
             rows.append({"run": f"sweep {args.sweep_s:g} s", **row})
+        trips = None
+        if args.round_trips and args.drives == "process":
+            out = Path(tmp) / "round_trips"
+            out.mkdir()
+            trips = round_trips(args.round_trips, out)
     held = [r["rate_hz"] for r in rows if r.get("holds")]
     result = {
         "host": f"{os.cpu_count()} cores, python {sys.version.split()[0]}",
+        "transport": "loopback (python-can-remote)" if args.drives == "process" else "in-process",
+        "load_average": {"start": load_before, "end": _load()},
         "rows": rows,
+        "round_trips_250_hz": trips,
         "highest_rate_that_holds_hz": max(held) if held else None,
         "goal": "p99 SYNC period error < 0.5 ms",
     }
@@ -236,18 +325,33 @@ def main() -> None:
     if args.json:
         print(json.dumps(result, indent=2))
         return
+    print(f"drives: {args.drives} ({result['transport']}); {result['host']}")
+    print(
+        "| run | rate | result | SYNC period error p50 / p99 / max (ms) | TPDO age p99 / max "
+        "(ms), reads > 2 periods | CPU per cycle master / drives (ms) | bus load 1 Mbit/s |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for row in rows:
         e, a, c = row["sync_period_error_ms"], row["tpdo_age_ms"], row["cpu_ms_per_cycle"]
+        drives_cpu = "-" if c["drives_process"] is None else f"{c['drives_process']:.3f}"
+        result_text = "ok" if row["completed"] else f"STOPPED {row['stop_reason']}"
         print(
-            f"{row['run']:>14} {row['rate_hz']:5d} Hz {row['drives']}: "
-            f"{'ok' if row['completed'] else 'STOPPED ' + str(row['stop_reason'])}; SYNC period "
-            f"error p50 {e['p50']:.3f} p99 {e['p99']:.3f} max {e['max']:.2f} ms; TPDO age "
-            f"p99 {a['p99']:.2f} max {a['max']:.2f} ms ({a['reads_older_than_2_periods']} reads "
-            f"> 2 periods); CPU/cycle master "
-            f"{c['master_process']:.3f} ms drives {c['drives_process']} ms; "
-            f"bus load on 1 Mbit/s {row['bus_load_worst_case_1mbit']:.0%}"
+            f"| {row['run']} | {row['rate_hz']} Hz | {result_text} | "
+            f"{e['p50']:.3f} / {e['p99']:.3f} / {e['max']:.2f} | "
+            f"{a['p99']:.2f} / {a['max']:.2f}, {a['reads_older_than_2_periods']} | "
+            f"{c['master_process']:.3f} / {drives_cpu} | "
+            f"{row['bus_load_worst_case_1mbit']:.0%} |"
+        )
+    if trips:
+        r = trips["sync_to_all_tpdos_ms"]
+        print(
+            f"SYNC -> all 12 TPDOs at 250 Hz over {trips['answered']} of {trips['syncs']} SYNCs: "
+            f"p50 {r['p50']:.3f} / p99 {r['p99']:.3f} / max {r['max']:.2f} ms "
+            f"({trips['unanswered_within_250_ms']} not answered within 250 ms)"
         )
     print(f"highest rate that holds: {result['highest_rate_that_holds_hz']} Hz")
+    la = result["load_average"]
+    print(f"load average (1 / 5 / 15 min): {la['start']} at the start, {la['end']} at the end")
 
 
 if __name__ == "__main__":

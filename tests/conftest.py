@@ -1,17 +1,91 @@
 """Shared fixtures: an in-process CLI runner (no interpreter start and Drake import per call)
-and session-scoped planned cells, so the suite plans each demo cell once."""
+and session-scoped planned cells, so the suite plans each demo cell once; and the off-host
+guard (tests/netguard/netguard.py) for this process and every Python process the tests
+start, which fails the test during which anything reached beyond 127.0.0.0/8 and ::1."""
 
 from __future__ import annotations
 
 import contextlib
 import io
+import json
 import os
+import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+NETGUARD = ROOT / "tests" / "netguard"
+
+sys.path.insert(0, str(NETGUARD))
+import netguard  # noqa: E402
+
+if not os.environ.get(netguard.LOG_ENV):
+    _log_dir = tempfile.mkdtemp(prefix="spraystack-netguard-")
+    os.environ[netguard.LOG_ENV] = os.path.join(_log_dir, "refused.jsonl")
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    [str(NETGUARD), *filter(None, [os.environ.get("PYTHONPATH")])]
+)  # child processes: sitecustomize.py installs the guard
+netguard.install()
+
+
+class _Refusals:
+    """The guard's log, read from where the last look stopped."""
+
+    def __init__(self, path: Path):
+        self.path, self.offset = path, path.stat().st_size if path.exists() else 0
+
+    def new(self) -> list[dict]:
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(self.offset)
+                data = fh.read()
+        except FileNotFoundError:
+            return []
+        whole = data[: data.rfind(b"\n") + 1]
+        self.offset += len(whole)
+        return [json.loads(line) for line in whole.splitlines()]
+
+
+_refusals = _Refusals(Path(os.environ[netguard.LOG_ENV]))
+
+
+def _fail_on_off_host_traffic(phase: str) -> None:
+    new = _refusals.new()
+    if new:
+        r = new[0]
+        more = f" (and {len(new) - 1} more)" if len(new) > 1 else ""
+        pytest.fail(
+            f"off-host traffic during {phase}: {r['event']} {r['address']} by pid {r['pid']} "
+            f"({r['argv']}) at {r['where']}{more}",
+            pytrace=False,
+        )
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item):
+    try:
+        return (yield)
+    finally:
+        _fail_on_off_host_traffic("setup")
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    try:
+        return (yield)
+    finally:
+        _fail_on_off_host_traffic("the test")
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    try:
+        return (yield)
+    finally:
+        _fail_on_off_host_traffic("teardown")
 
 
 @dataclass

@@ -1,11 +1,12 @@
 """CiA 402 over CAN, protocol level: the state machine table, bus load, the master against
 the simulated drives on python-can's in-process virtual bus (and in a second process over
-udp_multicast), the bus trace decoded frame by frame, every injected fault as the master
+the loopback bus), the bus trace decoded frame by frame, every injected fault as the master
 sees it, and every refusal before anything moves."""
 
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import os
 import struct
@@ -392,39 +393,15 @@ def test_refused_before_anything_moves(rig_factory, name):
 
 
 # ---------------------------------------------------------------- drives in a second process
-# Linux delivers a multicast datagram to every socket bound to its port whatever group it
-# joined (IP_MULTICAST_ALL), so another run on this host is kept apart by its own port.
-UDP_PORT = 40000 + os.getpid() % 20000
-
-
-def _udp_multicast_available() -> str | None:
-    try:
-        import msgpack  # noqa: F401
-    except ImportError:
-        return "udp_multicast needs msgpack"
-    try:
-        a = can.Bus(interface="udp_multicast", channel="239.74.163.9", port=UDP_PORT)
-        b = can.Bus(interface="udp_multicast", channel="239.74.163.9", port=UDP_PORT)
-        a.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
-        ok = b.recv(1.0) is not None
-        a.shutdown()
-        b.shutdown()
-    except Exception as exc:  # noqa: BLE001 - any failure means: not on this host
-        return f"udp_multicast not usable here: {exc}"
-    return None if ok else "udp_multicast: no loopback delivery"
-
-
-def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
-    reason = _udp_multicast_available()
-    if reason:
-        pytest.skip(reason)
-    channel = "239.74.163.10"
-    ready = tmp_path / "ready"
+def test_drives_in_a_second_process_over_the_loopback_bus(tmp_path):
+    """simdrive serves the bus on 127.0.0.1 (python-can-remote on a virtual channel, an
+    ephemeral port); the master connects as a ``remote`` client, as the stack does to the
+    virtual cell."""
+    ready = tmp_path / "ready.json"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "drivers.canopen402.simdrive", "--interface", "udp_multicast",
-         "--channel", channel, "--port", str(UDP_PORT), "--nodes", "1,2,3,4,5,6",
-         "--ready-file", str(ready)],
-        env={**os.environ},
+        [sys.executable, "-m", "drivers.canopen402.simdrive", "--serve", "127.0.0.1:0",
+         "--nodes", "1,2,3,4,5,6", "--ready-file", str(ready)],
+        env={**os.environ}, stdout=subprocess.DEVNULL,
     )  # fmt: skip
     master = None
     try:
@@ -432,10 +409,13 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
         while not ready.exists():
             assert proc.poll() is None and time.monotonic() < deadline, "drive process failed"
             time.sleep(0.05)
+        served = json.loads(ready.read_text())
+        assert served["interface"] == "remote"
+        assert served["channel"].startswith("ws://127.0.0.1:"), served
         joints = [_joint(k) for k in range(1, 7)]
-        trace = BusTrace("udp", 1_000_000, simulated_time=False)
+        trace = BusTrace("loopback", 1_000_000, simulated_time=False)
         master = Cia402Master(
-            can.Bus(interface="udp_multicast", channel=channel, port=UDP_PORT),
+            can.Bus(**served),
             joints,
             # a shared 2-core VM stalls a process for up to ~0.1 s now and then: supervise
             # with margins here (the supervision itself is tested in simulated time above)
@@ -480,10 +460,18 @@ def test_drives_in_a_second_process_over_udp_multicast(tmp_path):
         master.pump(time.monotonic() - t0)
         assert not master.enabled()
         print(f"SYNC -> 12 TPDO round trip p50 {np.percentile(rtt, 50) * 1e3:.2f} ms")
-        frames = list(can.LogReader(str(trace.write(tmp_path / "udp.log"))))
+        frames = list(can.LogReader(str(trace.write(tmp_path / "loopback.log"))))
         syncs = [m for m in frames if m.arbitration_id == 0x80]
-        assert syncs and not any(m.is_rx for m in syncs)  # udp_multicast echoes: not traced
+        assert syncs and not any(m.is_rx for m in syncs)  # sent, never received back
         assert len([m for m in frames if m.arbitration_id == 0x181]) >= len(syncs) - 5
+
+        proc.kill()  # the drives' process dies: the bus is gone, and the master says so
+        proc.wait(10)
+        deadline = time.monotonic() + 5
+        while master.fault() is None and time.monotonic() < deadline:
+            master.pump(time.monotonic() - t0)
+            time.sleep(0.01)
+        assert "CAN bus receive failed" in (master.fault() or ""), master.fault()
     finally:
         if master is not None:
             master.close()

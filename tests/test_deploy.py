@@ -1,10 +1,11 @@
 """`spraystack deploy` against `spraystack virtual-cell` in another process: CAN frames over
-python-can udp_multicast on loopback, the PLC over Modbus TCP on 127.0.0.1, faults injected
-through the virtual cell's control port mid-stroke. Every process started here is killed in
-a fixture's teardown."""
+the virtual cell's loopback bus (python-can-remote served on 127.0.0.1), the PLC over Modbus
+TCP on 127.0.0.1, faults injected through the virtual cell's control port mid-stroke. Every
+process started here is killed in a fixture's teardown."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -13,7 +14,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from urllib.parse import urlsplit
 
+import can
 import pytest
 import yaml
 
@@ -27,47 +30,17 @@ def _free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("", 0))
-        return s.getsockname()[1]
-
-
-def udp_multicast_unavailable(port: int) -> str | None:
-    """Why python-can's udp_multicast cannot carry frames between two buses here, or None."""
-    try:
-        import can
-        import msgpack  # noqa: F401
-    except ImportError as exc:
-        return f"udp_multicast needs msgpack: {exc}"
-    try:
-        a = can.Bus(interface="udp_multicast", channel="239.74.163.99", port=port)
-        b = can.Bus(interface="udp_multicast", channel="239.74.163.99", port=port)
-        try:
-            a.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
-            deadline = time.monotonic() + 2.0
-            while time.monotonic() < deadline:
-                msg = b.recv(0.1)
-                if msg is not None and msg.arbitration_id == 0x123:
-                    return None
-        finally:
-            a.shutdown()
-            b.shutdown()
-    except Exception as exc:  # no multicast route, no loopback, a sandbox
-        return f"udp_multicast not usable on this host: {exc}"
-    return "udp_multicast: no loopback delivery between two buses"
-
-
-def write_config(tmp: Path, **deploy) -> Path:
-    """The demo virtual cell with ports of its own (tests may run beside other buses)."""
+def write_config(tmp: Path, name: str = "cell.yaml", **deploy) -> Path:
+    """The demo virtual cell with ports of its own (tests may run beside other cells; the
+    CAN bus on an ephemeral port, as in the demo)."""
     data = yaml.safe_load(CONFIG.read_text(encoding="utf-8"))
     data["workpiece"]["mesh"] = str(ROOT / "sim_configs" / "virtual_panel.obj")
     vc = data["virtual_cell"]
-    vc["replaces"]["arm"]["bus"]["port"] = _free_udp_port()
+    assert vc["replaces"]["arm"]["bus"]["channel"] == "ws://127.0.0.1:0/"
     vc["replaces"]["valve"]["port"] = _free_tcp_port()
     vc["control_port"] = _free_tcp_port()
-    data["deploy"].update({"directory": str(tmp / "deploy"), **deploy})
-    path = tmp / "cell.yaml"
+    data["deploy"].update({"directory": str(tmp / Path(name).stem / "deploy"), **deploy})
+    path = tmp / name
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return path
 
@@ -172,10 +145,6 @@ def cell(tmp_path_factory):
     """A virtual cell for the module (check has planned the program once)."""
     tmp = tmp_path_factory.mktemp("deploy")
     config = write_config(tmp, speed_overrides_pct=[50, 100])
-    data = yaml.safe_load(config.read_text())
-    reason = udp_multicast_unavailable(_free_udp_port())
-    if reason:
-        pytest.skip(reason)
     vc = VirtualCell(config, tmp / "virtual_cell")
     try:
         vc.start()
@@ -184,7 +153,6 @@ def cell(tmp_path_factory):
         yield vc
     finally:
         vc.stop()
-    assert data
 
 
 def _stage(config: Path, stage: str) -> dict:
@@ -320,14 +288,12 @@ def test_dry_run_commission_and_serve(cell):
 def test_missing_devices_are_refused_at_check_one_line_each(tmp_path):
     """No virtual cell running: each ✗ names the device, with its fix; exit 6."""
     config = write_config(tmp_path)
-    reason = udp_multicast_unavailable(_free_udp_port())
-    if reason:
-        pytest.skip(reason)
     r = deploy(config, "check", timeout=120)
     assert r.returncode == 6, r.stdout + r.stderr
     bad = [line for line in r.stdout.splitlines() if line.startswith("✗")]
     assert any("PLC" in line and "reachable" in line for line in bad), r.stdout
-    assert any("drives answer" in line and "boot-up" in line for line in bad), r.stdout
+    assert any("CAN remote" in line and "no virtual cell answered" in line for line in bad)
+    assert any("drives answer" in line and "cannot open CAN bus" in line for line in bad)
     fixes = [line for line in r.stdout.splitlines() if line.strip().startswith("fix:")]
     assert len(fixes) == len(bad)
     assert manifest(config)["stages"]["check"]["ok"] is False
@@ -384,6 +350,138 @@ def test_bad_configs_are_refused_with_one_line(tmp_path, cli, edit, expect):
     assert len(lines) == 1 and expect in lines[0], r.stderr
 
 
+def _sockets_of(pid: int) -> list[tuple[str, str]]:
+    """(protocol, local address) of every TCP / UDP socket process ``pid`` holds."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            link = os.readlink(fd)
+            if link.startswith("socket:["):
+                inodes.add(link[8:-1])
+    found = []
+    for proto in ("tcp", "tcp6", "udp", "udp6"):
+        for row in Path(f"/proc/{pid}/net/{proto}").read_text().splitlines()[1:]:
+            cols = row.split()
+            if cols[9] in inodes:
+                found.append((proto, cols[1]))
+    return found
+
+
+def _loopback(hex_address: str) -> bool:
+    host = hex_address.split(":")[0]
+    if len(host) == 8:  # IPv4, little-endian: 127.x.y.z
+        return host.endswith("7F")
+    return host in ("00000000000000000000000001000000", "0000000000000000FFFF00000100007F")
+
+
+def test_every_endpoint_of_the_virtual_cell_is_on_loopback(cell):
+    """virtual_cell.json names the CAN bus it serves (its ephemeral port), the PLC and the
+    control port, all on 127.0.0.1; every socket the process holds is bound there."""
+    ep = json.loads((cell.out / "virtual_cell.json").read_text())
+    assert ep["can"]["interface"] == "remote"
+    can_port = urlsplit(ep["can"]["channel"]).port
+    assert ep["can"]["channel"] == f"ws://127.0.0.1:{can_port}/" and can_port > 0
+    assert ep["modbus"]["host"] == ep["control"]["host"] == "127.0.0.1"
+    assert cell.request("endpoints")["can"]["channel"] == ep["can"]["channel"]
+    printed = (cell.out / "virtual_cell.stdout").read_text()
+    assert f"CAN remote:ws://127.0.0.1:{can_port}/" in printed
+    sockets = _sockets_of(cell.proc.pid)
+    assert len(sockets) >= 3, sockets  # CAN, PLC and control listeners at least
+    assert all(_loopback(addr) for _, addr in sockets), sockets
+
+
+@pytest.mark.parametrize("where", ["hardware", "virtual_cell"])
+def test_udp_multicast_is_refused_in_one_line(tmp_path, cli, where):
+    config = write_config(tmp_path)
+    data = yaml.safe_load(config.read_text())
+    bus = {"interface": "udp_multicast", "channel": "239.74.163.20", "port": 43120}
+    if where == "hardware":
+        data["hardware"]["arm"]["bus"] = bus
+    else:
+        data["virtual_cell"]["replaces"]["arm"]["bus"] = bus
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    for stage in (["check", "--virtual"], ["check"], ["run", "--virtual"]):
+        r = cli("deploy", str(config), *stage)
+        assert r.returncode == 2, r.stdout + r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert "arm.bus" in line and "udp_multicast" in line and "out of this machine" in line
+        assert "interface: remote, channel: 'ws://127.0.0.1:PORT/'" in line
+        assert "allow_off_host: true" in line
+    r = cli("virtual-cell", str(config), "--out", str(tmp_path / "vc"))
+    assert r.returncode == 2 and "out of this machine" in r.stderr
+    assert not (tmp_path / "vc").exists()
+
+
+def test_udp_multicast_with_allow_off_host_is_a_cross_for_a_real_cell(tmp_path, cli):
+    """Allowed for a simulation spread over machines of a test network, never a real cell's
+    bus: ✗ at check, and the drives are not asked over it (nothing sent)."""
+    from drivers.virtual_cell.options import virtual_hardware
+    from stack.cli.plan import load_cell
+
+    config = write_config(tmp_path)
+    data = yaml.safe_load(config.read_text())
+    bus = {"interface": "udp_multicast", "channel": "239.74.163.20", "port": 43120,
+           "allow_off_host": True}  # fmt: skip
+    data["virtual_cell"]["replaces"]["arm"]["bus"] = bus
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    arm = virtual_hardware(load_cell(config)[0])["arm"].options
+    assert arm.bus.allow_off_host and "allow_off_host" not in arm.bus.can_kwargs()
+
+    data["hardware"]["arm"]["bus"] = bus
+    data["hardware"]["valve"].update(host="127.0.0.1", port=_free_tcp_port(), reconnect_tries=1)
+    data["hardware"]["io"] = data["hardware"]["valve"]
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    r = cli("deploy", str(config), "check", "--trajectory", str(tmp_path / "none"))  # no plan
+    assert r.returncode == 6, r.stdout + r.stderr
+    bad = [line for line in r.stdout.splitlines() if line.startswith("✗")]
+    assert any("CAN udp_multicast" in b and "leaves this machine" in b for b in bad), r.stdout
+    assert any("drives answer" in b and "not asked" in b for b in bad), r.stdout
+
+
+def test_two_virtual_cells_at_once_keep_to_their_own_bus(tmp_path):
+    """Two configs, two virtual cells on one machine (A on an ephemeral CAN port, B on a
+    named one, B's drives on node ids 11-16), a program run on each at the same time: each
+    completes, and each bus trace holds only its own drives' frames."""
+    a = write_config(tmp_path, "a.yaml")
+    b = write_config(tmp_path, "b.yaml")
+    data = yaml.safe_load(b.read_text())
+    data["virtual_cell"]["replaces"]["arm"]["bus"]["channel"] = (
+        f"ws://127.0.0.1:{_free_tcp_port()}/"
+    )
+    for joint in data["hardware"]["arm"]["joints"].values():
+        joint["node_id"] += 10
+    b.write_text(yaml.safe_dump(data, sort_keys=False))
+    cells = [VirtualCell(a, tmp_path / "vc_a"), VirtualCell(b, tmp_path / "vc_b")]
+    runs = []
+    try:
+        for vc in cells:
+            vc.start()
+        channels = {vc.request("endpoints")["can"]["channel"] for vc in cells}
+        assert len(channels) == 2, channels
+        for config in (a, b):
+            r = deploy(config, "check")
+            assert r.returncode == 0, r.stdout + r.stderr
+        runs = [deploy_background(config, "run") for config in (a, b)]
+        outs = [p.communicate(timeout=240)[0] for p in runs]
+        films = [vc.request("film")["samples"]["mean"] for vc in cells]
+    finally:
+        for p in runs:
+            if p.poll() is None:
+                p.kill()
+        for vc in cells:
+            vc.stop()
+    for p, out in zip(runs, outs, strict=True):
+        assert p.returncode == 0, out
+    assert all(40 < f < 60 for f in films), films
+    for config, own in ((a, range(1, 7)), (b, range(11, 17))):
+        run = _stage(config, "run")
+        frames = list(can.LogReader(str(Path(run["dir"]) / "bus_trace.log")))
+        from_drives = {m.arbitration_id & 0x7F for m in frames if m.is_rx}
+        addressed = {m.arbitration_id & 0x7F for m in frames if not m.is_rx} - {0}
+        assert from_drives == set(own), (config.name, sorted(from_drives))
+        assert addressed <= set(own), (config.name, sorted(addressed))
+
+
 def test_virtual_without_a_virtual_cell_section_is_refused(tmp_path, cli):
     config = write_config(tmp_path)
     data = yaml.safe_load(config.read_text())
@@ -413,9 +511,6 @@ def test_time_scaling_keeps_the_path_and_scales_valve_events(planned_plate):
 @pytest.mark.slow
 def test_virtual_cell_killed_mid_stroke_ends_in_a_safe_stop(tmp_path):
     config = write_config(tmp_path)
-    reason = udp_multicast_unavailable(_free_udp_port())
-    if reason:
-        pytest.skip(reason)
     vc = VirtualCell(config, tmp_path / "virtual_cell")
     proc = None
     try:
@@ -433,7 +528,7 @@ def test_virtual_cell_killed_mid_stroke_ends_in_a_safe_stop(tmp_path):
     assert proc.returncode in (1, 5), out
     step = _stage(config, "run")["steps"][-1]
     text = " ".join([step["stop_reason"], *step["faults"]])
-    assert "heartbeat" in text or "TPDO" in text or "PLC" in text, text
+    assert any(w in text for w in ("heartbeat", "TPDO", "PLC", "CAN bus")), text
     assert_logs_complete(Path(_stage(config, "run")["dir"]))
 
 
@@ -492,9 +587,6 @@ def test_serve_stops_on_a_fault_until_operator_reset(cell):
 def test_fault_from_the_virtual_cell_config(tmp_path):
     """virtual_cell.faults fire at_s after the drives were first enabled: the booth door
     opens mid-program, the PLC de-energises the valve and the stack stops."""
-    reason = udp_multicast_unavailable(_free_udp_port())
-    if reason:
-        pytest.skip(reason)
     config = write_config(tmp_path)
     data = yaml.safe_load(config.read_text())
     data["virtual_cell"]["start_q_deg"] = [0, 0, 0, 0, 45, 0]  # the program's start: no move

@@ -17,8 +17,10 @@ import contextlib
 import ipaddress
 import itertools
 import os
+import queue
 import socketserver
 import threading
+import time
 from urllib.parse import urlsplit
 
 import can
@@ -59,19 +61,46 @@ class _RemoteServer(RemoteServer):
     """python-can-remote's server without the reverse DNS lookup of its bind address that
     ``HTTPServer.server_bind`` makes."""
 
+    realtime = False
+
     def server_bind(self) -> None:
         socketserver.TCPServer.server_bind(self)
         self.server_name, self.server_port = self.server_address[:2]
 
+    def process_request_thread(self, request, client_address) -> None:
+        if self.realtime:  # below the stack's control loop (50), like a drive's processor
+            with contextlib.suppress(AttributeError, OSError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+        super().process_request_thread(request, client_address)
+
+
+class _Handoff:
+    """Stands in for a python-can virtual bus's receive queue: a frame put on it goes to
+    ``on_frame`` at once, in the sending thread."""
+
+    def __init__(self, on_frame):
+        self.on_frame = on_frame
+
+    def put(self, msg, block=True, timeout=None) -> None:
+        self.on_frame(msg)
+
+    def get(self, block=True, timeout=None):
+        if block and timeout:
+            time.sleep(timeout)
+        raise queue.Empty
+
 
 class LoopbackCanServer:
     """A CAN bus served on ``ws://HOST:PORT/`` (loopback only) for other processes; this
-    process's devices open :meth:`bus`. ``port`` 0: an ephemeral port (see :attr:`url`)."""
+    process's devices attach with :meth:`attach` (or open :meth:`bus`). ``port`` 0: an
+    ephemeral port (see :attr:`url`). ``realtime``: the clients' connection threads run
+    under SCHED_FIFO where the OS allows it (they carry the devices' work, see attach)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 0):
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, realtime: bool = False):
         host, _ = serve_address(f"ws://{host}:{port}/")
         self.channel = f"loopback-can-{os.getpid()}-{next(_channels)}"
         self._server = _RemoteServer(host, port, interface="virtual", channel=self.channel)
+        self._server.realtime = realtime
         self.host, self.port = self._server.server_address[:2]
         self._thread = threading.Thread(
             target=self._server.serve_forever, name="loopback-can", daemon=True
@@ -90,6 +119,22 @@ class LoopbackCanServer:
         """An in-process bus on the served channel (a simulated device's attachment)."""
         return can.Bus(interface="virtual", channel=self.channel)
 
+    def attach(self, on_frame) -> can.BusABC:
+        """An in-process bus on the served channel whose received frames go to
+        ``on_frame(msg)`` in the thread that sent them (a client's connection thread, or
+        another in-process bus's), not to a queue that a thread of the device's would wait
+        on: one thread hop per frame less, which on a busy host is most of the latency.
+        python-can's virtual bus keeps one receive queue per bus in its channel's list; the
+        handoff takes this bus's place there."""
+        from can.interfaces import virtual
+
+        bus = can.Bus(interface="virtual", channel=self.channel)
+        handoff = _Handoff(on_frame)
+        with virtual.channels_lock:
+            bus.channel[bus.channel.index(bus.queue)] = handoff
+            bus.queue = handoff
+        return bus
+
     def close(self) -> None:
         """Stop listening and end every client's connection (they see the bus closed)."""
         self._server.shutdown()
@@ -99,3 +144,28 @@ class LoopbackCanServer:
             with contextlib.suppress(Exception):
                 client.terminate(ConnectionAbortedError("the bus server stopped"))
         self._thread.join(2.0)
+
+
+def shutdown_bus(bus: can.BusABC, timeout_s: float = 1.0) -> None:
+    """``bus.shutdown()``, bounded and quiet for a ``remote`` bus: python-can-remote's own
+    waits without end for the server's goodbye and raises when the server is already gone
+    (a killed virtual cell), which must not stop the stack's safe end."""
+    from can_remote.client import RemoteBus
+    from can_remote.websocket import WebsocketClosed
+
+    if not isinstance(bus, RemoteBus):
+        bus.shutdown()
+        return
+    if bus._is_shutdown:
+        return
+    protocol = bus.remote_protocol
+    deadline = time.monotonic() + timeout_s
+    try:
+        protocol.close()  # the websocket's closing handshake
+        while (left := deadline - time.monotonic()) > 0:
+            protocol.recv(left)  # frames still in flight, then the server's close
+    except (WebsocketClosed, OSError, can.CanError):
+        pass
+    with contextlib.suppress(OSError):
+        bus.socket.close()
+    can.BusABC.shutdown(bus)

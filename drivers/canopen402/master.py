@@ -667,8 +667,10 @@ class Cia402Master:
         return out
 
     def close(self) -> None:
+        from .loopback import shutdown_bus
+
         self.stop_notifier()
-        self.bus.shutdown()
+        shutdown_bus(self.bus)
 
 
 def _interpolation_period(period_s: float) -> tuple[int, int]:

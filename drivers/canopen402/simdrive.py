@@ -37,6 +37,9 @@ from typing import Protocol
 import can
 import canopen
 from canopen.sdo import SdoAbortedError
+from pydantic import ValidationError
+
+from stack.io import write_json_atomic
 
 from . import objects as o
 from .faults import (
@@ -622,7 +625,8 @@ class SimulatedDrives:
             self.drives[fault.node_id].schedule(fault)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
+        self._clock = time.monotonic
         self.now = 0.0
 
     def _send(self, msg: can.Message) -> None:
@@ -662,14 +666,17 @@ class SimulatedDrives:
             self.dispatch(msg, t)
 
     # ------------------------------------------------------------------ threaded mode
-    def start_thread(self, clock=None, realtime: bool = False) -> None:
+    def start_thread(self, clock=None, realtime: bool = False, delivered: bool = False) -> None:
         """Serve the bus from a thread; ``clock()`` gives drive time (default: seconds since
         this call, wall clock). ``realtime``: SCHED_FIFO for that thread where the OS allows
-        it (the drives stand in for hardware with its own processor)."""
+        it (the drives stand in for hardware with its own processor). ``delivered``: the bus
+        hands every frame to :meth:`deliver` in the sender's thread
+        (:meth:`.loopback.LoopbackCanServer.attach`); the thread only ticks the drives'
+        timers, every millisecond."""
         if self._thread is not None:
             return
         t0 = time.monotonic()
-        clock = clock or (lambda: time.monotonic() - t0)
+        clock = self._clock = clock or (lambda: time.monotonic() - t0)
         self._stop.clear()
 
         def serve() -> None:
@@ -677,16 +684,36 @@ class SimulatedDrives:
                 with contextlib.suppress(AttributeError, OSError):
                     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
             while not self._stop.is_set():
+                if delivered:
+                    self._stop.wait(0.001)
+                    with self._lock:
+                        self._tick(clock())
+                    continue
                 msg = self.bus.recv(0.001)
                 t = clock()
-                self.now = t
-                for drive in self.drives.values():
-                    drive.tick(t)
+                self._tick(t)
                 if msg is not None:
                     self.dispatch(msg, t)
 
         self._thread = threading.Thread(target=serve, name="sim-drives", daemon=True)
         self._thread.start()
+
+    def _tick(self, t: float) -> None:
+        self.now = t
+        for drive in self.drives.values():
+            drive.tick(t)
+
+    def deliver(self, msg: can.Message) -> None:
+        """A frame handed over by the bus in the sender's thread, as soon as it is sent:
+        timers due, then the frame (under the drives' lock: several senders, the ticks).
+        Before :meth:`start_thread` and after :meth:`stop_thread` a frame finds the drives
+        unpowered and is ignored."""
+        with self._lock:
+            if self._thread is None:
+                return
+            t = self._clock()
+            self._tick(t)
+            self.dispatch(msg, t)
 
     def stop_thread(self) -> None:
         if self._thread is not None:
@@ -700,19 +727,33 @@ class SimulatedDrives:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Drives in their own process (the second-process test): serve until SIGTERM."""
+    """Drives in their own process (the second-process test, the benchmark): serve until
+    SIGTERM. ``--serve``: host the bus here on loopback (the master connects with
+    ``{interface: remote, channel: URL}``, URL printed and in the ready file); else attach to
+    the bus ``--interface`` / ``--channel`` names."""
     parser = argparse.ArgumentParser(description="simulated CiA 402 drives on a CAN bus")
-    parser.add_argument("--interface", required=True)
-    parser.add_argument("--channel", required=True)
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument(
+        "--serve",
+        metavar="HOST:PORT",
+        help="serve the bus on this loopback address (port 0: ephemeral), e.g. 127.0.0.1:0",
+    )
+    where.add_argument("--interface", help="attach to a python-can interface (with --channel)")
+    parser.add_argument("--channel")
     parser.add_argument("--bitrate", type=int, default=1_000_000)
-    parser.add_argument("--port", type=int, help="udp_multicast: UDP port (default 43113)")
+    parser.add_argument("--port", type=int, help="the interface's port option, if it has one")
+    parser.add_argument(
+        "--allow-off-host", action="store_true", help="allow udp_multicast (leaves the machine)"
+    )
     parser.add_argument("--nodes", required=True, help="comma-separated node ids")
     parser.add_argument("--positions", help="comma-separated start positions (counts)")
     parser.add_argument("--faults", default="[]", help="JSON list of {kind, ...}")
-    parser.add_argument("--ready-file", help="written once the bus is open")
+    parser.add_argument("--ready-file", help="written once the bus is open: its bus options")
     parser.add_argument("--realtime", action="store_true", help="SCHED_FIFO where allowed")
     args = parser.parse_args(argv)
     from .faults import DriveFault as _DF
+    from .loopback import LoopbackCanServer, serve_address
+    from .options import BusOptions
 
     kinds = {
         "drive_fault": _DF,
@@ -723,8 +764,23 @@ def main(argv: list[str] | None = None) -> int:
         "reboot": NodeReboot,
     }
     faults = [kinds[f.pop("kind")](**f) for f in json.loads(args.faults)]
-    extra = {"port": args.port} if args.port else {}
-    bus = can.Bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate, **extra)
+    server = None
+    try:
+        if args.serve:  # frames handed to the drives in the connection's thread
+            server = LoopbackCanServer(*serve_address(f"ws://{args.serve}/"), args.realtime)
+            bus = server.attach(lambda msg: drives.deliver(msg))
+            served = server.bus_options()
+        else:
+            extra = {"port": args.port} if args.port else {}
+            opt = BusOptions.model_validate(
+                {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate,
+                 "allow_off_host": args.allow_off_host, **extra}
+            )  # fmt: skip
+            bus, served = can.Bus(**opt.can_kwargs()), opt.can_kwargs()
+    except ValidationError as exc:
+        parser.error(exc.errors()[0]["msg"].removeprefix("Value error, "))
+    except (ValueError, OSError) as exc:
+        parser.error(str(exc))
     nodes = [int(n) for n in args.nodes.split(",")]
     start = [float(c) for c in args.positions.split(",")] if args.positions else [0.0] * len(nodes)
     drives = SimulatedDrives(
@@ -734,15 +790,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    drives.start_thread(realtime=args.realtime)
+    drives.start_thread(realtime=args.realtime, delivered=server is not None)
+    print(f"simdrive: nodes {args.nodes} on {served['interface']}:{served['channel']}", flush=True)
     if args.ready_file:
-        Path(args.ready_file).write_text("ready")
+        write_json_atomic(args.ready_file, served)
     try:
         while not stop.wait(0.1):
             pass
     except KeyboardInterrupt:
         pass
     drives.close()
+    if server is not None:
+        server.close()
     return 0
 
 

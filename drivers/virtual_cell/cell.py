@@ -110,10 +110,15 @@ def _synced_drives_class():
             if msg.arbitration_id == o.SYNC_COB and not msg.is_error_frame:
                 self._on_sync()
 
-        def start_thread(self, clock=None) -> None:
-            """The base class's serving thread, lighter: the drives' own TPDOs / heartbeats /
-            SDO answers are dropped unread (udp_multicast hands every frame a process sends
-            back to it), and the drives' timers tick once per millisecond, not per frame."""
+        def start_thread(self, clock=None, delivered: bool = False) -> None:
+            """``delivered``: the loopback bus hands each frame over (the base class's
+            delivered mode). Else the base class's serving thread, lighter: the drives' own
+            TPDOs / heartbeats / SDO answers are dropped unread (udp_multicast hands every
+            frame a process sends back to it), and the drives' timers tick once per
+            millisecond, not per frame."""
+            if delivered:
+                super().start_thread(clock, realtime=True, delivered=True)
+                return
             if self._thread is not None:
                 return
             t0 = time.monotonic()
@@ -292,8 +297,9 @@ class VirtualCell:
         bus_opt = self.arm_opt.bus.can_kwargs()
         try:
             if bus_opt["interface"] == "remote":  # served here on loopback, drives attached
-                self.can_server = LoopbackCanServer(*serve_address(str(bus_opt["channel"])))
-                bus = self.can_server.bus()
+                where = serve_address(str(bus_opt["channel"]))
+                self.can_server = LoopbackCanServer(*where, realtime=True)
+                bus = self.can_server.attach(self._on_frame)
                 bus_opt["channel"] = self.can_server.url
             else:  # udp_multicast (allow_off_host): a simulation spread over machines
                 bus = can.Bus(**bus_opt)
@@ -308,7 +314,7 @@ class VirtualCell:
         self.drives = _SyncedDrives(bus, drives, self.step)
         t0 = self._t0
         self.drives.start(0.0)
-        self.drives.start_thread(lambda: time.monotonic() - t0)
+        self.drives.start_thread(lambda: time.monotonic() - t0, self.can_server is not None)
 
         self.control = ControlServer(self, self.opts.control_port)
         control_port = self.control.start()
@@ -327,6 +333,11 @@ class VirtualCell:
         return self.endpoints
 
     # ------------------------------------------------------------------ the loop
+    def _on_frame(self, msg) -> None:
+        """A frame on the loopback bus, handed to the drives in its sender's thread."""
+        if self.drives is not None:
+            self.drives.deliver(msg)
+
     def _paint_flowing(self) -> bool:
         return self.plc.valve_flowing()
 

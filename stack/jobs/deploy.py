@@ -357,9 +357,11 @@ def _can_items(bus, virtual: bool = False) -> list[Item]:
                      "start `spraystack virtual-cell CELL.yaml` first")]  # fmt: skip
     import can
 
+    from drivers.canopen402.loopback import shutdown_bus
+
     try:
         b = can.Bus(interface=iface, channel=bus.channel, **_bus_extra(bus))
-        b.shutdown()
+        shutdown_bus(b)
     except Exception as exc:  # python-can backends raise their own kinds
         return [
             Item(
@@ -422,8 +424,11 @@ def check(dep: Deployment, plan_if_missing: bool = True) -> tuple[list[Item], di
                           "choose a writable --dir"))  # fmt: skip
     devices = dep.devices()
     arm, valve = devices["arm"], devices["valve"]
+    not_asked = {}
     if arm.driver == "canopen-402":
         items += _can_items(arm.options.bus, dep.virtual)
+        if arm.options.bus.interface == "udp_multicast" and not dep.virtual:
+            not_asked["canopen-402"] = "not asked: udp_multicast is not a cell's bus (machine ✗)"
     if valve.driver == "modbus-plc" and valve.options.transport != "rtu":
         items.append(_plc_reach_item(valve.options))
 
@@ -459,11 +464,15 @@ def check(dep: Deployment, plan_if_missing: bool = True) -> tuple[list[Item], di
                           f"re-plan: spraystack plan {dep.config_path} --out "
                           f"{dep.directory / 'plan'}"))  # fmt: skip
 
-    items += _device_items(dep, devices, traj, facts)
+    items += _device_items(dep, devices, traj, facts, not_asked)
     return items, facts
 
 
-def _device_items(dep: Deployment, devices: dict, traj, facts: dict) -> list[Item]:
+def _device_items(
+    dep: Deployment, devices: dict, traj, facts: dict, not_asked: dict | None = None
+) -> list[Item]:
+    """Each driver configured (nothing enabled); a driver in ``not_asked`` (name: why) is not
+    started at all."""
     from stack.hal.interfaces import DriverContext
     from stack.hal.registry import build_cell
 
@@ -485,8 +494,12 @@ def _device_items(dep: Deployment, devices: dict, traj, facts: dict) -> list[Ite
         return [Item("devices", "cell", False, str(exc).splitlines()[0], "fix hardware:")]
     try:
         for driver in cell.drivers:
-            r = driver.configure()
             label = {"canopen-402": "drives", "modbus-plc": "PLC"}.get(driver.name, driver.name)
+            if driver.name in (not_asked or {}):
+                items.append(Item("devices", f"{label} answer", False, not_asked[driver.name],
+                                  "name the cell's CAN interface in hardware.arm.bus"))  # fmt: skip
+                continue
+            r = driver.configure()
             if not r:
                 items.append(Item("devices", f"{label} answer", False, r.error,
                                   _fix_for(driver.name)))  # fmt: skip
