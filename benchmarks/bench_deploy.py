@@ -3,14 +3,16 @@ closely the virtual cell's result follows the plan (film, tracking, valve time).
 
     PYTHONPATH=. python benchmarks/bench_deploy.py [--keep DIR]
 
-Starts `spraystack virtual-cell` on sim_configs/virtual_panel.yaml (free ports), runs
-`deploy check --virtual` and `deploy dry-run`, prints wall times and the dry-run comparison.
+Starts `spraystack virtual-cell` on sim_configs/virtual_panel.yaml (free ports; the CAN bus
+served on 127.0.0.1, an ephemeral port), runs `deploy check --virtual` and `deploy dry-run`,
+prints wall times, the dry-run comparison and the host's load average.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -31,10 +33,12 @@ def main() -> int:
     config = write_config(tmp)
     vc = VirtualCell(config, tmp / "virtual_cell")
     times = {}
+    load_before = os.getloadavg()
     try:
         t0 = time.perf_counter()
         vc.start()
         times["virtual cell start"] = time.perf_counter() - t0
+        can_bus = vc.request("endpoints")["can"]
         for stage in ("check", "dry-run"):
             t0 = time.perf_counter()
             r = deploy(config, stage)
@@ -58,6 +62,14 @@ def main() -> int:
     v = cmp["valve_open_s"]
     print(f"valve open           reported {v['reported']:.3f} s, planned {v['planned']:.3f} s")
     print(f"virtual cell         {status['steps']} plant steps, {status['late_steps']} late SYNCs")
+    print(f"CAN bus              {can_bus['interface']}:{can_bus['channel']}")
+    print(
+        "load average         "
+        + " / ".join(f"{x:.2f}" for x in load_before)
+        + " at the start, "
+        + " / ".join(f"{x:.2f}" for x in os.getloadavg())
+        + " at the end (1 / 5 / 15 min)"
+    )
     print(json.dumps({"seconds": times, "comparison": {k: cmp[k] for k in cmp if k != "lines"}}))
     return 0
 

@@ -336,8 +336,28 @@ def test_the_real_cell_absent_is_refused_at_check_with_the_fixes(tmp_path):
             ),
             "joint_9",
         ),
+        (
+            lambda d: d["virtual_cell"]["replaces"]["arm"]["bus"].update(
+                channel="ws://192.168.10.5:15022/"
+            ),
+            "IPv4 loopback address only",
+        ),
+        (
+            lambda d: d["virtual_cell"]["replaces"]["arm"].update(
+                bus={"interface": "virtual", "channel": "x"}
+            ),
+            "not a bus the virtual cell serves",
+        ),
     ],  # fmt: skip
-    ids=["override-0", "fast-reduced-speed", "virtual-driver", "bitrate", "fault-joint"],
+    ids=[
+        "override-0",
+        "fast-reduced-speed",
+        "virtual-driver",
+        "bitrate",
+        "fault-joint",
+        "can-off-loopback",
+        "can-in-process",
+    ],  # fmt: skip
 )
 def test_bad_configs_are_refused_with_one_line(tmp_path, cli, edit, expect):
     config = write_config(tmp_path)

@@ -164,8 +164,8 @@ def shutdown_bus(bus: can.BusABC, timeout_s: float = 1.0) -> None:
         protocol.close()  # the websocket's closing handshake
         while (left := deadline - time.monotonic()) > 0:
             protocol.recv(left)  # frames still in flight, then the server's close
-    except (WebsocketClosed, OSError, can.CanError):
-        pass
+    except (WebsocketClosed, OSError, ValueError, can.CanError):
+        pass  # the link is gone already (closed by the server: its socket is -1)
     with contextlib.suppress(OSError):
         bus.socket.close()
     can.BusABC.shutdown(bus)

@@ -115,10 +115,14 @@ def virtual_cell_options(cfg) -> VirtualCellOptions:
                 "virtual_cell.control_port: 0 (ephemeral) with an ephemeral CAN port: name a "
                 "control port, where the stack asks the virtual cell for its CAN port"
             )
-    elif bus.interface != "udp_multicast":  # udp_multicast: with allow_off_host only
+    elif not (  # udp_multicast: with allow_off_host only (BusOptions); a Linux vcan
+        bus.interface == "udp_multicast"
+        or (bus.interface == "socketcan" and str(bus.channel).startswith("vcan"))
+    ):
         raise ConfigError(
-            f"virtual_cell.replaces.arm.bus.interface: {bus.interface!r} is not served by the "
-            f"virtual cell; name its loopback bus {LOOPBACK_BUS_HINT}"
+            f"virtual_cell.replaces.arm.bus: {bus.interface}:{bus.channel} is not a bus the "
+            f"virtual cell serves to another process on this machine; name its loopback bus "
+            f"{LOOPBACK_BUS_HINT}"
         )
     joints = set(arm.get("joints", {}))
     for i, f in enumerate(opts.faults):
