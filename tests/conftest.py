@@ -52,40 +52,21 @@ class _Refusals:
 _refusals = _Refusals(Path(os.environ[netguard.LOG_ENV]))
 
 
-def _fail_on_off_host_traffic(phase: str) -> None:
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A test phase (setup, the test, teardown) during which the guard refused anything, in
+    this process or a child, fails with the first refusal: what, where, by which process."""
+    report = yield
     new = _refusals.new()
     if new:
         r = new[0]
         more = f" (and {len(new) - 1} more)" if len(new) > 1 else ""
-        pytest.fail(
-            f"off-host traffic during {phase}: {r['event']} {r['address']} by pid {r['pid']} "
-            f"({r['argv']}) at {r['where']}{more}",
-            pytrace=False,
+        report.outcome = "failed"
+        report.longrepr = (
+            f"off-host traffic during {call.when}: {r['event']} {r['address']} by pid "
+            f"{r['pid']} ({r['argv']}) at {r['where']}{more}"
         )
-
-
-@pytest.hookimpl(wrapper=True)
-def pytest_runtest_setup(item):
-    try:
-        return (yield)
-    finally:
-        _fail_on_off_host_traffic("setup")
-
-
-@pytest.hookimpl(wrapper=True)
-def pytest_runtest_call(item):
-    try:
-        return (yield)
-    finally:
-        _fail_on_off_host_traffic("the test")
-
-
-@pytest.hookimpl(wrapper=True)
-def pytest_runtest_teardown(item, nextitem):
-    try:
-        return (yield)
-    finally:
-        _fail_on_off_host_traffic("teardown")
+    return report
 
 
 @dataclass

@@ -12,9 +12,12 @@ import shutil
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import netguard
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize(
@@ -143,3 +146,38 @@ def test_off_host_sends_are_refused_in_a_loopback_only_namespace(tmp_path):
     unguarded = in_namespace("-S")
     assert "SENT" not in unguarded, unguarded  # the namespace: no route off the machine
     assert "OffHostTraffic" not in unguarded and "unreachable" in unguarded.lower()
+
+
+_PROBE = """
+import socket, subprocess, sys
+
+def test_in_process_refusal_swallowed():
+    try:
+        socket.socket().bind(("0.0.0.0", 0))
+    except Exception:
+        pass
+
+def test_refusal_in_a_child_swallowed():
+    code = "import socket\\ntry:\\n    socket.socket().bind(('', 0))\\nexcept Exception:\\n    pass"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+def test_loopback_only():
+    socket.socket().bind(("127.0.0.1", 0))
+"""
+
+
+def test_a_refusal_fails_its_test_even_when_the_code_swallows_it(tmp_path):
+    """A pytest session with this conftest, on a probe file: the test whose code (or whose
+    child process) caught the guard's exception still fails, naming the address; the
+    loopback-only test passes. (Binds only: nothing could be sent even without the guard.)"""
+    probe = tmp_path / "test_probe.py"
+    probe.write_text(_PROBE)
+    r = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "tests.conftest", "-p", "no:cacheprovider",
+         "--rootdir", str(tmp_path), "-c", os.devnull, str(probe)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        env={**os.environ, netguard.LOG_ENV: str(tmp_path / "refused.jsonl")},
+    )  # fmt: skip
+    assert "2 failed, 1 passed" in r.stdout, r.stdout + r.stderr
+    assert "off-host traffic during call: socket.bind 0.0.0.0:0" in r.stdout
+    assert "off-host traffic during call: socket.bind :0 by pid" in r.stdout
