@@ -84,9 +84,9 @@ class _Handoff:
     def put(self, msg, block=True, timeout=None) -> None:
         self.on_frame(msg)
 
-    def get(self, block=True, timeout=None):
-        if block and timeout:
-            time.sleep(timeout)
+    def get(self, block=True, timeout=None):  # nothing is ever queued: recv() finds nothing
+        if block:
+            time.sleep(0.1 if timeout is None else timeout)
         raise queue.Empty
 
 
