@@ -458,19 +458,25 @@ def test_udp_multicast_with_allow_off_host_is_a_cross_for_a_real_cell(tmp_path, 
     assert any("drives answer" in b and "not asked" in b for b in bad), r.stdout
 
 
+@pytest.mark.slow  # ~100 s on a loaded 2-core host; the buses' isolation itself: test_loopback_bus
 def test_two_virtual_cells_at_once_keep_to_their_own_bus(tmp_path):
     """Two configs, two virtual cells on one machine (A on an ephemeral CAN port, B on a
     named one, B's drives on node ids 11-16), a program run on each at the same time: each
     completes, and each bus trace holds only its own drives' frames."""
     a = write_config(tmp_path, "a.yaml")
     b = write_config(tmp_path, "b.yaml")
-    data = yaml.safe_load(b.read_text())
-    data["virtual_cell"]["replaces"]["arm"]["bus"]["channel"] = (
-        f"ws://127.0.0.1:{_free_tcp_port()}/"
-    )
-    for joint in data["hardware"]["arm"]["joints"].values():
-        joint["node_id"] += 10
-    b.write_text(yaml.safe_dump(data, sort_keys=False))
+    for config in (a, b):
+        data = yaml.safe_load(config.read_text())
+        # four real-time processes on a shared host: this test is about the buses, so the
+        # tracking margins are wider than the demo's (a stall is not a cross-talk)
+        data["executor"].update(watchdog_periods=40, following_error_deg=20)
+        if config is b:
+            data["virtual_cell"]["replaces"]["arm"]["bus"]["channel"] = (
+                f"ws://127.0.0.1:{_free_tcp_port()}/"
+            )
+            for joint in data["hardware"]["arm"]["joints"].values():
+                joint["node_id"] += 10
+        config.write_text(yaml.safe_dump(data, sort_keys=False))
     cells = [VirtualCell(a, tmp_path / "vc_a"), VirtualCell(b, tmp_path / "vc_b")]
     runs = []
     try:

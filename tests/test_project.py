@@ -20,9 +20,15 @@ def test_readme_starts_with_exactly_two_commands():
 
 
 def test_ci_runs_the_readme_commands_verbatim():
-    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    """Each README command is a line of .ci/run as it is, or the command a line runs in the
+    tests' loopback-only network namespace (``unshare -n sh -c '... && exec COMMAND'``)."""
+    ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     for command in readme_commands():
-        assert command in ci, command
+        in_namespace = [
+            line for line in ci
+            if line.startswith("unshare -n ") and line.endswith(f"&& exec {command}'")
+        ]  # fmt: skip
+        assert command in ci or in_namespace, command
 
 
 def test_ruff_clean():
