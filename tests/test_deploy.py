@@ -467,9 +467,14 @@ def test_two_virtual_cells_at_once_keep_to_their_own_bus(tmp_path):
     b = write_config(tmp_path, "b.yaml")
     for config in (a, b):
         data = yaml.safe_load(config.read_text())
-        # four real-time processes on a shared host: this test is about the buses, so the
-        # tracking margins are wider than the demo's (a stall is not a cross-talk)
-        data["executor"].update(watchdog_periods=40, following_error_deg=20)
+        # four real-time processes on a shared 2-core host, starving the PLCs' threads now
+        # and then: this test is about the buses, so the margins for tracking and the PLC's
+        # answers are wider than the demo's (a stall is not a cross-talk)
+        data["executor"].update(
+            watchdog_periods=40, following_error_deg=20, valve_confirm_margin_s=1.0
+        )
+        data["hardware"]["valve"]["max_snapshot_age_s"] = 1.0
+        data["hardware"]["io"] = data["hardware"]["valve"]
         if config is b:
             data["virtual_cell"]["replaces"]["arm"]["bus"]["channel"] = (
                 f"ws://127.0.0.1:{_free_tcp_port()}/"
