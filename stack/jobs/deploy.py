@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
 from typing import Literal
+from urllib.parse import urlsplit
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -115,7 +116,7 @@ PACKAGES = (
     "python-can",
     "canopen",
     "pymodbus",
-    "msgpack",
+    "python-can-remote",
 )
 
 
@@ -167,9 +168,9 @@ class Deployment:
     # ------------------------------------------------------------------ config facts
     def devices(self) -> dict:
         if self.virtual:
-            from drivers.virtual_cell.options import virtual_hardware
+            from drivers.virtual_cell.options import served_hardware
 
-            return virtual_hardware(self.cfg)
+            return served_hardware(self.cfg)  # an ephemeral CAN port: the cell's own
         return self.cfg.devices()
 
     @property
@@ -306,8 +307,8 @@ def _ip_link(name: str) -> dict | None:
         return None
 
 
-def _can_items(bus) -> list[Item]:
-    """The CAN interface the arm's driver will open."""
+def _can_items(bus, virtual: bool = False) -> list[Item]:
+    """The CAN interface the arm's driver will open (``virtual``: the virtual cell's)."""
     iface, channel, bitrate = bus.interface, str(bus.channel), bus.bitrate
     name = f"CAN {iface}:{channel}"
     if iface == "socketcan":
@@ -338,19 +339,29 @@ def _can_items(bus) -> list[Item]:
         return items
     if iface == "virtual":
         return [Item("machine", name, False, "python-can's virtual bus reaches this process only",
-                     "name the real interface (socketcan ...) or the virtual cell's "
-                     "(udp_multicast) in the config")]  # fmt: skip
+                     "name the real interface (socketcan ...) or the virtual cell's loopback "
+                     "bus (interface: remote) in the config")]  # fmt: skip
+    if iface == "udp_multicast" and not virtual:  # allowed by allow_off_host: never a cell's
+        return [Item("machine", name, False, "udp_multicast is a simulation bus that leaves "
+                     "this machine (allow_off_host), not a real cell's CAN interface",
+                     "name the cell's CAN interface (socketcan can0 ...)")]  # fmt: skip
     if iface == "udp_multicast":
         try:
             import msgpack  # noqa: F401
         except ImportError:
             return [Item("machine", name, False, "python-can udp_multicast needs msgpack",
-                         "pip install msgpack")]  # fmt: skip
+                         "pip install 'spray-stack[off-host]'")]  # fmt: skip
+    if iface == "remote" and virtual and not urlsplit(channel).port:  # ephemeral, not found
+        return [Item("machine", name, False, "no virtual cell answered on its control port "
+                     "with the port it serves CAN on",
+                     "start `spraystack virtual-cell CELL.yaml` first")]  # fmt: skip
     import can
+
+    from drivers.canopen402.loopback import shutdown_bus
 
     try:
         b = can.Bus(interface=iface, channel=bus.channel, **_bus_extra(bus))
-        b.shutdown()
+        shutdown_bus(b)
     except Exception as exc:  # python-can backends raise their own kinds
         return [
             Item(
@@ -366,6 +377,7 @@ def _can_items(bus) -> list[Item]:
 
 def _bus_extra(bus) -> dict:
     extra = bus.model_dump(exclude={"interface", "channel"})
+    extra.pop("allow_off_host", None)
     if bus.interface in ("udp_multicast", "virtual"):
         extra.pop("bitrate", None)
     return extra
@@ -412,8 +424,11 @@ def check(dep: Deployment, plan_if_missing: bool = True) -> tuple[list[Item], di
                           "choose a writable --dir"))  # fmt: skip
     devices = dep.devices()
     arm, valve = devices["arm"], devices["valve"]
+    not_asked = {}
     if arm.driver == "canopen-402":
-        items += _can_items(arm.options.bus)
+        items += _can_items(arm.options.bus, dep.virtual)
+        if arm.options.bus.interface == "udp_multicast" and not dep.virtual:
+            not_asked["canopen-402"] = "not asked: udp_multicast is not a cell's bus (machine ✗)"
     if valve.driver == "modbus-plc" and valve.options.transport != "rtu":
         items.append(_plc_reach_item(valve.options))
 
@@ -449,11 +464,15 @@ def check(dep: Deployment, plan_if_missing: bool = True) -> tuple[list[Item], di
                           f"re-plan: spraystack plan {dep.config_path} --out "
                           f"{dep.directory / 'plan'}"))  # fmt: skip
 
-    items += _device_items(dep, devices, traj, facts)
+    items += _device_items(dep, devices, traj, facts, not_asked)
     return items, facts
 
 
-def _device_items(dep: Deployment, devices: dict, traj, facts: dict) -> list[Item]:
+def _device_items(
+    dep: Deployment, devices: dict, traj, facts: dict, not_asked: dict | None = None
+) -> list[Item]:
+    """Each driver configured (nothing enabled); a driver in ``not_asked`` (name: why) is not
+    started at all."""
     from stack.hal.interfaces import DriverContext
     from stack.hal.registry import build_cell
 
@@ -475,8 +494,12 @@ def _device_items(dep: Deployment, devices: dict, traj, facts: dict) -> list[Ite
         return [Item("devices", "cell", False, str(exc).splitlines()[0], "fix hardware:")]
     try:
         for driver in cell.drivers:
-            r = driver.configure()
             label = {"canopen-402": "drives", "modbus-plc": "PLC"}.get(driver.name, driver.name)
+            if driver.name in (not_asked or {}):
+                items.append(Item("devices", f"{label} answer", False, not_asked[driver.name],
+                                  "name the cell's CAN interface in hardware.arm.bus"))  # fmt: skip
+                continue
+            r = driver.configure()
             if not r:
                 items.append(Item("devices", f"{label} answer", False, r.error,
                                   _fix_for(driver.name)))  # fmt: skip
