@@ -143,10 +143,8 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
         drive_cpu0 = _proc_cpu_s(proc.pid) if proc else 0.0
         # supervision loosened so a shared host's stalls are measured, not stopped at: the
         # rows count late cycles and old TPDOs; "holds" applies the strict criteria
-        opt = ExecutorOptions(
-            realtime=True, watchdog_periods=50, following_error_rad=0.2, enable_timeout_s=2.0
-        )
-        summary = Executor(cell, traj, opt, log_dir).run()
+        opt = ExecutorOptions(watchdog_periods=50, following_error_deg=11.5, enable_timeout_s=2.0)
+        summary = Executor(cell, traj, opt, log_dir, realtime=True).run()
         cpu = time.process_time() - cpu0
         drive_cpu = _proc_cpu_s(proc.pid) - drive_cpu0 if proc else None
         report = arm.run_report()
@@ -206,8 +204,8 @@ def main() -> None:
                 from stack.cli.plan import load_cell
                 from stack.jobs.plan import plan_cell
 
-                cfg, base = load_cell(ROOT / "sim_configs" / "hood_can.yaml")
-                traj = plan_cell(cfg, base).trajectory
+                cfg = load_cell(ROOT / "sim_configs" / "hood_can.yaml")
+                traj = plan_cell(cfg).trajectory
             else:
                 traj = load_trajectory(args.trajectory, robot=PAINT6)
             out = Path(tmp) / "program"

@@ -14,13 +14,13 @@ import json
 import tempfile
 import time
 
-from stack.config import PathsConfig, parse_config
 from stack.jobs.paths import plan_paths
+from stack.scenario import PathsScenario, parse_scenario
 from stack.surface.corpus import CORPUS_NAMES, write_corpus
 
 
 def bench(part, subdivide: bool | None = None) -> dict:
-    cfg = parse_config(part.config, PathsConfig, part.name)
+    cfg = parse_scenario(part.config, part.name, model=PathsScenario)
     if subdivide is not None:  # as --subdivide / --no-subdivide would
         cfg = cfg.model_copy(
             update={"workpiece": cfg.workpiece.model_copy(update={"subdivide": subdivide})}

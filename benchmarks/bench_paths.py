@@ -16,15 +16,15 @@ import time
 
 import numpy as np
 
-from stack.config import PathsConfig
 from stack.jobs.paths import plan_paths
+from stack.scenario import PathsScenario
 from stack.surface.coating import predict_thickness
 from stack.surface.raster import program_from_strokes
 
 
 def bench(part: str) -> dict:
     t0 = time.perf_counter()
-    result = plan_paths(PathsConfig(), part=f"demo:{part}")
+    result = plan_paths(PathsScenario(), part=f"demo:{part}")
     wall = time.perf_counter() - t0
     # Coating throughput: (surface points) × (densified gun samples that paint them).
     wp, patches = result.workpiece, result.patches
@@ -60,9 +60,9 @@ def bench_plan(cell: str) -> dict:
     from stack.cli.plan import load_cell
     from stack.jobs.plan import plan_cell
 
-    cfg, base = load_cell(Path(cell))
+    cfg = load_cell(Path(cell))
     t0 = time.perf_counter()
-    result = plan_cell(cfg, base)
+    result = plan_cell(cfg)
     wall = time.perf_counter() - t0
     tilt = np.degrees(result.joint_path.angle_error_rad)[result.gun_path.valve_on]
     report = result.report()

@@ -32,8 +32,8 @@ def main() -> None:
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--json", type=Path, help="also write the results here")
     args = ap.parse_args()
-    from stack.config import CellConfig, parse_config
     from stack.jobs.place import place_robot
+    from stack.scenario import parse_scenario
 
     results = {}
     for name in args.cases:
@@ -41,9 +41,9 @@ def main() -> None:
         data = yaml.safe_load((ROOT / "sim_configs" / cell).read_text())
         data["robot"]["description"] = robot
         data["robot"]["place"] = {"mounts": mounts}
-        cfg = parse_config(data, CellConfig, name)
+        cfg = parse_scenario(data, name, ROOT / "sim_configs")
         wall, cpu = time.perf_counter(), time.process_time()
-        r = place_robot(cfg, ROOT / "sim_configs")
+        r = place_robot(cfg)
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         results[name] = {
             "found": r.found,

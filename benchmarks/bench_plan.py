@@ -22,9 +22,9 @@ def main() -> None:
     parser.add_argument("--cell", type=Path, default=ROOT / "sim_configs" / "hood.yaml")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    cfg, base = load_cell(args.cell)
+    cfg = load_cell(args.cell)
     t0 = time.perf_counter()
-    result = plan_cell(cfg, base)
+    result = plan_cell(cfg)
     wall = time.perf_counter() - t0
     report = result.report()
     row = {

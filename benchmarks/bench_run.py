@@ -23,7 +23,7 @@ def main() -> None:
     parser.add_argument("--skip-realtime", action="store_true")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    cfg, base = load_cell(args.cell)
+    cfg = load_cell(args.cell)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         plan_dir = None
@@ -32,7 +32,7 @@ def main() -> None:
                 continue
             out = Path(tmp) / ("rt" if realtime else "fast")
             result = commission(
-                cfg, base, out, trajectory=plan_dir, realtime=realtime, replay=not realtime
+                cfg, out, trajectory=plan_dir, realtime=realtime, replay=not realtime
             )
             plan_dir = plan_dir or out / "plan"
             r, e = result.report, result.report["executor"]

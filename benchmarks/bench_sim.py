@@ -33,7 +33,7 @@ from stack.motion.kinematics import (
 from stack.motion.robot import build_robot_model, builtin_robot_yaml
 from stack.motion.timing import time_joint_path
 from stack.motion.trajectory import from_timed
-from stack.sim import SimOptions, create_backend
+from stack.sim import DrakeSimOptions, create_backend
 from stack.surface.workpiece import workpiece_from_mesh
 
 SIZE = (0.49, 0.9)  # 7 strokes of 0.9 m: > 30 s of trajectory
@@ -70,7 +70,8 @@ def run(traj, part, film: bool, meshcat: bool) -> dict:
         builtin_robot_yaml("paint6"),
         workpiece=part,
         deposition_model=ParabolicModel.paper() if film else None,
-        options=SimOptions(meshcat=meshcat),
+        options=DrakeSimOptions(meshcat=meshcat),
+        replay=meshcat,
         initial_q=traj.q[0],
     )
     build_s = time.perf_counter() - t_build

@@ -442,10 +442,10 @@ def table1(out: list[str]) -> None:
     its statistics are printed once.
     """
     try:
-        from stack.config import PathsConfig
         from stack.jobs.paths import plan_paths
+        from stack.scenario import PathsScenario
 
-        res = plan_paths(PathsConfig(), part="demo:compound")
+        res = plan_paths(PathsScenario(), part="demo:compound")
     except Exception as exc:  # the workpiece / raster stages are written elsewhere
         out.append(f"Table 1 for demo:compound skipped: {type(exc).__name__}: {exc}")
         return

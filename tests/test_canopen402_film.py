@@ -28,12 +28,12 @@ def test_hood_on_can_lays_the_drake_sim_film(tmp_path, monkeypatch):
         return film
 
     monkeypatch.setattr(DrakeSimBackend, "film_um", capture)
-    cfg, base = load_cell(ROOT / "sim_configs" / "hood_can.yaml")
-    can_run = commission(cfg, base, tmp_path / "can", replay=False)
+    cfg = load_cell(ROOT / "sim_configs" / "hood_can.yaml")
+    can_run = commission(cfg, tmp_path / "can", replay=False)
     assert can_run.summary.completed, can_run.summary.stop_reason
     trajectory = tmp_path / "can" / "plan" / "trajectory.npz"
-    cfg, base = load_cell(ROOT / "sim_configs" / "hood.yaml")
-    sim_run = commission(cfg, base, tmp_path / "sim", trajectory=trajectory, replay=False)
+    cfg = load_cell(ROOT / "sim_configs" / "hood.yaml")
+    sim_run = commission(cfg, tmp_path / "sim", trajectory=trajectory, replay=False)
     assert sim_run.summary.completed, sim_run.summary.stop_reason
     can_film, sim_film = films
     n = len(can_film)

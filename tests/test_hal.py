@@ -24,9 +24,10 @@ from stack.hal.interfaces import (
 )
 from stack.hal.registry import GROUP, build_cell, driver_class, registered_drivers
 from stack.motion.robot import builtin_robot_yaml, load_robot_description
-from stack.motion.trajectory import TrajectoryFile
+from stack.motion.trajectory import TrajectoryFile, ValveDelays
 
 PAINT6 = load_robot_description(builtin_robot_yaml("paint6"))
+FAKE = {"driver": "fake"}
 DT = 0.004
 
 
@@ -72,7 +73,7 @@ def test_a_failing_hook_sends_the_component_to_fault_through_its_fail_safe():
 
     be = Flaky(PAINT6)
     assert be.configure().ok
-    be.valve.commanded = be.valve.flowing = True  # as if it had been left open
+    be.valve.model.commanded = be.valve.model.flowing = True  # as if it had been left open
     r = be.activate()
     assert not r and r.error == "fake: activate failed: bus off"
     assert be.state is Lifecycle.FAULT and be.valve.state is Lifecycle.FAULT
@@ -214,12 +215,10 @@ def test_unknown_and_broken_drivers_are_one_line_errors():
 
 
 def test_hardware_section_builds_one_instance_per_distinct_driver():
-    from stack.config import CellConfig, parse_config
+    from stack.scenario import parse_scenario
 
     plc = {"driver": "fake", "enable_cycles": 0}
-    cfg = parse_config(
-        {"hardware": {"arm": {"driver": "fake"}, "valve": plc, "io": dict(plc)}}, CellConfig
-    )
+    cfg = parse_scenario({"hardware": {"arm": {"driver": "fake"}, "valve": plc, "io": dict(plc)}})
     devices = cfg.devices()
     assert devices["valve"] == devices["io"] and devices["arm"] != devices["valve"]
     cell = build_cell(devices, DriverContext(robot=PAINT6))
@@ -231,10 +230,10 @@ def test_hardware_section_builds_one_instance_per_distinct_driver():
 @pytest.mark.parametrize(
     ("hardware", "message"),
     [
-        ({"arm": {"driver": "fake"}, "valve": {"driver": "fake"}}, "hardware.io: Field required"),
+        ({"arm": {"driver": "fake"}, "valve": {"driver": "fake"}}, "hardware.io: required"),
         (
-            {"arm": {"driver": "fake", "enable_cycle": 1}, "valve": {}, "io": {}},
-            "hardware.arm.enable_cycle: Extra inputs are not permitted",
+            {"arm": {"driver": "fake", "enable_cycle": 1}, "valve": FAKE, "io": FAKE},
+            "hardware.arm: unknown key 'enable_cycle' — did you mean 'enable_cycles'?",
         ),
         (
             {"arm": {"driver": "fake"}, "valve": {"no": 1}, "io": {"driver": "fake"}},
@@ -247,19 +246,19 @@ def test_hardware_section_builds_one_instance_per_distinct_driver():
     ],
 )
 def test_bad_hardware_sections_are_refused_in_one_line(hardware, message):
-    from stack.config import CellConfig, parse_config
+    from stack.scenario import parse_scenario
 
     with pytest.raises(ConfigError) as exc:
-        parse_config({"hardware": hardware}, CellConfig, "cell.yaml")
+        parse_scenario({"hardware": hardware}, "cell.yaml")
     assert message in str(exc.value) and "\n" not in str(exc.value)
 
 
 def test_hardware_and_the_sim_shorthand_are_not_both_given():
-    from stack.config import CellConfig, parse_config
+    from stack.scenario import parse_scenario
 
     hw = {"arm": {"driver": "fake"}, "valve": {"driver": "fake"}, "io": {"driver": "fake"}}
     with pytest.raises(ConfigError, match="either hardware:"):
-        parse_config({"hardware": hw, "sim": {"meshcat": False}}, CellConfig)
+        parse_scenario({"hardware": hw, "sim": {"meshcat": False}})
 
 
 def test_result_is_falsy_on_failure():
@@ -309,7 +308,9 @@ def test_valve_commands_go_out_early_by_the_valve_drivers_link_latency(tmp_path)
     be = fake()
     plain = Executor(be, sweep(), log_dir=tmp_path / "plain").run()
     be = fake()
-    be.valve = LinkedValve(be, be.valve.open_delay_s, be.valve.close_delay_s)
+    be.valve = LinkedValve(
+        be, ValveDelays(be.valve.model.open_delay_s, be.valve.model.close_delay_s)
+    )
     assert be.valve.configure().ok and be.valve.activate().ok
     early = Executor(be, sweep(), log_dir=tmp_path / "early").run()
     assert plain.completed and early.completed

@@ -21,7 +21,7 @@ from stack.hal.fake import FakeBackend, FakeOptions
 from stack.hal.interfaces import CellBackend, DriverContext, Lifecycle
 from stack.hal.registry import driver_class
 from stack.motion.robot import builtin_robot_yaml, load_robot_description
-from stack.motion.trajectory import TrajectoryFile
+from stack.motion.trajectory import TrajectoryFile, ValveDelays
 
 PAINT6 = load_robot_description(builtin_robot_yaml("paint6"))
 DT = 0.004
@@ -38,7 +38,10 @@ def sweep(duration_s=2.0) -> TrajectoryFile:
     q[:, 0] += 0.2 * 0.5 * (1 - np.cos(np.pi * t / duration_s))
     qd[:, 0] = 0.2 * 0.5 * np.pi / duration_s * np.sin(np.pi * t / duration_s)
     valve = (t >= OPEN_S - 1e-9) & (t < CLOSE_S - 1e-9)
-    return TrajectoryFile(PAINT6.robot_id, PAINT6.joint_names, DT, t, q, qd, valve)
+    delays = ValveDelays(GUN_OPEN, GUN_CLOSE)  # planned for the gun's delays
+    return TrajectoryFile(
+        PAINT6.robot_id, PAINT6.joint_names, DT, t, q, qd, valve, valve_delays=delays
+    )
 
 
 def cell(realtime: bool = False, **options) -> tuple[CellBackend, ModbusPlcBackend]:
@@ -61,13 +64,10 @@ def cell(realtime: bool = False, **options) -> tuple[CellBackend, ModbusPlcBacke
 
 def run(tmp_path, realtime=False, **options):
     be, plc = cell(realtime, **options)
-    opt = ExecutorOptions(
-        realtime=realtime,
-        watchdog_periods=50 if realtime else 2.0,  # 200 ms: a loaded shared host
-        valve_confirm_timeout_s=max(GUN_OPEN, GUN_CLOSE) + 0.15,
-    )
+    # 200 ms: a loaded shared host; the valve windows follow the trajectory's delays
+    opt = ExecutorOptions(watchdog_periods=50 if realtime else 2.0)
     try:
-        summary = Executor(be, sweep(), opt, log_dir=tmp_path).run()
+        summary = Executor(be, sweep(), opt, log_dir=tmp_path, realtime=realtime).run()
         events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
         report = be.run_report()["modbus-plc"]
         arm_enabled = be.arm.read().enabled

@@ -8,8 +8,8 @@ import pytest
 import yaml
 
 from drivers.modbus_plc.regmap import DEFAULT_MAP_PATH, Point, RegisterMap, default_map
-from stack.config import parse_config
 from stack.errors import ConfigError
+from stack.scenario import parse_section
 
 
 def _map() -> dict:
@@ -17,7 +17,7 @@ def _map() -> dict:
 
 
 def _parse(data: dict) -> RegisterMap:
-    return parse_config(data, RegisterMap, "cell.yaml: hardware.valve.register_map")
+    return parse_section(RegisterMap, data, "cell.yaml: hardware.valve.register_map")
 
 
 def _error(data: dict) -> str:

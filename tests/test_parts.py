@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from stack.config import PathsConfig, parse_config
 from stack.jobs.paths import plan_paths, staged_directory, write_paths_outputs
+from stack.scenario import PathsScenario, parse_scenario
 from stack.surface.corpus import write_corpus
 
 
@@ -20,7 +20,9 @@ def corpus(tmp_path_factory):
 
 def _plan(part):
     return plan_paths(
-        parse_config(part.config, PathsConfig, part.name), part=part.path, units=part.units
+        parse_scenario(part.config, part.name, model=PathsScenario),
+        part=part.path,
+        units=part.units,
     )
 
 
@@ -77,7 +79,7 @@ def test_hood_nose_corners_get_full_film():
     """The valve stays open one spray radius past the real (curved) edge, so the corners of
     the bowed nose are not starved (they had 16.6 µm when the extension was measured from
     where the stroke's plane section left the front edge)."""
-    result = plan_paths(PathsConfig(), part="demo:hood")
+    result = plan_paths(PathsScenario(), part="demo:hood")
     area = result.coating.area
     assert area.in_tolerance >= 0.999 and area.min_um >= 45.0
     assert area.std_um <= 1.5

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stack.config import PathsConfig, parse_config
 from stack.deposition import ParabolicModel, optimise_overlap
 from stack.errors import ConfigError
 from stack.jobs.paths import load_strokes, plan_paths
+from stack.scenario import PathsScenario, parse_scenario
 from stack.surface.raster import RasterOptions, raster_patch
 from stack.surface.segmentation import segment
 from stack.surface.workpiece import load_workpiece
@@ -61,7 +61,7 @@ def test_plate_raster_geometry(plate_patches):
 
 
 def test_configured_direction_and_standoff(plate_patches):
-    options = RasterOptions(direction=(0.0, 1.0, 0.0), standoff_m=0.15)
+    options = RasterOptions(direction=(0.0, 1.0, 0.0), standoff_mm=150)
     raster = raster_patch(plate_patches, 0, OPT.spacing_m, OPT.speed_m_s, MODEL, options)
     assert abs(raster.direction[1]) == pytest.approx(1.0)
     assert len(raster.strokes) == int(np.ceil(1.0 / OPT.spacing_m)) + 1
@@ -69,16 +69,26 @@ def test_configured_direction_and_standoff(plate_patches):
     assert np.allclose(np.linalg.norm(s.points - s.surface_points, axis=1), 0.15)
 
 
-def test_bad_raster_options():
-    with pytest.raises(ConfigError, match="step_m"):
-        RasterOptions(step_m=0)
-    with pytest.raises(ConfigError, match="direction"):
-        RasterOptions(direction=(0.0, 0.0, 0.0))
-    with pytest.raises(ConfigError) as exc:  # step_mm: 1e-6 planned 1e9 poses a stroke
-        RasterOptions(step_m=1e-9)
-    assert str(exc.value) == "raster step_m must be >= 0.0001 m (0.1 mm), got 1e-09 m (1e-06 mm)"
-    with pytest.raises(ConfigError, match=r"angle_step_deg must be >= 0.1, got 1e-09"):
-        RasterOptions(angle_step_deg=1e-9)
+@pytest.mark.parametrize(
+    "raster, message",
+    [
+        ({"step_mm": 0}, "raster.step_mm: Input should be greater than or equal to 0.1"),
+        (
+            {"direction": [0, 0, 0]},
+            "raster.direction: must be a non-zero 3-vector, got [0.0, 0.0, 0.0]",
+        ),
+        # step_mm: 1e-6 planned 1e9 poses a stroke
+        ({"step_mm": 1e-6}, "raster.step_mm: Input should be greater than or equal to 0.1"),
+        (
+            {"angle_step_deg": 1e-9},
+            "raster.angle_step_deg: Input should be greater than or equal to 0.1",
+        ),
+    ],
+)
+def test_bad_raster_options(raster, message):
+    with pytest.raises(ConfigError) as exc:
+        parse_scenario({"raster": raster}, "cell.yaml", model=PathsScenario)
+    assert str(exc.value) == f"cell.yaml: {message}"
 
 
 def test_pose_count_is_capped_before_allocating(plate_patches):
@@ -89,14 +99,14 @@ def test_pose_count_is_capped_before_allocating(plate_patches):
         )
     assert str(exc.value) == (
         "patch 0: about 1.32e+03 gun poses (10 strokes 73 mm apart, 1.28 m long including lead, "
-        "at a 10 mm step) exceed the limit of 1,000 (RasterOptions.max_poses); check "
+        "at a 10 mm step) exceed the limit of 1,000 (raster.max_poses); check "
         "raster.step_mm and raster.lead_mm, the spray radius (it sets the spacing) and the "
         "part's units"
     )
     # a lead typed in µm: 10 m each side, 20 m a stroke, at the default cap
     with pytest.raises(ConfigError, match=r"about 2.04e\+07 gun poses .* limit of 2,000,000"):
         raster_patch(
-            plate_patches, 0, OPT.spacing_m, OPT.speed_m_s, MODEL, RasterOptions(lead_m=1e4)
+            plate_patches, 0, OPT.spacing_m, OPT.speed_m_s, MODEL, RasterOptions(lead_mm=1e7)
         )
     # a spacing off by orders of magnitude is refused before its strokes are laid
     with pytest.raises(ConfigError, match=r"about 7.74e\+10 gun poses \(600000002 strokes"):
@@ -141,7 +151,7 @@ def test_hood_strokes_are_evenly_spaced_on_the_surface():
 
 @pytest.fixture(scope="module")
 def hood_result():
-    return plan_paths(PathsConfig(), part="demo:hood")
+    return plan_paths(PathsScenario(), part="demo:hood")
 
 
 def test_hood_coating_target(hood_result):
@@ -154,7 +164,7 @@ def test_hood_coating_target(hood_result):
 
 @pytest.fixture(scope="module")
 def compound_result():
-    return plan_paths(PathsConfig(), part="demo:compound")
+    return plan_paths(PathsScenario(), part="demo:compound")
 
 
 def test_compound_five_patches_and_seam_tuning(compound_result):
@@ -261,6 +271,6 @@ def test_cli_bad_config(tmp_path):
 
 def test_config_validation_messages():
     with pytest.raises(ConfigError, match="paint.model"):
-        parse_config({"paint": {"model": "airless"}}, PathsConfig)
-    cfg = parse_config({"workpiece": {"spray_side": [0, 0, 1]}}, PathsConfig)
+        parse_scenario({"paint": {"model": "airless"}}, model=PathsScenario)
+    cfg = parse_scenario({"workpiece": {"spray_side": [0, 0, 1]}}, model=PathsScenario)
     assert cfg.workpiece.spray_side == [(0.0, 0.0, 1.0)]

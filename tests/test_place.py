@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 import yaml
 
-from stack.config import CellConfig, PlaceConfig, parse_config
 from stack.errors import ConfigError
 from stack.jobs.place import (
     BasePose,
@@ -21,6 +20,8 @@ from stack.jobs.place import (
     mount_allowed,
     sample_targets,
 )
+from stack.motion.options import PlaceOptions
+from stack.scenario import parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 ROS_CELL = ROOT / "tests" / "data" / "ros_arm" / "plate_cell.yaml"
@@ -102,7 +103,7 @@ def test_mounts_stand_where_they_can():
     assert mount_allowed("ceiling", (0, 0, 1.0), lo, hi, 0.2)
     assert not mount_allowed("ceiling", (-0.8, 0, 0.3), lo, hi, 0.2)  # below the top
     assert BasePose("ceiling", (0, 0, 1), 30).rpy_deg == (180.0, 0.0, 30)
-    place = PlaceConfig(mounts=["floor", "ceiling"], candidates=40, z_m=(-1.0, 1.5))
+    place = PlaceOptions(mounts=["floor", "ceiling"], candidates=40, z_m=(-1.0, 1.5))
     bounds = {"x_m": (-1.5, 1.5), "y_m": (-1.5, 1.5), "z_m": place.z_m}
     poses = candidate_poses(place, bounds, lo, hi, np.random.default_rng(0))
     assert {p.mount for p in poses} == {"floor", "ceiling"}
@@ -113,9 +114,9 @@ def test_mounts_stand_where_they_can():
 
 def test_place_config_is_checked():
     with pytest.raises(ConfigError, match=r"robot.place.x_m: lower bound must be < upper"):
-        parse_config({"robot": {"place": {"x_m": [1, 0]}}}, CellConfig, "c.yaml")
+        parse_scenario({"robot": {"place": {"x_m": [1, 0]}}}, "c.yaml")
     with pytest.raises(ConfigError, match=r"robot.place.mounts.0"):
-        parse_config({"robot": {"place": {"mounts": ["roof"]}}}, CellConfig, "c.yaml")
+        parse_scenario({"robot": {"place": {"mounts": ["roof"]}}}, "c.yaml")
 
 
 def test_samples_cover_every_stroke_end():

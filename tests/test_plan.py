@@ -94,8 +94,11 @@ def test_paint_flow_follows_valve_delays():
     "content, message",
     [
         ("robot: {description: nobot}\n", "no built-in robot 'nobot'"),
-        ("planner: {ik: {angle_tol: 1}}\n", "planner.ik: unknown keys ['angle_tol']"),
-        ("cell: {nam: x}\n", "cell.nam"),
+        (
+            "planner: {ik: {angle_tol: 1}}\n",
+            "planner.ik: unknown key 'angle_tol' — did you mean 'angle_tol_deg'?",
+        ),
+        ("cell: {nam: x}\n", "cell: unknown key 'nam' — did you mean 'name'?"),
         ("executor: {following_error_deg: -1}\n", "executor.following_error_deg"),
         (
             "planner: {timing: {allow_failed_poses: true}}\n",
@@ -154,7 +157,7 @@ def test_patch_granularity_with_the_paper_aco(tmp_path):
 def test_tour_cut_short_by_the_time_cap_is_flagged():
     from stack.cli.plan import load_cell, plan_warnings
 
-    cfg, _ = load_cell(PLATE_CELL)
+    cfg = load_cell(PLATE_CELL)
     report = {
         "thickness_um": {"within_tolerance_fraction": 1.0},
         "thickness_um_ideal_path": {"within_tolerance_fraction": 1.0},
@@ -260,7 +263,7 @@ def _report(**timing):
 def test_warnings_name_the_fix_and_which_speed_is_which():
     from stack.cli.plan import load_cell, plan_warnings
 
-    cfg, _ = load_cell(PLATE_CELL)
+    cfg = load_cell(PLATE_CELL)
     slowed = [
         {"target_speed_m_s": 0.3708, "reachable_speed_m_s": 0.30, "limiting": "x"},
         {"target_speed_m_s": 0.927, "reachable_speed_m_s": 0.60, "limiting": "x"},
@@ -317,7 +320,8 @@ def test_paths_previews_a_cell_config(tmp_path):
         text=True,
         cwd=ROOT,
     )
-    assert res.returncode == 2 and "cell.nam" in res.stderr  # checked as the cell it is
+    # checked as the cell it is
+    assert res.returncode == 2 and "cell: unknown key 'nam'" in res.stderr
 
 
 def test_a_part_in_the_wrong_units_says_so_first(tmp_path):
@@ -398,7 +402,7 @@ def test_run_repeats_the_plans_warnings(tmp_path):
     from stack.cli.plan import load_cell
     from stack.cli.run import run_warnings
 
-    cfg, _ = load_cell(PLATE_CELL)
+    cfg = load_cell(PLATE_CELL)
     (tmp_path / "plan").mkdir()
     (tmp_path / "plan" / "report.json").write_text(json.dumps(_report()))
     film = {"within_tolerance_fraction": 0.0, "samples": 200, "mean": 5.0, "min": 0.0, "max": 9.0}

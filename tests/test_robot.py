@@ -254,10 +254,10 @@ def test_ros_urdf_loads_as_the_package_has_it(cache, capfd):
 
 def test_ros_arm_in_the_simulated_cell_uses_drakes_actuators(cache):
     from stack.sim.cell import SimCell
-    from stack.sim.options import SimOptions
+    from stack.sim.options import DrakeSimOptions
 
     d = load_robot_description(ROS_ARM / "robot.yaml")
-    cell = SimCell(d, options=SimOptions(meshcat=False))
+    cell = SimCell(d, options=DrakeSimOptions(meshcat=False))
     plant = cell.plant
     assert plant.num_actuators() == 6  # one per joint: the transmissions', none added
     names = [plant.get_joint_actuator(i).name() for i in plant.GetJointActuatorIndices()]
@@ -347,5 +347,6 @@ def test_a_drivers_folder_in_the_working_directory_shadows_no_driver(tmp_path):
     )
     assert res.returncode == 2, res.stderr
     last = res.stderr.strip().splitlines()[-1]
-    assert "hardware.arm.bus: Field required" in last, last  # the real driver's options
+    # the real driver's options: the unknown key named, with the keys it takes
+    assert "hardware.arm: unknown key 'no_such_key' (known: boot_timeout_s, bus," in last, last
     assert "cannot be loaded" not in last and "user folder" not in res.stderr

@@ -202,7 +202,14 @@ def test_bad_sim_options_are_refused_before_planning(tmp_path):
     )
     res = run_cli(str(cfg), "--out", str(out))
     assert res.returncode == 2, res.stderr
-    assert "sim.options: unknown keys ['kp_typo']" in res.stderr.strip().splitlines()[-1]
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.endswith(
+        "cell.yaml: sim.options: unknown key 'kp_typo' (known: acceleration_feedforward, "
+        "deposition_chunk_s, deposition_occlusion, drive_following_error_rad, "
+        "effort_limit_scale, estop_power_off_delay_s, kd, ki, kp, meshcat_fps, "
+        "unmodelled_payload_kg, valve_close_delay_s, valve_monitor_margin_s, "
+        "valve_open_delay_s, workpiece_collision)"
+    ), last
     assert "IK" not in res.stderr  # refused before the plan started
     assert sorted(p.name for p in out.iterdir()) == ["run.json"]
 

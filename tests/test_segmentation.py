@@ -9,6 +9,7 @@ import pytest
 import trimesh
 
 from stack.errors import ConfigError
+from stack.scenario import PathsScenario, parse_scenario
 from stack.surface.segmentation import SegmentationOptions, segment
 from stack.surface.workpiece import load_workpiece, workpiece_from_mesh
 
@@ -203,13 +204,13 @@ def test_bad_labels(plate, labels, message):
         segment(plate, labels=labels)
 
 
-def test_bad_options():
-    with pytest.raises(ConfigError, match="max_normal_deviation_deg"):
-        SegmentationOptions(max_normal_deviation_deg=0)
-    with pytest.raises(ConfigError, match="sharp_edge_deg"):
-        SegmentationOptions(sharp_edge_deg=-1)
-    with pytest.raises(ConfigError, match="min_patch_area_m2"):
-        SegmentationOptions(min_patch_area_m2=-0.1)
+@pytest.mark.parametrize(
+    "key, value",
+    [("max_normal_deviation_deg", 0), ("sharp_edge_deg", -1), ("min_patch_area_m2", -0.1)],
+)
+def test_bad_options(key, value):
+    with pytest.raises(ConfigError, match=f"segmentation.{key}: Input should be greater"):
+        parse_scenario({"segmentation": {key: value}}, model=PathsScenario)
 
 
 def test_submesh_carries_patch_local_normals(compound):
@@ -231,8 +232,8 @@ def test_strip_narrower_than_the_spray_joins_a_neighbour():
     from stack.surface.corpus import sharp_panel
 
     wp = workpiece_from_mesh(sharp_panel(), spray_radius_m=0.06)
-    alone = segment(wp, SegmentationOptions(min_patch_width_m=None))
-    merged = segment(wp, SegmentationOptions(min_patch_width_m=0.12))
+    alone = segment(wp, SegmentationOptions(min_patch_width_mm=None))
+    merged = segment(wp, SegmentationOptions(min_patch_width_mm=120))
     assert len(alone) == 4 and len(merged) == 3
     bevel = min(alone, key=lambda p: p.area_m2)  # the 49 mm strip between two sharp creases
     assert bevel.area_m2 == pytest.approx(0.049 * 1.7, rel=0.05)

@@ -15,19 +15,11 @@ import pytest
 
 from stack.deposition.models import ParabolicModel
 from stack.hal.executor import Clock, Executor, ExecutorOptions, PreflightError
+from stack.hal.faults import FaultSpec
 from stack.hal.interfaces import Lifecycle
 from stack.motion.robot import builtin_robot_yaml, load_robot_description
-from stack.motion.trajectory import TrajectoryFile
-from stack.sim import (
-    DoorOpen,
-    EStop,
-    JointLag,
-    JointStick,
-    PaintPressureLow,
-    SimOptions,
-    ValveStuckClosed,
-    create_backend,
-)
+from stack.motion.trajectory import TrajectoryFile, ValveDelays
+from stack.sim import DrakeSimOptions, SimOptions, create_backend
 from stack.sim.devices import ValveModel
 from stack.surface.coating import SprayProgram, predict_thickness
 from stack.surface.workpiece import load_workpiece
@@ -52,7 +44,8 @@ def sweep_trajectory(robot=PAINT6, joint_names=None, home=None) -> TrajectoryFil
     q[:, 0] += SWEEP_RAD * 0.5 * (1 - np.cos(np.pi * t / DURATION_S))
     qd[:, 0] = SWEEP_RAD * 0.5 * np.pi / DURATION_S * np.sin(np.pi * t / DURATION_S)
     valve = (t >= VALVE_S[0] - 1e-9) & (t < VALVE_S[1] - 1e-9)
-    return TrajectoryFile(robot.robot_id, names, DT, t, q, qd, valve)
+    delays = ValveDelays.of(robot.gun)  # planned for the gun's own delays
+    return TrajectoryFile(robot.robot_id, names, DT, t, q, qd, valve, valve_delays=delays)
 
 
 def wide_trajectory() -> TrajectoryFile:
@@ -73,15 +66,21 @@ def plate():
     return load_workpiece("demo:plate", units="m", pose=(1.20, 0.24, 1.2927, 0.0, 0.0, math.pi / 2))
 
 
-def backend(plate=None, **opts):
+def backend(plate=None, faults=(), meshcat=False, **opts):
+    """The simulated cell; ``opts``: SimOptions (device behaviour), ``faults``: FaultSpec."""
     model = ParabolicModel.paper() if plate is not None else None
     return create_backend(
         builtin_robot_yaml("paint6"),
         workpiece=plate,
         deposition_model=model,
-        options=SimOptions(**opts),
+        options=DrakeSimOptions(meshcat=meshcat, faults=list(faults), options=SimOptions(**opts)),
         cell_id="test-cell",
+        replay=meshcat,
     )
+
+
+def staged(kind: str, **fields) -> FaultSpec:
+    return FaultSpec(kind=kind, **fields)
 
 
 def events(log_dir) -> list[dict]:
@@ -259,19 +258,23 @@ def at_cycle(be, n: int, action) -> None:
 
 
 def test_summary_valve_closed_after_a_stop_mid_stroke(tmp_path):
-    _, s = run_with_faults(tmp_path, None, JointLag("joint_1", time_constant_s=0.5, at_s=1.0))
+    _, s = run_with_faults(
+        tmp_path, None, staged("joint_lag", joint="joint_1", time_constant_s=0.5, at_s=1.0)
+    )
     assert not s.completed and s.final_valve_open is False
 
 
 def test_lagging_joint_trips_following_error(tmp_path):
-    be, s = run_with_faults(tmp_path, None, JointLag("joint_1", time_constant_s=0.5, at_s=1.0))
+    be, s = run_with_faults(
+        tmp_path, None, staged("joint_lag", joint="joint_1", time_constant_s=0.5, at_s=1.0)
+    )
     assert_safe_stop(be, s, tmp_path, "following error on joint_1")
     # tripped once the lag (v·τ ≈ 0.08 rad at full speed) exceeded 0.05 rad, after t = 1 s
     assert 1.0 < s.duration_s < 2.5
 
 
 def test_sticking_joint_trips_following_error_and_stays_put(tmp_path):
-    be, s = run_with_faults(tmp_path, None, JointStick("joint_1", at_s=1.5))
+    be, s = run_with_faults(tmp_path, None, staged("joint_stick", joint="joint_1", at_s=1.5))
     # The computed-torque controller still demands joint_1's acceleration, whose coupling
     # torque disturbs the light wrist: the first joint over the limit may be a wrist joint.
     assert_safe_stop(be, s, tmp_path, "following error on joint_")
@@ -281,7 +284,7 @@ def test_sticking_joint_trips_following_error_and_stays_put(tmp_path):
 
 
 def test_valve_not_opening_is_a_valve_fault(tmp_path, plate):
-    be, s = run_with_faults(tmp_path, plate, ValveStuckClosed(at_s=0.0))
+    be, s = run_with_faults(tmp_path, plate, staged("valve_stuck_closed", at_s=0.0))
     assert_safe_stop(be, s, tmp_path, "spray valve not open")
     # detected open-delay + monitor margin after the command took effect
     assert s.duration_s == pytest.approx(VALVE_S[0] + DT + OPEN_DELAY + 0.1, abs=2 * DT)
@@ -290,15 +293,19 @@ def test_valve_not_opening_is_a_valve_fault(tmp_path, plate):
 
 def test_valve_not_opening_without_device_monitor_is_caught_by_the_executor(tmp_path):
     """A valve without its own monitor: the executor compares commanded and reported state."""
-    be, s = run_with_faults(tmp_path, None, ValveStuckClosed(), valve_monitor_margin_s=None)
+    be, s = run_with_faults(
+        tmp_path, None, staged("valve_stuck_closed"), valve_monitor_margin_s=None
+    )
     assert_safe_stop(be, s, tmp_path, "valve commanded open but not reported open")
-    assert s.valve_commanded_open_s == pytest.approx(0.2, abs=2 * DT)
+    # the executor's window: the slower valve delay + executor.valve_confirm_margin_s
+    window = max(OPEN_DELAY, CLOSE_DELAY) + 0.15
+    assert s.valve_commanded_open_s == pytest.approx(window, abs=2 * DT)
     assert s.valve_reported_open_s == 0.0
     assert s.final_valve_open is False and s.final_arm_enabled is False
 
 
 def test_estop_stops_safely_and_cuts_the_valve(tmp_path, plate):
-    be, s = run_with_faults(tmp_path, plate, EStop(at_s=2.0))
+    be, s = run_with_faults(tmp_path, plate, staged("estop", at_s=2.0))
     assert_safe_stop(be, s, tmp_path, "E-stop pressed")
     assert s.duration_s == pytest.approx(2.0, abs=2 * DT)
     assert be.io.read().estop_pressed
@@ -316,7 +323,10 @@ def test_estop_stops_safely_and_cuts_the_valve(tmp_path, plate):
 
 @pytest.mark.parametrize(
     ("fault", "reason"),
-    [(DoorOpen(at_s=0.8), "booth door open"), (PaintPressureLow(at_s=0.8), "paint pressure")],
+    [
+        (staged("door_open", at_s=0.8), "booth door open"),
+        (staged("pressure_drop", at_s=0.8), "paint pressure"),
+    ],
 )
 def test_interlocks_stop_the_run(tmp_path, fault, reason):
     be, s = run_with_faults(tmp_path, None, fault)
@@ -326,8 +336,10 @@ def test_interlocks_stop_the_run(tmp_path, fault, reason):
 
 def test_drive_fault_reported_not_raised():
     """Beyond its own window the drive faults and brakes; the state carries the text."""
-    be = backend(drive_following_error_rad=0.01, faults=(JointStick("joint_1", at_s=1.0),))
-    s = Executor(be, sweep_trajectory(), ExecutorOptions(following_error_rad=0.5)).run()
+    be = backend(
+        drive_following_error_rad=0.01, faults=(staged("joint_stick", joint="joint_1", at_s=1.0),)
+    )
+    s = Executor(be, sweep_trajectory(), ExecutorOptions(following_error_deg=28.6)).run()
     assert not s.completed and "arm fault: joint_" in s.stop_reason
     assert "drive following error" in s.stop_reason
     st = be.arm.read()
@@ -515,7 +527,7 @@ def test_watchdog_trips_on_a_missed_cycle_in_real_time(tmp_path):
 
     be.cycle = slow_cycle
     clock = Clock(now=host.now, sleep=host.sleep)
-    s = Executor(be, sweep_trajectory(), ExecutorOptions(realtime=True), tmp_path, clock).run()
+    s = Executor(be, sweep_trajectory(), ExecutorOptions(), tmp_path, clock, realtime=True).run()
     assert_safe_stop(be, s, tmp_path, "watchdog: cycle 300 started 47.0 ms late", False)
     assert s.late_cycles == 1 and s.max_lateness_ms == pytest.approx(47.0)
     assert s.cycles == 300
@@ -538,7 +550,7 @@ def test_realtime_schedule_does_not_drift(tmp_path):
     be.cycle = jittery_cycle
     clock = Clock(now=host.now, sleep=host.sleep)
     traj = sweep_trajectory()
-    s = Executor(be, traj, ExecutorOptions(realtime=True), tmp_path, clock).run()
+    s = Executor(be, traj, ExecutorOptions(), tmp_path, clock, realtime=True).run()
     assert s.completed and s.late_cycles == 0
     assert host.t - 100.0 == pytest.approx(len(traj.time_s) * DT, abs=DT)
     be.close()
@@ -732,18 +744,17 @@ def test_system_exit_inside_a_cycle_still_stops_safely(tmp_path):
 
 def test_valve_confirmation_follows_the_guns_declared_delays():
     """A gun declared with a 0.2 s open delay is not a valve fault; one slower than declared is."""
-    from stack.cli.plan import load_cell
-    from stack.jobs.run import executor_options
-    from stack.motion.robot import GunSpec
+    from dataclasses import replace
 
-    cfg, _ = load_cell(None)
-    slow_gun = GunSpec(valve_open_delay_s=0.2, valve_close_delay_s=0.05)
-    opt = executor_options(cfg, False, None, slow_gun)
-    assert opt.valve_confirm_timeout_s == pytest.approx(0.35)
-    be = backend(None, valve_open_delay_s=0.2, valve_monitor_margin_s=None)
-    assert Executor(be, sweep_trajectory(), opt).run().completed
+    from stack.cli.plan import load_cell
+
+    opt = load_cell(None).executor  # the demo cell's executor limits
+    planned = replace(sweep_trajectory(), valve_delays=ValveDelays(0.2, 0.05))  # that gun's
+    ex = Executor(backend(None, valve_open_delay_s=0.2, valve_monitor_margin_s=None), planned, opt)
+    assert ex.valve_confirm_timeout_s == pytest.approx(0.35)
+    assert ex.run().completed
     be = backend(None, valve_open_delay_s=0.4, valve_monitor_margin_s=None)
-    s = Executor(be, sweep_trajectory(), opt).run()
+    s = Executor(be, planned, opt).run()
     assert s.stop_reason == "valve commanded open but not reported open after 0.35 s"
 
 

@@ -198,19 +198,33 @@ def test_hood_sized_program_end_to_end(paint6, tmp_path):
 @pytest.mark.parametrize(
     "values, message",
     [
-        ({"control_period_s": 4.0e-6}, "control_period_s must be >= 0.0001 s (0.004 is 4 ms)"),
-        ({"control_period_s": 0.0}, "control_period_s must be >= 0.0001 s"),
-        ({"grid_per_knot": 10**9}, "grid_per_knot must be in [2, 50], got 1000000000"),
-        ({"speed_margin": 0.0}, "speed_margin must be in (0, 1], got 0.0"),
-        ({"speed_tolerance": 2.0}, "speed_tolerance must be in (0, 1), got 2.0"),
-        ({"valve_open_delay_s": -1.0}, "valve_open_delay_s must be >= 0 or None"),
-        ({"on_unreachable_speed": "ignore"}, "on_unreachable_speed must be 'reduce' or 'raise'"),
+        (
+            {"control_period_s": 4.0e-6},
+            "control_period_s: Input should be greater than or equal to 0.0001",
+        ),
+        (
+            {"control_period_s": 0.0},
+            "control_period_s: Input should be greater than or equal to 0.0001",
+        ),
+        ({"grid_per_knot": 10**9}, "grid_per_knot: Input should be less than or equal to 50"),
+        ({"speed_margin": 0.0}, "speed_margin: Input should be greater than 0"),
+        ({"speed_tolerance": 2.0}, "speed_tolerance: Input should be less than 1"),
+        (
+            {"valve_open_delay_s": -1.0},
+            "valve_open_delay_s: Input should be greater than or equal to 0",
+        ),
+        (
+            {"on_unreachable_speed": "ignore"},
+            "on_unreachable_speed: Input should be 'reduce' or 'raise'",
+        ),
     ],
 )
 def test_timing_options_are_bounded(values, message):
+    from stack.scenario import parse_section
+
     with pytest.raises(ConfigError) as exc:
-        TimingOptions(**values)
-    assert str(exc.value).startswith(f"TimingOptions.{message}"), str(exc.value)
+        parse_section(TimingOptions, values, "planner.timing")
+    assert str(exc.value).startswith(f"planner.timing: {message}"), str(exc.value)
 
 
 def test_too_many_samples_refused_before_sampling(paint6, planned, monkeypatch):
@@ -231,9 +245,9 @@ def test_too_many_samples_refused_before_sampling(paint6, planned, monkeypatch):
 # ------------------------------------------------------------------ plan CLI: speed and film
 def test_plan_warnings_name_the_cause():
     from stack.cli.plan import plan_warnings
-    from stack.config import CellConfig
+    from stack.scenario import parse_scenario
 
-    cfg = CellConfig()  # 50 ± 10 µm
+    cfg = parse_scenario({})  # 50 ± 10 µm
     film = {"mean": 80.0, "min": 70.0, "max": 90.0, "within_tolerance_fraction": 0.2}
     good = {**film, "within_tolerance_fraction": 1.0}
     issue = {

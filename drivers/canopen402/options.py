@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from stack.options import ConfigPath
+
 from . import faults as f
 
 _STRICT = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -121,7 +123,7 @@ class CanOpen402Options(BaseModel):
     tpdo_max_age_cycles: int = Field(2, ge=1, le=100)
     velocity_margin: float = Field(1.2, ge=1.0, le=3.0)
     sync_loss_timeout_ms: int = Field(100, ge=0, le=65535)
-    eds: str | None = None  # master-side dictionary (default: paint_drive.eds)
+    eds: ConfigPath | None = None  # master-side dictionary (default: paint_drive.eds)
     trace: bool = True
     simulate: SimulateOptions | None = None
 

@@ -19,6 +19,8 @@ from pymodbus.client import ModbusSerialClient, ModbusTcpClient, ModbusTlsClient
 from pymodbus.exceptions import ModbusException
 from pymodbus.framer import FramerType
 
+from stack.options import ConfigPath
+
 from .regmap import Point, ReadBlock, RegisterMap
 
 log = logging.getLogger(__name__)
@@ -48,9 +50,10 @@ class SerialOptions(BaseModel):
 
 class TlsOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
-    ca_file: str  # the PLC's certificate (or its CA): the server is verified against it
-    cert_file: str | None = None  # client certificate, for PLCs that demand one
-    key_file: str | None = None
+    # files relative to the cell file
+    ca_file: ConfigPath  # the PLC's certificate (or its CA): the server is verified against it
+    cert_file: ConfigPath | None = None  # client certificate, for PLCs that demand one
+    key_file: ConfigPath | None = None
 
 
 class LinkOptions(BaseModel):

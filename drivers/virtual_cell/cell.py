@@ -29,9 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from stack.errors import ConfigError
+from stack.hal.faults import FaultSpec
 from stack.io import write_json_atomic, write_stream_atomic
-
-from .options import VirtualCellOptions, VirtualFault, virtual_cell_options, virtual_hardware
 
 log = logging.getLogger("virtual_cell")
 
@@ -164,12 +163,20 @@ class VirtualCell:
     """Build with :meth:`from_config`, then :meth:`start`, :meth:`run_until` and
     :meth:`close`."""
 
-    def __init__(self, cfg, base: Path, out: Path):
-        self.cfg, self.base, self.out = cfg, Path(base), Path(out)
-        self.opts: VirtualCellOptions = virtual_cell_options(cfg)
-        self.devices = virtual_hardware(cfg, self.opts)
-        self.arm_opt = self.devices["arm"].options
-        self.plc_opt = self.devices["valve"].options
+    def __init__(self, cfg, out: Path):
+        self.cfg, self.out = cfg, Path(out)
+        if cfg.virtual_cell is None:
+            raise ConfigError(f"{cfg.source.label}: virtual_cell: not given")
+        self.opts = cfg.virtual_cell
+        self.devices = cfg.virtual_hardware().devices()
+        self.arm_opt = self.devices["arm"]
+        self.plc_opt = self.devices["valve"]
+        for role, driver in (("arm", "canopen-402"), ("valve", "modbus-plc"), ("io", "modbus-plc")):
+            if self.devices[role].driver != driver:
+                raise ConfigError(
+                    f"virtual_cell: simulates a {driver} {role}, hardware.{role}.driver is "
+                    f"{self.devices[role].driver!r}"
+                )
         if self.arm_opt.simulate is not None:
             raise ConfigError(
                 "virtual_cell: hardware.arm.simulate is set (drives simulated inside the stack); "
@@ -188,7 +195,7 @@ class VirtualCell:
         self.events: list[dict] = []
         self._stop = threading.Event()
         self._enabled_at: float | None = None
-        self._pending: list[VirtualFault] = sorted(self.opts.faults, key=lambda f: f.at_s)
+        self._pending: list[FaultSpec] = sorted(self.opts.faults, key=lambda f: f.at_s)
         self._t0 = time.monotonic()
         self.sim = self.drives = self.plc = self.control = None
         self.steps = 0
@@ -205,23 +212,18 @@ class VirtualCell:
         from drivers.canopen402.backend import CanOpen402Backend, PlantAxis, _PlantGroup
         from drivers.canopen402.simdrive import SimulatedDrive
         from drivers.modbus_plc.plc_sim import SimulatedPlc, watchdog_time_s
-        from stack.config import options_from
         from stack.hal.interfaces import DriverContext
         from stack.jobs.paths import plan_paths
-        from stack.jobs.plan import cell_identity, robot_yaml
         from stack.motion.robot import load_robot_description
-        from stack.motion.timing import TimingOptions
         from stack.sim.backend import DrakeSimBackend
-        from stack.sim.options import DrakeSimOptions
 
         from .control import ControlServer
 
         cfg = self.cfg
         self.out.mkdir(parents=True, exist_ok=True)
-        timing = options_from(TimingOptions, cfg.planner.timing, "planner.timing")
-        self.period_s = timing.control_period_s
-        desc = load_robot_description(robot_yaml(cfg, self.base))
-        paths = plan_paths(cfg, self.base)
+        self.period_s = cfg.planner.timing.control_period_s
+        desc = load_robot_description(cfg.robot.robot_yaml())
+        paths = plan_paths(cfg)
         c = paths.coating
         mesh = paths.workpiece.mesh
         self.n_vertices = len(c.vertex_ids)
@@ -229,16 +231,12 @@ class VirtualCell:
         self.paths = paths
         film_points = np.vstack([mesh.vertices[c.vertex_ids], c.sample_points])
         film_normals = np.vstack([paths.workpiece.vertex_normals[c.vertex_ids], c.sample_normals])
-        pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
-        sim_keys = {"meshcat": self.opts.replay, **self.opts.sim}
+        pose = cfg.robot.base_pose.as_dict()
+        sim_opt = self.opts.sim
         if self.opts.start_q_deg is not None:
-            sim_keys["start_q_deg"] = self.opts.start_q_deg
-        else:
-            sim_keys.setdefault("start", "home")
-        try:
-            sim_opt = DrakeSimOptions.model_validate(sim_keys)
-        except Exception as exc:
-            raise ConfigError(f"virtual_cell.sim: {exc}".splitlines()[0]) from None
+            sim_opt = sim_opt.model_copy(update={"start_q_deg": self.opts.start_q_deg})
+        elif "start" not in sim_opt.model_fields_set:
+            sim_opt = sim_opt.model_copy(update={"start": "home"})
         context = DriverContext(
             robot=desc,
             control_period_s=self.period_s,
@@ -247,7 +245,7 @@ class VirtualCell:
             deposition_model=paths.model,
             film_points=film_points,
             film_normals=film_normals,
-            cell_id=cell_identity(cfg),
+            cell_id=cfg.identity(),
             log_dir=self.out,
             simulated_time=False,
             replay=self.opts.replay,
@@ -405,7 +403,7 @@ class VirtualCell:
             self._write("operator_reset", ln.operator_reset)
 
     # ------------------------------------------------------------------ faults
-    def inject(self, fault: VirtualFault) -> str:
+    def inject(self, fault: FaultSpec) -> str:
         from drivers.canopen402.faults import DriveFault, HeartbeatStop, NodeSilent
 
         kind = fault.kind

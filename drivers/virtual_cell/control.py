@@ -4,7 +4,7 @@ reply per line (``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``).
 Commands (``{"cmd": NAME, ...}``):
 
 ``status``                              drives, PLC, line, film so far
-``fault`` ``kind`` [``joint``, ``emcy_code``]   inject now (kinds: options.FaultKind)
+``fault`` ``kind`` [``joint``, ``emcy_code``]   inject now (kinds: stack.hal.faults.FaultKind)
 ``clear`` ``kind`` [``joint``]           release an E-stop, close the door, restore pressure,
                                         a drive's heartbeat
 ``line`` [``part_present``, ``cycle_start``, ``operator_reset``]   set the line's inputs
@@ -22,8 +22,7 @@ import socketserver
 import threading
 
 from stack.errors import SprayStackError
-
-from .options import VirtualFault
+from stack.hal.faults import FaultSpec
 
 
 class _Handler(socketserver.StreamRequestHandler):
@@ -72,7 +71,7 @@ class ControlServer:
         if cmd == "status":
             return cell.status()
         if cmd == "fault":
-            fault = VirtualFault.model_validate({k: v for k, v in msg.items() if k != "cmd"})
+            fault = FaultSpec.model_validate({k: v for k, v in msg.items() if k != "cmd"})
             return {"injected": cell.inject(fault)}
         if cmd == "clear":
             return {"cleared": cell.clear(str(msg["kind"]), msg.get("joint"))}

@@ -36,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
     from stack.jobs import deploy as d
     from stack.jobs.outdir import check_output_directory
 
-    cfg, base = load_cell(args.config)
-    dep = d.Deployment(args.config.resolve(), cfg, base, args.virtual, args.dir, args.trajectory)
+    cfg = load_cell(args.config)
+    dep = d.Deployment(args.config.resolve(), cfg, args.virtual, args.dir, args.trajectory)
     # new, empty or an earlier deployment directory: a user's files are never moved into
     # stage copies or written over
     check_output_directory(dep.directory, "deploy", "--dir")

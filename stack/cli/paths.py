@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from stack.config import PathsConfig, load_yaml, parse_config
+from stack.scenario import load_paths_scenario
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,30 +29,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
-def paths_config(data: dict, source: str) -> PathsConfig:
-    """A paths config, or a whole cell config (checked as one) whose paint, raster, ...
-    sections preview that cell's strokes."""
-    if set(data) - set(PathsConfig.model_fields):
-        from stack.config import CellConfig
-
-        cell = parse_config(data, CellConfig, source)
-        return PathsConfig(**{k: getattr(cell, k) for k in PathsConfig.model_fields})
-    return parse_config(data, PathsConfig, source)
-
-
 def run(args: argparse.Namespace) -> int:
     from stack.jobs.outdir import check_output_directory, staged_output
     from stack.jobs.paths import plan_paths, write_paths_outputs
 
     check_output_directory(args.out, "paths")
-    data = load_yaml(args.config) if args.config else {}
-    cfg = paths_config(data, str(args.config or "<defaults>"))
-    base = args.config.resolve().parent if args.config else Path.cwd()
+    cfg = load_paths_scenario(args.config)
     if args.subdivide is not None:
         cfg = cfg.model_copy(
             update={"workpiece": cfg.workpiece.model_copy(update={"subdivide": args.subdivide})}
         )
-    result = plan_paths(cfg, base, part=args.part, units=args.units, progress=not args.json)
+    result = plan_paths(cfg, part=args.part, units=args.units, progress=not args.json)
     with staged_output(args.out, "paths") as tmp:
         write_paths_outputs(result, tmp)
     summary = result.summary()

@@ -20,19 +20,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from stack.cli.plan import load_cell
-    from stack.config import PlaceConfig, parse_config
     from stack.jobs.outdir import check_output_directory, staged_output
     from stack.jobs.place import place_robot, write_place_outputs
+    from stack.motion.options import PlaceOptions
+    from stack.scenario import parse_section
 
-    cfg, base = load_cell(args.config)
+    cfg = load_cell(args.config)
     if args.mounts:
         mounts = [m.strip() for m in args.mounts.split(",") if m.strip()]
-        place = parse_config(
-            {**cfg.robot.place.model_dump(), "mounts": mounts}, PlaceConfig, "--mounts"
+        place = parse_section(
+            PlaceOptions, {**cfg.robot.place.model_dump(mode="json"), "mounts": mounts}, "--mounts"
         )
         cfg = cfg.model_copy(update={"robot": cfg.robot.model_copy(update={"place": place})})
     check_output_directory(args.out, "place")
-    result = place_robot(cfg, base, progress=not args.json)
+    result = place_robot(cfg, progress=not args.json)
     with staged_output(args.out, "place") as tmp:
         report = write_place_outputs(result, args.config, tmp)
     if args.json:

@@ -9,9 +9,9 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from stack.config import CellConfig, load_yaml, parse_config
 from stack.errors import ConfigError, PlanningError
 from stack.io import shipped_dir
+from stack.scenario import Scenario, load_scenario
 
 DEMO_CELL = shipped_dir("sim_configs") / "hood.yaml"
 #: below this share of gauge points in tolerance the plan is flagged (--min-in-tolerance)
@@ -37,13 +37,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def load_cell(path: Path | None) -> tuple[CellConfig, Path]:
-    path = path or DEMO_CELL
-    cfg = parse_config(load_yaml(path), CellConfig, str(path))
-    return cfg, path.resolve().parent
+def load_cell(path: Path | None) -> Scenario:
+    """The cell file (default: the demo hood) as a scenario."""
+    return load_scenario(path or DEMO_CELL)
 
 
-def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> list[str]:
+def plan_warnings(report: dict, cfg: Scenario, min_in_tolerance: float) -> list[str]:
     """One line per way the plan misses what was asked of it (empty: none).
 
     The film check reads the film predicted from the *timed* path; when strokes were re-timed
@@ -101,7 +100,7 @@ def plan_warnings(report: dict, cfg: CellConfig, min_in_tolerance: float) -> lis
             )
         out.append(text)
     if not report["joint_limits_ok"]:
-        margin = cfg.planner.ik.get("joint_limit_margin_rad", 0.02)
+        margin = cfg.planner.ik.joint_limit_margin_rad
         out.append(
             "the timed trajectory violates joint limits (see joints.png): raise "
             f"planner.ik.joint_limit_margin_rad (now {margin:g}) so the IK keeps further inside "
@@ -166,9 +165,9 @@ def _run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.min_in_tolerance <= 100:
         raise ConfigError(f"--min-in-tolerance must be in [0, 100] %, got {args.min_in_tolerance}")
-    cfg, base = load_cell(args.config)
+    cfg = load_cell(args.config)
     check_output_directory(args.out, "plan")  # before the plan: a bad --out costs no plan
-    result = plan_cell(cfg, base, progress=not args.json)
+    result = plan_cell(cfg, progress=not args.json)
     warnings = plan_warnings(result.report(), cfg, args.min_in_tolerance)
     if args.strict and warnings:
         more = f" (and {len(warnings) - 1} more)" if len(warnings) > 1 else ""

@@ -24,10 +24,9 @@ def run(args: argparse.Namespace) -> int:
     from stack.cli.plan import load_cell
     from stack.jobs.run import commission
 
-    cfg, base = load_cell(args.config)
+    cfg = load_cell(args.config)
     result = commission(
         cfg,
-        base,
         args.out,
         trajectory=args.trajectory,
         realtime=args.realtime,

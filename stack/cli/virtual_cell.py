@@ -21,7 +21,7 @@ def run(args: argparse.Namespace) -> int:
     from stack.cli.plan import load_cell
     from stack.jobs.outdir import check_output_directory
 
-    cfg, base = load_cell(args.config)
+    cfg = load_cell(args.config)
     out = check_output_directory(args.out, "virtual-cell")  # never a user's own folder
     out.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(out / "virtual_cell.log", mode="w", encoding="utf-8")
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    cell = VirtualCell(cfg, base, out)
+    cell = VirtualCell(cfg, out)
     try:
         ep = cell.start()
         can, mb, ctl = ep["can"], ep["modbus"], ep["control"]

@@ -23,43 +23,18 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
 
 from stack.errors import SprayStackError
 from stack.hal.interfaces import ArmState, Backend, Lifecycle, Result
+from stack.hal.options import ExecutorOptions, StopMode
 from stack.motion.trajectory import TrajectoryFile, check_trajectory
 
 
 class PreflightError(SprayStackError):
     """The run was refused before the first cycle (nothing moved, valve untouched)."""
-
-
-class StopMode(StrEnum):
-    RAMP = "ramp"  # decelerate to a halt at the joints' acceleration limits
-    HOLD = "hold"  # hold the measured position
-
-
-@dataclass(frozen=True)
-class ExecutorOptions:
-    realtime: bool = False
-    following_error_rad: float = 0.05  # per joint, |commanded − measured|
-    start_tolerance_rad: float = 0.01  # robot must be this close to the first sample
-    approach: bool = False  # if not close: move there slowly instead of refusing
-    approach_speed_fraction: float = 0.1  # of each joint's velocity limit
-    setpoint_jump_factor: float = 1.5  # a step > factor · v_max · T is a jump
-    watchdog_periods: float = 2.0  # real time: a cycle this late is a missed cycle
-    stall_timeout_s: float = 5.0  # any mode: one backend cycle taking this long is a hang
-    stop_mode: StopMode = StopMode.RAMP
-    disable_on_stop: bool = True
-    check_robot: bool = True
-    limit_margin_rad: float = 1e-3
-    valve_confirm_timeout_s: float = 0.2  # reported valve state must follow the command
-    valve_close_timeout_s: float = 0.5  # stop: wait this long for the valve to report closed
-    enable_timeout_s: float = 1.0  # the drives must report enabled within this (requests)
-    disable_timeout_s: float = 1.0  # ... and disabled within this
 
 
 @dataclass
@@ -255,6 +230,8 @@ class Executor:
         log_dir: str | Path | None = None,
         clock: Clock | None = None,
         approach_check: Callable[[np.ndarray], str | None] | None = None,
+        realtime: bool = False,
+        approach: bool | None = None,
     ):
         """``approach_check``: given the approach path (K, n), a reason to refuse it (e.g. a
         collision the planner would have caught), or None. Without it the approach is only
@@ -264,6 +241,13 @@ class Executor:
         self.backend = backend
         self.traj = trajectory
         self.opt = options or ExecutorOptions()
+        self.realtime = realtime
+        self.approach = self.opt.approach if approach is None else approach
+        delays = trajectory.valve_delays  # what the program was planned for
+        self.valve_confirm_timeout_s = self.opt.valve_confirm_timeout_s(
+            delays.open_s, delays.close_s
+        )
+        self.valve_close_timeout_s = self.opt.valve_close_timeout_s(delays.close_s)
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.log: ExecutionLog | None = None
         self.clock = clock or Clock()
@@ -335,7 +319,7 @@ class Executor:
         if gap.max() <= opt.start_tolerance_rad:
             return None
         worst = int(gap.argmax())
-        if not opt.approach:
+        if not self.approach:
             raise PreflightError(
                 f"robot is {math.degrees(gap[worst]):.2f} deg from the trajectory start on "
                 f"{arm.joint_names[worst]} (tolerance "
@@ -361,7 +345,7 @@ class Executor:
     # ------------------------------------------------------------------ run
     def run(self) -> RunSummary:
         """Pre-flight, enable, stream every sample (one cycle each), finish or safe-stop."""
-        traj, opt, clock = self.traj, self.opt, self.clock
+        traj, clock = self.traj, self.clock
         dt = traj.control_period_s
         try:
             self.log = ExecutionLog(self.log_dir, traj.joint_names) if self.log_dir else None
@@ -382,9 +366,9 @@ class Executor:
             self._close_log()
             raise PreflightError(problem)
         self.started = True
-        self._event("start", samples=len(traj.time_s), period_s=dt, realtime=opt.realtime)
+        self._event("start", samples=len(traj.time_s), period_s=dt, realtime=self.realtime)
         program = self._program(approach)
-        with _RealtimeSection(opt.realtime), _Interrupt() as interrupt:
+        with _RealtimeSection(self.realtime), _Interrupt() as interrupt:
             try:
                 schedule_t0 = clock.now()
                 for cycle, step in enumerate(program):
@@ -437,7 +421,7 @@ class Executor:
         self._t = cycle * dt
         due = t0 + cycle * dt
         now = clock.now()
-        if opt.realtime:
+        if self.realtime:
             if now < due:
                 clock.sleep(due - now)
                 now = clock.now()
@@ -454,11 +438,11 @@ class Executor:
         inputs = be.io.read(self._t, dt)
         problem = self._check(arm_state, valve_state, inputs, st.last_cmd, step.q, dt, st.max_err)
         if problem is None and valve_state.open != st.valve_cmd:
-            if self._t - st.valve_changed_t > opt.valve_confirm_timeout_s:
+            if self._t - st.valve_changed_t > self.valve_confirm_timeout_s:
                 word = "open" if st.valve_cmd else "closed"
                 problem = (
                     f"valve commanded {word} but not reported {word} after "
-                    f"{opt.valve_confirm_timeout_s:.2f} s"
+                    f"{self.valve_confirm_timeout_s:.2f} s"
                 )
         if problem:
             return problem
@@ -534,7 +518,7 @@ class Executor:
             else None,
             stop_cycles=st.stop_cycles,
             late_cycles=int(st.late_cycles),
-            max_lateness_ms=st.max_late * 1e3 if opt.realtime else None,
+            max_lateness_ms=st.max_late * 1e3 if self.realtime else None,
             final_valve_open=bool(final_valve.commanded_open or final_valve.open),
             final_arm_enabled=bool(final_arm.enabled),
         )
@@ -671,7 +655,7 @@ class Executor:
         Returns (cycles, confirmed)."""
         be, dt = self.backend, self.traj.control_period_s
         cycles = 0
-        for _ in range(max(int(self.opt.valve_close_timeout_s / dt), 1)):
+        for _ in range(max(int(self.valve_close_timeout_s / dt), 1)):
             valve = be.valve.read(self._t, dt)
             if not valve.open and not valve.commanded_open:
                 self._event("safe_stop", step="valve confirmed closed")
@@ -694,7 +678,7 @@ class Executor:
         """One cycle of the stop; paced at the control period in real time (drives see the
         ramp at the rate it was planned for), as fast as the backend steps otherwise."""
         dt = self.traj.control_period_s
-        if self.opt.realtime:
+        if self.realtime:
             self._stop_due += dt
             wait = self._stop_due - self.clock.now()
             if wait > 0:
@@ -720,7 +704,7 @@ class Executor:
                 break
             if state.enabled:
                 return None
-            if self.opt.realtime:  # one SYNC per period while enabling too (CAN drives)
+            if self.realtime:  # one SYNC per period while enabling too (CAN drives)
                 due += dt
                 self.clock.sleep(max(0.0, due - self.clock.now()))
             r = be.cycle(self._t, dt)

@@ -7,8 +7,8 @@ device trouble reported as ``fault`` texts, never raised. It also makes the exec
 fast. Physics: the arm reaches each set-point at the next cycle (an ideal CSP drive), the
 valve reports open / closed after its delays, time is owned by the backend (cycles × period).
 
-Faults are scheduled from the options (``faults: [{kind: estop, at_s: 1.2}]``) or injected
-at run time with :meth:`FakeBackend.inject`.
+Faults (the shared vocabulary, :mod:`stack.hal.faults`) are scheduled from the options
+(``faults: [{kind: estop, at_s: 1.2}]``) or staged at run time with :meth:`FakeBackend.inject`.
 """
 
 from __future__ import annotations
@@ -16,8 +16,9 @@ from __future__ import annotations
 from typing import ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field, field_validator
 
+from stack.hal.faults import FaultKind, FaultSpec, check_faults
 from stack.hal.interfaces import (
     OK,
     ArmInterface,
@@ -33,27 +34,38 @@ from stack.hal.interfaces import (
     ValveState,
 )
 from stack.motion.plant import urdf_position_limits
+from stack.motion.trajectory import ValveDelays
+from stack.options import Options
+from stack.sim.devices import ValveModel
+
+#: what the fake cell can stage (stack.hal.faults)
+FAKE_FAULTS = frozenset(
+    {
+        FaultKind.ESTOP,
+        FaultKind.DOOR_OPEN,
+        FaultKind.PRESSURE_DROP,
+        FaultKind.DRIVE_FAULT,
+        FaultKind.VALVE_STUCK_CLOSED,
+        FaultKind.CYCLE_ERROR,
+    }
+)
 
 
-class FakeFault(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    kind: Literal["estop", "door", "pressure", "drive", "valve_stuck_closed", "cycle_error"]
-    at_s: float = Field(0.0, ge=0)
-    text: str = "injected fault"
-
-
-class FakeOptions(BaseModel):
+class FakeOptions(Options):
     """``hardware.<role>: {driver: fake, ...}``."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     enable_cycles: int = Field(3, ge=0, le=1000)  # cycles a drive needs to confirm enable
     disable_cycles: int = Field(2, ge=0, le=1000)
     valve_open_delay_s: float | None = Field(None, ge=0)  # None: the robot's gun spec
     valve_close_delay_s: float | None = Field(None, ge=0)
     start: Literal["trajectory", "home"] = "trajectory"
-    faults: list[FakeFault] = []
+    faults: list[FaultSpec] = []
+
+    @field_validator("faults")
+    @classmethod
+    def _stageable(cls, faults: list[FaultSpec]) -> list[FaultSpec]:
+        check_faults(faults, FAKE_FAULTS, "the fake driver")
+        return faults
 
 
 class FakeArm(ArmInterface):
@@ -144,13 +156,12 @@ class FakeArm(ArmInterface):
 
 
 class FakeValve(ValveInterface):
-    def __init__(self, be: FakeBackend, open_delay_s: float, close_delay_s: float):
+    """The spray valve: the simulators' one valve model (stack.sim.devices.ValveModel) on
+    the fake cell's clock."""
+
+    def __init__(self, be: FakeBackend, delays: ValveDelays):
         self._be = be
-        self.open_delay_s, self.close_delay_s = open_delay_s, close_delay_s
-        self.commanded = False
-        self.flowing = False
-        self._changed_at = 0.0
-        self.stuck_closed = False
+        self.model = ValveModel(delays.open_s, delays.close_s, monitor_margin_s=None)
         self.flow: float | None = None
         self.air: float | None = None
 
@@ -158,17 +169,24 @@ class FakeValve(ValveInterface):
     def label(self) -> str:
         return "fake valve"
 
+    @property
+    def commanded(self) -> bool:
+        return self.model.commanded
+
+    @property
+    def flowing(self) -> bool:
+        return self.model.flowing
+
     def read(self, t: float | None = None, period: float | None = None) -> ValveState:
-        return ValveState(self.commanded, self.flowing, self.flow, self.air)
+        return ValveState(self.model.commanded, self.model.flowing, self.flow, self.air)
 
     def write(self, t: float, period: float, open_: bool) -> Result:
         if open_ and (self.state is not Lifecycle.ACTIVE or not self._be.power):
             return Result.fail(f"fake valve: cannot open while {self.state}")
-        if bool(open_) != self.commanded:
-            self.commanded = bool(open_)
-            self._changed_at = self._be.time
+        if bool(open_) != self.model.commanded:
+            self.model.command(bool(open_), self._be.time)
             if not open_ and self.state is not Lifecycle.ACTIVE:
-                self.flowing = False  # outside the loop nobody cycles: closed now
+                self.shut()  # outside the loop nobody cycles: closed now
         return OK
 
     def set_flow(self, flow=None, atomising_air=None) -> Result:
@@ -179,15 +197,17 @@ class FakeValve(ValveInterface):
         return OK
 
     def step(self, now: float) -> None:
-        delay = self.open_delay_s if self.commanded else self.close_delay_s
-        if now - self._changed_at >= delay - 1e-12:
-            self.flowing = self.commanded and not self.stuck_closed and self._be.power
+        self.model.update(now)
+
+    def shut(self) -> None:
+        """Closed at once (power cut, fail-safe)."""
+        self.model.shut(self._be.time)
 
     def _on_deactivate(self) -> None:
-        self.commanded = self.flowing = False
+        self.shut()
 
     def _on_error(self, reason: str) -> None:
-        self.commanded = self.flowing = False
+        self.shut()
 
 
 class FakeCellIO(CellIOInterface):
@@ -218,17 +238,11 @@ class FakeBackend(Backend):
         lower, upper = urdf_position_limits(robot)
         limits = JointLimits(lower, upper, robot.velocity_limits, robot.acceleration_limits)
         q0 = robot.home if initial_q is None else np.asarray(initial_q, float)
-        gun = robot.gun
         self.arm = FakeArm(self, limits, names, q0)
-        self.valve = FakeValve(
-            self,
-            gun.valve_open_delay_s
-            if self.opt.valve_open_delay_s is None
-            else self.opt.valve_open_delay_s,
-            gun.valve_close_delay_s
-            if self.opt.valve_close_delay_s is None
-            else self.opt.valve_close_delay_s,
+        delays = ValveDelays.resolve(
+            robot.gun, self.opt.valve_open_delay_s, self.opt.valve_close_delay_s
         )
+        self.valve = FakeValve(self, delays)
         self.io = FakeCellIO()
         self.time = 0.0
         self.power = True
@@ -242,24 +256,26 @@ class FakeBackend(Backend):
         return cls(context.robot, options, q0, context.cell_id)
 
     def inject(self, kind: str, text: str = "injected fault") -> None:
-        """Apply a fault now (the kinds of :class:`FakeFault`)."""
-        self._apply(FakeFault(kind=kind, at_s=self.time, text=text))
+        """Stage a fault now (a :class:`~stack.hal.faults.FaultKind` this driver stages)."""
+        fault = FaultSpec(kind=kind, at_s=self.time, text=text)
+        check_faults([fault], FAKE_FAULTS, "the fake driver")
+        self._apply(fault)
 
-    def _apply(self, fault: FakeFault) -> None:
-        if fault.kind == "estop":
+    def _apply(self, fault: FaultSpec) -> None:
+        if fault.kind == FaultKind.ESTOP:
             self.io.estop_pressed = True
             self.power = False
-            self.valve.flowing = False
+            self.valve.shut()
             self.arm.drop_out("E-stop: drive power off")
-        elif fault.kind == "door":
+        elif fault.kind == FaultKind.DOOR_OPEN:
             self.io.door_closed = False
-        elif fault.kind == "pressure":
+        elif fault.kind == FaultKind.PRESSURE_DROP:
             self.io.paint_pressure_ok = False
-        elif fault.kind == "drive":
+        elif fault.kind == FaultKind.DRIVE_FAULT:
             self.arm.drop_out(fault.text)
-        elif fault.kind == "valve_stuck_closed":
-            self.valve.stuck_closed = True
-        elif fault.kind == "cycle_error":
+        elif fault.kind == FaultKind.VALVE_STUCK_CLOSED:
+            self.valve.model.stuck_closed = True
+        elif fault.kind == FaultKind.CYCLE_ERROR:
             self._cycle_error = fault.text
 
     def cycle(self, t: float, period: float) -> Result:
@@ -278,7 +294,7 @@ class FakeBackend(Backend):
         return OK
 
     def _fail_safe(self, reason: str) -> None:
-        self.valve.commanded = self.valve.flowing = False
+        self.valve.shut()
         self.arm.drop_out(reason)
 
     @property

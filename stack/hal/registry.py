@@ -68,24 +68,23 @@ def driver_class(name: str, where: str = "driver", noun: str = "driver") -> type
 
 
 def build_cell(devices: dict, context: DriverContext, name: str | None = None) -> CellBackend:
-    """A cell from ``{role: DeviceConfig}`` (see stack.config.HardwareConfig): one driver
-    instance per distinct (driver, options), composed into a :class:`CellBackend` (not
-    configured yet)."""
+    """A cell from ``{role: driver options entry}`` (the scenario's ``hardware:``; each entry
+    carries ``.driver``): one driver instance per distinct (driver, options), composed into a
+    :class:`CellBackend` (not configured yet)."""
     instances: list[tuple[object, Backend]] = []
     roles: dict[str, Backend] = {}
     for role in ROLES:
-        device = devices[role]
-        key = (device.driver, device.options)
-        driver = next((d for k, d in instances if k == key), None)
+        entry = devices[role]
+        driver = next((d for key, d in instances if key == entry), None)
         if driver is None:
-            cls = driver_class(device.driver, f"hardware.{role}.driver")
+            cls = driver_class(entry.driver, f"hardware.{role}.driver")
             if role not in cls.provides:
                 raise ConfigError(
-                    f"hardware.{role}.driver: {device.driver!r} provides "
+                    f"hardware.{role}.driver: {entry.driver!r} provides "
                     f"{', '.join(sorted(cls.provides))}, not the {role}"
                 )
-            driver = cls.create(device.options, context)
-            instances.append((key, driver))
+            driver = cls.create(entry, context)
+            instances.append((entry, driver))
         roles[role] = driver
     return CellBackend(roles, name=name)
 

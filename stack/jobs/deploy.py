@@ -15,6 +15,7 @@ virtual cell); the stages are otherwise the same code path as on the real cell.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import hashlib
 import importlib.metadata
@@ -27,50 +28,13 @@ import time
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from stack.errors import ConfigError, SprayStackError
 from stack.io import write_json_atomic
-
-_STRICT = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class ValveTestOptions(BaseModel):
-    model_config = _STRICT
-
-    q_deg: list[float] | None = None  # the safe pose (None: the program's start)
-    open_s: float = Field(0.5, gt=0, le=10)
-
-
-class DeployOptions(BaseModel):
-    """``deploy:`` in the cell config."""
-
-    model_config = _STRICT
-
-    directory: str = "deploy"  # the deployment directory (relative to the working directory)
-    trajectory: str | None = None  # planned trajectory; None: <directory>/plan (planned if missing)
-    realtime_scheduling: Literal["required", "optional"] = "required"
-    reduced_speed_mm_s: float = Field(250.0, gt=0, le=250)  # ISO 10218 reduced speed
-    reduced_speed_joint_fraction: float = Field(0.25, gt=0, le=1)  # of each velocity limit
-    speed_overrides_pct: list[float] = [10.0, 50.0, 100.0]
-    valve_test: ValveTestOptions = ValveTestOptions()
-    rtt_max_ms: float = Field(20.0, gt=0)  # PLC round trip p99 above this fails the check
-
-
-def deploy_options(cfg) -> DeployOptions:
-    from stack.config import _format
-
-    try:
-        opts = DeployOptions.model_validate(cfg.deploy)
-    except ValidationError as exc:
-        raise ConfigError(_format(exc, "deploy").replace(": ", ".", 1)) from None
-    for i, pct in enumerate(opts.speed_overrides_pct):
-        if not 0 < pct <= 100:
-            raise ConfigError(f"deploy.speed_overrides_pct.{i}: {pct} is not in (0, 100]")
-    return opts
+from stack.scenario import Scenario
+from stack.scenario.sections import DeployOptions
 
 
 class Exit(IntEnum):
@@ -143,33 +107,28 @@ class Deployment:
     directory with the manifest."""
 
     config_path: Path
-    cfg: object
-    base: Path
+    cfg: Scenario
     virtual: bool = False
     directory: Path | None = None
     trajectory: Path | None = None
     opts: DeployOptions = field(init=False)
 
     def __post_init__(self) -> None:
-        self.opts = deploy_options(self.cfg)
+        self.opts = self.cfg.deploy
         self.directory = Path(self.directory or self.opts.directory).resolve()
         if self.trajectory is None and self.opts.trajectory:
-            from stack.config import resolve_path
-
-            self.trajectory = Path(resolve_path(self.opts.trajectory, self.base))
+            self.trajectory = Path(self.opts.trajectory)
         if self.virtual and self.cfg.virtual_cell is None:
             raise ConfigError(
                 "--virtual: the cell config has no virtual_cell: section (its transports)"
             )
-        if self.cfg.hardware is None:
+        if self.cfg.is_shorthand:
             raise ConfigError("deploy: the cell config needs a hardware: section (a real cell)")
 
     # ------------------------------------------------------------------ config facts
     def devices(self) -> dict:
         if self.virtual:
-            from drivers.virtual_cell.options import virtual_hardware
-
-            return virtual_hardware(self.cfg)
+            return self.cfg.virtual_hardware().devices()
         return self.cfg.devices()
 
     @property
@@ -177,19 +136,15 @@ class Deployment:
         return self.trajectory or self.directory / "plan" / "trajectory.npz"
 
     def robot(self):
-        from stack.jobs.plan import robot_yaml
         from stack.motion.robot import load_robot_description
 
-        return load_robot_description(robot_yaml(self.cfg, self.base))
+        return load_robot_description(self.cfg.robot.robot_yaml())
 
     def cell_id(self) -> dict:
-        from stack.jobs.plan import cell_identity
-
-        return cell_identity(self.cfg)
+        return self.cfg.identity()
 
     def base_pose(self) -> dict:
-        p = self.cfg.robot.base_pose
-        return {"xyz": p.xyz, "rpy_deg": p.rpy_deg}
+        return self.cfg.robot.base_pose.as_dict()
 
     def load_trajectory(self):
         from stack.motion.trajectory import load_trajectory
@@ -226,7 +181,7 @@ class Deployment:
                     "sha256": _sha256(self.trajectory_path),
                 },
                 "urdf": {"path": str(desc.urdf_path), "sha256": _sha256(desc.urdf_path)},
-                "hardware": {role: d.to_json() for role, d in self.devices().items()},
+                "hardware": {role: d.model_dump(mode="json") for role, d in self.devices().items()},
                 "versions": package_versions(),
                 "host": {"hostname": socket.gethostname(), "platform": platform.platform()},
             }
@@ -413,9 +368,9 @@ def check(dep: Deployment, plan_if_missing: bool = True) -> tuple[list[Item], di
     devices = dep.devices()
     arm, valve = devices["arm"], devices["valve"]
     if arm.driver == "canopen-402":
-        items += _can_items(arm.options.bus)
-    if valve.driver == "modbus-plc" and valve.options.transport != "rtu":
-        items.append(_plc_reach_item(valve.options))
+        items += _can_items(arm.bus)
+    if valve.driver == "modbus-plc" and valve.transport != "rtu":
+        items.append(_plc_reach_item(valve))
 
     # the trajectory first: the drives' context wants its start
     traj = None
@@ -433,7 +388,7 @@ def check(dep: Deployment, plan_if_missing: bool = True) -> tuple[list[Item], di
         ):
             from stack.jobs.plan import plan_cell, write_plan_outputs
 
-            plan = plan_cell(dep.cfg, dep.base)
+            plan = plan_cell(dep.cfg)
             (dep.directory / "plan").mkdir(parents=True, exist_ok=True)
             write_plan_outputs(plan, dep.directory / "plan")
             how = "planned now" + (" (the earlier plan was for another config)" if stale else "")
@@ -809,8 +764,8 @@ class CellSession:
     (real time). ``log_dir`` receives the drivers' own files (bus trace)."""
 
     def __init__(self, dep: Deployment, like, log_dir: Path):
+        from stack.hal.builder import CellNotReady, active_cell
         from stack.hal.interfaces import DriverContext
-        from stack.hal.registry import build_cell
         from stack.motion.robot import build_robot_model
 
         self.dep = dep
@@ -827,13 +782,12 @@ class CellSession:
             simulated_time=False,
             replay=False,
         )
-        self.cell = build_cell(dep.devices(), self.context)
         self.model = build_robot_model(self.desc, base_pose=dep.base_pose())
-        for step in (self.cell.configure, self.cell.activate):
-            r = step()
-            if not r:
-                self.close()
-                raise StageFailed(Exit.NOT_READY, f"cell not ready: {r.error}")
+        self._open = contextlib.ExitStack()
+        try:
+            self.cell = self._open.enter_context(active_cell(dep.devices(), self.context))
+        except CellNotReady as exc:
+            raise StageFailed(Exit.NOT_READY, str(exc)) from None
 
     def measured_q(self) -> np.ndarray:
         return np.asarray(self.cell.arm.read(None, self.like.control_period_s).positions, float)
@@ -879,11 +833,10 @@ class CellSession:
 
     def execute(self, name: str, traj, out: Path, realtime: bool = True) -> StepResult:
         from stack.hal.executor import Executor, PreflightError
-        from stack.jobs.run import executor_options
 
         out.mkdir(parents=True, exist_ok=True)
-        opts = executor_options(self.dep.cfg, realtime, False, traj.valve_delays)
-        ex = Executor(self.cell, traj, opts, out)
+        opts = self.dep.cfg.executor
+        ex = Executor(self.cell, traj, opts, out, realtime=realtime, approach=False)
         try:
             summary = ex.run()
         except PreflightError as exc:
@@ -905,7 +858,7 @@ class CellSession:
                                   o.reduced_speed_joint_fraction, self.like)  # fmt: skip
         if move is None:
             return None
-        need = self.dep.cfg.planner.swept_clearance_mm * 1e-3
+        need = self.dep.cfg.planner.swept_clearance_m
         c = swept_clearance(self.model, move.time_s, move.q, required_m=need)
         if c.min_clearance_m is not None and c.min_clearance_m < need:
             raise StageFailed(Exit.NOT_READY,
@@ -923,7 +876,8 @@ class CellSession:
             return {"error": str(exc)}
 
     def close(self) -> None:
-        self.cell.close()
+        """End the program (valve closed, air off, drives disabled), then close the cell."""
+        self._open.close()
 
 
 def _jsonable(obj):
@@ -1103,9 +1057,7 @@ def stage_commission(dep: Deployment, confirm, printer=print) -> int:
 
 # ---------------------------------------------------------------------- dry-run
 def _virtual_port(dep: Deployment) -> int:
-    from drivers.virtual_cell.options import virtual_cell_options
-
-    return virtual_cell_options(dep.cfg).control_port
+    return dep.cfg.virtual_cell.control_port
 
 
 def _virtual_alive(port: int) -> bool:
@@ -1149,7 +1101,7 @@ def stage_dry_run(dep: Deployment, printer=print) -> int:
     from drivers.virtual_cell.control import request
 
     if not dep.virtual:
-        dep = Deployment(dep.config_path, dep.cfg, dep.base, True, dep.directory, dep.trajectory)
+        dep = Deployment(dep.config_path, dep.cfg, True, dep.directory, dep.trajectory)
     started = _utc()
     traj = _program(dep)
     port = _virtual_port(dep)
@@ -1198,7 +1150,7 @@ def _compare(dep: Deployment, traj, r: StepResult, film_path: Path, film_stats: 
     from stack.motion.robot import build_robot_model
 
     cfg = dep.cfg
-    paths = plan_paths(cfg, dep.base)
+    paths = plan_paths(cfg)
     model = build_robot_model(dep.robot(), base_pose=dep.base_pose(),
                               workpiece=paths.workpiece.mesh)  # fmt: skip
     program = planned_spray_program(

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.config import PathsConfig, resolve_path
 from stack.deposition import (
     DepositionModel,
     OverlapResult,
@@ -27,6 +26,7 @@ from stack.deposition import (
 from stack.deposition.models import at_standoff
 from stack.errors import ConfigError, MeshError
 from stack.io import save_figure_atomic, write_json_atomic
+from stack.scenario import PathsScenario
 from stack.surface.coating import (
     AreaFilm,
     SprayProgram,
@@ -38,7 +38,6 @@ from stack.surface.coating import (
     predict_thickness,
 )
 from stack.surface.raster import (
-    RasterOptions,
     SeamTuning,
     Stroke,
     program_from_strokes,
@@ -46,7 +45,7 @@ from stack.surface.raster import (
     shut_valve_where_blocked,
     tune_seam_speeds,
 )
-from stack.surface.segmentation import Patches, SegmentationOptions, segment
+from stack.surface.segmentation import Patches, segment
 from stack.surface.workpiece import Workpiece, load_workpiece
 
 MM = 1e-3
@@ -96,7 +95,7 @@ class CoatingCheck:
 
 @dataclass
 class PathsResult:
-    config: PathsConfig
+    config: PathsScenario
     workpiece: Workpiece
     patches: Patches
     model: DepositionModel  # at its reference standoff (coating applies the corrections)
@@ -152,9 +151,8 @@ class PathsResult:
 
 
 def load_part(
-    cfg: PathsConfig,
+    cfg: PathsScenario,
     model: DepositionModel,
-    base: Path | None = None,
     part: str | None = None,
     units: str | None = None,
 ) -> tuple[Workpiece, list[str]]:
@@ -163,9 +161,9 @@ def load_part(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         workpiece = _load_workpiece(
-            part if part is not None else resolve_path(wcfg.mesh, base),
+            part if part is not None else wcfg.mesh,
             units=units or wcfg.units,
-            pose={"xyz": wcfg.pose.xyz, "rpy_deg": wcfg.pose.rpy_deg},
+            pose=wcfg.pose.as_dict(),
             spray_side=wcfg.spray_side,
             max_spray_angle_deg=wcfg.max_spray_angle_deg,
             spray_radius_m=max(model.extent_m),
@@ -175,18 +173,15 @@ def load_part(
     return workpiece, [str(w.message) for w in caught]
 
 
-def deposition_model(cfg: PathsConfig, base: Path | None) -> DepositionModel:
+def deposition_model(cfg: PathsScenario) -> DepositionModel:
     """The configured model, fitted to a stripe test when one is given."""
     paint = cfg.paint
     if paint.stripe is not None:
-        measurement = read_stripe_csv(
-            resolve_path(paint.stripe.file, base),
-            paint.stripe.speed_mm_s * MM,
-            paint.stripe.standoff_mm * MM,
-        )
+        stripe = paint.stripe
+        measurement = read_stripe_csv(stripe.file, stripe.speed_m_s, stripe.standoff_m)
         return fit_stripe(measurement, paint.model).model
     try:
-        return model_from_name(paint.model, paint.radius_mm * MM, **paint.params)
+        return model_from_name(paint.model, paint.radius_m, **paint.params)
     except TypeError as exc:
         raise ConfigError(f"paint.params: {exc}") from None
 
@@ -199,52 +194,32 @@ def _timed(seconds: dict[str, float], key: str):
 
 
 def plan_paths(
-    cfg: PathsConfig,
-    base: Path | None = None,
+    cfg: PathsScenario,
     part: str | None = None,
     units: str | None = None,
     progress: bool = False,
 ) -> PathsResult:
     """Run workpiece → patches → strokes (→ seam tuning) → coating check.
 
-    ``part`` (a path as the user typed it, or ``demo:NAME``) overrides the config's mesh, whose
-    path is relative to ``base``, the config file's folder.
+    ``part`` (a path as the user typed it, or ``demo:NAME``) overrides the scenario's mesh.
     """
     from tqdm import tqdm
 
     seconds: dict[str, float] = {}
     notes: list[str] = []
     with _timed(seconds, "deposition"):
-        model = deposition_model(cfg, base)
-        standoff = cfg.raster.standoff_mm * MM
+        model = deposition_model(cfg)
+        standoff = cfg.raster.standoff_m
         overlap = optimise_overlap(
             at_standoff(model, standoff), cfg.paint.target_um, cfg.paint.tolerance_um
         )
     with _timed(seconds, "workpiece"):
-        workpiece, caught = load_part(cfg, model, base, part, units)
+        workpiece, caught = load_part(cfg, model, part, units)
     notes += [w for w in caught if w not in workpiece.notes]
-    scfg = cfg.segmentation
     with _timed(seconds, "segmentation"):
-        patches = segment(
-            workpiece,
-            SegmentationOptions(
-                scfg.max_normal_deviation_deg,
-                scfg.sharp_edge_deg,
-                scfg.min_patch_area_m2,
-                _min_width(scfg.min_patch_width_mm, model),
-            ),
-            labels=scfg.labels,
-            target_count=scfg.target_count,
-        )
-    rcfg = cfg.raster
-    options = RasterOptions(
-        standoff_m=standoff,
-        step_m=rcfg.step_mm * MM,
-        lead_m=rcfg.lead_mm * MM,
-        edge_overspray_m=None if rcfg.edge_overspray_mm is None else rcfg.edge_overspray_mm * MM,
-        direction=rcfg.direction,
-        hole_bridge_m=None if rcfg.hole_bridge_mm is None else rcfg.hole_bridge_mm * MM,
-    )
+        # "spray": a strip narrower than the spray spot cannot carry a raster of its own
+        patches = segment(workpiece, cfg.segmentation.for_spray(2.0 * model.extent_m[0]))
+    options = cfg.raster
     strokes: list[Stroke] = []
     with _timed(seconds, "raster"):
         for i in tqdm(range(len(patches)), desc="raster", unit="patch", disable=not progress):
@@ -273,13 +248,6 @@ def plan_paths(
     with _timed(seconds, "coating"):
         result.coating = check_coating(result, program_from_strokes(strokes))
     return result
-
-
-def _min_width(width_mm: float | str | None, model: DepositionModel) -> float | None:
-    """segmentation.min_patch_width_mm: a number, null (off) or 'spray' (the spot's width)."""
-    if width_mm == "spray":
-        return 2.0 * model.extent_m[0]
-    return None if width_mm is None else float(width_mm) * MM
 
 
 #: no paint-cell part is larger than this (m); a mesh that is has the wrong units

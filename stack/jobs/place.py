@@ -28,8 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.config import CellConfig, PlaceConfig, options_from
 from stack.errors import ConfigError
+from stack.motion.options import PlaceOptions
+from stack.scenario import Scenario
 
 MOUNT_RPY_DEG = {"floor": (0.0, 0.0), "ceiling": (180.0, 0.0), "wall": (90.0, 0.0)}
 #: angular Jacobian rows are scaled by this length so both halves read in metres
@@ -169,10 +170,11 @@ class ReachScreen:
     """IK with margins on one robot model at the identity base (targets are moved into the
     base frame), for many candidate base poses without rebuilding anything."""
 
-    def __init__(self, model, cfg: CellConfig, place: PlaceConfig, margins: bool = True):
-        from stack.motion.kinematics import GunPoseIK, IKOptions
+    def __init__(self, model, cfg: Scenario, place: PlaceOptions, margins: bool = True):
+        from stack.motion.kinematics import GunPoseIK
+        from stack.motion.options import IKOptions
 
-        ik = options_from(IKOptions, cfg.planner.ik, "planner.ik")
+        ik = cfg.planner.ik
         margin = math.radians(place.joint_margin_deg) if margins else 0.0
         self.model = model
         self.ik = GunPoseIK(
@@ -305,7 +307,7 @@ class ReachScreen:
 # ---------------------------------------------------------------- candidates
 
 
-def _bounds(place: PlaceConfig, lo: np.ndarray, hi: np.ndarray, reach: float):
+def _bounds(place: PlaceOptions, lo: np.ndarray, hi: np.ndarray, reach: float):
     c = 0.5 * (lo + hi)
     default = {
         "x_m": (c[0] - reach, c[0] + reach),
@@ -331,7 +333,7 @@ def mount_allowed(mount: str, xyz, lo: np.ndarray, hi: np.ndarray, clearance: fl
 
 
 def candidate_poses(
-    place: PlaceConfig, bounds: dict, lo, hi, rng: np.random.Generator
+    place: PlaceOptions, bounds: dict, lo, hi, rng: np.random.Generator
 ) -> list[BasePose]:
     """Quasi-random (Sobol) base poses per allowed mount, clear of the part's box."""
     from scipy.stats import qmc
@@ -355,7 +357,7 @@ def candidate_poses(
     return out
 
 
-def standard_poses(place: PlaceConfig, bounds: dict, lo, hi, reach: float) -> list[BasePose]:
+def standard_poses(place: PlaceOptions, bounds: dict, lo, hi, reach: float) -> list[BasePose]:
     """Where a cell designer would try first: hanging above the part's middle (a little off
     it, at a few heights), standing or hanging at the middle of each side facing the part."""
     c = 0.5 * (lo + hi)
@@ -388,7 +390,7 @@ def standard_poses(place: PlaceConfig, bounds: dict, lo, hi, reach: float) -> li
     return inside
 
 
-def _clip_pose(p: BasePose, place: PlaceConfig, bounds: dict) -> BasePose:
+def _clip_pose(p: BasePose, place: PlaceOptions, bounds: dict) -> BasePose:
     x, y, z = (
         float(np.clip(v, *bounds[k])) for v, k in zip(p.xyz, ("x_m", "y_m", "z_m"), strict=True)
     )
@@ -398,25 +400,23 @@ def _clip_pose(p: BasePose, place: PlaceConfig, bounds: dict) -> BasePose:
 # ---------------------------------------------------------------- full check
 
 
-def full_check(cfg: CellConfig, desc, paths, pose: BasePose, progress: bool = False):
+def full_check(cfg: Scenario, desc, paths, pose: BasePose, progress: bool = False):
     """The planner's IK (collision with the part on) over the whole program from ``pose``,
     strokes in a greedy order, and — when every pose is reached — its TOPP-RA timing:
     (model, joint path, gun path, timed trajectory or None)."""
     from stack.errors import PlanningError
     from stack.jobs.plan import ordered_gun_path
-    from stack.motion.kinematics import IKOptions, solve_gun_path
+    from stack.motion.kinematics import solve_gun_path
     from stack.motion.robot import build_robot_model
-    from stack.motion.timing import TimingOptions, time_joint_path
+    from stack.motion.timing import time_joint_path
 
     model = build_robot_model(desc, base_pose=pose.as_dict(), workpiece=paths.workpiece.mesh)
     _, gp = ordered_gun_path(cfg, paths, model, method="greedy")
-    options = options_from(IKOptions, cfg.planner.ik, "planner.ik")
-    jp = solve_gun_path(model, gp, options, seed_q=model.home, progress=progress)
+    jp = solve_gun_path(model, gp, cfg.planner.ik, seed_q=model.home, progress=progress)
     timed = None
     if jp.success_fraction == 1.0:
         try:
-            timing = options_from(TimingOptions, cfg.planner.timing, "planner.timing")
-            timed = time_joint_path(model, gp, jp, timing)
+            timed = time_joint_path(model, gp, jp, cfg.planner.timing)
         except PlanningError:
             timed = None
     return model, jp, gp, timed
@@ -500,7 +500,7 @@ def diagnose_unreached(
     return "; ".join(parts)
 
 
-def early_reach_check(model, cfg: CellConfig, paths, count: int = 60) -> None:
+def early_reach_check(model, cfg: Scenario, paths, count: int = 60) -> None:
     """Before a plan's full IK: a sample of the stroke poses (ends, quarter points, spread
     fill) solved independently with restarts. An unreachable cell fails here in seconds, in
     one line that says where and why, and points to `spraystack place`."""
@@ -586,26 +586,23 @@ def _distinct(cands: list[Candidate], count: int, radius: float) -> list[Candida
     return picks
 
 
-def place_robot(
-    cfg: CellConfig, base: Path | None, progress: bool = False, paths=None
-) -> PlaceResult:
+def place_robot(cfg: Scenario, progress: bool = False, paths=None) -> PlaceResult:
     """Search the base pose (see the module doc): coarse screen of every candidate on a few
     poses, the best again on more (and refined around), a dense sample of the best few, then
     the planner's own IK and timing on every pose for those that pass the dense sample."""
     from stack.jobs.paths import plan_paths
-    from stack.jobs.plan import robot_yaml
     from stack.motion.robot import load_robot_description
 
     place = cfg.robot.place
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
     if paths is None:
-        paths = plan_paths(cfg, base, progress=False)
+        paths = plan_paths(cfg, progress=False)
     seconds["paths"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     from stack.motion.robot import build_robot_model
 
-    desc = load_robot_description(robot_yaml(cfg, base))
+    desc = load_robot_description(cfg.robot.robot_yaml())
     model = build_robot_model(desc, workpiece=paths.workpiece.mesh, movable_environment=True)
     screen = ReachScreen(model, cfg, place)
     pts, axes, sid, _ = stroke_targets(paths.strokes)
@@ -775,7 +772,8 @@ def placed_config(cfg_path: Path, pose: BasePose, note: str) -> str:
     absolute (the new file lives elsewhere), as YAML text."""
     import yaml
 
-    from stack.config import load_yaml, resolve_path
+    from stack.options import resolve_config_path as resolve_path
+    from stack.scenario import load_yaml
 
     data = load_yaml(cfg_path)
     base = cfg_path.resolve().parent

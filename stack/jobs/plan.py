@@ -8,39 +8,20 @@ TCP path (acceleration zones and valve delays included).
 from __future__ import annotations
 
 import hashlib
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from stack.config import CellConfig, options_from, resolve_path
 from stack.errors import PlanningError
 from stack.jobs.paths import CoatingCheck, PathsResult, check_coating, plan_paths
 from stack.motion.trajectory import ValveDelays, ValveEvent
+from stack.scenario import Scenario
 from stack.surface.coating import SprayProgram
 from stack.surface.raster import GunPath
 
 MM = 1e-3
-
-
-def robot_yaml(cfg: CellConfig, base: Path | None) -> Path:
-    from stack.motion.robot import builtin_robot_yaml
-
-    spec = cfg.robot.description
-    if spec.endswith((".yaml", ".yml")):
-        return Path(resolve_path(spec, base))
-    return builtin_robot_yaml(spec)
-
-
-def config_digest(cfg: CellConfig) -> str:
-    text = json.dumps(cfg.model_dump(mode="json"), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def cell_identity(cfg: CellConfig) -> dict:
-    return {"name": cfg.cell.name, "config_sha256": config_digest(cfg)}
 
 
 def paint_flow(time_s: np.ndarray, valve_events, delays: ValveDelays) -> np.ndarray:
@@ -193,7 +174,7 @@ class PlanResult:
         }
 
 
-def ordered_gun_path(cfg: CellConfig, paths: PathsResult, model, method: str | None = None):
+def ordered_gun_path(cfg: Scenario, paths: PathsResult, model, method: str | None = None):
     """TTOI tour of the strokes (``method`` overrides planner.ttoi.method) and the gun path
     that flies it: (tour as reported, GunPath)."""
     from stack import ttoi
@@ -202,7 +183,7 @@ def ordered_gun_path(cfg: CellConfig, paths: PathsResult, model, method: str | N
     mesh = paths.workpiece.mesh
     home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
     obstacle = mesh if tc.avoid_part else None
-    retract = tc.retract_mm * MM
+    retract = tc.retract_m
     strokes = paths.strokes
     solver = {
         "method": method or tc.method,
@@ -224,7 +205,7 @@ def ordered_gun_path(cfg: CellConfig, paths: PathsResult, model, method: str | N
         strokes,
         tour,
         retract=retract,
-        step=cfg.planner.air_step_mm * MM,
+        step=cfg.planner.air_step_m,
         obstacle=obstacle,
         home=home_tcp,
     )
@@ -252,23 +233,23 @@ def unreached_message(joint_path, path: GunPath, paths: PathsResult, model) -> s
     )
 
 
-def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False) -> PlanResult:
+def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
     from stack import ttoi
     from stack.jobs.place import early_reach_check
-    from stack.motion.kinematics import IKOptions, solve_gun_path, swept_clearance
+    from stack.motion.kinematics import solve_gun_path, swept_clearance
     from stack.motion.robot import build_robot_model, load_robot_description
-    from stack.motion.timing import TimingOptions, time_joint_path
+    from stack.motion.timing import time_joint_path
     from stack.motion.trajectory import from_timed
 
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
-    paths = plan_paths(cfg, base, progress=progress)
+    paths = plan_paths(cfg, progress=progress)
     seconds.update({f"paths.{k}": v for k, v in paths.seconds.items()})
     seconds["paths"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    desc = load_robot_description(robot_yaml(cfg, base))
-    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
+    desc = load_robot_description(cfg.robot.robot_yaml())
+    pose = cfg.robot.base_pose.as_dict()
     mesh = paths.workpiece.mesh
     model = build_robot_model(desc, base_pose=pose, workpiece=mesh)
     seconds["robot_model"] = time.perf_counter() - t0
@@ -281,12 +262,12 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     tc = cfg.planner.ttoi
     home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
     obstacle = mesh if tc.avoid_part else None
-    retract = tc.retract_mm * MM
-    ik_options = options_from(IKOptions, cfg.planner.ik, "planner.ik")
+    retract = tc.retract_m
+    ik_options = cfg.planner.ik
     candidates = order_candidates(cfg, paths, model, home_tcp, obstacle, ik_options)
     seconds["ttoi"] = time.perf_counter() - t0
 
-    timing_options = options_from(TimingOptions, cfg.planner.timing, "planner.timing")
+    timing_options = cfg.planner.timing
     timed_orders = []
     for label, tour_rep, strokes, tour in candidates:
         t0 = time.perf_counter()
@@ -294,7 +275,7 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
             strokes,
             tour,
             retract=retract,
-            step=cfg.planner.air_step_mm * MM,
+            step=cfg.planner.air_step_m,
             obstacle=obstacle,
             home=home_tcp,
         )
@@ -326,7 +307,7 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
     clearance = None
     if model.has_collision_environment:
         t0 = time.perf_counter()
-        need = cfg.planner.swept_clearance_mm * MM
+        need = cfg.planner.swept_clearance_m
         clearance = swept_clearance(model, timed.time_s, timed.q, required_m=need)
         seconds["swept_clearance"] = time.perf_counter() - t0
         if clearance.min_clearance_m < need:
@@ -352,7 +333,7 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
         "base_pose": pose,
         "part": paths.workpiece.source,
     }
-    trajectory = from_timed(timed, model.robot_id, cell=cell_identity(cfg), planning=planning)
+    trajectory = from_timed(timed, model.robot_id, cell=cfg.identity(), planning=planning)
     return PlanResult(
         paths,
         tour_for_report,
@@ -385,7 +366,7 @@ def stroke_end_configs(model, strokes, ik_options, home_q) -> np.ndarray:
     return np.array(q)
 
 
-def order_candidates(cfg: CellConfig, paths: PathsResult, model, home_tcp, obstacle, ik_options):
+def order_candidates(cfg: Scenario, paths: PathsResult, model, home_tcp, obstacle, ik_options):
     """[(label, tour for the report, strokes as run, stroke tour)]: the distance order, and
     with ``planner.ttoi.cost: robot_time`` (stroke granularity) the robot-time order too,
     unless it is the same tour."""
@@ -400,7 +381,7 @@ def order_candidates(cfg: CellConfig, paths: PathsResult, model, home_tcp, obsta
         "time_limit": tc.time_limit_s,
     }
     strokes = paths.strokes
-    cost = ttoi.AirMoveCost(retract=tc.retract_mm * MM, obstacle=obstacle)
+    cost = ttoi.AirMoveCost(retract=tc.retract_m, obstacle=obstacle)
     if tc.granularity == "patch":
         rasters = [[s for s in strokes if s.patch == p] for p in range(len(paths.patches))]
         rasters = [r for r in rasters if r]

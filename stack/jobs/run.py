@@ -8,59 +8,30 @@ and valve really did: tracking, valve on-time against the plan, the film deposit
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from stack.config import CellConfig
 from stack.errors import ConfigError
-from stack.hal.executor import Executor, ExecutorOptions, RunSummary
-from stack.hal.interfaces import DriverContext, SimulatedCell
-from stack.hal.registry import build_cell
+from stack.hal.builder import active_cell
+from stack.hal.executor import Executor, RunSummary
+from stack.hal.interfaces import DriverContext
+from stack.hal.protocols import ControlPeriodConstraint, SimulatedCell
 from stack.io import write_json_atomic
 from stack.jobs.outdir import RunDirectory, check_output_directory
 from stack.jobs.paths import check_coating, deposition_model, load_part, plan_paths
 from stack.jobs.plan import (
     FilmPoints,
-    cell_identity,
     paint_flow,
     plan_cell,
     planned_spray_program,
-    robot_yaml,
     write_plan_outputs,
 )
-from stack.motion.trajectory import TrajectoryFile, ValveDelays, load_trajectory
+from stack.motion.trajectory import TrajectoryFile, load_trajectory
+from stack.scenario import Scenario
 from stack.surface.coating import ThicknessStats
-
-
-def executor_options(
-    cfg: CellConfig, realtime: bool, approach: bool | None, delays=None
-) -> ExecutorOptions:
-    """Executor settings from the cell config; the valve confirmation windows follow the
-    valve delays the trajectory was planned for (``delays``: its ValveDelays, or a GunSpec)."""
-    e = cfg.executor
-    valve = {}
-    if delays is not None:
-        delays = ValveDelays.of(delays)
-        slowest = max(delays.open_s, delays.close_s)
-        valve = {
-            "valve_confirm_timeout_s": slowest + e.valve_confirm_margin_s,
-            "valve_close_timeout_s": max(0.5, delays.close_s + e.valve_confirm_margin_s),
-        }
-    return ExecutorOptions(
-        realtime=realtime,
-        following_error_rad=math.radians(e.following_error_deg),
-        start_tolerance_rad=math.radians(e.start_tolerance_deg),
-        approach=e.approach if approach is None else approach,
-        approach_speed_fraction=e.approach_speed_fraction,
-        stop_mode=e.stop_mode,
-        disable_on_stop=e.disable_on_stop,
-        watchdog_periods=e.watchdog_periods,
-        **valve,
-    )
 
 
 @dataclass
@@ -76,8 +47,7 @@ def _planned_program(traj: TrajectoryFile, model):
 
 
 def commission(
-    cfg: CellConfig,
-    base: Path,
+    cfg: Scenario,
     out: Path,
     trajectory: Path | None = None,
     realtime: bool = False,
@@ -88,14 +58,14 @@ def commission(
     from stack.motion.robot import build_robot_model, load_robot_description
 
     seconds: dict[str, float] = {}
-    devices = cfg.devices()  # typed and checked when the config was parsed
+    devices = cfg.devices()  # typed and checked when the scenario was read
     out = check_output_directory(out, "run")  # before the plan: a bad --out costs no plan
     t0 = time.perf_counter()
-    desc = load_robot_description(robot_yaml(cfg, base))
-    pose = {"xyz": cfg.robot.base_pose.xyz, "rpy_deg": cfg.robot.base_pose.rpy_deg}
+    desc = load_robot_description(cfg.robot.robot_yaml())
+    pose = cfg.robot.base_pose.as_dict()
     plan = None
     if trajectory is None:
-        plan = plan_cell(cfg, base, progress=progress)
+        plan = plan_cell(cfg, progress=progress)
         traj, model = plan.trajectory, plan.robot
         workpiece, deposition = plan.paths.workpiece, plan.paths.model
         points = FilmPoints.of(plan.paths, plan.coating, traj)
@@ -103,10 +73,10 @@ def commission(
         traj = load_trajectory(trajectory, robot=desc)
         points = FilmPoints.load(trajectory, traj)
         if points is not None:  # saved with the plan: the part is only loaded
-            deposition = deposition_model(cfg, base)
-            workpiece, _ = load_part(cfg, deposition, base)
+            deposition = deposition_model(cfg)
+            workpiece, _ = load_part(cfg, deposition)
         else:  # an older plan: plan the part again to find the points and predict there
-            paths = plan_paths(cfg, base, progress=progress)
+            paths = plan_paths(cfg, progress=progress)
             workpiece, deposition = paths.workpiece, paths.model
         model = build_robot_model(desc, base_pose=pose, workpiece=workpiece.mesh)
         if points is None:
@@ -115,9 +85,10 @@ def commission(
             points = FilmPoints.of(paths, check, traj)
             seconds["prediction"] = time.perf_counter() - t0p
     seconds["plan"] = time.perf_counter() - t0
-    for device in devices.values():  # a driver that constrains the period says so
-        check = getattr(device.options, "control_period_problem", None)
-        problem = check(traj.control_period_s) if check else None
+    for role, device in devices.items():  # a driver that constrains the period says so
+        if not isinstance(device, ControlPeriodConstraint):
+            continue
+        problem = device.control_period_problem(traj.control_period_s, cfg.device_key(role))
         if problem:
             raise ConfigError(f"trajectory control period {traj.control_period_s} s {problem}")
     with RunDirectory(out) as run_dir:
@@ -141,26 +112,23 @@ def commission(
             deposition_model=deposition,
             film_points=film_points,
             film_normals=film_normals,
-            cell_id=cell_identity(cfg),
+            cell_id=cfg.identity(),
             initial_q=traj.q[0],
             log_dir=out,
             simulated_time=not realtime,
             replay=replay,
         )
-        backend = build_cell(devices, context)
-        try:
-            for step in (backend.configure, backend.activate):
-                result = step()
-                if not result:
-                    raise ConfigError(f"cell not ready: {result.error}")
+        with active_cell(devices, context) as backend:
             seconds["backend"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             executor = Executor(
                 backend,
                 traj,
-                executor_options(cfg, realtime, approach, traj.valve_delays),
+                cfg.executor,
                 out,
-                approach_check=_approach_check(model, cfg.planner.swept_clearance_mm * 1e-3),
+                approach_check=_approach_check(model, cfg.planner.swept_clearance_m),
+                realtime=realtime,
+                approach=approach,
             )
             try:
                 summary = executor.run()
@@ -185,8 +153,6 @@ def commission(
                     )
                     seconds["replay"] = time.perf_counter() - t0
             drivers_report = backend.run_report()
-        finally:
-            backend.close()
 
         q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
         plan_samples = ThicknessStats.of(planned[n_vertices:], q_d, tol)
@@ -206,10 +172,10 @@ def commission(
             }
         simulated_s = summary.cycles * summary.control_period_s
         report = {
-            "cell": cell_identity(cfg),
+            "cell": cfg.identity(),
             "robot": desc.robot_id.to_dict(),
             "backend": backend.name,
-            "hardware": {role: d.to_json() for role, d in devices.items()},
+            "hardware": {role: d.model_dump(mode="json") for role, d in devices.items()},
             "drivers": drivers_report,
             "completed": summary.completed,
             "stop_reason": summary.stop_reason,

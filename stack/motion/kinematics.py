@@ -30,6 +30,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from stack.motion.options import IKOptions
 from stack.motion.robot import IK_TARGET_FRAME, RobotModel
 from stack.surface.raster import GunPath
 
@@ -47,34 +48,6 @@ class PoseStatus(StrEnum):
     COLLISION = "collision"  # only solutions closer than min_distance_m to the cell
     CONFIG_CHANGE = "configuration_change"  # solvable only by a jump inside a stroke
     SOLVER = "solver_failed"  # solver error without a usable point
-
-
-@dataclass(frozen=True)
-class IKOptions:
-    """Tolerances and tuning of :func:`solve_gun_path` (SI units)."""
-
-    position_tol_m: float = 2e-4  # half-size of the TCP position box
-    angle_tol_deg: float = 1.0  # max angle between gun axis and target spray direction (a
-    # 2 deg tilt moves the aim point 3.5 mm at 100 mm standoff and stripes the film)
-    joint_limit_margin_rad: float = 0.02  # stay this far inside the position limits (so the
-    # timing spline through the solutions cannot overshoot them)
-    trust_region_rad: float = 0.15  # max |dq| per joint between neighbouring stroke poses
-    air_trust_region_rad: float = 0.8  # same for air moves and stroke starts
-    config_change_rad: float = 0.5  # a jump larger than this inside a stroke is a flip
-    cost_weights: tuple[float, ...] | None = None  # per-joint weights of |q - q_prev|^2
-    min_distance_m: float | None = 0.02  # clearance to workpiece/obstacles; None = off
-    collision_check_stride: int = 1  # check clearance every k-th stroke pose
-    influence_distance_m: float = 0.05  # margin over min_distance for the distance constraint
-    restarts: int = 3  # random restarts after the seeded and home-seeded attempts
-    repair_strokes: bool = True  # re-solve a failing stroke outward from a free solution
-    seed: int = 0  # RNG seed for restarts
-    major_optimality_tol: float = 1e-5  # 1e-3 leaves poses jittering within the axis box,
-    # which TOPP-RA answers by slowing the tool (flooding the film)
-    major_feasibility_tol: float = 1e-6
-    # first hold the axis within this angle of the target; the full angle_tol_deg is only the
-    # fallback where that fails (on the bound alone SNOPT rides it, tilting every pose by the
-    # full tolerance with alternating sign, which stripes the film)
-    axis_target_deg: float = 0.1
 
 
 @dataclass(frozen=True)

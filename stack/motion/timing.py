@@ -35,16 +35,15 @@ from enum import StrEnum
 
 import numpy as np
 
-from stack.errors import ConfigError, PlanningError
+from stack.errors import PlanningError
 from stack.motion.kinematics import JointPath
+from stack.motion.options import TimingOptions, UnreachableSpeed
 from stack.motion.robot import RobotModel
 from stack.motion.trajectory import ValveDelays, ValveEvent
 from stack.surface.raster import GunPath
 
 logging.getLogger("toppra").setLevel(logging.ERROR)
 
-#: smallest control period accepted (real controllers run at 0.5-12 ms)
-MIN_CONTROL_PERIOD_S = 1e-4
 #: most control-period samples a program may have (2.2 h at 4 ms): more means a typo
 #: (a control period in s instead of ms, a gun speed or joint limit off by orders of magnitude)
 MAX_SAMPLES = 2_000_000
@@ -54,55 +53,6 @@ _CHUNK = 100_000  # samples per block in the dense checks (bounds their memory)
 class SegmentKind(StrEnum):
     STROKE = "stroke"  # the gun over a stroke (painting where the valve is open)
     AIR = "air"  # an air move between strokes
-
-
-class UnreachableSpeed(StrEnum):
-    """What timing does when a stroke's gun speed cannot be held."""
-
-    REDUCE = "reduce"  # re-time the stroke at the reachable speed (reported)
-    RAISE = "raise"  # refuse the plan
-
-
-@dataclass(frozen=True)
-class TimingOptions:
-    """Options of :func:`time_joint_path` (SI units)."""
-
-    control_period_s: float = 0.004
-    valve_open_delay_s: float | None = None  # None = the robot's gun spec
-    valve_close_delay_s: float | None = None
-    limit_margin: float = 0.97  # plan at this fraction of the joint vel/acc limits
-    speed_tolerance: float = 0.02  # allowed relative TCP speed error on painted samples
-    grid_per_knot: int = 3  # TOPP-RA gridpoints per spline interval (>= 2: denser than knots)
-    air_tcp_speed_m_s: float | None = 1.5  # TCP speed cap on air moves, None = joints only
-    on_unreachable_speed: str = UnreachableSpeed.REDUCE  # an UnreachableSpeed value
-    speed_margin: float = 0.995  # reduced speed = margin * reachable speed
-    allow_failed_poses: bool = False  # skip IK failures (reported) instead of raising
-
-    def __post_init__(self) -> None:
-        def bad(name: str, rule: str) -> ConfigError:
-            return ConfigError(f"TimingOptions.{name} must be {rule}, got {getattr(self, name)!r}")
-
-        period = self.control_period_s
-        if not (math.isfinite(period) and period >= MIN_CONTROL_PERIOD_S):
-            raise bad("control_period_s", f">= {MIN_CONTROL_PERIOD_S:g} s (0.004 is 4 ms)")
-        for name in ("valve_open_delay_s", "valve_close_delay_s"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value >= 0):
-                raise bad(name, ">= 0 or None")
-        for name in ("limit_margin", "speed_margin"):
-            if not 0 < getattr(self, name) <= 1:
-                raise bad(name, "in (0, 1]")
-        if not 0 < self.speed_tolerance < 1:
-            raise bad("speed_tolerance", "in (0, 1)")
-        if not 2 <= self.grid_per_knot <= 50:
-            raise bad("grid_per_knot", "in [2, 50]")
-        if self.air_tcp_speed_m_s is not None and not self.air_tcp_speed_m_s > 0:
-            raise bad("air_tcp_speed_m_s", "> 0 or None")
-        if self.on_unreachable_speed not in tuple(UnreachableSpeed):
-            raise bad("on_unreachable_speed", "'reduce' or 'raise'")
-        object.__setattr__(
-            self, "on_unreachable_speed", UnreachableSpeed(self.on_unreachable_speed)
-        )
 
 
 @dataclass(frozen=True)
@@ -497,12 +447,9 @@ def _build_segments(model, gun: GunPath, jp: JointPath, keep: np.ndarray) -> lis
 
 
 def resolve_valve_delays(gun, opt: TimingOptions) -> ValveDelays:
-    """The valve delays a plan is made for: ``planner.timing`` overrides, else the gun spec.
-    The one place they are resolved; the trajectory file carries the result."""
-    return ValveDelays(
-        gun.valve_open_delay_s if opt.valve_open_delay_s is None else opt.valve_open_delay_s,
-        gun.valve_close_delay_s if opt.valve_close_delay_s is None else opt.valve_close_delay_s,
-    )
+    """The valve delays a plan is made for (``planner.timing`` overrides, else the gun
+    spec); the trajectory file carries the result."""
+    return ValveDelays.resolve(gun, opt.valve_open_delay_s, opt.valve_close_delay_s)
 
 
 def _start_dwell(first, open_delay_s: float, dt: float) -> float:

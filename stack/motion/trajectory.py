@@ -93,6 +93,15 @@ class ValveDelays:
         return {"open_s": self.open_s, "close_s": self.close_s}
 
     @classmethod
+    def resolve(cls, gun, open_s: float | None = None, close_s: float | None = None):
+        """The one rule for a valve's delays: an override where given, else the gun spec
+        (planning overrides them in ``planner.timing``; a simulated valve in its options)."""
+        return cls(
+            float(gun.valve_open_delay_s if open_s is None else open_s),
+            float(gun.valve_close_delay_s if close_s is None else close_s),
+        )
+
+    @classmethod
     def of(cls, value) -> ValveDelays:
         """From ValveDelays or a gun spec (``valve_open_delay_s`` / ``valve_close_delay_s``)."""
         if isinstance(value, ValveDelays):

@@ -9,7 +9,7 @@ loop: it shows as ``fault`` texts in the states and as failed :class:`Result` va
 Arm choices (documented in docs/sim.md): ``disable()`` engages the brakes (every joint locked
 in the plant) and reports ``enabled=False``; set-points written while disabled are refused.
 The simulated drives fault on their own following-error window
-(``SimOptions.drive_following_error_rad``) and then brake.
+(``options.drive_following_error_rad``) and then brake.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from stack.errors import ConfigError
+from stack.hal.faults import FaultKind, FaultSpec
 from stack.hal.interfaces import (
     OK,
     ArmInterface,
@@ -38,7 +39,7 @@ from stack.hal.interfaces import (
 )
 from stack.motion.robot import RobotDescription, load_robot_description
 from stack.sim.cell import SimCell
-from stack.sim.options import DrakeSimOptions, SimOptions
+from stack.sim.options import DrakeSimOptions
 
 
 class SimArm(ArmInterface):
@@ -206,9 +207,11 @@ class DrakeSimBackend(Backend):
         deposition_model=None,
         film_points: np.ndarray | None = None,
         film_normals: np.ndarray | None = None,
-        options: SimOptions | None = None,
+        options: DrakeSimOptions | None = None,
         cell_id: dict | None = None,
         initial_q: np.ndarray | None = None,
+        realtime: bool = False,
+        replay: bool = False,
     ):
         super().__init__(
             name="drake-sim",
@@ -217,7 +220,7 @@ class DrakeSimBackend(Backend):
         )
         self.arm, self.valve, self.io = SimArm(self), SimValve(self), SimCellIO(self)
         self.description = description
-        self.options = options or SimOptions()
+        self.options = options or DrakeSimOptions(meshcat=False)
         self._cell_args = dict(
             base_pose=base_pose,
             workpiece=workpiece,
@@ -225,6 +228,8 @@ class DrakeSimBackend(Backend):
             film_points=film_points,
             film_normals=film_normals,
             initial_q=initial_q,
+            realtime=realtime,
+            replay=replay,
         )
         self.cell: SimCell | None = None
         self._film = None  # kept after close()
@@ -258,9 +263,11 @@ class DrakeSimBackend(Backend):
             context.deposition_model,
             context.film_points,
             context.film_normals,
-            options.sim_options(replay=context.replay, realtime=not context.simulated_time),
+            options,
             context.cell_id,
             initial_q,
+            realtime=not context.simulated_time,
+            replay=context.replay,
         )
 
     # ------------------------------------------------------------------ lifecycle hooks
@@ -372,14 +379,10 @@ class DrakeSimBackend(Backend):
         return self.cell.tcp_pose()
 
     def press_estop(self) -> None:
-        from stack.sim.faults import EStop
-
-        self.cell.inject(EStop(self.cell.time))
+        self.cell.inject(FaultSpec(kind=FaultKind.ESTOP, at_s=self.cell.time))
 
     def open_door(self) -> None:
-        from stack.sim.faults import DoorOpen
-
-        self.cell.inject(DoorOpen(self.cell.time))
+        self.cell.inject(FaultSpec(kind=FaultKind.DOOR_OPEN, at_s=self.cell.time))
 
     def save_replay(
         self,
@@ -391,7 +394,7 @@ class DrakeSimBackend(Backend):
         """Self-contained HTML replay; None when the cell records none (``meshcat: false``)."""
         if self.cell is None:
             raise ConfigError("drake-sim: not configured, nothing to replay")
-        if not self.options.meshcat:
+        if not self.cell.record_replay:
             return None
         return self.cell.save_replay(path, film_um, target_um, tolerance_um)
 
@@ -403,11 +406,12 @@ def create_backend(
     deposition_model=None,
     film_points: np.ndarray | None = None,
     film_normals: np.ndarray | None = None,
-    options: SimOptions | None = None,
+    options: DrakeSimOptions | None = None,
     cell_id: dict | str | None = None,
     initial_q: np.ndarray | None = None,
     configure: bool = True,
     activate: bool = True,
+    replay: bool = False,
 ) -> DrakeSimBackend:
     """The ``drake-sim`` backend, configured and activated unless told otherwise.
 
@@ -418,7 +422,8 @@ def create_backend(
     ``film_normals``: where film accumulates (default: all workpiece vertices with their
     normals). ``cell_id``: a mapping (or just a name) preflight compares with the
     trajectory's cell. ``initial_q``: starting joint positions in ``arm.joint_names`` order
-    (default: the robot's home). Raises :class:`ConfigError` if the cell cannot be built.
+    (default: the robot's home). ``replay``: record a Meshcat replay (with ``options.meshcat``).
+    Raises :class:`ConfigError` if the cell cannot be built.
     """
     desc = robot if isinstance(robot, RobotDescription) else load_robot_description(robot)
     if isinstance(cell_id, str):
@@ -433,6 +438,7 @@ def create_backend(
         options,
         cell_id,
         initial_q,
+        replay=replay,
     )
     if configure:
         result = backend.configure()

@@ -7,7 +7,7 @@ Diagram (``SimCell.diagram``, built by :mod:`stack.sim.diagram`; replay: :mod:`s
                 └─► Saturation (URDF effort limits)
                         └─► MultibodyPlant (robot + part) ─► SceneGraph ─► Meshcat (optional)
 
-* ``MultibodyPlant`` is discrete (``SimOptions.time_step_s``, 1 ms) and holds the robot welded
+* ``MultibodyPlant`` is discrete (``DrakeSimOptions.time_step_s``, 1 ms) and holds the robot welded
   at its base pose plus the workpiece as a static visual (optionally collision) body. The
   URDFs carry no transmissions, so one ``JointActuator`` per revolute joint is added here with
   the URDF's ``effort`` as its limit; a ``Saturation`` enforces it.
@@ -36,19 +36,13 @@ from pathlib import Path
 import numpy as np
 
 from stack.errors import ConfigError
+from stack.hal.faults import FaultKind, FaultSpec
 from stack.motion.robot import RobotDescription, as_transform
+from stack.motion.trajectory import ValveDelays
 from stack.sim.devices import CellIOModel, ValveModel
 from stack.sim.diagram import build_diagram
-from stack.sim.faults import (
-    DoorOpen,
-    EStop,
-    JointLag,
-    JointStick,
-    PaintPressureLow,
-    ValveStuckClosed,
-)
 from stack.sim.film import FilmAccumulator
-from stack.sim.options import SimOptions, period_fits_step
+from stack.sim.options import SIM_FAULTS, DrakeSimOptions, period_fits_step
 from stack.sim.replay import save_replay
 
 
@@ -95,29 +89,30 @@ class SimCell:
         deposition_model=None,
         film_points: np.ndarray | None = None,
         film_normals: np.ndarray | None = None,
-        options: SimOptions | None = None,
+        options: DrakeSimOptions | None = None,
         initial_q: np.ndarray | None = None,
+        realtime: bool = False,
+        replay: bool = False,
     ):
+        """``replay``: record a Meshcat replay (when ``options.meshcat`` allows it);
+        ``realtime``: the executor runs on the wall clock, so the film is laid after the run
+        from the recorded TCP samples instead of in chunks inside control cycles."""
         self.desc = description
-        self.opt = options or SimOptions()
+        self.sim = options or DrakeSimOptions(meshcat=False)
+        self.opt = self.sim.options
+        self.record_replay = bool(self.sim.meshcat and replay)
+        self._deposition_chunk_s = 1e9 if realtime else self.opt.deposition_chunk_s
         self.X_WB = as_transform(base_pose)
         self.workpiece = workpiece
-        self.h = float(self.opt.time_step_s)
+        self.h = float(self.sim.time_step_s)
         self.meshcat = None
         self.visualizer = None
         self._build()
         n = self.n
         self.io = CellIOModel()
         gun = description.gun
-        self.valve = ValveModel(
-            open_delay_s=gun.valve_open_delay_s
-            if self.opt.valve_open_delay_s is None
-            else self.opt.valve_open_delay_s,
-            close_delay_s=gun.valve_close_delay_s
-            if self.opt.valve_close_delay_s is None
-            else self.opt.valve_close_delay_s,
-            monitor_margin_s=self.opt.valve_monitor_margin_s,
-        )
+        delays = ValveDelays.resolve(gun, self.opt.valve_open_delay_s, self.opt.valve_close_delay_s)
+        self.valve = ValveModel(delays.open_s, delays.close_s, self.opt.valve_monitor_margin_s)
         q0 = self.home if initial_q is None else np.asarray(initial_q, float)
         if q0.shape != (n,):
             raise ConfigError(f"initial_q needs {n} joint positions, got shape {q0.shape}")
@@ -155,13 +150,15 @@ class SimCell:
                 workpiece.mesh if workpiece is not None and self.opt.deposition_occlusion else None
             )
             self.film = FilmAccumulator(
-                deposition_model, film_points, film_normals, mesh, self.opt.deposition_chunk_s
+                deposition_model, film_points, film_normals, mesh, self._deposition_chunk_s
             )
         self._init_context()
 
     # ------------------------------------------------------------------ building
     def _build(self) -> None:
-        d = build_diagram(self.desc, self.X_WB, self.workpiece, self.opt)
+        d = build_diagram(
+            self.desc, self.X_WB, self.workpiece, self.opt, self.sim.time_step_s, self.record_replay
+        )
         self.parser_warnings = d.parser_warnings
         self.diagram, self.plant, self.scene_graph, self.model = (
             d.diagram,
@@ -194,13 +191,11 @@ class SimCell:
 
     def _fault_events(self) -> list[tuple[float, object]]:
         events = []
-        for fault in self.opt.faults:
-            if isinstance(fault, JointLag | JointStick):
+        for fault in self.sim.faults:
+            if fault.kind not in SIM_FAULTS:
+                raise ConfigError(f"the simulated cell cannot stage {fault.kind.value!r}")
+            if fault.joint is not None:
                 self.joint_index(fault.joint)  # validate early
-                if isinstance(fault, JointLag) and not fault.time_constant_s > 0:
-                    raise ConfigError("JointLag.time_constant_s must be > 0")
-            elif not isinstance(fault, ValveStuckClosed | EStop | DoorOpen | PaintPressureLow):
-                raise ConfigError(f"unknown fault {fault!r}")
             events.append((float(fault.at_s), fault))
         events.sort(key=lambda e: e[0])
         return events
@@ -253,8 +248,10 @@ class SimCell:
         self.valve.set_power(False, self.time)
         self.valve.update(self.time + self.valve.close_delay_s)
 
-    def inject(self, fault) -> None:
-        """Apply a fault (stack.sim.faults) now, as if it had been scheduled for this time."""
+    def inject(self, fault: FaultSpec) -> None:
+        """Stage a fault (stack.hal.faults) now, as if it had been scheduled for this time."""
+        if fault.kind not in SIM_FAULTS:
+            raise ConfigError(f"the simulated cell cannot stage {fault.kind.value!r}")
         self._events.insert(0, (self.time, fault))
         self._fire_events(self.time)
 
@@ -353,29 +350,30 @@ class SimCell:
             return
         while self._events and self._events[0][0] <= t + 1e-12:
             at, fault = self._events.pop(0)
-            if isinstance(fault, JointLag):
+            kind = getattr(fault, "kind", fault)
+            if kind == FaultKind.JOINT_LAG:
                 j = self.joint_index(fault.joint)
                 self._lag_y[j] = self.positions()[j]
                 self._lag_tau[j] = fault.time_constant_s
                 self._lagging = True
-            elif isinstance(fault, JointStick):
+            elif kind == FaultKind.JOINT_STICK:
                 j = self.joint_index(fault.joint)
                 self._stuck[j] = True
                 if not self.joints[j].is_locked(self.plant_context):
                     self.joints[j].Lock(self.plant_context)
-            elif isinstance(fault, ValveStuckClosed):
+            elif kind == FaultKind.VALVE_STUCK_CLOSED:
                 self.valve.stuck_closed = True
-            elif isinstance(fault, EStop):
+            elif kind == FaultKind.ESTOP:
                 self.io.estop_pressed = True
                 self.valve.set_power(False, at)  # the safety relay cuts the solenoid
                 self._events.append((at + self.opt.estop_power_off_delay_s, "drive_power_off"))
                 self._events.sort(key=lambda e: e[0])
-            elif fault == "drive_power_off":
+            elif kind == "drive_power_off":
                 self.power = False
                 self.disable()
-            elif isinstance(fault, DoorOpen):
+            elif kind == FaultKind.DOOR_OPEN:
                 self.io.door_closed = False
-            elif isinstance(fault, PaintPressureLow):
+            elif kind == FaultKind.PRESSURE_DROP:
                 self.io.paint_pressure_ok = False
 
     def _supervise(self) -> None:
@@ -417,7 +415,7 @@ class SimCell:
         """The Meshcat recording as a self-contained HTML file (see stack.sim.replay)."""
         if self.meshcat is None:
             raise ConfigError(
-                "no Meshcat recording: build the backend with SimOptions(meshcat=True)"
+                "no Meshcat recording: build the backend with meshcat: true and a replay"
             )
         if film_um is None:
             film_um = self.film_um()

@@ -71,6 +71,12 @@ class ValveModel:
                     f"(expected within {delay:.3f} s)"
                 )
 
+    def shut(self, t: float) -> None:
+        """Closed at once, as a valve without drive (power cut, fail-safe): no delay."""
+        self.command(False, t)
+        self.flowing = False
+        self._flip_at_s = None
+
     def reset(self) -> None:
         self.fault = None
 

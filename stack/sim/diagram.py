@@ -54,8 +54,11 @@ class CellDiagram:
     parser_warnings: Any = None
 
 
-def build_diagram(desc: RobotDescription, X_WB, workpiece, opt: SimOptions) -> CellDiagram:
-    """Plant (robot welded at ``X_WB`` + part), controller, saturation, Meshcat."""
+def build_diagram(
+    desc: RobotDescription, X_WB, workpiece, opt: SimOptions, time_step_s: float, record: bool
+) -> CellDiagram:
+    """Plant (robot welded at ``X_WB`` + part), controller, saturation, Meshcat (``record``:
+    record a replay)."""
     from pydrake.geometry import (
         Meshcat,
         MeshcatParams,
@@ -84,7 +87,7 @@ def build_diagram(desc: RobotDescription, X_WB, workpiece, opt: SimOptions) -> C
 
     builder = DiagramBuilder()
     config = MultibodyPlantConfig(
-        time_step=opt.time_step_s, contact_model="point", discrete_contact_approximation="lagged"
+        time_step=time_step_s, contact_model="point", discrete_contact_approximation="lagged"
     )
     plant, scene_graph = AddMultibodyPlant(config, builder)
     model = add_robot(plant)
@@ -142,7 +145,7 @@ def build_diagram(desc: RobotDescription, X_WB, workpiece, opt: SimOptions) -> C
     builder.ExportOutput(idc.get_output_port_control(), "control_torque")
 
     meshcat = visualizer = None
-    if opt.meshcat:
+    if record:
         # Loopback only: Drake's default host "*" would listen on every interface.
         meshcat = Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
         visualizer = MeshcatVisualizer.AddToBuilder(

@@ -15,6 +15,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from stack.deposition.models import DepositionModel
 from stack.errors import ConfigError, PlanningError
+from stack.surface.options import RasterOptions
 from stack.surface.segmentation import Patches
 
 
@@ -65,65 +66,6 @@ class GunPath:
     valve_on: np.ndarray  # (N,) bool
     speed_m_s: np.ndarray  # (N,) target gun speed on stroke poses, nan on air moves
     strokes: list[Stroke] = field(default_factory=list)
-
-
-#: smallest raster step: poses closer than this add nothing (the control period samples finer)
-MIN_STEP_M = 1e-4
-#: most gun poses one patch's raster may have: a large part at a fine step has tens of
-#: thousands; millions mean a typo (step in m instead of mm, a wrong lead, wrong units)
-MAX_POSES = 2_000_000
-
-
-@dataclass(frozen=True)
-class RasterOptions:
-    """How strokes are laid on a patch (SI units).
-
-    ``lead_m``: straight run past the paint edge with the valve shut, so the gun is at speed
-    when paint lands. ``edge_overspray_m``: how far past a free edge of the part the valve
-    stays open (None: the footprint's along-stroke radius, so the edge gets full film); at a
-    seam with another patch the valve shuts as the gun centre reaches the seam and the seam
-    speeds are tuned instead. ``direction``: stroke direction in the cell frame (projected
-    onto each patch), None = the direction needing the fewest strokes. ``hole_bridge_m``: a
-    stroke crosses a hole or gap narrower than this with the valve open (None: the footprint's
-    along-stroke diameter, below which two edge oversprays would overlap); across a wider one
-    the valve closes as at a free edge. ``max_poses``: refuse
-    a patch whose raster would have more gun poses than this (estimated before allocating).
-    """
-
-    standoff_m: float = 0.100
-    step_m: float = 0.010
-    lead_m: float = 0.080
-    edge_overspray_m: float | None = None
-    direction: tuple[float, float, float] | None = None
-    hole_bridge_m: float | None = None
-    angle_step_deg: float = 5.0
-    min_stroke_m: float = 0.02
-    max_poses: int = MAX_POSES
-
-    def __post_init__(self) -> None:
-        for key in ("standoff_m", "step_m", "angle_step_deg", "min_stroke_m"):
-            value = getattr(self, key)
-            if not (np.isfinite(value) and value > 0):
-                raise ConfigError(f"raster {key} must be > 0, got {value}")
-        if self.step_m < MIN_STEP_M:
-            raise ConfigError(
-                f"raster step_m must be >= {MIN_STEP_M:g} m ({MIN_STEP_M * 1e3:g} mm), "
-                f"got {self.step_m:g} m ({self.step_m * 1e3:g} mm)"
-            )
-        if self.angle_step_deg < 0.1:
-            raise ConfigError(f"raster angle_step_deg must be >= 0.1, got {self.angle_step_deg}")
-        if not self.max_poses >= 1:
-            raise ConfigError(f"raster max_poses must be >= 1, got {self.max_poses}")
-        if not (np.isfinite(self.lead_m) and self.lead_m >= 0):
-            raise ConfigError(f"raster lead_m must be >= 0, got {self.lead_m}")
-        if self.hole_bridge_m is not None and not self.hole_bridge_m >= 0:
-            raise ConfigError(f"raster hole_bridge_m must be >= 0, got {self.hole_bridge_m}")
-        if self.edge_overspray_m is not None and not self.edge_overspray_m >= 0:
-            raise ConfigError(f"raster edge_overspray_m must be >= 0, got {self.edge_overspray_m}")
-        if self.direction is not None:
-            d = np.asarray(self.direction, float)
-            if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0:
-                raise ConfigError(f"raster direction must be a non-zero 3-vector, got {d}")
 
 
 @dataclass(frozen=True)
@@ -599,7 +541,7 @@ def _check_pose_count(
             f"patch {index}: about {poses:.3g} gun poses ({strokes:.0f} strokes "
             f"{spacing_m * 1e3:.4g} mm apart, {along:.3g} m long including lead, at a "
             f"{options.step_m * 1e3:g} mm step) exceed the limit of {options.max_poses:,} "
-            "(RasterOptions.max_poses); check raster.step_mm and raster.lead_mm, the spray "
+            "(raster.max_poses); check raster.step_mm and raster.lead_mm, the spray "
             "radius (it sets the spacing) and the part's units"
         )
 

@@ -34,33 +34,8 @@ import trimesh
 from scipy.sparse.csgraph import connected_components
 
 from stack.errors import ConfigError
+from stack.surface.options import SegmentationOptions
 from stack.surface.workpiece import Workpiece, angle_weighted_vertex_normals
-
-
-@dataclass(frozen=True)
-class SegmentationOptions:
-    """Thresholds for :func:`segment` (angles in degrees, areas in m^2)."""
-
-    max_normal_deviation_deg: float = 45.0
-    sharp_edge_deg: float = 30.0
-    min_patch_area_m2: float = 0.005
-    #: a patch narrower than this (mean width 2 area / perimeter) between others is merged
-    #: into its most similar neighbour when the union stays within the normal deviation;
-    #: None = off. The planner passes the spray width: a strip narrower than the spot cannot
-    #: carry a raster of its own and starves or floods between its neighbours'.
-    min_patch_width_m: float | None = None
-
-    def __post_init__(self):
-        if not 0 < self.max_normal_deviation_deg <= 180:
-            raise ConfigError(
-                f"max_normal_deviation_deg must be in (0, 180], got {self.max_normal_deviation_deg}"
-            )
-        if not 0 < self.sharp_edge_deg <= 180:
-            raise ConfigError(f"sharp_edge_deg must be in (0, 180], got {self.sharp_edge_deg}")
-        if not self.min_patch_area_m2 >= 0:
-            raise ConfigError(f"min_patch_area_m2 must be >= 0, got {self.min_patch_area_m2}")
-        if self.min_patch_width_m is not None and not self.min_patch_width_m >= 0:
-            raise ConfigError(f"min_patch_width_m must be >= 0, got {self.min_patch_width_m}")
 
 
 @dataclass(frozen=True)
@@ -188,8 +163,13 @@ def segment(
     labels=None,
     target_count: int | None = None,
 ) -> Patches:
-    """Split ``workpiece``'s paintable faces into patches (see the module docstring)."""
-    options = options or SegmentationOptions()
+    """Split ``workpiece``'s paintable faces into patches (see the module docstring).
+
+    ``labels`` / ``target_count`` override the options' own; without options no narrow
+    strips are merged (the planner passes ``segmentation:`` resolved by ``for_spray``)."""
+    options = options or SegmentationOptions(min_patch_width_mm=None)
+    labels = options.labels if labels is None else labels
+    target_count = options.target_count if target_count is None else target_count
     mesh = workpiece.mesh
     n_faces = len(mesh.faces)
     notes: list[str] = []
@@ -454,9 +434,7 @@ def _reach_count(g, opt, face_patch, target, notes) -> np.ndarray:
     dev = opt.max_normal_deviation_deg
     while face_patch.max() + 1 < target and dev > 5.0:
         dev *= 0.75
-        tighter = SegmentationOptions(
-            dev, opt.sharp_edge_deg, opt.min_patch_area_m2, opt.min_patch_width_m
-        )
+        tighter = opt.model_copy(update={"max_normal_deviation_deg": dev})
         face_patch = _grow_and_merge(g, tighter)
     have = int(face_patch.max()) + 1
     if have < target:
