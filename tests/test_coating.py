@@ -172,3 +172,38 @@ def test_even_samples_cover_the_plate():
     assert d[:, 1].min() > 0.4 * spacing  # no clumps
     assert d[:, 1].max() < 2.0 * spacing  # no holes
     assert pts[:, 0].min() > 0.005 and pts[:, 0].max() < 0.995
+
+
+def _reference():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from film_reference import reference_film_um
+
+    return reference_film_um
+
+
+def test_film_has_no_reach_cut_off_on_a_curved_part():
+    """Every sample whose cone reaches a point paints it: on a small doubly-curved sheet
+    sprayed by tilted guns (cones reaching far across the part at grazing incidence) the
+    prediction equals a brute-force sum over all (point, sample) pairs."""
+    from stack.surface.demo_parts import sheet
+
+    x, y = np.meshgrid(np.linspace(-0.3, 0.3, 31), np.linspace(-0.2, 0.2, 21), indexing="ij")
+    mesh = sheet(x, y, 0.4 * (x**2 + y**2) + 0.3 * np.abs(x))
+    normals = mesh.vertex_normals
+    t = np.linspace(0.0, 1.0, 120)
+    pos = np.c_[-0.45 + 0.9 * t, np.full_like(t, -0.05), 0.12 + 0.2 * np.abs(t - 0.5)]
+    axes = np.c_[np.cos(3 * t), np.full_like(t, 0.3), -np.ones_like(t)]  # tilted, turning
+    program = SprayProgram.from_speeds(pos, axes, np.full(len(t), 0.3), np.ones(len(t), bool))
+    for model in (ParabolicModel.paper(), EllipticalBetaModel()):
+        ours = predict_thickness(model, program, mesh.vertices, normals)
+        ref = _reference()(model, program, mesh.vertices, normals)
+        assert ref.max() > 10.0
+        np.testing.assert_allclose(ours, ref, atol=1e-6)
+    # the old 85 mm reach around the aim point missed the far, grazing paint
+    guns, gun_axes = program.sub_samples()[:2]
+    aim = guns + 0.1 * gun_axes
+    far = np.linalg.norm(mesh.vertices[:, None] - aim[None], axis=2).min(axis=1) > 0.09
+    assert ref[far].max() > 0.5

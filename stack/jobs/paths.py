@@ -348,11 +348,17 @@ def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
         a_points, a_normals = area_samples(
             mesh, wp.vertex_normals, painted_faces, cfg.coating.area_samples, cfg.coating.seed
         )
-    film = predict_thickness(
-        result.model, program, mesh.vertices[vertex_ids], wp.vertex_normals[vertex_ids], occluder
+    # one search for all three point sets: vertices, gauge points, area points
+    film, sample_film, area_film_um = np.split(
+        predict_thickness(
+            result.model,
+            program,
+            np.vstack([mesh.vertices[vertex_ids], points, a_points]),
+            np.vstack([wp.vertex_normals[vertex_ids], normals, a_normals]),
+            occluder,
+        ),
+        np.cumsum([len(vertex_ids), len(points)]),
     )
-    sample_film = predict_thickness(result.model, program, points, normals, occluder)
-    area_film_um = predict_thickness(result.model, program, a_points, a_normals, occluder)
     q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
     band = None
     if patches.seams:

@@ -13,14 +13,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from stack.deposition.models import DepositionModel
 from stack.surface.coating import (
+    CELL_RADII,
     MAX_STEP_M,
-    REACH_RADII,
-    REACH_STANDOFFS,
+    PointCells,
     SprayProgram,
+    cone_tangent,
     predict_thickness,
 )
 
@@ -44,17 +44,13 @@ class FilmAccumulator:
         self.mesh = mesh
         self.chunk_s = float(chunk_s)
         self.film_um = np.zeros(len(self.points))
-        self._tree = cKDTree(self.points) if len(self.points) else None
+        self._cells = (
+            PointCells(self.points, CELL_RADII * max(model.extent_m)) if len(self.points) else None
+        )
         if mesh is not None:  # build the ray-cast BVH now, not inside a control cycle
             mesh.ray.intersects_location(
                 mesh.bounds[:1] - 1.0, np.array([[0.0, 0.0, -1.0]]), multiple_hits=False
             )
-        # predict_thickness looks this far around each aim point; a sample stands for at
-        # most MAX_STEP_M of path, so this radius around the samples' aim points is enough
-        self._reach_m = (
-            math.hypot(REACH_RADII * max(model.extent_m), REACH_STANDOFFS * model.standoff_m)
-            + MAX_STEP_M
-        )
         self.spray_time_s = 0.0
         self._t: list[float] = []
         self._p: list[np.ndarray] = []
@@ -116,11 +112,7 @@ class FilmAccumulator:
     def _points_in_reach(self, program: SprayProgram) -> np.ndarray:
         """Indices of the film points the chunk can reach (keeps a chunk's cost small and
         independent of the size of the part)."""
-        if self._tree is None:
+        if self._cells is None:
             return np.zeros(0, dtype=int)
         guns, axes, _, _ = program.sub_samples()
-        if len(guns) == 0:
-            return np.zeros(0, dtype=int)
-        aim = guns + self.model.standoff_m * axes
-        hits = self._tree.query_ball_point(aim, self._reach_m)
-        return np.unique(np.concatenate([np.asarray(h, dtype=int) for h in hits]))
+        return self._cells.reached(guns, axes, cone_tangent(self.model))

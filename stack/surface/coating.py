@@ -14,27 +14,31 @@ plate (h = h₀, n = −a) both are 1 and f_s = f_p. Points facing away (cos β 
 (h ≤ 0) or occluded from the gun (a ray cast from p towards g hits the part first) get no paint.
 
 The film is Σ_j f_s(p; g_j) Δt_j over the gun samples j while the valve is open. Samples are
-densified so the gun moves at most ``max_step_m`` between them; pairs (point, sample) within
-reach are found with a KD-tree, and occlusion rays are cast once per point and stretch of
-``occlusion_stride`` samples (embree through trimesh where installed).
+densified so the gun moves at most ``max_step_m`` between them. Every sample whose spray cone
+reaches a point contributes, with no reach radius: f_p is zero outside the footprint's extent
+R (``model.extent_m``) at h₀, so paint lands only inside the cone of half-angle atan(R/h₀)
+around the gun axis, at any distance. Points are grouped in cubes (:class:`PointCells`); a
+cube whose bounding sphere meets a sample's cone gives its points as candidates, the exact
+f_s keeps those inside (a conservative test: nothing inside the cone is missed). Occlusion
+rays are cast once per point and stretch of ``occlusion_stride`` samples (embree through
+trimesh where installed).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
 from stack.deposition.models import DepositionModel
 from stack.errors import ConfigError
 
 MAX_STEP_M = 0.004
-#: Reach of the search around the aim point, in footprint radii / reference standoffs.
-REACH_RADII = 1.25
-REACH_STANDOFFS = 0.4
+#: edge of the cubes points are grouped in for the cone test, in footprint radii
+CELL_RADII = 0.5
+#: (gun samples x cubes) tested at once: bounds the memory of one chunk
+_CONE_TESTS_PER_CHUNK = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -137,22 +141,30 @@ def footprint_rate(
     along: np.ndarray,
 ) -> np.ndarray:
     """f_s (µm/s) at surface points for gun poses, row by row (the formula in the module doc)."""
+    al, ac = footprint_frames(axis, along)
     w = points - gun
-    h = np.einsum("ij,ij->i", w, axis)
-    dist = np.linalg.norm(w, axis=1)
-    lateral = w - h[:, None] * axis
-    # Footprint frame: 'along' made perpendicular to the axis; 'across' completes it.
+    return _rate(model, w, np.einsum("ij,ij->i", w, axis), normals, al, ac)
+
+
+def footprint_frames(axis: np.ndarray, along: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit 'along' (``along`` made perpendicular to the axis) and 'across' (axis × along)
+    per gun sample: the frame the footprint's (across, along) coordinates are taken in."""
     al = along - np.einsum("ij,ij->i", along, axis)[:, None] * axis
     al_norm = np.linalg.norm(al, axis=1)
     fallback = np.cross(axis, np.where(np.abs(axis[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
     al = np.where(al_norm[:, None] > 1e-9, al / np.maximum(al_norm, 1e-12)[:, None], fallback)
     al = al / np.linalg.norm(al, axis=1, keepdims=True)
-    ac = np.cross(axis, al)
+    return al, np.cross(axis, al)
+
+
+def _rate(model, w, h, normals, al, ac) -> np.ndarray:
+    """f_s row by row from w = p − g and h = w·a, the footprint frame (al, ac) given."""
+    dist = np.sqrt(np.einsum("ij,ij->i", w, w))
     h0 = model.standoff_m
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(h > 1e-6, h0 / h, 0.0)
-        x0 = np.einsum("ij,ij->i", lateral, ac) * scale
-        y0 = np.einsum("ij,ij->i", lateral, al) * scale
+        x0 = np.einsum("ij,ij->i", w, ac) * scale  # w·ac = lateral·ac: ac is normal to the axis
+        y0 = np.einsum("ij,ij->i", w, al) * scale
         cos_alpha = np.where(dist > 0, h / dist, 0.0)
         cos_beta = np.where(dist > 0, -np.einsum("ij,ij->i", normals, w) / dist, 0.0)
         rate = model.rate_um_s(x0, y0) * scale**2 * cos_beta / cos_alpha
@@ -168,21 +180,60 @@ def predict_thickness(
     mesh: trimesh.Trimesh | None = None,
     max_step_m: float = MAX_STEP_M,
     occlusion_stride: int = 8,
-    chunk: int = 2048,
+    chunk: int = 256,
 ) -> np.ndarray:
     """Film thickness (µm) at ``points`` (unit ``normals``) laid by ``program``.
 
     With ``mesh`` given, paint that the part itself shadows is removed by ray casting.
     """
-    points = np.asarray(points, float)
-    normals = _unit(normals)
-    guns, axes, along, dwell = program.sub_samples(max_step_m)
-    film = np.zeros(len(points))
-    for i, j, rate in deposition_pairs(
-        model, guns, axes, along, points, normals, mesh, occlusion_stride, chunk
-    ):
-        film += np.bincount(i, weights=rate * dwell[j], minlength=len(points))
-    return film
+    pairs = FilmPairs.of(model, program, points, normals, mesh, max_step_m, occlusion_stride, chunk)
+    return pairs.film_um(program)
+
+
+@dataclass(frozen=True)
+class FilmPairs:
+    """Every (point, gun sample) pair that gets paint, with its rate: the film of a program
+    with the same path at other speeds is a weighted sum of these (the samples are placed by
+    the path alone), so re-timing a path does not search or ray-cast again."""
+
+    point: np.ndarray  # (K,) point index
+    sample: np.ndarray  # (K,) index into program.sub_samples(max_step_m)
+    rate_um_s: np.ndarray  # (K,)
+    n_points: int
+    max_step_m: float
+
+    @classmethod
+    def of(
+        cls,
+        model: DepositionModel,
+        program: SprayProgram,
+        points: np.ndarray,
+        normals: np.ndarray,
+        mesh: trimesh.Trimesh | None = None,
+        max_step_m: float = MAX_STEP_M,
+        occlusion_stride: int = 8,
+        chunk: int = 256,
+    ) -> FilmPairs:
+        points = np.asarray(points, float).reshape(-1, 3)
+        guns, axes, along, _ = program.sub_samples(max_step_m)
+        found = list(
+            deposition_pairs(
+                model, guns, axes, along, points, _unit(normals), mesh, occlusion_stride, chunk
+            )
+        )
+        i, j, rate = (
+            (np.concatenate(x) for x in zip(*found, strict=True))
+            if found
+            else (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+        )
+        return cls(i, j, rate, len(points), max_step_m)
+
+    def film_um(self, program: SprayProgram) -> np.ndarray:
+        """Film (µm) of ``program``, which must follow the path the pairs were found for."""
+        dwell = program.sub_samples(self.max_step_m)[3]
+        return np.bincount(
+            self.point, weights=self.rate_um_s * dwell[self.sample], minlength=self.n_points
+        )
 
 
 def deposition_pairs(
@@ -194,31 +245,129 @@ def deposition_pairs(
     normals: np.ndarray,
     mesh: trimesh.Trimesh | None = None,
     occlusion_stride: int = 8,
-    chunk: int = 2048,
+    chunk: int = 256,
 ):
     """Yield (point index i, gun sample j, rate f_s in µm/s) for every pair that gets paint,
     in chunks of gun samples; occluded pairs are dropped when ``mesh`` is given."""
     if len(guns) == 0 or len(points) == 0:
         return
-    h0, reach_r = model.standoff_m, max(model.extent_m)
-    radius = math.hypot(REACH_RADII * reach_r, REACH_STANDOFFS * h0)
-    tree = cKDTree(points)
+    cells = PointCells(points, CELL_RADII * max(model.extent_m))
+    tan_half = cone_tangent(model)
+    al, ac = footprint_frames(axes, along)
     ray = mesh.ray if mesh is not None else None
+    chunk = max(1, min(chunk, _CONE_TESTS_PER_CHUNK // len(cells)))
     for start in range(0, len(guns), chunk):
         idx = np.arange(start, min(start + chunk, len(guns)))
-        aim = guns[idx] + h0 * axes[idx]
-        pairs = cKDTree(aim).sparse_distance_matrix(tree, radius, output_type="ndarray")
-        if len(pairs) == 0:
+        local, i = cells.candidates(guns[idx], axes[idx], tan_half)
+        if len(i) == 0:
             continue
-        j = idx[pairs["i"]]
-        i = pairs["j"]
-        rate = footprint_rate(model, points[i], normals[i], guns[j], axes[j], along[j])
+        j = idx[local]
+        w = points[i] - guns[j]
+        h = np.einsum("ij,ij->i", w, axes[j])
+        # inside the cone (a cheap first cut: the cube test passes whole cubes)
+        near = (h > 1e-6) & (np.einsum("ij,ij->i", w, w) <= (1.0 + tan_half**2) * h * h + 1e-18)
+        i, j, w, h = i[near], j[near], w[near], h[near]
+        rate = _rate(model, w, h, normals[i], al[j], ac[j])
         keep = rate > 0
         i, j, rate = i[keep], j[keep], rate[keep]
         if ray is not None and len(i):
             visible = _visible(ray, points, normals, guns, i, j, occlusion_stride)
             i, j, rate = i[visible], j[visible], rate[visible]
         yield i, j, rate
+
+
+def cone_tangent(model: DepositionModel) -> float:
+    """tan of the spray cone's half-angle: the footprint's largest half-width over h₀."""
+    return max(model.extent_m) / model.standoff_m
+
+
+class PointCells:
+    """Surface points grouped in cubes of edge ``cell_m``, and the cubes in blocks of
+    ``BLOCK_CELLS``³, each with a bounding sphere, so the points a spray cone can reach are
+    found without a reach radius: blocks are tested against the cone first, then the cubes of
+    the blocks it meets, then the points of the cubes it meets are candidates."""
+
+    BLOCK_CELLS = 4
+
+    def __init__(self, points: np.ndarray, cell_m: float):
+        points = np.asarray(points, float)
+        self.order, self.starts, self.counts = _groups(np.floor(points / cell_m))
+        self.centres, self.radii = _bounding_spheres(points[self.order], self.starts, self.counts)
+        block_key = np.floor(self.centres / (cell_m * self.BLOCK_CELLS))
+        self.block_order, self.block_starts, self.block_counts = _groups(block_key)
+        inner = self.centres[self.block_order]
+        self.block_centres, reach = _bounding_spheres(
+            inner, self.block_starts, self.block_counts, self.radii[self.block_order]
+        )
+        self.block_radii = reach
+
+    def __len__(self) -> int:
+        return len(self.block_counts)
+
+    def candidates(
+        self, guns: np.ndarray, axes: np.ndarray, tan_half: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(sample j, point i) for the points of every cube whose bounding sphere meets the
+        cone of sample j (apex at the gun, around its axis, half-angle atan ``tan_half``)."""
+        cos_t, sin_t = 1.0 / np.hypot(1.0, tan_half), tan_half / np.hypot(1.0, tan_half)
+        v = self.block_centres[None, :, :] - guns[:, None, :]  # (G, B, 3)
+        hit = _meets_cone(v, axes[:, None, :], self.block_radii[None, :], cos_t, sin_t)
+        j, b = np.nonzero(hit)
+        j, pos = _expand(j, self.block_starts[b], self.block_counts[b])
+        cell = self.block_order[pos]
+        keep = _meets_cone(self.centres[cell] - guns[j], axes[j], self.radii[cell], cos_t, sin_t)
+        j, cell = j[keep], cell[keep]
+        j, pos = _expand(j, self.starts[cell], self.counts[cell])
+        return j, self.order[pos]
+
+    def reached(self, guns: np.ndarray, axes: np.ndarray, tan_half: float) -> np.ndarray:
+        """Indices of the points some sample's cone may reach (sorted, unique)."""
+        if len(guns) == 0:
+            return np.zeros(0, dtype=np.int64)
+        step = max(1, _CONE_TESTS_PER_CHUNK // len(self))
+        found = [
+            self.candidates(guns[s : s + step], axes[s : s + step], tan_half)[1]
+            for s in range(0, len(guns), step)
+        ]
+        return np.unique(np.concatenate(found))
+
+
+def _groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows grouped by equal integer key: (order, group starts in it, group sizes)."""
+    _, group, counts = np.unique(
+        keys.astype(np.int64), axis=0, return_inverse=True, return_counts=True
+    )
+    order = np.argsort(group.ravel(), kind="stable")
+    return order, np.concatenate([[0], np.cumsum(counts)[:-1]]), counts
+
+
+def _bounding_spheres(points, starts, counts, point_radii=None):
+    """Centre (box centre) and radius of each group of consecutive ``points`` (or spheres)."""
+    centres = 0.5 * (
+        np.minimum.reduceat(points, starts, axis=0) + np.maximum.reduceat(points, starts, axis=0)
+    )
+    spread = np.linalg.norm(points - np.repeat(centres, counts, axis=0), axis=1)
+    if point_radii is not None:
+        spread = spread + point_radii
+    return centres, np.maximum.reduceat(spread, starts) + 1e-9
+
+
+def _meets_cone(v, axes, radii, cos_t: float, sin_t: float) -> np.ndarray:
+    """Whether spheres (centre offset ``v`` from the apex) meet the cone around ``axes``:
+    the angle off the axis is at most the half-angle plus the angle the sphere subtends."""
+    dist = np.sqrt(np.einsum("...k,...k->...", v, v))
+    axial = np.einsum("...k,...k->...", v, axes)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sin_d = np.minimum(radii / dist, 1.0)
+    limit = cos_t * np.sqrt(1.0 - sin_d**2) - sin_t * sin_d  # cos(half-angle + subtended)
+    return (dist <= radii) | (axial >= dist * limit)
+
+
+def _expand(owner: np.ndarray, starts: np.ndarray, counts: np.ndarray):
+    """For each (owner, start, count) the owner repeated and positions start .. start+count-1."""
+    total = int(counts.sum())
+    offset = np.repeat(starts - (np.cumsum(counts) - counts), counts)
+    return np.repeat(owner, counts), offset + np.arange(total)
 
 
 def _visible(ray, points, normals, guns, i, j, stride) -> np.ndarray:

@@ -749,7 +749,7 @@ def tune_seam_speeds(
     ``speed_limits`` × the patch speed and are smoothed along each stroke; poses away from the
     seams keep the optimised speed.
     """
-    from stack.surface.coating import deposition_pairs, predict_thickness
+    from stack.surface.coating import FilmPairs, deposition_pairs
 
     if scope not in ("seams", "all"):
         raise ConfigError(f"seam tuning scope must be 'seams' or 'all', got {scope!r}")
@@ -808,8 +808,9 @@ def tune_seam_speeds(
     speed = base.copy()
     before = None
     current = strokes
+    pairs = FilmPairs.of(model, program_from_strokes(strokes), points, normals, mesh)
     for _ in range(iterations + 1):
-        film = predict_thickness(model, program_from_strokes(current), points, normals, mesh)
+        film = pairs.film_um(program_from_strokes(current))
         band = film[band_points]
         stats = (float(band.min()), float(band.mean()), float(band.max()))
         before = before or stats
