@@ -42,7 +42,12 @@ class WorkpieceConfig(_Section):
     mesh: str = "demo:hood"
     units: Literal["mm", "m", "cm", "in"] | None = None
     pose: Pose = Pose()
-    spray_side: list[tuple[float, float, float]] = [(0.0, 0.0, 1.0)]
+    # directions from the part to the gun (one or a list); auto: the views that see the
+    # part's large faces (a sheet's two faces; a solid's but those on the fixture)
+    spray_side: list[tuple[float, float, float]] | Literal["auto"] = "auto"
+    # where the part is held, for spray_side auto: a direction from the part to the fixture
+    # (its faces looking that way are not painted); auto: -z for a solid, none for a sheet
+    fixture_side: tuple[float, float, float] | Literal["auto", "none"] = "auto"
     max_spray_angle_deg: float = Field(80.0, gt=0, le=90)
     # auto: refine a mesh too coarse for the spray radius and say so; true: the same, asked
     # for; false: refuse it (the opt-out)

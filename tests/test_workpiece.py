@@ -12,6 +12,7 @@ import trimesh
 from stack.errors import ConfigError, MeshError
 from stack.surface import demo_parts
 from stack.surface.workpiece import (
+    guess_units,
     UnitsGuessWarning,
     angle_weighted_vertex_normals,
     estimate_refined_faces,
@@ -102,17 +103,60 @@ def test_mm_and_m_files_give_the_same_geometry(tmp_path):
 
 
 def test_units_guess_is_announced_and_explicit_units_are_silent():
-    with pytest.warns(UnitsGuessWarning, match=r"units guessed as mm from the largest extent 200"):
+    with pytest.warns(UnitsGuessWarning, match=r"units mm \(guessed: the part is 200 mm across"):
         block = load_workpiece(BLOCK)
     assert block.source_units == "mm"
-    assert any("guessed as mm" in n for n in block.notes)
+    assert any("units mm (guessed" in n for n in block.notes)
     np.testing.assert_allclose(block.mesh.extents, [0.2, 0.12, 0.04], atol=1e-9)
-    with pytest.warns(UnitsGuessWarning, match=r"units guessed as m from the largest extent 0.4"):
+    with pytest.warns(UnitsGuessWarning, match=r"units m \(guessed: the part is 468 mm across"):
         panel = load_workpiece(PANEL)
     assert panel.source_units == "m"
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert load_workpiece(BLOCK, units="mm").notes == ()
+
+
+def test_units_guess_takes_the_spray_spot_and_the_workspace_into_account(tmp_path):
+    """Issue 21: a 5 x 2.5 x 1.4 part without units is inches (127 mm); mm (5 mm) is not
+    larger than the spray spot, m (5 m) beyond the workspace; the line names all three."""
+    path = tmp_path / "block.stl"
+    trimesh.creation.box([5.0, 2.5, 1.4]).export(path)
+    with pytest.warns(UnitsGuessWarning):
+        wp = load_workpiece(str(path), spray_radius_m=0.06)
+    assert wp.source_units == "in"
+    np.testing.assert_allclose(wp.mesh.extents, [0.127, 0.0635, 0.03556], atol=1e-9)
+    assert wp.units_line == (
+        "in (guessed: the part is 127 mm across; ruled out mm (5 mm: not larger than the 120 mm "
+        "spray spot), m (5 m: larger than the 2.5 m workspace); --units / workpiece.units to "
+        "override)"
+    )
+    # a robot's workspace (a callable, asked only when guessing) decides too
+    assert guess_units("f", 1.5, 0.12, workspace_m=lambda: 2.0)[0] == "m"
+    with pytest.raises(MeshError, match=r"no reading fits.*pass --units \(workpiece.units\)"):
+        guess_units("f", 1.5, 0.12, workspace_m=lambda: 1.0)
+    # 100 reads as 100 mm and as 2.54 m: with a 3 m workspace both fit, so it is refused
+    with pytest.raises(MeshError) as exc:
+        guess_units("part.stl", 100.0, 0.06, workspace_m=3.0)
+    assert str(exc.value) == (
+        "part.stl: the file has no units and its size does not tell them (mm and in both fit: "
+        "largest extent 100 reads as mm: 100 mm, in: 2.54 m, m: 100 m); pass --units "
+        "(workpiece.units)"
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert load_workpiece(str(path), units="in").units_line == "in (given)"
+
+
+def test_gltf_is_turned_from_y_up_to_z_up(tmp_path):
+    """glTF is Y-up by specification and trimesh keeps the file's axes: a box 0.3 tall along
+    the file's +Y stands 0.3 tall along the cell's +Z, its file +Z (front) along -Y."""
+    box = trimesh.creation.box((1.0, 0.3, 0.5)).apply_translation([0, 0.15, 0.25])
+    path = tmp_path / "y_up.glb"
+    box.export(path)
+    wp = load_workpiece(str(path), spray_side=(0, 0, 1))
+    np.testing.assert_allclose(wp.mesh.bounds, [[-0.5, -0.5, 0.0], [0.5, 0.0, 0.3]], atol=1e-9)
+    assert wp.units_line == "m (from the file and Y-up: file +Y turned to the cell's +Z)"
+    assert wp.paintable_area_m2 == pytest.approx(0.5, abs=1e-9)  # the 1.0 x 0.5 top
 
 
 def test_glb_scene_is_concatenated_in_metres_without_a_guess(tmp_path):
@@ -131,6 +175,7 @@ def test_glb_scene_is_concatenated_in_metres_without_a_guess(tmp_path):
     assert wp.source_units == "m"
     assert len(wp.mesh.faces) == len(a.faces) + len(b.faces)
     assert wp.mesh.bounds[1, 0] == pytest.approx(1.1, abs=1e-6)  # node transform applied
+    assert wp.mesh.bounds[1, 1] == pytest.approx(0.1, abs=1e-6)  # the file's z is -y
     assert wp.closed
 
 
@@ -451,3 +496,53 @@ def test_needle_triangle_takes_its_neighbours_normal():
     assert np.all(wp.face_normals @ [0, 0, 1] > 0.999) and wp.paintable_faces.all()
     assert np.all(wp.vertex_normals @ [0, 0, 1] > 0.999)
     assert any("needle triangles" in n for n in wp.notes)
+
+
+# ----------------------------------------------------------------------------- spray sides
+
+
+def _labels(wp):
+    return sorted(side.label for side in wp.sides)
+
+
+def test_spray_sides_are_chosen_from_the_part():
+    """Issue 21: a sheet standing on edge gets its two faces (not the +z rim); a solid its
+    large faces but the bottom it rests on; the fixture side, when named, is left out."""
+    on_edge = trimesh.creation.box((0.356, 0.003, 0.356)).apply_translation([0, 0, 0.178])
+    wp = workpiece_from_mesh(on_edge, spray_side="auto")
+    assert _labels(wp) == ["+y", "-y"]
+    assert [s.area_m2 for s in wp.sides] == pytest.approx([0.356**2] * 2, rel=1e-6)
+    assert wp.sides_line == (
+        "-y 0.1267 m^2, +y 0.1267 m^2 (chosen: a sheet's two faces; fixture: auto, none for a "
+        "sheet)"
+    )
+    held = workpiece_from_mesh(on_edge, spray_side="auto", fixture_side=(0, 1, 0))
+    assert _labels(held) == ["-y"]
+    assert "the sheet's face the fixture leaves visible; fixture on +y" in held.sides_line
+    block = trimesh.creation.box((0.5, 0.3, 0.2))
+    assert _labels(workpiece_from_mesh(block, spray_side="auto")) == ["+y", "+z", "-y"]
+    assert _labels(workpiece_from_mesh(block, spray_side="auto", fixture_side="none")) == [
+        "+y",
+        "+z",
+        "-y",
+        "-z",
+    ]
+    # flanks smaller than the spray spot get the top view's overspray, not passes of their own
+    small = trimesh.creation.box((0.127, 0.0635, 0.0356))
+    assert _labels(workpiece_from_mesh(small, spray_side="auto", spray_radius_m=0.06)) == ["+z"]
+    # an open sheet written face down, lying flat, is painted from above
+    down = demo_parts.plate()
+    down.faces = down.faces[:, ::-1]
+    assert _labels(workpiece_from_mesh(down, spray_side="auto")) == ["+z"]
+
+
+def test_a_side_that_sees_little_of_the_part_is_noted():
+    on_edge = trimesh.creation.box((0.356, 0.003, 0.356)).apply_translation([0, 0, 0.178])
+    wp = workpiece_from_mesh(on_edge, spray_side=(0, 0, 1))
+    (note,) = [n for n in wp.notes if n.startswith("spray side")]
+    assert note == (
+        "spray side +z sees only 0.001068 m^2 (0.4 % of the part's 0.2577 m^2); +y would see "
+        "most (0.1267 m^2, 49.2 %)"
+    )
+    plate = workpiece_from_mesh(demo_parts.plate(), spray_side=(0, 0, 1))
+    assert not any(n.startswith("spray side") for n in plate.notes)

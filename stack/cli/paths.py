@@ -62,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     t = summary.get("thickness_um", {})
     print(f"part          {summary['part']}")
+    print(f"units         {summary['units_line']}")
+    print(f"spray sides   {summary['sides_line']}")
     print(f"patches       {summary['patches']}")
     print(f"strokes       {summary['strokes']}  ({summary['poses']} gun poses)")
     print(

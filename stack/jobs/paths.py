@@ -121,8 +121,13 @@ class PathsResult:
         return total
 
     def summary(self) -> dict:
+        wp = self.workpiece
         out = {
-            "part": self.workpiece.source,
+            "part": wp.source,
+            "units": wp.source_units,
+            "units_line": wp.units_line,
+            "spray_sides": [side.to_json() for side in wp.sides],
+            "sides_line": wp.sides_line,
             "patches": len(self.patches),
             "strokes": len(self.strokes),
             "poses": self.poses,
@@ -157,8 +162,12 @@ def load_part(
     base: Path | None = None,
     part: str | None = None,
     units: str | None = None,
+    workspace_m=None,
 ) -> tuple[Workpiece, list[str]]:
-    """The workpiece as the config places it (and the warnings its loading raised)."""
+    """The workpiece as the config places it (and the warnings its loading raised).
+
+    ``workspace_m`` (m, or a callable giving it: the robot's, for `plan`) bounds the size a
+    file without units may have when they are guessed (default: ``DEFAULT_WORKSPACE_M``)."""
     wcfg = cfg.workpiece
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -167,10 +176,12 @@ def load_part(
             units=units or wcfg.units,
             pose={"xyz": wcfg.pose.xyz, "rpy_deg": wcfg.pose.rpy_deg},
             spray_side=wcfg.spray_side,
+            fixture_side=wcfg.fixture_side,
             max_spray_angle_deg=wcfg.max_spray_angle_deg,
             spray_radius_m=max(model.extent_m),
             subdivide=wcfg.subdivide,
             occlusion=wcfg.occlusion,
+            workspace_m=workspace_m,
         )
     return workpiece, [str(w.message) for w in caught]
 
@@ -204,11 +215,13 @@ def plan_paths(
     part: str | None = None,
     units: str | None = None,
     progress: bool = False,
+    workspace_m=None,
 ) -> PathsResult:
     """Run workpiece → patches → strokes (→ seam tuning) → coating check.
 
     ``part`` (a path as the user typed it, or ``demo:NAME``) overrides the config's mesh, whose
-    path is relative to ``base``, the config file's folder.
+    path is relative to ``base``, the config file's folder. ``workspace_m``: see
+    :func:`load_part`.
     """
     from tqdm import tqdm
 
@@ -221,7 +234,7 @@ def plan_paths(
             at_standoff(model, standoff), cfg.paint.target_um, cfg.paint.tolerance_um
         )
     with _timed(seconds, "workpiece"):
-        workpiece, caught = load_part(cfg, model, base, part, units)
+        workpiece, caught = load_part(cfg, model, base, part, units, workspace_m)
     notes += [w for w in caught if w not in workpiece.notes]
     scfg = cfg.segmentation
     with _timed(seconds, "segmentation"):
@@ -300,28 +313,27 @@ def _load_workpiece(spec, **kwargs) -> Workpiece:
 
 
 def _check_part_size(spec: str, units: str | None) -> None:
-    """A mesh 'too coarse for the spray radius' that is also kilometres across has the wrong
-    units, not too few triangles: say that."""
+    """A mesh 'too coarse for the spray radius' that is also tens of metres across has the
+    wrong units, not too few triangles: say that (with the reading a guess would take)."""
     import trimesh
 
-    from stack.surface.workpiece import GUESS_MM_ABOVE, UNITS_TO_M
+    from stack.surface.workpiece import UNITS_TO_M, guess_units
 
-    if str(spec).startswith("demo:"):
+    if str(spec).startswith("demo:") or units is None:
         return
     try:
         mesh = trimesh.load(spec, force="mesh")
         extent = float(np.ptp(np.asarray(mesh.vertices), axis=0).max())
     except Exception:
         return
-    file_units = {"meters": "m", "millimeters": "mm", "centimeters": "cm", "inches": "in"}.get(
-        str(getattr(mesh, "units", None) or "").lower()
-    )
-    used = units or file_units or ("mm" if extent > GUESS_MM_ABOVE else "m")
-    size = extent * UNITS_TO_M[used]
+    size = extent * UNITS_TO_M[units]
     if size > MAX_PART_M:
-        fit = next((u for u in ("mm", "cm", "in") if extent * UNITS_TO_M[u] <= MAX_PART_M), "mm")
+        try:
+            fit = guess_units(spec, extent, 0.0)[0]
+        except MeshError:
+            fit = "mm"
         raise MeshError(
-            f"{spec}: the part is {size:.4g} m across read in {used} — wrong units? A paint-cell "
+            f"{spec}: the part is {size:.4g} m across read in {units} — wrong units? A paint-cell "
             f"part is at most {MAX_PART_M:g} m; set workpiece.units: {fit} (paths: --units {fit})"
         ) from None
 
@@ -500,6 +512,8 @@ def write_paths_outputs(result: PathsResult, out: Path) -> None:
             {
                 "target_um": q_d,
                 "tolerance_um": tol,
+                "units": result.workpiece.source_units,
+                "spray_sides": [side.to_json() for side in result.workpiece.sides],
                 "samples": c.samples.to_json(),
                 "vertices": c.vertices.to_json(),
                 "seam_band": None if c.seam_band is None else c.seam_band.to_json(),

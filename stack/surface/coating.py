@@ -251,7 +251,7 @@ def deposition_pairs(
     in chunks of gun samples; occluded pairs are dropped when ``mesh`` is given."""
     if len(guns) == 0 or len(points) == 0:
         return
-    cells = PointCells(points, CELL_RADII * max(model.extent_m))
+    cells = PointCells(points, CELL_RADII * max(model.extent_m), normals)
     tan_half = cone_tangent(model)
     al, ac = footprint_frames(axes, along)
     ray = mesh.ray if mesh is not None else None
@@ -282,24 +282,37 @@ def cone_tangent(model: DepositionModel) -> float:
 
 
 class PointCells:
-    """Surface points grouped in cubes of edge ``cell_m``, and the cubes in blocks of
-    ``BLOCK_CELLS``³, each with a bounding sphere, so the points a spray cone can reach are
-    found without a reach radius: blocks are tested against the cone first, then the cubes of
-    the blocks it meets, then the points of the cubes it meets are candidates."""
+    """Surface points grouped in cubes of edge ``cell_m`` and by the axis their normal is
+    closest to, and those cells in blocks of ``BLOCK_CELLS``³ cubes, each with a bounding
+    sphere and a cone bounding its normals, so the points a spray sample can paint are found
+    without a reach radius: blocks are tested against the sample's spray cone (and whether any
+    normal in them can face the gun) first, then the cells of the blocks that pass, and the
+    points of the cells that pass are candidates. The tests are conservative: no point the
+    sample paints is left out."""
 
     BLOCK_CELLS = 4
 
-    def __init__(self, points: np.ndarray, cell_m: float):
+    def __init__(self, points: np.ndarray, cell_m: float, normals: np.ndarray | None = None):
         points = np.asarray(points, float)
-        self.order, self.starts, self.counts = _groups(np.floor(points / cell_m))
+        normals = np.zeros_like(points) if normals is None else _unit(normals)
+        bucket = np.argmax(np.hstack([normals, -normals]), axis=1)[:, None]
+        key = np.hstack([np.floor(points / cell_m), bucket])
+        self.order, self.starts, self.counts = _groups(key)
         self.centres, self.radii = _bounding_spheres(points[self.order], self.starts, self.counts)
-        block_key = np.floor(self.centres / (cell_m * self.BLOCK_CELLS))
-        self.block_order, self.block_starts, self.block_counts = _groups(block_key)
-        inner = self.centres[self.block_order]
-        self.block_centres, reach = _bounding_spheres(
-            inner, self.block_starts, self.block_counts, self.radii[self.block_order]
+        self.normal, self.sin_spread, self.cos_spread = _normal_cones(
+            normals[self.order], self.starts, self.counts
         )
-        self.block_radii = reach
+        cell_bucket = bucket[self.order][self.starts]
+        block_key = np.hstack([np.floor(self.centres / (cell_m * self.BLOCK_CELLS)), cell_bucket])
+        self.block_order, self.block_starts, self.block_counts = _groups(block_key)
+        bo = self.block_order
+        self.block_centres, self.block_radii = _bounding_spheres(
+            self.centres[bo], self.block_starts, self.block_counts, self.radii[bo]
+        )
+        spread = np.arctan2(self.sin_spread[bo], self.cos_spread[bo])
+        self.block_normal, self.block_sin, self.block_cos = _normal_cones(
+            self.normal[bo], self.block_starts, self.block_counts, spread
+        )
 
     def __len__(self) -> int:
         return len(self.block_counts)
@@ -307,21 +320,28 @@ class PointCells:
     def candidates(
         self, guns: np.ndarray, axes: np.ndarray, tan_half: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(sample j, point i) for the points of every cube whose bounding sphere meets the
-        cone of sample j (apex at the gun, around its axis, half-angle atan ``tan_half``)."""
+        """(sample j, point i) for the points of every cell whose bounding sphere meets the
+        cone of sample j (apex at the gun, around its axis, half-angle atan ``tan_half``) and
+        may hold a normal facing the gun."""
         cos_t, sin_t = 1.0 / np.hypot(1.0, tan_half), tan_half / np.hypot(1.0, tan_half)
         v = self.block_centres[None, :, :] - guns[:, None, :]  # (G, B, 3)
-        hit = _meets_cone(v, axes[:, None, :], self.block_radii[None, :], cos_t, sin_t)
+        r = self.block_radii[None, :]
+        hit = _meets_cone(v, axes[:, None, :], r, cos_t, sin_t) & _may_face(
+            v, r, self.block_normal[None], self.block_sin[None], self.block_cos[None]
+        )
         j, b = np.nonzero(hit)
         j, pos = _expand(j, self.block_starts[b], self.block_counts[b])
         cell = self.block_order[pos]
-        keep = _meets_cone(self.centres[cell] - guns[j], axes[j], self.radii[cell], cos_t, sin_t)
+        v, r = self.centres[cell] - guns[j], self.radii[cell]
+        keep = _meets_cone(v, axes[j], r, cos_t, sin_t) & _may_face(
+            v, r, self.normal[cell], self.sin_spread[cell], self.cos_spread[cell]
+        )
         j, cell = j[keep], cell[keep]
         j, pos = _expand(j, self.starts[cell], self.counts[cell])
         return j, self.order[pos]
 
     def reached(self, guns: np.ndarray, axes: np.ndarray, tan_half: float) -> np.ndarray:
-        """Indices of the points some sample's cone may reach (sorted, unique)."""
+        """Indices of the points some sample may paint (sorted, unique)."""
         if len(guns) == 0:
             return np.zeros(0, dtype=np.int64)
         step = max(1, _CONE_TESTS_PER_CHUNK // len(self))
@@ -330,6 +350,34 @@ class PointCells:
             for s in range(0, len(guns), step)
         ]
         return np.unique(np.concatenate(found))
+
+
+def _normal_cones(normals, starts, counts, spread=None):
+    """Per group of consecutive unit ``normals`` (with angular ``spread`` each, radians): the
+    mean direction and sin, cos of the largest angle from it (a full sphere when the group's
+    normals do not fit a cone, or are zero)."""
+    total = np.add.reduceat(normals, starts, axis=0)
+    norm = np.linalg.norm(total, axis=1, keepdims=True)
+    mean = np.where(norm > 1e-9, total / np.maximum(norm, 1e-300), 0.0)
+    cos = np.clip(np.einsum("ij,ij->i", normals, np.repeat(mean, counts, axis=0)), -1.0, 1.0)
+    angle = np.arccos(cos) + (0.0 if spread is None else spread)
+    widest = np.maximum.reduceat(angle, starts) + 1e-6
+    widest = np.where((norm[:, 0] > 1e-9) & (widest < np.pi / 2), widest, np.pi / 2)
+    return mean, np.sin(widest), np.cos(widest)
+
+
+def _may_face(v, radii, normal, sin_spread, cos_spread) -> np.ndarray:
+    """Whether some point of the spheres (centre offset ``v`` from the gun) with a normal in
+    the cone (``normal``, spread) can face the gun: the angle between the normal and the way
+    to the gun is below 90 deg plus the spread plus the angle the sphere subtends. A spread
+    of 90 deg or more (a mixed cell) always passes."""
+    dist = np.sqrt(np.einsum("...k,...k->...", v, v))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sin_d = np.minimum(radii / dist, 1.0)
+    cos_d = np.sqrt(1.0 - sin_d**2)
+    limit = sin_spread * cos_d + cos_spread * sin_d  # sin(spread + subtended)
+    facing = -np.einsum("...k,...k->...", v, normal)  # n · (gun - centre)
+    return (dist <= radii) | (cos_spread <= 1e-6) | (facing > -dist * limit)
 
 
 def _groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

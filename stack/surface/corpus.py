@@ -16,6 +16,18 @@ Each part is at least as hard as a failure seen with public CAD meshes (issue 14
                  bodies touching and shadowing each other.
 ``crease``       two doubly-curved faces meeting at a 50 deg character line (PLY, m).
 
+The kinds of public meshes of issue 21, which must plan with no flags (no units, no spray
+side):
+
+``on_edge``      the perforated sheet, 356 x 356 x 3 mm, standing on edge: its faces look
+                 along +-y (STL, mm, no units in the file).
+``truck``        a truck-like body, 2.0 x 0.9 x 1.0 m: box cab, box bed, four wheels, in
+                 glTF's Y-up frame (GLB, metres).
+``inch_block``   machined block 5 x 2.5 x 1.4 in with a 0.2 in deep pocket, written in inches
+                 (STL, no units in the file).
+
+with ``crease`` (a curved CAD part) and ``perforated`` (a plate with holes).
+
 :func:`write_corpus` writes them into a folder and returns :class:`CorpusPart` entries with
 the config each needs (only the spray sides, as a user would state them).
 """
@@ -30,6 +42,7 @@ import numpy as np
 import trimesh
 
 from stack.surface.demo_parts import grid_faces
+from stack.surface.workpiece import GLTF_TO_Z_UP
 
 
 @dataclass(frozen=True)
@@ -67,8 +80,24 @@ def perforated() -> trimesh.Trimesh:
     few cell points to many hole points), cell sides carry points 2 µm from each corner
     (needle triangles), and the plate is written tilted 20 deg in an assembly frame, so the
     needles' float32 STL coordinates give them unreliable normals."""
+    mesh = perforated_plate(3.2)
+    tilt = trimesh.transformations.rotation_matrix(np.radians(20.0), [1.0, 0.5, 0.0])
+    tilt[:3, 3] = [1500.0, 800.0, 400.0]
+    return mesh.apply_transform(tilt)
+
+
+def on_edge() -> trimesh.Trimesh:
+    """The perforated sheet, 3 mm thick, standing on its lower edge at z = 0 with its faces
+    looking along +-y (mm): the default +z would see only its rim."""
+    mesh = perforated_plate(3.0)
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1.0, 0.0, 0.0]))
+    return mesh.apply_translation([0.0, 0.0, -mesh.bounds[0, 2]])
+
+
+def perforated_plate(thick: float) -> trimesh.Trimesh:
+    """The 356 x 356 mm plate with 24 holes, ``thick`` mm, lying in z = 0 .. thick (mm)."""
     rng = np.random.default_rng(14)
-    n_cells, size, thick = 5, 356.0, 3.2
+    n_cells, size = 5, 356.0
     edges = np.linspace(-size / 2, size / 2, n_cells + 1)
     pitch = size / n_cells
     points: dict[tuple[float, float], int] = {}
@@ -119,9 +148,7 @@ def perforated() -> trimesh.Trimesh:
     mesh = trimesh.Trimesh(vertices, np.vstack(faces), process=False)
     mesh.merge_vertices()
     trimesh.repair.fix_normals(mesh)
-    tilt = trimesh.transformations.rotation_matrix(np.radians(20.0), [1.0, 0.5, 0.0])
-    tilt[:3, 3] = [1500.0, 800.0, 400.0]
-    return mesh.apply_transform(tilt)
+    return mesh
 
 
 def _rim_segments(edges):
@@ -207,6 +234,30 @@ def crease() -> trimesh.Trimesh:
     return trimesh.Trimesh(vertices, grid_faces(len(xs), len(ys)), process=False)
 
 
+def truck_scene() -> trimesh.Scene:
+    """A truck-like body in the cell's Z-up frame (metres): a cab, a closed bed and four
+    wheels standing on z = 0, 2.0 m long along x, 0.9 m wide over the wheels."""
+    scene = trimesh.Scene()
+    scene.add_geometry(
+        trimesh.creation.box([0.60, 0.70, 0.60]), "cab", transform=_at([0.65, 0.0, 0.62])
+    )
+    scene.add_geometry(
+        trimesh.creation.box([1.30, 0.70, 0.35]), "bed", transform=_at([-0.30, 0.0, 0.495])
+    )
+    upright = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+    for k, (x, y) in enumerate([(0.65, 0.39), (0.65, -0.39), (-0.60, 0.39), (-0.60, -0.39)]):
+        wheel = trimesh.creation.cylinder(radius=0.16, height=0.08, sections=32)
+        scene.add_geometry(wheel, f"wheel_{k}", transform=_at([x, y, 0.16]) @ upright)
+    return scene
+
+
+def inch_block() -> trimesh.Trimesh:
+    """Machined block 5 x 2.5 x 1.4 in with a 3 x 1.5 x 0.2 in pocket in its top (inches)."""
+    block = trimesh.creation.box([5.0, 2.5, 1.4]).apply_translation([2.5, 1.25, 0.7])
+    pocket = trimesh.creation.box([3.0, 1.5, 0.4]).apply_translation([2.5, 1.25, 1.4])
+    return block.difference(pocket)
+
+
 def _at(xyz) -> np.ndarray:
     matrix = np.eye(4)
     matrix[:3, 3] = xyz
@@ -223,8 +274,13 @@ _PARTS: dict[str, tuple[Callable, str, str, dict, float]] = {
     "tray": (tray, "tray_mm.stl", "mm", BOTH_FACES, 0.95),
     "assembly": (assembly_scene, "assembly.glb", "m", {}, 0.90),
     "crease": (crease, "crease_m.ply", "m", {}, 0.95),
+    "on_edge": (on_edge, "on_edge_sheet.stl", "mm", {}, 0.95),
+    "truck": (truck_scene, "truck.glb", "m", {}, 0.95),
+    "inch_block": (inch_block, "machined_block.stl", "in", {}, 0.95),
 }
 CORPUS_NAMES = tuple(_PARTS)
+#: issue 21's kinds of public meshes: each plans with no flags to >= 95 % of its painted area
+NO_FLAG_KINDS = ("on_edge", "truck", "inch_block", "crease", "perforated")
 
 
 def write_corpus(directory: str | os.PathLike, names=CORPUS_NAMES) -> list[CorpusPart]:
@@ -236,6 +292,8 @@ def write_corpus(directory: str | os.PathLike, names=CORPUS_NAMES) -> list[Corpu
         geometry = build()
         if filename.endswith("_mm.obj"):
             geometry.apply_scale(1e3)
+        if filename.endswith(".glb"):  # glTF is Y-up: write the Z-up part as such a file does
+            geometry.apply_transform(np.linalg.inv(GLTF_TO_Z_UP))
         path = os.path.join(os.fspath(directory), filename)
         geometry.export(path)
         out.append(CorpusPart(name, path, units, config, bar))

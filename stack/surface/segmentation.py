@@ -34,7 +34,7 @@ import trimesh
 from scipy.sparse.csgraph import connected_components
 
 from stack.errors import ConfigError
-from stack.surface.workpiece import Workpiece, angle_weighted_vertex_normals
+from stack.surface.workpiece import Workpiece, angle_weighted_vertex_normals, side_label
 
 
 @dataclass(frozen=True)
@@ -231,6 +231,10 @@ class _FaceGraph:
         self.areas = mesh.area_faces
         pairs = mesh.face_adjacency
         keep = self.paint[pairs[:, 0]] & self.paint[pairs[:, 1]]
+        # each spray side gets its own patches: no patch spans two views
+        self.sides = wp.spray_side
+        self.side = np.argmax(wp.face_normals @ wp.spray_side.T, axis=1)
+        keep &= self.side[pairs[:, 0]] == self.side[pairs[:, 1]]
         self.pairs = pairs[keep]
         n_a, n_b = wp.face_normals[self.pairs[:, 0]], wp.face_normals[self.pairs[:, 1]]
         self.angles = np.arccos(np.clip(np.einsum("ij,ij->i", n_a, n_b), -1.0, 1.0))
@@ -383,6 +387,7 @@ def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
         if not merged:
             islands = [p for p in small if not (pairs == p).any()]
             big = np.flatnonzero(area >= min_area)
+            islands = _view_of_islands(g, face_patch, islands, big, notes)
             if islands and len(big) and notes is not None:
                 notes.append(
                     f"{len(islands)} isolated sliver(s) below {min_area:g} m^2 left unpainted "
@@ -394,6 +399,30 @@ def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
                 face_patch[:] = -1
             return _compact(face_patch)
         face_patch = _compact(face_patch)
+
+
+def _view_of_islands(g, face_patch, islands, big, notes) -> list[int]:
+    """Islands of a spray side that has no big patch become one patch for that side (a
+    block's 35 mm high flank seen from the side): a view is never left out for being made of
+    small faces. Returns the islands still isolated."""
+    if not len(big):
+        return islands
+    patch_side = np.full(int(face_patch.max()) + 1, -1)
+    painted = face_patch >= 0
+    patch_side[face_patch[painted]] = g.side[painted]
+    sides_with_big = set(patch_side[big].tolist())
+    rest = []
+    for side in sorted(set(patch_side[islands].tolist()) - sides_with_big):
+        members = [p for p in islands if patch_side[p] == side]
+        face_patch[np.isin(face_patch, members)] = members[0]
+        if notes is not None:
+            area = float(g.areas[face_patch == members[0]].sum())
+            notes.append(
+                f"spray side {side_label(g.sides[side])} has only faces below the minimum patch "
+                f"area: painted as one patch ({area:.3g} m^2)"
+            )
+    rest = [p for p in islands if patch_side[p] in sides_with_big]
+    return rest
 
 
 def _merge_narrow(g: _FaceGraph, opt: SegmentationOptions, face_patch, notes) -> np.ndarray:

@@ -12,6 +12,23 @@ Orientation: every closed (watertight) component is wound outward; every open co
 (a sheet) is wound so its area-weighted normal points to the gun side ``spray_side[0]``.
 A face is paintable when its normal is within ``max_spray_angle_deg`` of any spray-side
 direction (so the bottom and vertical walls of a solid seen from +z are not painted).
+
+Spray sides chosen from the part (``spray_side="auto"``, :func:`choose_spray_sides`): the
+views that see its large faces. Face normals are clustered by area (greedy: the densest
+direction, then every face within ``VIEW_CLUSTER_DEG`` of it, repeated); a cluster with at
+least ``LARGE_VIEW_FRACTION`` of the largest one's area (and more than the spray spot's) is a
+large face, and its view is the
+densest direction in it (snapped to a cell axis within ``SNAP_DEG``). A thin closed sheet
+(two opposite clusters with ``THIN_SHEET_AREA`` of its area) gets its two faces; an open sheet its
+one face; a solid every large face but those looking at the fixture. ``fixture_side`` is the
+direction from the part to what holds it: "auto" is -z (the part rests on its bottom) for a
+solid and none for a sheet (it stands in a rack or hangs); "none" paints every large face.
+
+Units and up-axis: glTF/GLB is metres and Y-up by specification (trimesh keeps the file's
+axes), so it is turned to the cell's Z-up (file +Y to +Z, +Z to -Y). STL, OBJ and PLY carry no
+units: unless given, they are the one reading among mm, in and m that makes the part larger
+than the spray spot and no larger than the workspace (``DEFAULT_WORKSPACE_M`` without a
+robot); none or several such readings are refused, asking for the units.
 """
 
 from __future__ import annotations
@@ -19,7 +36,7 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import trimesh
@@ -31,9 +48,24 @@ from stack.surface.demo_parts import DEMO_PARTS
 #: file unit name -> metres
 UNITS_TO_M: dict[str, float] = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "in": 0.0254}
 _TRIMESH_UNITS = {"meters": "m", "millimeters": "mm", "centimeters": "cm", "inches": "in"}
-#: largest extent (file units) above which an unlabelled file is guessed to be in mm:
-#: paint-cell parts are 0.05-6 m, i.e. 50-6000 in mm, so 20 splits the two cleanly.
-GUESS_MM_ABOVE = 20.0
+#: readings tried for a file without units (cm only when asked: CAD exports rarely use it)
+GUESS_UNITS = ("mm", "in", "m")
+#: the largest part (m, largest extent) one robot paints when no robot is given: a paint
+#: robot of about 1.25 m reach painting around its base
+DEFAULT_WORKSPACE_M = 2.5
+#: the spray spot (m, diameter) a part must exceed when no spray radius is given
+DEFAULT_SPOT_M = 0.12
+#: glTF's Y-up frame to the cell's Z-up: (x, y, z) -> (x, -z, y), a +90 deg turn about x
+GLTF_TO_Z_UP = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])
+#: spray-side choice (see the module doc)
+VIEW_CLUSTER_DEG = 45.0
+LARGE_VIEW_FRACTION = 0.5
+SNAP_DEG = 10.0
+#: a closed part whose two largest clusters look opposite ways and hold this share of its
+#: area is a sheet (a perforated plate's rim and hole walls are the rest)
+THIN_SHEET_AREA = 0.8
+#: a spray side seeing less than this share of what the best single side sees is noted
+SMALL_VIEW_FRACTION = 0.5
 #: edges of paintable faces must be at most this fraction of the spray radius
 MAX_EDGE_FRACTION = 0.5
 #: refuse to subdivide into more faces than this: a real part refined to half the spray radius
@@ -47,6 +79,23 @@ NEEDLE_RATIO = 1e-3
 
 class UnitsGuessWarning(UserWarning):
     """The file's units were guessed from its size; pass ``units=`` to silence."""
+
+
+@dataclass(frozen=True)
+class SpraySide:
+    """One view the part is painted from: its direction (part to gun, cell frame), a label
+    ("+z" or the rounded vector) and the paintable area whose faces face it most (m^2)."""
+
+    direction: tuple[float, float, float]
+    label: str
+    area_m2: float
+
+    def to_json(self) -> dict:
+        return {
+            "direction": [round(c, 6) for c in self.direction],
+            "label": self.label,
+            "area_m2": round(self.area_m2, 6),
+        }
 
 
 @dataclass(frozen=True)
@@ -70,6 +119,23 @@ class Workpiece:
     spray_side: np.ndarray  # (k, 3) unit directions from the part towards the gun
     repairs: dict[str, int] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    #: how the units and the spray sides were decided: one line each for the user
+    units_line: str = ""
+    sides_line: str = ""
+
+    @property
+    def sides(self) -> list[SpraySide]:
+        """The spray sides used, each with the paintable area that faces it most."""
+        owner = np.argmax(self.face_normals @ self.spray_side.T, axis=1)
+        area = np.bincount(
+            owner[self.paintable_faces],
+            self.mesh.area_faces[self.paintable_faces],
+            minlength=len(self.spray_side),
+        )
+        return [
+            SpraySide(tuple(float(c) for c in d), side_label(d), float(a))
+            for d, a in zip(self.spray_side, area, strict=True)
+        ]
 
     @property
     def face_areas_m2(self) -> np.ndarray:
@@ -92,6 +158,9 @@ class Workpiece:
             "closed": self.closed,
             "extents_m": [round(float(e), 6) for e in self.mesh.extents],
             "repairs": dict(self.repairs),
+            "spray_sides": [side.to_json() for side in self.sides],
+            "units_line": self.units_line,
+            "sides_line": self.sides_line,
             "notes": list(self.notes),
         }
 
@@ -106,13 +175,20 @@ def load_workpiece(
     subdivide: bool | str = "auto",
     occlusion: bool | str = False,
     max_faces: int = MAX_SUBDIVIDED_FACES,
+    fixture_side="auto",
+    workspace_m=None,
 ) -> Workpiece:
     """Load ``spec`` (a mesh file trimesh reads, or ``demo:NAME``) as a :class:`Workpiece`.
 
     ``units``: "mm", "m", "cm", "in", or None to take them from file metadata (glTF is
-    metres) or guess from the extents (announced with :class:`UnitsGuessWarning` and a note).
+    metres) or guess them from the part's size (:func:`guess_units`: the one reading larger
+    than the spray spot and within ``workspace_m``, a float or a callable giving it, default
+    ``DEFAULT_WORKSPACE_M``; announced with :class:`UnitsGuessWarning` and a note).
+    glTF/GLB is turned from its Y-up to the cell's Z-up.
     ``pose``: see :func:`pose_matrix`; applied after conversion to metres.
-    ``spray_side``: (3,) or (k, 3) directions, in the cell frame, from the part to the gun.
+    ``spray_side``: (3,) or (k, 3) directions, in the cell frame, from the part to the gun,
+    or "auto" to choose them from the part (:func:`choose_spray_sides`, with
+    ``fixture_side``: "auto", "none" or a direction from the part to its fixture).
     ``spray_radius_m``: if given, paintable edges longer than ``MAX_EDGE_FRACTION`` of it
     are refined until short enough when ``subdivide`` is True or "auto" (the default; the
     refinement is announced in a note) and refused when it is False; refinement that would
@@ -123,6 +199,7 @@ def load_workpiece(
     """
     spec = os.fspath(spec)
     notes: list[str] = []
+    y_up = False
     if spec.startswith("demo:"):
         key = spec[5:]
         if key not in DEMO_PARTS:
@@ -130,12 +207,18 @@ def load_workpiece(
             raise MeshError(f"{spec}: unknown demo part (choose from {choices})")
         mesh, file_units, name = DEMO_PARTS[key](), "m", key
     else:
-        mesh, file_units = _read_mesh(spec)
+        mesh, file_units, y_up = _read_mesh(spec)
         name = os.path.splitext(os.path.basename(spec))[0]
-    if units is None:
-        units, note = _resolve_units(spec, mesh, file_units)
-        if note:
-            notes.append(note)
+    axes_note = " and Y-up: file +Y turned to the cell's +Z" if y_up else ""
+    if units is not None:
+        units_line = f"{units} (given){axes_note}"
+    elif file_units is not None:
+        units, units_line = file_units, f"{file_units} (from the file{axes_note})"
+    else:
+        spot = DEFAULT_SPOT_M if spray_radius_m is None else 2.0 * spray_radius_m
+        units, units_line = guess_units(spec, _largest_extent(mesh), spot, workspace_m)
+        notes.append(f"{spec}: units {units_line}")
+        warnings.warn(notes[-1], UnitsGuessWarning, stacklevel=2)
     return workpiece_from_mesh(
         mesh,
         units=units,
@@ -149,6 +232,8 @@ def load_workpiece(
         name=name,
         source=spec,
         notes=notes,
+        fixture_side=fixture_side,
+        units_line=units_line,
     )
 
 
@@ -165,6 +250,8 @@ def workpiece_from_mesh(
     name: str = "mesh",
     source: str = "<memory>",
     notes: Sequence[str] = (),
+    fixture_side="auto",
+    units_line: str | None = None,
 ) -> Workpiece:
     """Validate, repair, place and orient an in-memory mesh (see :func:`load_workpiece`)."""
     notes = list(notes)
@@ -176,7 +263,11 @@ def workpiece_from_mesh(
     if units not in UNITS_TO_M:
         raise ConfigError(f"{source}: unknown units {units!r} (use one of {list(UNITS_TO_M)})")
     transform = pose_matrix(pose)
-    sides = _unit_directions(spray_side, source)
+    auto = isinstance(spray_side, str)
+    if auto and spray_side != "auto":
+        raise ConfigError(f"spray_side must be 'auto', a direction or a list, got {spray_side!r}")
+    sides = np.array([[0.0, 0.0, 1.0]]) if auto else _unit_directions(spray_side, source)
+    fixture = _fixture(fixture_side)
     if not 0.0 < max_spray_angle_deg <= 90.0:
         raise ConfigError(f"max_spray_angle_deg must be in (0, 90], got {max_spray_angle_deg}")
 
@@ -194,6 +285,13 @@ def workpiece_from_mesh(
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     repairs = _repair(mesh, source)
     repairs["orientation_flips"], closed = _orient(mesh, sides[0])
+    if auto:
+        provisional, _ = robust_face_normals(mesh)
+        radius = DEFAULT_SPOT_M / 2 if spray_radius_m is None else spray_radius_m
+        sides, side_how = choose_spray_sides(mesh, provisional, closed, fixture, radius)
+        repairs["orientation_flips"] += _orient(mesh, sides[0])[0]
+    else:
+        side_how = "given"
     if not closed:
         notes.append("open sheet: normals oriented towards the spray side")
 
@@ -249,8 +347,9 @@ def workpiece_from_mesh(
             f"{source}: no face is within {max_spray_angle_deg:g} deg of the spray side "
             f"{np.round(sides, 3).tolist()}"
         )
+    notes += small_view_notes(mesh, normals, sides, max_spray_angle_deg)
 
-    return Workpiece(
+    wp = Workpiece(
         mesh=mesh,
         vertex_normals=angle_weighted_vertex_normals(mesh, paintable, normals),
         face_normals=normals,
@@ -262,7 +361,190 @@ def workpiece_from_mesh(
         spray_side=sides,
         repairs=repairs,
         notes=tuple(notes),
+        units_line=units_line or f"{units} (given)",
+        sides_line=side_how,
     )
+    areas = ", ".join(f"{side.label} {side.area_m2:.4g} m^2" for side in wp.sides)
+    return replace(wp, sides_line=f"{areas} ({side_how})")
+
+
+def guess_units(spec: str, extent: float, spot_m: float, workspace_m=None) -> tuple[str, str]:
+    """Units of a file without any: the one reading in ``GUESS_UNITS`` that makes the part's
+    largest ``extent`` (file units) larger than the spray spot ``spot_m`` (diameter, m) and no
+    larger than the workspace (m; a float or a callable giving it, default
+    ``DEFAULT_WORKSPACE_M``). Returns (units, one line naming them and those ruled out);
+    none or several readings are refused (MeshError) asking for the units."""
+    if workspace_m is None:
+        workspace_m = DEFAULT_WORKSPACE_M
+    elif callable(workspace_m):
+        workspace_m = float(workspace_m())
+    fits, ruled_out = [], []
+    for units in GUESS_UNITS:
+        size = extent * UNITS_TO_M[units]
+        if size <= spot_m:
+            ruled_out.append(
+                f"{units} ({_length(size)}: not larger than the {spot_m * 1e3:.0f} mm spray spot)"
+            )
+        elif size > workspace_m:
+            ruled_out.append(
+                f"{units} ({_length(size)}: larger than the {workspace_m:.3g} m workspace)"
+            )
+        else:
+            fits.append(units)
+    if len(fits) != 1:
+        readings = ", ".join(f"{u}: {_length(extent * UNITS_TO_M[u])}" for u in GUESS_UNITS)
+        why = "no reading fits" if not fits else f"{' and '.join(fits)} both fit"
+        raise MeshError(
+            f"{spec}: the file has no units and its size does not tell them ({why}: largest "
+            f"extent {extent:.4g} reads as {readings}); pass --units (workpiece.units)"
+        )
+    units = fits[0]
+    return units, (
+        f"{units} (guessed: the part is {_length(extent * UNITS_TO_M[units])} across; ruled out "
+        f"{', '.join(ruled_out)}; --units / workpiece.units to override)"
+    )
+
+
+def _length(m: float) -> str:
+    return f"{m * 1e3:.3g} mm" if m < 1.0 else f"{m:.3g} m"
+
+
+def _largest_extent(mesh: trimesh.Trimesh) -> float:
+    finite = np.asarray(mesh.vertices)[np.isfinite(mesh.vertices).all(axis=1)]
+    return float(np.ptp(finite, axis=0).max()) if len(finite) else 0.0
+
+
+def side_label(direction) -> str:
+    """'+z', '-y', ... for a cell axis, else the direction rounded to 2 decimals."""
+    d = np.asarray(direction, float)
+    k = int(np.argmax(np.abs(d)))
+    if abs(d[k]) > 1.0 - 1e-9:
+        return ("+" if d[k] > 0 else "-") + "xyz"[k]
+    return "[" + ", ".join(f"{c:.2f}" for c in d) + "]"
+
+
+def _fixture(fixture_side):
+    """None (no fixture), "auto" or a unit direction from the part to its fixture."""
+    if isinstance(fixture_side, str):
+        if fixture_side not in ("auto", "none"):
+            raise ConfigError(
+                f"fixture_side must be 'auto', 'none' or a direction, got {fixture_side!r}"
+            )
+        return None if fixture_side == "none" else "auto"
+    if fixture_side is None:
+        return None
+    return _unit_directions(fixture_side, "fixture_side")[0]
+
+
+def view_clusters(normals: np.ndarray, areas: np.ndarray) -> list[tuple[np.ndarray, float]]:
+    """Faces grouped by the direction they look (area-weighted, largest first): from the
+    densest direction (most area within 10 deg) every face within ``VIEW_CLUSTER_DEG``,
+    repeated on the rest. Returns (area-weighted mean normal snapped to a cell axis within
+    ``SNAP_DEG``, area) per cluster, down to 2 % of the area or 12 clusters."""
+    key = np.round(np.asarray(normals) * 10.0).astype(np.int64)
+    (
+        _,
+        owner,
+    ) = np.unique(key, axis=0, return_inverse=True)
+    owner = owner.ravel()
+    area = np.bincount(owner, areas)
+    mean = np.zeros((len(area), 3))
+    np.add.at(mean, owner, normals * areas[:, None])
+    direction = mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+    cosines = direction @ direction.T
+    near = cosines >= np.cos(np.radians(10.0))
+    free = area > 0
+    total, out = float(area.sum()), []
+    while free.any() and len(out) < 12 and area[free].sum() > 0.02 * total:
+        density = near[:, free] @ area[free]
+        seed = int(np.argmax(np.where(free, density, -1.0)))
+        member = free & (cosines[seed] >= np.cos(np.radians(VIEW_CLUSTER_DEG)))
+        view = mean[member].sum(axis=0)
+        out.append((_snap(view / np.linalg.norm(view)), float(area[member].sum())))
+        free &= ~member
+    return out
+
+
+def _snap(view: np.ndarray) -> np.ndarray:
+    """``view`` turned onto the nearest cell axis when within ``SNAP_DEG`` of it."""
+    k = int(np.argmax(np.abs(view)))
+    axis = np.zeros(3)
+    axis[k] = np.sign(view[k])
+    return axis if view @ axis >= np.cos(np.radians(SNAP_DEG)) else view
+
+
+def choose_spray_sides(
+    mesh: trimesh.Trimesh,
+    normals: np.ndarray,
+    closed: bool,
+    fixture,
+    spray_radius_m: float = DEFAULT_SPOT_M / 2,
+):
+    """The views that see the part's large faces (see the module doc); returns (k, 3) unit
+    directions and why, in words. ``fixture``: None, "auto" or a unit direction. A view of a
+    solid must also see more than the spray spot's area: a smaller face is reached by the
+    overspray of the view beside it, and passes of its own flood both."""
+    clusters = view_clusters(normals, mesh.area_faces)
+    down = np.array([0.0, 0.0, -1.0])
+    total = float(mesh.area_faces.sum())
+    if not closed:
+        mean = (normals * mesh.area_faces[:, None]).sum(axis=0)
+        view = _snap(mean / np.linalg.norm(mean)) if np.linalg.norm(mean) > 0.5 * total else None
+        view = clusters[0][0] if view is None else view
+        toward = down if isinstance(fixture, str) else fixture
+        if toward is not None and view @ toward > 0:
+            view = -view
+        return view[None, :], "chosen: the open sheet's face" + _fixture_words(fixture, toward)
+    sheet = (
+        len(clusters) > 1
+        and clusters[0][0] @ clusters[1][0] < -0.9
+        and clusters[0][1] + clusters[1][1] >= THIN_SHEET_AREA * total
+    )
+    toward = (None if sheet else down) if isinstance(fixture, str) else fixture
+    free = clusters
+    if toward is not None:  # the faces looking at the fixture are its
+        free = [c for c in clusters if c[0] @ toward < np.cos(np.radians(VIEW_CLUSTER_DEG))]
+        free = free or clusters[:1]
+    if sheet:
+        keep = [c for c in clusters[:2] if any(c is f for f in free)] or clusters[:1]
+        what = "a sheet's two faces"
+        if len(keep) == 1:
+            what = "the sheet's face the fixture leaves visible"
+    else:
+        least = max(LARGE_VIEW_FRACTION * free[0][1], np.pi * spray_radius_m**2)
+        keep = free[:1] + [c for c in free[1:] if c[1] >= least]
+        what = "the part's large faces"
+    sides = np.array([c[0] for c in keep])
+    return sides, f"chosen: {what}" + _fixture_words(fixture, toward)
+
+
+def _fixture_words(fixture, toward) -> str:
+    if toward is None:
+        return "; no fixture" if fixture is None else "; fixture: auto, none for a sheet"
+    where = side_label(toward)
+    return f"; fixture: auto, on {where}" if isinstance(fixture, str) else f"; fixture on {where}"
+
+
+def small_view_notes(mesh, normals, sides, max_angle_deg: float) -> list[str]:
+    """One note per spray side that sees less than ``SMALL_VIEW_FRACTION`` of what the best
+    single side would (faces within ``max_angle_deg`` of it), naming that side."""
+    cos_max = np.cos(np.radians(max_angle_deg))
+    areas = mesh.area_faces
+    total = float(areas.sum())
+    candidates = np.vstack([np.eye(3), -np.eye(3), [c[0] for c in view_clusters(normals, areas)]])
+    seen = ((normals @ candidates.T) >= cos_max - 1e-12).T.astype(float) @ areas
+    best = int(np.argmax(seen))
+    notes = []
+    for side in sides:
+        area = float(areas[normals @ side >= cos_max - 1e-12].sum())
+        if area < SMALL_VIEW_FRACTION * seen[best]:
+            notes.append(
+                f"spray side {side_label(side)} sees only {area:.4g} m^2 "
+                f"({100 * area / total:.1f} % of the part's {total:.4g} m^2); "
+                f"{side_label(candidates[best])} would see most "
+                f"({seen[best]:.4g} m^2, {100 * seen[best] / total:.1f} %)"
+            )
+    return notes
 
 
 def pose_matrix(pose) -> np.ndarray:
@@ -495,7 +777,8 @@ def estimate_refined_faces(
 # ----------------------------------------------------------------------------- internals
 
 
-def _read_mesh(path: str) -> tuple[trimesh.Trimesh, str | None]:
+def _read_mesh(path: str) -> tuple[trimesh.Trimesh, str | None, bool]:
+    """The file's triangles, its units if it says, and whether it was Y-up (glTF)."""
     if not os.path.exists(path):
         raise MeshError(f"{path}: file not found")
     if os.path.isdir(path):
@@ -519,24 +802,13 @@ def _read_mesh(path: str) -> tuple[trimesh.Trimesh, str | None]:
         loaded = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshError(f"{path}: not a surface mesh (contains {type(loaded).__name__})")
-    return loaded, file_units
-
-
-def _resolve_units(spec: str, mesh: trimesh.Trimesh, file_units: str | None):
-    if file_units is not None:
-        return file_units, None
-    ext = os.path.splitext(spec)[1].lower()
-    if ext in (".glb", ".gltf"):
-        return "m", None  # glTF is metres by specification
-    finite = np.asarray(mesh.vertices)[np.isfinite(mesh.vertices).all(axis=1)]
-    extent = float(np.ptp(finite, axis=0).max()) if len(finite) else 0.0
-    units = "mm" if extent > GUESS_MM_ABOVE else "m"
-    note = (
-        f"{spec}: units guessed as {units} from the largest extent {extent:.4g} "
-        f"(pass units= to override)"
-    )
-    warnings.warn(note, UnitsGuessWarning, stacklevel=3)
-    return units, note
+    if os.path.splitext(path)[1].lower() in (".glb", ".gltf"):
+        # trimesh keeps the file's axes; glTF is metres and Y-up by specification
+        loaded = trimesh.Trimesh(
+            trimesh.transform_points(loaded.vertices, GLTF_TO_Z_UP), loaded.faces, process=False
+        )
+        return loaded, "m", True
+    return loaded, file_units, False
 
 
 def _unit_directions(spray_side, source: str) -> np.ndarray:
