@@ -12,10 +12,10 @@ import trimesh
 from stack.errors import ConfigError, MeshError
 from stack.surface import demo_parts
 from stack.surface.workpiece import (
-    guess_units,
     UnitsGuessWarning,
     angle_weighted_vertex_normals,
     estimate_refined_faces,
+    guess_units,
     load_workpiece,
     pose_matrix,
     refine_long_edges,
