@@ -3,8 +3,12 @@ strokes, film at the 200 gauge points, area share of the painted surface in tole
 transfer efficiency (film on the painted surface ÷ film sprayed) and seconds.
 
 Run: .venv/bin/python benchmarks/bench_parts.py [--parts sharp_panel tray ...] [--json]
+     .venv/bin/python benchmarks/bench_parts.py --no-flags    (issue 21's five kinds)
 Targets (issue 14): >= 95 % of 200 points in 50 ± 10 µm on sharp_panel, crease, tray;
 >= 90 % on perforated, bracket, assembly; no gauge point below 25 µm.
+Issue 21 (--no-flags: no config, no units, as `spraystack paths FILE`): on_edge, truck,
+inch_block, crease and perforated each >= 95 % of the painted area in tolerance, with the
+units and spray sides chosen in one line each.
 """
 
 from __future__ import annotations
@@ -16,18 +20,18 @@ import time
 
 from stack.config import PathsConfig, parse_config
 from stack.jobs.paths import plan_paths
-from stack.surface.corpus import CORPUS_NAMES, write_corpus
+from stack.surface.corpus import CORPUS_NAMES, NO_FLAG_KINDS, write_corpus
 
 
-def bench(part, subdivide: bool | None = None) -> dict:
-    cfg = parse_config(part.config, PathsConfig, part.name)
+def bench(part, subdivide: bool | None = None, no_flags: bool = False) -> dict:
+    cfg = parse_config({} if no_flags else part.config, PathsConfig, part.name)
     if subdivide is not None:  # as --subdivide / --no-subdivide would
         cfg = cfg.model_copy(
             update={"workpiece": cfg.workpiece.model_copy(update={"subdivide": subdivide})}
         )
     t0 = time.perf_counter()
     try:
-        result = plan_paths(cfg, part=part.path, units=part.units)
+        result = plan_paths(cfg, part=part.path, units=None if no_flags else part.units)
     except Exception as exc:  # a refusal is a result here: print it
         return {"part": part.name, "error": f"{type(exc).__name__}: {exc}"[:160]}
     wall = time.perf_counter() - t0
@@ -45,19 +49,30 @@ def bench(part, subdivide: bool | None = None) -> dict:
         "transfer_efficiency": c.transfer_efficiency,
         "sprayed_ml": c.sprayed_ml,
         "seconds": round(wall, 2),
+        "spray_length_m": result.spray_length_m,
+        "units_line": result.summary()["units_line"],
+        "sides_line": result.summary()["sides_line"],
+        "painted_area_m2": area.area_m2,
         "notes": result.summary()["notes"],
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--parts", nargs="+", default=list(CORPUS_NAMES), choices=CORPUS_NAMES)
+    parser.add_argument("--parts", nargs="+", choices=CORPUS_NAMES, help="default: all")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--notes", action="store_true", help="print each part's notes")
     parser.add_argument("--subdivide", action="store_true", help="as `paths --subdivide`")
+    parser.add_argument(
+        "--no-flags", action="store_true", help="no config, no units (issue 21's five kinds)"
+    )
     args = parser.parse_args()
+    parts = args.parts or list(NO_FLAG_KINDS if args.no_flags else CORPUS_NAMES)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = [bench(p, True if args.subdivide else None) for p in write_corpus(tmp, args.parts)]
+        rows = [
+            bench(p, True if args.subdivide else None, args.no_flags)
+            for p in write_corpus(tmp, parts)
+        ]
     if args.json:
         print(json.dumps(rows, indent=2))
         return
@@ -79,6 +94,8 @@ def main() -> None:
             f"{a['min_um']:.1f} / {a['max_um']:.1f} | {100 * r['transfer_efficiency']:.0f} % | "
             f"{r['seconds']:.1f} |"
         )
+        print(f"|   | units: {r['units_line']} |")
+        print(f"|   | spray sides: {r['sides_line']} |")
         if args.notes:
             for note in r["notes"]:
                 print(f"|   | note: {note} |")

@@ -9,7 +9,7 @@ import pytest
 
 from stack.config import PathsConfig, parse_config
 from stack.jobs.paths import plan_paths, staged_directory, write_paths_outputs
-from stack.surface.corpus import write_corpus
+from stack.surface.corpus import NO_FLAG_KINDS, write_corpus
 
 
 @pytest.fixture(scope="module")
@@ -81,3 +81,42 @@ def test_hood_nose_corners_get_full_film():
     area = result.coating.area
     assert area.in_tolerance >= 0.999 and area.min_um >= 45.0
     assert area.std_um <= 1.5
+
+
+#: issue 21: kind -> (units chosen, spray sides chosen)
+NO_FLAGS = {
+    "on_edge": ("mm (guessed", ["+y", "-y"]),
+    "inch_block": ("in (guessed", ["+z"]),
+    "crease": ("m (guessed", ["+z"]),
+    "perforated": ("mm (guessed", ["[-0.15, 0.31, -0.94]", "[0.15, -0.31, 0.94]"]),
+    "truck": ("m (from the file and Y-up", ["+x", "+y", "+z", "-x", "-y"]),
+}
+
+
+@pytest.mark.parametrize(
+    "kind",
+    [pytest.param(k, marks=pytest.mark.slow) if k == "truck" else k for k in NO_FLAG_KINDS],
+)
+def test_public_mesh_kinds_plan_with_no_flags(kind, tmp_path):
+    """Issue 21: each kind plans with no units and no spray side to >= 95 % of its painted
+    area in 50 +- 10 µm, the units and sides it chose stated in one line each."""
+    (part,) = write_corpus(tmp_path, (kind,))
+    result = plan_paths(PathsConfig(), part=part.path)
+    units, sides = NO_FLAGS[kind]
+    summary = result.summary()
+    assert summary["units_line"].startswith(units) and summary["units"] == part.units
+    assert sorted(s["label"] for s in summary["spray_sides"]) == sides
+    assert all(s["area_m2"] > 0 for s in summary["spray_sides"])
+    assert "\n" not in summary["units_line"] + summary["sides_line"]
+    assert result.coating.area.in_tolerance >= 0.95
+    assert not any(n.startswith("spray side") and "sees only" in n for n in summary["notes"])
+
+
+def test_on_edge_sheet_with_the_old_default_side_is_noted(tmp_path):
+    """The sheet on edge with spray_side +z given: the rim is all +z sees, and one note says
+    which side would see most."""
+    (part,) = write_corpus(tmp_path, ("on_edge",))
+    cfg = parse_config({"workpiece": {"spray_side": [0, 0, 1]}}, PathsConfig)
+    result = plan_paths(cfg, part=part.path)
+    (note,) = [n for n in result.summary()["notes"] if "sees only" in n]
+    assert note.startswith("spray side +z sees only 0.00") and "y would see most" in note

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 
 from stack.config import PathsConfig, parse_config
 from stack.deposition import ParabolicModel, optimise_overlap
@@ -264,3 +265,39 @@ def test_config_validation_messages():
         parse_config({"paint": {"model": "airless"}}, PathsConfig)
     cfg = parse_config({"workpiece": {"spray_side": [0, 0, 1]}}, PathsConfig)
     assert cfg.workpiece.spray_side == [(0.0, 0.0, 1.0)]
+
+
+def test_cli_inch_stl_without_flags_states_units_and_sides(tmp_path):
+    """Issue 21: a 5 x 2.5 x 1.4 in block written without units plans as inches, and the
+    text output names the units (with those ruled out) and the sides in one line each."""
+    from stack.surface.corpus import write_corpus
+
+    (part,) = write_corpus(tmp_path, ("inch_block",))
+    res = run_cli(part.path, "--out", str(tmp_path / "o"))
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    (units,) = [line for line in lines if line.startswith("units ")]
+    (sides,) = [line for line in lines if line.startswith("spray sides ")]
+    assert "in (guessed: the part is 127 mm across; ruled out mm (5 mm" in units
+    assert "m (5 m: larger than the 2.5 m workspace)" in units
+    assert sides.split(None, 2)[2].startswith("+z 0.005161 m^2 (chosen: the part's large faces")
+    coating = json.loads((tmp_path / "o" / "coating.json").read_text())
+    assert coating["units"] == "in"
+    assert [s["label"] for s in coating["spray_sides"]] == ["+z"]
+    # the pocket floor (an island below the minimum patch area) is left unpainted
+    assert coating["spray_sides"][0]["area_m2"] == pytest.approx(
+        0.127 * 0.0635 - 0.0762 * 0.0381, abs=1e-6
+    )
+    assert coating["area"]["in_tolerance_area_fraction"] >= 0.95
+
+
+def test_cli_refuses_a_file_whose_size_does_not_tell_its_units(tmp_path):
+    path = tmp_path / "ambiguous.stl"
+    # 100 mm is not larger than the 120 mm spot, 2.54 m (in) and 100 m exceed the workspace
+    trimesh.creation.box((100.0, 40.0, 10.0)).export(path)
+    res = run_cli(str(path), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2
+    assert res.stderr.strip().count("\n") == 0
+    assert "the file has no units and its size does not tell them" in res.stderr
+    assert "pass --units (workpiece.units)" in res.stderr
+    assert not (tmp_path / "o").exists()

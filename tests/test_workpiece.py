@@ -502,7 +502,7 @@ def test_needle_triangle_takes_its_neighbours_normal():
 
 
 def _labels(wp):
-    return sorted(side.label for side in wp.sides)
+    return sorted(side.label for side in wp.sides())
 
 
 def test_spray_sides_are_chosen_from_the_part():
@@ -511,14 +511,14 @@ def test_spray_sides_are_chosen_from_the_part():
     on_edge = trimesh.creation.box((0.356, 0.003, 0.356)).apply_translation([0, 0, 0.178])
     wp = workpiece_from_mesh(on_edge, spray_side="auto")
     assert _labels(wp) == ["+y", "-y"]
-    assert [s.area_m2 for s in wp.sides] == pytest.approx([0.356**2] * 2, rel=1e-6)
-    assert wp.sides_line == (
+    assert [s.area_m2 for s in wp.sides()] == pytest.approx([0.356**2] * 2, rel=1e-6)
+    assert wp.sides_line() == (
         "-y 0.1267 m^2, +y 0.1267 m^2 (chosen: a sheet's two faces; fixture: auto, none for a "
         "sheet)"
     )
     held = workpiece_from_mesh(on_edge, spray_side="auto", fixture_side=(0, 1, 0))
     assert _labels(held) == ["-y"]
-    assert "the sheet's face the fixture leaves visible; fixture on +y" in held.sides_line
+    assert "the sheet's face the fixture leaves visible; fixture on +y" in held.sides_line()
     block = trimesh.creation.box((0.5, 0.3, 0.2))
     assert _labels(workpiece_from_mesh(block, spray_side="auto")) == ["+y", "+z", "-y"]
     assert _labels(workpiece_from_mesh(block, spray_side="auto", fixture_side="none")) == [

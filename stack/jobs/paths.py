@@ -122,12 +122,13 @@ class PathsResult:
 
     def summary(self) -> dict:
         wp = self.workpiece
+        painted = self.patches.face_patch >= 0
         out = {
             "part": wp.source,
             "units": wp.source_units,
             "units_line": wp.units_line,
-            "spray_sides": [side.to_json() for side in wp.sides],
-            "sides_line": wp.sides_line,
+            "spray_sides": [side.to_json() for side in wp.sides(painted)],
+            "sides_line": wp.sides_line(painted),
             "patches": len(self.patches),
             "strokes": len(self.strokes),
             "poses": self.poses,
@@ -513,7 +514,10 @@ def write_paths_outputs(result: PathsResult, out: Path) -> None:
                 "target_um": q_d,
                 "tolerance_um": tol,
                 "units": result.workpiece.source_units,
-                "spray_sides": [side.to_json() for side in result.workpiece.sides],
+                "spray_sides": [
+                    side.to_json()
+                    for side in result.workpiece.sides(result.patches.face_patch >= 0)
+                ],
                 "samples": c.samples.to_json(),
                 "vertices": c.vertices.to_json(),
                 "seam_band": None if c.seam_band is None else c.seam_band.to_json(),

@@ -262,7 +262,13 @@ def plan_cell(cfg: CellConfig, base: Path | None = None, progress: bool = False)
 
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
-    paths = plan_paths(cfg, base, progress=progress)
+
+    def workspace_m() -> float:  # a file without units: the reading no larger than the reach
+        from stack.jobs.place import robot_reach
+
+        return robot_reach(build_robot_model(load_robot_description(robot_yaml(cfg, base))))
+
+    paths = plan_paths(cfg, base, progress=progress, workspace_m=workspace_m)
     seconds.update({f"paths.{k}": v for k, v in paths.seconds.items()})
     seconds["paths"] = time.perf_counter() - t0
 

@@ -36,7 +36,7 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
@@ -121,21 +121,25 @@ class Workpiece:
     notes: tuple[str, ...] = ()
     #: how the units and the spray sides were decided: one line each for the user
     units_line: str = ""
-    sides_line: str = ""
+    sides_reason: str = ""
 
-    @property
-    def sides(self) -> list[SpraySide]:
-        """The spray sides used, each with the paintable area that faces it most."""
+    def sides(self, faces=None) -> list[SpraySide]:
+        """The spray sides used, each with the area of ``faces`` (a mask; default: the
+        paintable faces) that faces it most."""
+        faces = self.paintable_faces if faces is None else np.asarray(faces, bool)
         owner = np.argmax(self.face_normals @ self.spray_side.T, axis=1)
         area = np.bincount(
-            owner[self.paintable_faces],
-            self.mesh.area_faces[self.paintable_faces],
-            minlength=len(self.spray_side),
+            owner[faces], self.mesh.area_faces[faces], minlength=len(self.spray_side)
         )
         return [
             SpraySide(tuple(float(c) for c in d), side_label(d), float(a))
             for d, a in zip(self.spray_side, area, strict=True)
         ]
+
+    def sides_line(self, faces=None) -> str:
+        """The sides with their areas and how they were decided, in one line."""
+        areas = ", ".join(f"{side.label} {side.area_m2:.4g} m^2" for side in self.sides(faces))
+        return f"{areas} ({self.sides_reason})"
 
     @property
     def face_areas_m2(self) -> np.ndarray:
@@ -158,9 +162,9 @@ class Workpiece:
             "closed": self.closed,
             "extents_m": [round(float(e), 6) for e in self.mesh.extents],
             "repairs": dict(self.repairs),
-            "spray_sides": [side.to_json() for side in self.sides],
+            "spray_sides": [side.to_json() for side in self.sides()],
             "units_line": self.units_line,
-            "sides_line": self.sides_line,
+            "sides_line": self.sides_line(),
             "notes": list(self.notes),
         }
 
@@ -349,7 +353,7 @@ def workpiece_from_mesh(
         )
     notes += small_view_notes(mesh, normals, sides, max_spray_angle_deg)
 
-    wp = Workpiece(
+    return Workpiece(
         mesh=mesh,
         vertex_normals=angle_weighted_vertex_normals(mesh, paintable, normals),
         face_normals=normals,
@@ -362,10 +366,8 @@ def workpiece_from_mesh(
         repairs=repairs,
         notes=tuple(notes),
         units_line=units_line or f"{units} (given)",
-        sides_line=side_how,
+        sides_reason=side_how,
     )
-    areas = ", ".join(f"{side.label} {side.area_m2:.4g} m^2" for side in wp.sides)
-    return replace(wp, sides_line=f"{areas} ({side_how})")
 
 
 def guess_units(spec: str, extent: float, spot_m: float, workspace_m=None) -> tuple[str, str]:
