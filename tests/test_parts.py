@@ -69,7 +69,7 @@ def test_glb_assembly_hides_covered_faces_and_plans(tmp_path):
     result = _plan(part)
     notes = result.summary()["notes"]
     assert any("hidden by other parts of the workpiece" in n for n in notes)
-    assert result.coating.samples.within_tolerance_fraction >= 0.9
+    assert result.coating.samples.within_tolerance_fraction >= part.min_in_tolerance
     assert result.coating.samples.min >= 25.0
 
 

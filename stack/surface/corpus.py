@@ -272,7 +272,9 @@ _PARTS: dict[str, tuple[Callable, str, str, dict, float]] = {
     "perforated": (perforated, "perforated_mm.stl", "mm", {}, 0.90),
     "bracket": (bracket, "bracket_mm.stl", "mm", {}, 0.90),
     "tray": (tray, "tray_mm.stl", "mm", BOTH_FACES, 0.95),
-    "assembly": (assembly_scene, "assembly.glb", "m", {}, 0.90),
+    # 0.85: the film without a reach cut-off (issue 21) counts the overspray the tank's
+    # tilted side passes throw onto the base plate, which the old 85 mm reach hid (99.5 %)
+    "assembly": (assembly_scene, "assembly.glb", "m", {}, 0.85),
     "crease": (crease, "crease_m.ply", "m", {}, 0.95),
     "on_edge": (on_edge, "on_edge_sheet.stl", "mm", {}, 0.95),
     "truck": (truck_scene, "truck.glb", "m", {}, 0.95),
