@@ -45,7 +45,9 @@ class FilmAccumulator:
         self.chunk_s = float(chunk_s)
         self.film_um = np.zeros(len(self.points))
         self._cells = (
-            PointCells(self.points, CELL_RADII * max(model.extent_m)) if len(self.points) else None
+            PointCells(self.points, CELL_RADII * max(model.extent_m), self.normals)
+            if len(self.points)
+            else None
         )
         if mesh is not None:  # build the ray-cast BVH now, not inside a control cycle
             mesh.ray.intersects_location(

@@ -15,14 +15,14 @@ direction (so the bottom and vertical walls of a solid seen from +z are not pain
 
 Spray sides chosen from the part (``spray_side="auto"``, :func:`choose_spray_sides`): the
 views that see its large faces. Face normals are clustered by area (greedy: the densest
-direction, then every face within ``VIEW_CLUSTER_DEG`` of it, repeated); a cluster with at
-least ``LARGE_VIEW_FRACTION`` of the largest one's area (and more than the spray spot's) is a
-large face, and its view is the
-densest direction in it (snapped to a cell axis within ``SNAP_DEG``). A thin closed sheet
-(two opposite clusters with ``THIN_SHEET_AREA`` of its area) gets its two faces; an open sheet its
-one face; a solid every large face but those looking at the fixture. ``fixture_side`` is the
-direction from the part to what holds it: "auto" is -z (the part rests on its bottom) for a
-solid and none for a sheet (it stands in a rack or hangs); "none" paints every large face.
+direction, then every face within ``VIEW_CLUSTER_DEG`` of it, repeated on the rest); a
+cluster's view is its area-weighted mean normal (snapped to a cell axis within ``SNAP_DEG``).
+A closed sheet (two opposite clusters holding ``THIN_SHEET_AREA`` of its area) gets its two
+faces; an open sheet its one face; a solid every cluster with ``LARGE_VIEW_FRACTION`` of the
+largest one's area and more than the spray spot's, but those looking at the fixture.
+``fixture_side`` is the direction from the part to what holds it: "auto" is -z (the part rests
+on its bottom) for a solid and none for a sheet (it stands in a rack or hangs); "none" paints
+every large face.
 
 Units and up-axis: glTF/GLB is metres and Y-up by specification (trimesh keeps the file's
 axes), so it is turned to the cell's Z-up (file +Y to +Z, +Z to -Y). STL, OBJ and PLY carry no
@@ -84,7 +84,8 @@ class UnitsGuessWarning(UserWarning):
 @dataclass(frozen=True)
 class SpraySide:
     """One view the part is painted from: its direction (part to gun, cell frame), a label
-    ("+z" or the rounded vector) and the paintable area whose faces face it most (m^2)."""
+    ("+z" or the rounded vector) and the area (m^2) of the faces asked about (paintable, or
+    painted) that face it most."""
 
     direction: tuple[float, float, float]
     label: str
@@ -210,11 +211,14 @@ def load_workpiece(
             choices = ", ".join(f"demo:{k}" for k in DEMO_PARTS)
             raise MeshError(f"{spec}: unknown demo part (choose from {choices})")
         mesh, file_units, name = DEMO_PARTS[key](), "m", key
+        units_line = f"{units} (given)" if units else "m (a demo part, made in metres)"
     else:
         mesh, file_units, y_up = _read_mesh(spec)
         name = os.path.splitext(os.path.basename(spec))[0]
     axes_note = " and Y-up: file +Y turned to the cell's +Z" if y_up else ""
-    if units is not None:
+    if spec.startswith("demo:"):
+        units = units or "m"
+    elif units is not None:
         units_line = f"{units} (given){axes_note}"
     elif file_units is not None:
         units, units_line = file_units, f"{file_units} (from the file{axes_note})"
@@ -444,10 +448,7 @@ def view_clusters(normals: np.ndarray, areas: np.ndarray) -> list[tuple[np.ndarr
     repeated on the rest. Returns (area-weighted mean normal snapped to a cell axis within
     ``SNAP_DEG``, area) per cluster, down to 2 % of the area or 12 clusters."""
     key = np.round(np.asarray(normals) * 10.0).astype(np.int64)
-    (
-        _,
-        owner,
-    ) = np.unique(key, axis=0, return_inverse=True)
+    _, owner = np.unique(key, axis=0, return_inverse=True)
     owner = owner.ravel()
     area = np.bincount(owner, areas)
     mean = np.zeros((len(area), 3))
