@@ -186,8 +186,14 @@ def predict_thickness(
 
     With ``mesh`` given, paint that the part itself shadows is removed by ray casting.
     """
-    pairs = FilmPairs.of(model, program, points, normals, mesh, max_step_m, occlusion_stride, chunk)
-    return pairs.film_um(program)
+    points = np.asarray(points, float).reshape(-1, 3)
+    guns, axes, along, dwell = program.sub_samples(max_step_m)
+    film = np.zeros(len(points))
+    for i, j, rate in deposition_pairs(
+        model, guns, axes, along, points, _unit(normals), mesh, occlusion_stride, chunk
+    ):
+        film += np.bincount(i, weights=rate * dwell[j], minlength=len(points))
+    return film
 
 
 @dataclass(frozen=True)
@@ -211,15 +217,14 @@ class FilmPairs:
         normals: np.ndarray,
         mesh: trimesh.Trimesh | None = None,
         max_step_m: float = MAX_STEP_M,
-        occlusion_stride: int = 8,
-        chunk: int = 256,
+        **search,
     ) -> FilmPairs:
+        """The pairs of ``program`` (``search``: occlusion_stride, chunk of
+        :func:`deposition_pairs`)."""
         points = np.asarray(points, float).reshape(-1, 3)
         guns, axes, along, _ = program.sub_samples(max_step_m)
         found = list(
-            deposition_pairs(
-                model, guns, axes, along, points, _unit(normals), mesh, occlusion_stride, chunk
-            )
+            deposition_pairs(model, guns, axes, along, points, _unit(normals), mesh, **search)
         )
         i, j, rate = (
             (np.concatenate(x) for x in zip(*found, strict=True))

@@ -3,7 +3,8 @@
 Algorithm (all on the paintable faces):
 
 1. Smooth regions: connected components of the face graph after cutting sharp edges
-   (dihedral angle > ``sharp_edge_deg``), via ``mesh.face_adjacency_angles`` and scipy.
+   (dihedral angle > ``sharp_edge_deg``) and the edges between faces of different spray
+   sides (each face belongs to the side it faces most: no patch spans two views).
 2. A smooth region whose normals all lie within ``max_normal_deviation_deg`` of its
    area-weighted mean normal is one patch. Otherwise it is split by region growing: from a
    seed (the face closest to the remaining faces' mean normal) grow best-first across smooth
@@ -11,8 +12,9 @@ Algorithm (all on the paintable faces):
    area-weighted patch normal.
 3. Slivers (area < ``min_patch_area_m2``) are merged, smallest first, into the adjacent patch
    with the most similar mean normal; a sliver with no painted neighbour (an island, e.g. a
-   pocket floor between unpainted walls) is left unpainted and reported in ``notes``.
-   When no patch reaches the minimum (a small part: every face smaller than the spray spot)
+   pocket floor between unpainted walls) is left unpainted and reported in ``notes``, unless
+   its spray side has no big patch at all (a block's flank seen from the side): then that
+   side's islands form one patch. When no patch reaches the minimum (a small part: every face smaller than the spray spot)
    the part is painted by whole-part passes: one patch per spray side ("view"), noted.
 4. Overrides: ``labels`` (per-face patch ids, -1 = not painted) replace 1-3; ``target_count``
    merges the most similar adjacent pair (the pair whose union has the smallest worst-face
@@ -411,7 +413,6 @@ def _view_of_islands(g, face_patch, islands, big, notes) -> list[int]:
     painted = face_patch >= 0
     patch_side[face_patch[painted]] = g.side[painted]
     sides_with_big = set(patch_side[big].tolist())
-    rest = []
     for side in sorted(set(patch_side[islands].tolist()) - sides_with_big):
         members = [p for p in islands if patch_side[p] == side]
         face_patch[np.isin(face_patch, members)] = members[0]
@@ -421,8 +422,7 @@ def _view_of_islands(g, face_patch, islands, big, notes) -> list[int]:
                 f"spray side {side_label(g.sides[side])} has only faces below the minimum patch "
                 f"area: painted as one patch ({area:.3g} m^2)"
             )
-    rest = [p for p in islands if patch_side[p] in sides_with_big]
-    return rest
+    return [p for p in islands if patch_side[p] in sides_with_big]
 
 
 def _merge_narrow(g: _FaceGraph, opt: SegmentationOptions, face_patch, notes) -> np.ndarray:
