@@ -14,8 +14,9 @@ Algorithm (all on the paintable faces):
    with the most similar mean normal; a sliver with no painted neighbour (an island, e.g. a
    pocket floor between unpainted walls) is left unpainted and reported in ``notes``, unless
    its spray side has no big patch at all (a block's flank seen from the side): then that
-   side's islands form one patch. When no patch reaches the minimum (a small part: every face smaller than the spray spot)
-   the part is painted by whole-part passes: one patch per spray side ("view"), noted.
+   side's islands form one patch. When no patch reaches the minimum (a small part: every
+   face smaller than the spray spot) the part is painted by whole-part passes: one patch per
+   spray side ("view"), noted.
 4. Overrides: ``labels`` (per-face patch ids, -1 = not painted) replace 1-3; ``target_count``
    merges the most similar adjacent pair (the pair whose union has the smallest worst-face
    deviation from its mean normal) until the count is reached; when there are too few
