@@ -21,7 +21,7 @@ side):
 
 ``on_edge``      the perforated sheet, 356 x 356 x 3 mm, standing on edge: its faces look
                  along +-y (STL, mm, no units in the file).
-``truck``        a truck-like body, 2.0 x 0.9 x 1.0 m: box cab, box bed, four wheels, in
+``truck``        a truck-like body, 1.9 x 0.86 x 0.92 m: box cab, box bed, four wheels, in
                  glTF's Y-up frame (GLB, metres).
 ``inch_block``   machined block 5 x 2.5 x 1.4 in with a 0.2 in deep pocket, written in inches
                  (STL, no units in the file).
@@ -236,7 +236,7 @@ def crease() -> trimesh.Trimesh:
 
 def truck_scene() -> trimesh.Scene:
     """A truck-like body in the cell's Z-up frame (metres): a cab, a closed bed and four
-    wheels standing on z = 0, 2.0 m long along x, 0.9 m wide over the wheels."""
+    wheels standing on z = 0, 1.9 m long along x, 0.86 m wide over the wheels, 0.92 m high."""
     scene = trimesh.Scene()
     scene.add_geometry(
         trimesh.creation.box([0.60, 0.70, 0.60]), "cab", transform=_at([0.65, 0.0, 0.62])
