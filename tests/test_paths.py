@@ -276,9 +276,9 @@ def test_cli_inch_stl_without_flags_states_units_and_sides(tmp_path):
     res = run_cli(part.path, "--out", str(tmp_path / "o"))
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
-    (units,) = [line for line in lines if line.startswith("units ")]
+    (units,) = [line for line in lines if "units in (guessed" in line]  # once, not as a note
     (sides,) = [line for line in lines if line.startswith("spray sides ")]
-    assert "in (guessed: the part is 127 mm across; ruled out mm (5 mm" in units
+    assert units.startswith("units         in (guessed: the part is 127 mm across; ruled out")
     assert "m (5 m: larger than the 2.5 m workspace)" in units
     assert sides.split(None, 2)[2].startswith("+z 0.005161 m^2 (chosen: the part's large faces")
     coating = json.loads((tmp_path / "o" / "coating.json").read_text())

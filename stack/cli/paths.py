@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
             f"{100 * t['within_tolerance_fraction']:.1f} % within tolerance"
         )
     for note in summary["notes"]:
-        print(f"note          {note}")
+        if not note.endswith(f"units {summary['units_line']}"):  # printed above
+            print(f"note          {note}")
     print(f"wrote         {args.out}/")
     return 0
