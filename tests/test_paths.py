@@ -276,7 +276,7 @@ def test_cli_inch_stl_without_flags_states_units_and_sides(tmp_path):
     res = run_cli(part.path, "--out", str(tmp_path / "o"))
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
-    (units,) = [line for line in lines if "units in (guessed" in line]  # once, not as a note
+    (units,) = [line for line in lines if "(guessed" in line]  # once: not again as a note
     (sides,) = [line for line in lines if line.startswith("spray sides ")]
     assert units.startswith("units         in (guessed: the part is 127 mm across; ruled out")
     assert "m (5 m: larger than the 2.5 m workspace)" in units
