@@ -49,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     t = summary.get("thickness_um", {})
     print(f"part          {summary['part']}")
+    print(f"units         {summary['units_line']}")
+    print(f"spray sides   {summary['sides_line']}")
     print(f"patches       {summary['patches']}")
     print(f"strokes       {summary['strokes']}  ({summary['poses']} gun poses)")
     print(
@@ -63,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
             f"{100 * t['within_tolerance_fraction']:.1f} % within tolerance"
         )
     for note in summary["notes"]:
-        print(f"note          {note}")
+        if not note.endswith(f"units {summary['units_line']}"):  # printed above
+            print(f"note          {note}")
     print(f"wrote         {args.out}/")
     return 0

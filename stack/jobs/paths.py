@@ -120,8 +120,14 @@ class PathsResult:
         return total
 
     def summary(self) -> dict:
+        wp = self.workpiece
+        painted = self.patches.face_patch >= 0
         out = {
-            "part": self.workpiece.source,
+            "part": wp.source,
+            "units": wp.source_units,
+            "units_line": wp.units_line,
+            "spray_sides": [side.to_json() for side in wp.sides(painted)],
+            "sides_line": wp.sides_line(painted),
             "patches": len(self.patches),
             "strokes": len(self.strokes),
             "poses": self.poses,
@@ -155,8 +161,12 @@ def load_part(
     model: DepositionModel,
     part: str | None = None,
     units: str | None = None,
+    workspace_m=None,
 ) -> tuple[Workpiece, list[str]]:
-    """The workpiece as the config places it (and the warnings its loading raised)."""
+    """The workpiece as the config places it (and the warnings its loading raised).
+
+    ``workspace_m`` (m, or a callable giving it: the robot's, for `plan`) bounds the size a
+    file without units may have when they are guessed (default: ``DEFAULT_WORKSPACE_M``)."""
     wcfg = cfg.workpiece
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -165,10 +175,12 @@ def load_part(
             units=units or wcfg.units,
             pose=wcfg.pose.as_dict(),
             spray_side=wcfg.spray_side,
+            fixture_side=wcfg.fixture_side,
             max_spray_angle_deg=wcfg.max_spray_angle_deg,
             spray_radius_m=max(model.extent_m),
             subdivide=wcfg.subdivide,
             occlusion=wcfg.occlusion,
+            workspace_m=workspace_m,
         )
     return workpiece, [str(w.message) for w in caught]
 
@@ -198,6 +210,7 @@ def plan_paths(
     part: str | None = None,
     units: str | None = None,
     progress: bool = False,
+    workspace_m=None,
 ) -> PathsResult:
     """Run workpiece → patches → strokes (→ seam tuning) → coating check.
 
@@ -214,7 +227,7 @@ def plan_paths(
             at_standoff(model, standoff), cfg.paint.target_um, cfg.paint.tolerance_um
         )
     with _timed(seconds, "workpiece"):
-        workpiece, caught = load_part(cfg, model, part, units)
+        workpiece, caught = load_part(cfg, model, part, units, workspace_m)
     notes += [w for w in caught if w not in workpiece.notes]
     with _timed(seconds, "segmentation"):
         # "spray": a strip narrower than the spray spot cannot carry a raster of its own
@@ -268,28 +281,27 @@ def _load_workpiece(spec, **kwargs) -> Workpiece:
 
 
 def _check_part_size(spec: str, units: str | None) -> None:
-    """A mesh 'too coarse for the spray radius' that is also kilometres across has the wrong
-    units, not too few triangles: say that."""
+    """A mesh 'too coarse for the spray radius' that is also tens of metres across has the
+    wrong units, not too few triangles: say that (with the reading a guess would take)."""
     import trimesh
 
-    from stack.surface.workpiece import GUESS_MM_ABOVE, UNITS_TO_M
+    from stack.surface.workpiece import UNITS_TO_M, guess_units
 
-    if str(spec).startswith("demo:"):
+    if str(spec).startswith("demo:") or units is None:
         return
     try:
         mesh = trimesh.load(spec, force="mesh")
         extent = float(np.ptp(np.asarray(mesh.vertices), axis=0).max())
     except Exception:
         return
-    file_units = {"meters": "m", "millimeters": "mm", "centimeters": "cm", "inches": "in"}.get(
-        str(getattr(mesh, "units", None) or "").lower()
-    )
-    used = units or file_units or ("mm" if extent > GUESS_MM_ABOVE else "m")
-    size = extent * UNITS_TO_M[used]
+    size = extent * UNITS_TO_M[units]
     if size > MAX_PART_M:
-        fit = next((u for u in ("mm", "cm", "in") if extent * UNITS_TO_M[u] <= MAX_PART_M), "mm")
+        try:
+            fit = guess_units(spec, extent, 0.0)[0]
+        except MeshError:
+            fit = "mm"
         raise MeshError(
-            f"{spec}: the part is {size:.4g} m across read in {used} — wrong units? A paint-cell "
+            f"{spec}: the part is {size:.4g} m across read in {units} — wrong units? A paint-cell "
             f"part is at most {MAX_PART_M:g} m; set workpiece.units: {fit} (paths: --units {fit})"
         ) from None
 
@@ -316,11 +328,17 @@ def check_coating(result: PathsResult, program: SprayProgram) -> CoatingCheck:
         a_points, a_normals = area_samples(
             mesh, wp.vertex_normals, painted_faces, cfg.coating.area_samples, cfg.coating.seed
         )
-    film = predict_thickness(
-        result.model, program, mesh.vertices[vertex_ids], wp.vertex_normals[vertex_ids], occluder
+    # one search for all three point sets: vertices, gauge points, area points
+    film, sample_film, area_film_um = np.split(
+        predict_thickness(
+            result.model,
+            program,
+            np.vstack([mesh.vertices[vertex_ids], points, a_points]),
+            np.vstack([wp.vertex_normals[vertex_ids], normals, a_normals]),
+            occluder,
+        ),
+        np.cumsum([len(vertex_ids), len(points)]),
     )
-    sample_film = predict_thickness(result.model, program, points, normals, occluder)
-    area_film_um = predict_thickness(result.model, program, a_points, a_normals, occluder)
     q_d, tol = cfg.paint.target_um, cfg.paint.tolerance_um
     band = None
     if patches.seams:
@@ -462,6 +480,11 @@ def write_paths_outputs(result: PathsResult, out: Path) -> None:
             {
                 "target_um": q_d,
                 "tolerance_um": tol,
+                "units": result.workpiece.source_units,
+                "spray_sides": [
+                    side.to_json()
+                    for side in result.workpiece.sides(result.patches.face_patch >= 0)
+                ],
                 "samples": c.samples.to_json(),
                 "vertices": c.vertices.to_json(),
                 "seam_band": None if c.seam_band is None else c.seam_band.to_json(),

@@ -243,7 +243,13 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
 
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
-    paths = plan_paths(cfg, progress=progress)
+
+    def workspace_m() -> float:  # a file without units: the reading no larger than the reach
+        from stack.jobs.place import robot_reach
+
+        return robot_reach(build_robot_model(load_robot_description(cfg.robot.robot_yaml())))
+
+    paths = plan_paths(cfg, progress=progress, workspace_m=workspace_m)
     seconds.update({f"paths.{k}": v for k, v in paths.seconds.items()})
     seconds["paths"] = time.perf_counter() - t0
 

@@ -14,27 +14,31 @@ plate (h = h₀, n = −a) both are 1 and f_s = f_p. Points facing away (cos β 
 (h ≤ 0) or occluded from the gun (a ray cast from p towards g hits the part first) get no paint.
 
 The film is Σ_j f_s(p; g_j) Δt_j over the gun samples j while the valve is open. Samples are
-densified so the gun moves at most ``max_step_m`` between them; pairs (point, sample) within
-reach are found with a KD-tree, and occlusion rays are cast once per point and stretch of
-``occlusion_stride`` samples (embree through trimesh where installed).
+densified so the gun moves at most ``max_step_m`` between them. Every sample whose spray cone
+reaches a point contributes, with no reach radius: f_p is zero outside the footprint's extent
+R (``model.extent_m``) at h₀, so paint lands only inside the cone of half-angle atan(R/h₀)
+around the gun axis, at any distance. Points are grouped in cubes (:class:`PointCells`); a
+cube whose bounding sphere meets a sample's cone gives its points as candidates, the exact
+f_s keeps those inside (a conservative test: nothing inside the cone is missed). Occlusion
+rays are cast once per point and stretch of ``occlusion_stride`` samples (embree through
+trimesh where installed).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
 from stack.deposition.models import DepositionModel
 from stack.errors import ConfigError
 
 MAX_STEP_M = 0.004
-#: Reach of the search around the aim point, in footprint radii / reference standoffs.
-REACH_RADII = 1.25
-REACH_STANDOFFS = 0.4
+#: edge of the cubes points are grouped in for the cone test, in footprint radii
+CELL_RADII = 0.5
+#: (gun samples x cubes) tested at once: bounds the memory of one chunk
+_CONE_TESTS_PER_CHUNK = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -137,22 +141,30 @@ def footprint_rate(
     along: np.ndarray,
 ) -> np.ndarray:
     """f_s (µm/s) at surface points for gun poses, row by row (the formula in the module doc)."""
+    al, ac = footprint_frames(axis, along)
     w = points - gun
-    h = np.einsum("ij,ij->i", w, axis)
-    dist = np.linalg.norm(w, axis=1)
-    lateral = w - h[:, None] * axis
-    # Footprint frame: 'along' made perpendicular to the axis; 'across' completes it.
+    return _rate(model, w, np.einsum("ij,ij->i", w, axis), normals, al, ac)
+
+
+def footprint_frames(axis: np.ndarray, along: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit 'along' (``along`` made perpendicular to the axis) and 'across' (axis × along)
+    per gun sample: the frame the footprint's (across, along) coordinates are taken in."""
     al = along - np.einsum("ij,ij->i", along, axis)[:, None] * axis
     al_norm = np.linalg.norm(al, axis=1)
     fallback = np.cross(axis, np.where(np.abs(axis[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
     al = np.where(al_norm[:, None] > 1e-9, al / np.maximum(al_norm, 1e-12)[:, None], fallback)
     al = al / np.linalg.norm(al, axis=1, keepdims=True)
-    ac = np.cross(axis, al)
+    return al, np.cross(axis, al)
+
+
+def _rate(model, w, h, normals, al, ac) -> np.ndarray:
+    """f_s row by row from w = p − g and h = w·a, the footprint frame (al, ac) given."""
+    dist = np.sqrt(np.einsum("ij,ij->i", w, w))
     h0 = model.standoff_m
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(h > 1e-6, h0 / h, 0.0)
-        x0 = np.einsum("ij,ij->i", lateral, ac) * scale
-        y0 = np.einsum("ij,ij->i", lateral, al) * scale
+        x0 = np.einsum("ij,ij->i", w, ac) * scale  # w·ac = lateral·ac: ac is normal to the axis
+        y0 = np.einsum("ij,ij->i", w, al) * scale
         cos_alpha = np.where(dist > 0, h / dist, 0.0)
         cos_beta = np.where(dist > 0, -np.einsum("ij,ij->i", normals, w) / dist, 0.0)
         rate = model.rate_um_s(x0, y0) * scale**2 * cos_beta / cos_alpha
@@ -168,21 +180,65 @@ def predict_thickness(
     mesh: trimesh.Trimesh | None = None,
     max_step_m: float = MAX_STEP_M,
     occlusion_stride: int = 8,
-    chunk: int = 2048,
+    chunk: int = 256,
 ) -> np.ndarray:
     """Film thickness (µm) at ``points`` (unit ``normals``) laid by ``program``.
 
     With ``mesh`` given, paint that the part itself shadows is removed by ray casting.
     """
-    points = np.asarray(points, float)
-    normals = _unit(normals)
+    points = np.asarray(points, float).reshape(-1, 3)
     guns, axes, along, dwell = program.sub_samples(max_step_m)
     film = np.zeros(len(points))
     for i, j, rate in deposition_pairs(
-        model, guns, axes, along, points, normals, mesh, occlusion_stride, chunk
+        model, guns, axes, along, points, _unit(normals), mesh, occlusion_stride, chunk
     ):
         film += np.bincount(i, weights=rate * dwell[j], minlength=len(points))
     return film
+
+
+@dataclass(frozen=True)
+class FilmPairs:
+    """Every (point, gun sample) pair that gets paint, with its rate: the film of a program
+    with the same path at other speeds is a weighted sum of these (the samples are placed by
+    the path alone), so re-timing a path does not search or ray-cast again."""
+
+    point: np.ndarray  # (K,) point index
+    sample: np.ndarray  # (K,) index into program.sub_samples(max_step_m)
+    rate_um_s: np.ndarray  # (K,)
+    n_points: int
+    max_step_m: float
+
+    @classmethod
+    def of(
+        cls,
+        model: DepositionModel,
+        program: SprayProgram,
+        points: np.ndarray,
+        normals: np.ndarray,
+        mesh: trimesh.Trimesh | None = None,
+        max_step_m: float = MAX_STEP_M,
+        **search,
+    ) -> FilmPairs:
+        """The pairs of ``program`` (``search``: occlusion_stride, chunk of
+        :func:`deposition_pairs`)."""
+        points = np.asarray(points, float).reshape(-1, 3)
+        guns, axes, along, _ = program.sub_samples(max_step_m)
+        found = list(
+            deposition_pairs(model, guns, axes, along, points, _unit(normals), mesh, **search)
+        )
+        i, j, rate = (
+            (np.concatenate(x) for x in zip(*found, strict=True))
+            if found
+            else (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+        )
+        return cls(i, j, rate, len(points), max_step_m)
+
+    def film_um(self, program: SprayProgram) -> np.ndarray:
+        """Film (µm) of ``program``, which must follow the path the pairs were found for."""
+        dwell = program.sub_samples(self.max_step_m)[3]
+        return np.bincount(
+            self.point, weights=self.rate_um_s * dwell[self.sample], minlength=self.n_points
+        )
 
 
 def deposition_pairs(
@@ -194,31 +250,177 @@ def deposition_pairs(
     normals: np.ndarray,
     mesh: trimesh.Trimesh | None = None,
     occlusion_stride: int = 8,
-    chunk: int = 2048,
+    chunk: int = 256,
 ):
     """Yield (point index i, gun sample j, rate f_s in µm/s) for every pair that gets paint,
     in chunks of gun samples; occluded pairs are dropped when ``mesh`` is given."""
     if len(guns) == 0 or len(points) == 0:
         return
-    h0, reach_r = model.standoff_m, max(model.extent_m)
-    radius = math.hypot(REACH_RADII * reach_r, REACH_STANDOFFS * h0)
-    tree = cKDTree(points)
+    cells = PointCells(points, CELL_RADII * max(model.extent_m), normals)
+    tan_half = cone_tangent(model)
+    al, ac = footprint_frames(axes, along)
     ray = mesh.ray if mesh is not None else None
+    chunk = max(1, min(chunk, _CONE_TESTS_PER_CHUNK // len(cells)))
     for start in range(0, len(guns), chunk):
         idx = np.arange(start, min(start + chunk, len(guns)))
-        aim = guns[idx] + h0 * axes[idx]
-        pairs = cKDTree(aim).sparse_distance_matrix(tree, radius, output_type="ndarray")
-        if len(pairs) == 0:
+        local, i = cells.candidates(guns[idx], axes[idx], tan_half)
+        if len(i) == 0:
             continue
-        j = idx[pairs["i"]]
-        i = pairs["j"]
-        rate = footprint_rate(model, points[i], normals[i], guns[j], axes[j], along[j])
+        j = idx[local]
+        w = points[i] - guns[j]
+        h = np.einsum("ij,ij->i", w, axes[j])
+        # inside the cone (a cheap first cut: the cube test passes whole cubes)
+        near = (h > 1e-6) & (np.einsum("ij,ij->i", w, w) <= (1.0 + tan_half**2) * h * h + 1e-18)
+        i, j, w, h = i[near], j[near], w[near], h[near]
+        rate = _rate(model, w, h, normals[i], al[j], ac[j])
         keep = rate > 0
         i, j, rate = i[keep], j[keep], rate[keep]
         if ray is not None and len(i):
             visible = _visible(ray, points, normals, guns, i, j, occlusion_stride)
             i, j, rate = i[visible], j[visible], rate[visible]
         yield i, j, rate
+
+
+def cone_tangent(model: DepositionModel) -> float:
+    """tan of the spray cone's half-angle: the footprint's largest half-width over h₀."""
+    return max(model.extent_m) / model.standoff_m
+
+
+class PointCells:
+    """Surface points grouped in cubes of edge ``cell_m`` and by the axis their normal is
+    closest to, and those cells in blocks of ``BLOCK_CELLS``³ cubes, each with a bounding
+    sphere and a cone bounding its normals, so the points a spray sample can paint are found
+    without a reach radius: blocks are tested against the sample's spray cone (and whether any
+    normal in them can face the gun) first, then the cells of the blocks that pass, and the
+    points of the cells that pass are candidates. The tests are conservative: no point the
+    sample paints is left out."""
+
+    BLOCK_CELLS = 4
+
+    def __init__(self, points: np.ndarray, cell_m: float, normals: np.ndarray | None = None):
+        points = np.asarray(points, float)
+        normals = np.zeros_like(points) if normals is None else _unit(normals)
+        bucket = np.argmax(np.hstack([normals, -normals]), axis=1)[:, None]
+        key = np.hstack([np.floor(points / cell_m), bucket])
+        self.order, self.starts, self.counts = _groups(key)
+        self.centres, self.radii = _bounding_spheres(points[self.order], self.starts, self.counts)
+        self.normal, self.sin_spread, self.cos_spread = _normal_cones(
+            normals[self.order], self.starts, self.counts
+        )
+        cell_bucket = bucket[self.order][self.starts]
+        block_key = np.hstack([np.floor(self.centres / (cell_m * self.BLOCK_CELLS)), cell_bucket])
+        self.block_order, self.block_starts, self.block_counts = _groups(block_key)
+        bo = self.block_order
+        self.block_centres, self.block_radii = _bounding_spheres(
+            self.centres[bo], self.block_starts, self.block_counts, self.radii[bo]
+        )
+        spread = np.arctan2(self.sin_spread[bo], self.cos_spread[bo])
+        self.block_normal, self.block_sin, self.block_cos = _normal_cones(
+            self.normal[bo], self.block_starts, self.block_counts, spread
+        )
+
+    def __len__(self) -> int:
+        return len(self.block_counts)
+
+    def candidates(
+        self, guns: np.ndarray, axes: np.ndarray, tan_half: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(sample j, point i) for the points of every cell whose bounding sphere meets the
+        cone of sample j (apex at the gun, around its axis, half-angle atan ``tan_half``) and
+        may hold a normal facing the gun."""
+        cos_t, sin_t = 1.0 / np.hypot(1.0, tan_half), tan_half / np.hypot(1.0, tan_half)
+        v = self.block_centres[None, :, :] - guns[:, None, :]  # (G, B, 3)
+        r = self.block_radii[None, :]
+        hit = _meets_cone(v, axes[:, None, :], r, cos_t, sin_t) & _may_face(
+            v, r, self.block_normal[None], self.block_sin[None], self.block_cos[None]
+        )
+        j, b = np.nonzero(hit)
+        j, pos = _expand(j, self.block_starts[b], self.block_counts[b])
+        cell = self.block_order[pos]
+        v, r = self.centres[cell] - guns[j], self.radii[cell]
+        keep = _meets_cone(v, axes[j], r, cos_t, sin_t) & _may_face(
+            v, r, self.normal[cell], self.sin_spread[cell], self.cos_spread[cell]
+        )
+        j, cell = j[keep], cell[keep]
+        j, pos = _expand(j, self.starts[cell], self.counts[cell])
+        return j, self.order[pos]
+
+    def reached(self, guns: np.ndarray, axes: np.ndarray, tan_half: float) -> np.ndarray:
+        """Indices of the points some sample may paint (sorted, unique)."""
+        if len(guns) == 0:
+            return np.zeros(0, dtype=np.int64)
+        step = max(1, _CONE_TESTS_PER_CHUNK // len(self))
+        found = [
+            self.candidates(guns[s : s + step], axes[s : s + step], tan_half)[1]
+            for s in range(0, len(guns), step)
+        ]
+        return np.unique(np.concatenate(found))
+
+
+def _normal_cones(normals, starts, counts, spread=None):
+    """Per group of consecutive unit ``normals`` (with angular ``spread`` each, radians): the
+    mean direction and sin, cos of the largest angle from it (a full sphere when the group's
+    normals do not fit a cone, or are zero)."""
+    total = np.add.reduceat(normals, starts, axis=0)
+    norm = np.linalg.norm(total, axis=1, keepdims=True)
+    mean = np.where(norm > 1e-9, total / np.maximum(norm, 1e-300), 0.0)
+    cos = np.clip(np.einsum("ij,ij->i", normals, np.repeat(mean, counts, axis=0)), -1.0, 1.0)
+    angle = np.arccos(cos) + (0.0 if spread is None else spread)
+    widest = np.maximum.reduceat(angle, starts) + 1e-6
+    widest = np.where((norm[:, 0] > 1e-9) & (widest < np.pi / 2), widest, np.pi / 2)
+    return mean, np.sin(widest), np.cos(widest)
+
+
+def _may_face(v, radii, normal, sin_spread, cos_spread) -> np.ndarray:
+    """Whether some point of the spheres (centre offset ``v`` from the gun) with a normal in
+    the cone (``normal``, spread) can face the gun: the angle between the normal and the way
+    to the gun is below 90 deg plus the spread plus the angle the sphere subtends. A spread
+    of 90 deg or more (a mixed cell) always passes."""
+    dist = np.sqrt(np.einsum("...k,...k->...", v, v))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sin_d = np.minimum(radii / dist, 1.0)
+    cos_d = np.sqrt(1.0 - sin_d**2)
+    limit = sin_spread * cos_d + cos_spread * sin_d  # sin(spread + subtended)
+    facing = -np.einsum("...k,...k->...", v, normal)  # n · (gun - centre)
+    return (dist <= radii) | (cos_spread <= 1e-6) | (facing > -dist * limit)
+
+
+def _groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows grouped by equal integer key: (order, group starts in it, group sizes)."""
+    _, group, counts = np.unique(
+        keys.astype(np.int64), axis=0, return_inverse=True, return_counts=True
+    )
+    order = np.argsort(group.ravel(), kind="stable")
+    return order, np.concatenate([[0], np.cumsum(counts)[:-1]]), counts
+
+
+def _bounding_spheres(points, starts, counts, point_radii=None):
+    """Centre (box centre) and radius of each group of consecutive ``points`` (or spheres)."""
+    centres = 0.5 * (
+        np.minimum.reduceat(points, starts, axis=0) + np.maximum.reduceat(points, starts, axis=0)
+    )
+    spread = np.linalg.norm(points - np.repeat(centres, counts, axis=0), axis=1)
+    if point_radii is not None:
+        spread = spread + point_radii
+    return centres, np.maximum.reduceat(spread, starts) + 1e-9
+
+
+def _meets_cone(v, axes, radii, cos_t: float, sin_t: float) -> np.ndarray:
+    """Whether spheres (centre offset ``v`` from the apex) meet the cone around ``axes``:
+    the angle off the axis is at most the half-angle plus the angle the sphere subtends."""
+    dist = np.sqrt(np.einsum("...k,...k->...", v, v))
+    axial = np.einsum("...k,...k->...", v, axes)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sin_d = np.minimum(radii / dist, 1.0)
+    limit = cos_t * np.sqrt(1.0 - sin_d**2) - sin_t * sin_d  # cos(half-angle + subtended)
+    return (dist <= radii) | (axial >= dist * limit)
+
+
+def _expand(owner: np.ndarray, starts: np.ndarray, counts: np.ndarray):
+    """For each (owner, start, count) the owner repeated and positions start .. start+count-1."""
+    total = int(counts.sum())
+    offset = np.repeat(starts - (np.cumsum(counts) - counts), counts)
+    return np.repeat(owner, counts), offset + np.arange(total)
 
 
 def _visible(ray, points, normals, guns, i, j, stride) -> np.ndarray:
