@@ -435,7 +435,6 @@ def test_udp_multicast_is_refused_in_one_line(tmp_path, cli, where):
 def test_udp_multicast_with_allow_off_host_is_a_cross_for_a_real_cell(tmp_path, cli):
     """Allowed for a simulation spread over machines of a test network, never a real cell's
     bus: ✗ at check, and the drives are not asked over it (nothing sent)."""
-    from drivers.virtual_cell.options import virtual_hardware
     from stack.cli.plan import load_cell
 
     config = write_config(tmp_path)
@@ -444,7 +443,7 @@ def test_udp_multicast_with_allow_off_host_is_a_cross_for_a_real_cell(tmp_path, 
            "allow_off_host": True}  # fmt: skip
     data["virtual_cell"]["replaces"]["arm"]["bus"] = bus
     config.write_text(yaml.safe_dump(data, sort_keys=False))
-    arm = virtual_hardware(load_cell(config)[0])["arm"].options
+    arm = load_cell(config).virtual_hardware().arm
     assert arm.bus.allow_off_host and "allow_off_host" not in arm.bus.can_kwargs()
 
     data["hardware"]["arm"]["bus"] = bus

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 
-from stack.config import PathsConfig, parse_config
 from stack.deposition import ParabolicModel, optimise_overlap
 from stack.errors import ConfigError
 from stack.jobs.paths import load_strokes, plan_paths
+from stack.scenario import PathsScenario, parse_scenario
 from stack.surface.raster import RasterOptions, raster_patch
 from stack.surface.segmentation import segment
 from stack.surface.workpiece import load_workpiece
@@ -61,7 +62,7 @@ def test_plate_raster_geometry(plate_patches):
 
 
 def test_configured_direction_and_standoff(plate_patches):
-    options = RasterOptions(direction=(0.0, 1.0, 0.0), standoff_m=0.15)
+    options = RasterOptions(direction=(0.0, 1.0, 0.0), standoff_mm=150)
     raster = raster_patch(plate_patches, 0, OPT.spacing_m, OPT.speed_m_s, MODEL, options)
     assert abs(raster.direction[1]) == pytest.approx(1.0)
     assert len(raster.strokes) == int(np.ceil(1.0 / OPT.spacing_m)) + 1
@@ -69,16 +70,26 @@ def test_configured_direction_and_standoff(plate_patches):
     assert np.allclose(np.linalg.norm(s.points - s.surface_points, axis=1), 0.15)
 
 
-def test_bad_raster_options():
-    with pytest.raises(ConfigError, match="step_m"):
-        RasterOptions(step_m=0)
-    with pytest.raises(ConfigError, match="direction"):
-        RasterOptions(direction=(0.0, 0.0, 0.0))
-    with pytest.raises(ConfigError) as exc:  # step_mm: 1e-6 planned 1e9 poses a stroke
-        RasterOptions(step_m=1e-9)
-    assert str(exc.value) == "raster step_m must be >= 0.0001 m (0.1 mm), got 1e-09 m (1e-06 mm)"
-    with pytest.raises(ConfigError, match=r"angle_step_deg must be >= 0.1, got 1e-09"):
-        RasterOptions(angle_step_deg=1e-9)
+@pytest.mark.parametrize(
+    "raster, message",
+    [
+        ({"step_mm": 0}, "raster.step_mm: Input should be greater than or equal to 0.1"),
+        (
+            {"direction": [0, 0, 0]},
+            "raster.direction: must be a non-zero 3-vector, got [0.0, 0.0, 0.0]",
+        ),
+        # step_mm: 1e-6 planned 1e9 poses a stroke
+        ({"step_mm": 1e-6}, "raster.step_mm: Input should be greater than or equal to 0.1"),
+        (
+            {"angle_step_deg": 1e-9},
+            "raster.angle_step_deg: Input should be greater than or equal to 0.1",
+        ),
+    ],
+)
+def test_bad_raster_options(raster, message):
+    with pytest.raises(ConfigError) as exc:
+        parse_scenario({"raster": raster}, "cell.yaml", model=PathsScenario)
+    assert str(exc.value) == f"cell.yaml: {message}"
 
 
 def test_pose_count_is_capped_before_allocating(plate_patches):
@@ -89,14 +100,14 @@ def test_pose_count_is_capped_before_allocating(plate_patches):
         )
     assert str(exc.value) == (
         "patch 0: about 1.32e+03 gun poses (10 strokes 73 mm apart, 1.28 m long including lead, "
-        "at a 10 mm step) exceed the limit of 1,000 (RasterOptions.max_poses); check "
+        "at a 10 mm step) exceed the limit of 1,000 (raster.max_poses); check "
         "raster.step_mm and raster.lead_mm, the spray radius (it sets the spacing) and the "
         "part's units"
     )
     # a lead typed in µm: 10 m each side, 20 m a stroke, at the default cap
     with pytest.raises(ConfigError, match=r"about 2.04e\+07 gun poses .* limit of 2,000,000"):
         raster_patch(
-            plate_patches, 0, OPT.spacing_m, OPT.speed_m_s, MODEL, RasterOptions(lead_m=1e4)
+            plate_patches, 0, OPT.spacing_m, OPT.speed_m_s, MODEL, RasterOptions(lead_mm=1e7)
         )
     # a spacing off by orders of magnitude is refused before its strokes are laid
     with pytest.raises(ConfigError, match=r"about 7.74e\+10 gun poses \(600000002 strokes"):
@@ -141,7 +152,7 @@ def test_hood_strokes_are_evenly_spaced_on_the_surface():
 
 @pytest.fixture(scope="module")
 def hood_result():
-    return plan_paths(PathsConfig(), part="demo:hood")
+    return plan_paths(PathsScenario(), part="demo:hood")
 
 
 def test_hood_coating_target(hood_result):
@@ -154,7 +165,7 @@ def test_hood_coating_target(hood_result):
 
 @pytest.fixture(scope="module")
 def compound_result():
-    return plan_paths(PathsConfig(), part="demo:compound")
+    return plan_paths(PathsScenario(), part="demo:compound")
 
 
 def test_compound_five_patches_and_seam_tuning(compound_result):
@@ -261,6 +272,42 @@ def test_cli_bad_config(tmp_path):
 
 def test_config_validation_messages():
     with pytest.raises(ConfigError, match="paint.model"):
-        parse_config({"paint": {"model": "airless"}}, PathsConfig)
-    cfg = parse_config({"workpiece": {"spray_side": [0, 0, 1]}}, PathsConfig)
+        parse_scenario({"paint": {"model": "airless"}}, model=PathsScenario)
+    cfg = parse_scenario({"workpiece": {"spray_side": [0, 0, 1]}}, model=PathsScenario)
     assert cfg.workpiece.spray_side == [(0.0, 0.0, 1.0)]
+
+
+def test_cli_inch_stl_without_flags_states_units_and_sides(tmp_path):
+    """Issue 21: a 5 x 2.5 x 1.4 in block written without units plans as inches, and the
+    text output names the units (with those ruled out) and the sides in one line each."""
+    from stack.surface.corpus import write_corpus
+
+    (part,) = write_corpus(tmp_path, ("inch_block",))
+    res = run_cli(part.path, "--out", str(tmp_path / "o"))
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    (units,) = [line for line in lines if "(guessed" in line]  # once: not again as a note
+    (sides,) = [line for line in lines if line.startswith("spray sides ")]
+    assert units.startswith("units         in (guessed: the part is 127 mm across; ruled out")
+    assert "m (5 m: larger than the 2.5 m workspace)" in units
+    assert sides.split(None, 2)[2].startswith("+z 0.005161 m^2 (chosen: the part's large faces")
+    coating = json.loads((tmp_path / "o" / "coating.json").read_text())
+    assert coating["units"] == "in"
+    assert [s["label"] for s in coating["spray_sides"]] == ["+z"]
+    # the pocket floor (an island below the minimum patch area) is left unpainted
+    assert coating["spray_sides"][0]["area_m2"] == pytest.approx(
+        0.127 * 0.0635 - 0.0762 * 0.0381, abs=1e-6
+    )
+    assert coating["area"]["in_tolerance_area_fraction"] >= 0.95
+
+
+def test_cli_refuses_a_file_whose_size_does_not_tell_its_units(tmp_path):
+    path = tmp_path / "ambiguous.stl"
+    # 100 mm is not larger than the 120 mm spot, 2.54 m (in) and 100 m exceed the workspace
+    trimesh.creation.box((100.0, 40.0, 10.0)).export(path)
+    res = run_cli(str(path), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2
+    assert res.stderr.strip().count("\n") == 0
+    assert "the file has no units and its size does not tell them" in res.stderr
+    assert "pass --units (workpiece.units)" in res.stderr
+    assert not (tmp_path / "o").exists()

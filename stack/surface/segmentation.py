@@ -3,7 +3,8 @@
 Algorithm (all on the paintable faces):
 
 1. Smooth regions: connected components of the face graph after cutting sharp edges
-   (dihedral angle > ``sharp_edge_deg``), via ``mesh.face_adjacency_angles`` and scipy.
+   (dihedral angle > ``sharp_edge_deg``) and the edges between faces of different spray
+   sides (each face belongs to the side it faces most: no patch spans two views).
 2. A smooth region whose normals all lie within ``max_normal_deviation_deg`` of its
    area-weighted mean normal is one patch. Otherwise it is split by region growing: from a
    seed (the face closest to the remaining faces' mean normal) grow best-first across smooth
@@ -11,9 +12,11 @@ Algorithm (all on the paintable faces):
    area-weighted patch normal.
 3. Slivers (area < ``min_patch_area_m2``) are merged, smallest first, into the adjacent patch
    with the most similar mean normal; a sliver with no painted neighbour (an island, e.g. a
-   pocket floor between unpainted walls) is left unpainted and reported in ``notes``.
-   When no patch reaches the minimum (a small part: every face smaller than the spray spot)
-   the part is painted by whole-part passes: one patch per spray side ("view"), noted.
+   pocket floor between unpainted walls) is left unpainted and reported in ``notes``, unless
+   its spray side has no big patch at all (a block's flank seen from the side): then that
+   side's islands form one patch. When no patch reaches the minimum (a small part: every
+   face smaller than the spray spot) the part is painted by whole-part passes: one patch per
+   spray side ("view"), noted.
 4. Overrides: ``labels`` (per-face patch ids, -1 = not painted) replace 1-3; ``target_count``
    merges the most similar adjacent pair (the pair whose union has the smallest worst-face
    deviation from its mean normal) until the count is reached; when there are too few
@@ -34,33 +37,8 @@ import trimesh
 from scipy.sparse.csgraph import connected_components
 
 from stack.errors import ConfigError
-from stack.surface.workpiece import Workpiece, angle_weighted_vertex_normals
-
-
-@dataclass(frozen=True)
-class SegmentationOptions:
-    """Thresholds for :func:`segment` (angles in degrees, areas in m^2)."""
-
-    max_normal_deviation_deg: float = 45.0
-    sharp_edge_deg: float = 30.0
-    min_patch_area_m2: float = 0.005
-    #: a patch narrower than this (mean width 2 area / perimeter) between others is merged
-    #: into its most similar neighbour when the union stays within the normal deviation;
-    #: None = off. The planner passes the spray width: a strip narrower than the spot cannot
-    #: carry a raster of its own and starves or floods between its neighbours'.
-    min_patch_width_m: float | None = None
-
-    def __post_init__(self):
-        if not 0 < self.max_normal_deviation_deg <= 180:
-            raise ConfigError(
-                f"max_normal_deviation_deg must be in (0, 180], got {self.max_normal_deviation_deg}"
-            )
-        if not 0 < self.sharp_edge_deg <= 180:
-            raise ConfigError(f"sharp_edge_deg must be in (0, 180], got {self.sharp_edge_deg}")
-        if not self.min_patch_area_m2 >= 0:
-            raise ConfigError(f"min_patch_area_m2 must be >= 0, got {self.min_patch_area_m2}")
-        if self.min_patch_width_m is not None and not self.min_patch_width_m >= 0:
-            raise ConfigError(f"min_patch_width_m must be >= 0, got {self.min_patch_width_m}")
+from stack.surface.options import SegmentationOptions
+from stack.surface.workpiece import Workpiece, angle_weighted_vertex_normals, side_label
 
 
 @dataclass(frozen=True)
@@ -188,8 +166,13 @@ def segment(
     labels=None,
     target_count: int | None = None,
 ) -> Patches:
-    """Split ``workpiece``'s paintable faces into patches (see the module docstring)."""
-    options = options or SegmentationOptions()
+    """Split ``workpiece``'s paintable faces into patches (see the module docstring).
+
+    ``labels`` / ``target_count`` override the options' own; without options no narrow
+    strips are merged (the planner passes ``segmentation:`` resolved by ``for_spray``)."""
+    options = options or SegmentationOptions(min_patch_width_mm=None)
+    labels = options.labels if labels is None else labels
+    target_count = options.target_count if target_count is None else target_count
     mesh = workpiece.mesh
     n_faces = len(mesh.faces)
     notes: list[str] = []
@@ -231,6 +214,10 @@ class _FaceGraph:
         self.areas = mesh.area_faces
         pairs = mesh.face_adjacency
         keep = self.paint[pairs[:, 0]] & self.paint[pairs[:, 1]]
+        # each spray side gets its own patches: no patch spans two views
+        self.sides = wp.spray_side
+        self.side = np.argmax(wp.face_normals @ wp.spray_side.T, axis=1)
+        keep &= self.side[pairs[:, 0]] == self.side[pairs[:, 1]]
         self.pairs = pairs[keep]
         n_a, n_b = wp.face_normals[self.pairs[:, 0]], wp.face_normals[self.pairs[:, 1]]
         self.angles = np.arccos(np.clip(np.einsum("ij,ij->i", n_a, n_b), -1.0, 1.0))
@@ -383,6 +370,7 @@ def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
         if not merged:
             islands = [p for p in small if not (pairs == p).any()]
             big = np.flatnonzero(area >= min_area)
+            islands = _view_of_islands(g, face_patch, islands, big, notes)
             if islands and len(big) and notes is not None:
                 notes.append(
                     f"{len(islands)} isolated sliver(s) below {min_area:g} m^2 left unpainted "
@@ -394,6 +382,28 @@ def _merge_slivers(g, face_patch, min_area, notes=None) -> np.ndarray:
                 face_patch[:] = -1
             return _compact(face_patch)
         face_patch = _compact(face_patch)
+
+
+def _view_of_islands(g, face_patch, islands, big, notes) -> list[int]:
+    """Islands of a spray side that has no big patch become one patch for that side (a
+    block's 35 mm high flank seen from the side): a view is never left out for being made of
+    small faces. Returns the islands still isolated."""
+    if not len(big):
+        return islands
+    patch_side = np.full(int(face_patch.max()) + 1, -1)
+    painted = face_patch >= 0
+    patch_side[face_patch[painted]] = g.side[painted]
+    sides_with_big = set(patch_side[big].tolist())
+    for side in sorted(set(patch_side[islands].tolist()) - sides_with_big):
+        members = [p for p in islands if patch_side[p] == side]
+        face_patch[np.isin(face_patch, members)] = members[0]
+        if notes is not None:
+            area = float(g.areas[face_patch == members[0]].sum())
+            notes.append(
+                f"spray side {side_label(g.sides[side])} has only faces below the minimum patch "
+                f"area: painted as one patch ({area:.3g} m^2)"
+            )
+    return [p for p in islands if patch_side[p] in sides_with_big]
 
 
 def _merge_narrow(g: _FaceGraph, opt: SegmentationOptions, face_patch, notes) -> np.ndarray:
@@ -454,9 +464,7 @@ def _reach_count(g, opt, face_patch, target, notes) -> np.ndarray:
     dev = opt.max_normal_deviation_deg
     while face_patch.max() + 1 < target and dev > 5.0:
         dev *= 0.75
-        tighter = SegmentationOptions(
-            dev, opt.sharp_edge_deg, opt.min_patch_area_m2, opt.min_patch_width_m
-        )
+        tighter = opt.model_copy(update={"max_normal_deviation_deg": dev})
         face_patch = _grow_and_merge(g, tighter)
     have = int(face_patch.max()) + 1
     if have < target:
