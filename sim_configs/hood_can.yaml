@@ -1,9 +1,10 @@
 # Demo cell on CAN: the car hood painted by paint6 whose six axes are CiA 402 servo drives
 # (cyclic synchronous position, 4 ms) on a CAN bus. Here the bus is python-can's in-process
-# `virtual` bus and the drives are simulated CiA 402 slaves moving the Drake-simulated arm;
-# the spray valve and the cell I/O are the Drake cell's. On a real cell change `bus` (e.g.
-# {interface: socketcan, channel: can0, bitrate: 1000000}), delete `simulate` and set the
-# joints' scaling to the real drives' (docs/can.md).
+# `virtual` bus and the drives on it are simulated CiA 402 drives (`simulated:`, the
+# drivers/sim_cia402 plugin) moving the Drake-simulated arm; the spray valve and the cell I/O
+# are the Drake cell's. On a real cell change `bus` (e.g. {interface: socketcan, channel:
+# can0, bitrate: 1000000}), delete `simulated:` and set the joints' scaling to the real
+# drives' (docs/can.md).
 cell: {name: demo-hood-cell}
 workpiece:
   mesh: demo:hood
@@ -34,6 +35,9 @@ hardware:
       joint_6: {node_id: 6, counts_per_rev: 1048576, gear_ratio: 50, sign: 1, zero_counts: 0}
     velocity_feedforward: true
     heartbeat_ms: 100
-    simulate: {motion: plant}
   valve: &sim {driver: drake-sim, meshcat: true}
   io: *sim
+# the devices `spraystack run` simulates on those transports: the arm's drives, moving the
+# drake-sim plant of the valve / I/O driver
+simulated:
+  arm: {motion: plant}

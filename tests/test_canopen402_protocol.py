@@ -1,7 +1,8 @@
-"""CiA 402 over CAN, protocol level: the state machine table, bus load, the master against
-the simulated drives on python-can's in-process virtual bus (and in a second process over
-the loopback bus), the bus trace decoded frame by frame, every injected fault as the master
-sees it, and every refusal before anything moves."""
+"""CiA 402 over CAN, protocol level: the master's state machine on canopen's tables, bus load,
+the master against the simulated drives (drivers.sim_cia402) on python-can's in-process
+virtual bus (and in a second process over the loopback bus), the bus trace decoded frame by
+frame, every staged fault as the master sees it, every refusal before anything moves, and
+where the end of a program leaves the drives."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import itertools
 import json
 import math
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -18,22 +20,16 @@ import can
 import numpy as np
 import pytest
 
-from drivers.canopen402 import faults as f
 from drivers.canopen402.busload import cyclic_load, frame_bits
 from drivers.canopen402.master import Cia402Master, JointDrive, MasterSettings, Refused
 from drivers.canopen402.objects import emcy_text, sdo_abort_text
-from drivers.canopen402.simdrive import FollowerAxis, SimulatedDrive, SimulatedDrives
-from drivers.canopen402.statemachine import (
-    STATUS_PATTERN,
-    TRANSITIONS,
-    Command,
-    State,
-    command_of,
-    find_transition,
-    next_controlword,
-    state_of,
-)
+from drivers.canopen402.statemachine import State, next_controlword, state_of
 from drivers.canopen402.trace import BusTrace
+from drivers.sim_cia402.axes import JointScale
+from drivers.sim_cia402.cia402 import PowerState
+from drivers.sim_cia402.device import SimulatedDrives
+from drivers.sim_cia402.options import SimCia402Options
+from stack.hal.faults import FaultSpec
 
 P = 0.004
 _channels = itertools.count()
@@ -46,22 +42,24 @@ def _joint(n: int) -> JointDrive:
 
 
 class Rig:
-    """Master + simulated drives on one virtual channel, pumped in simulated time."""
+    """Master + simulated drives on one virtual channel; the drives answer every frame as it
+    is sent and are stepped after each cycle, on the run's clock (a lock-step host)."""
 
-    def __init__(self, n=6, faults=(), ff=True, drive_kw=None, joints=None, **settings):
+    def __init__(self, n=6, faults=(), ff=True, settings=None, joints=None, **master):
         channel = f"proto{next(_channels)}"
         self.joints = joints or [_joint(k) for k in range(1, n + 1)]
-        drive_kw = drive_kw or {}
-        axes = {j.node_id: FollowerAxis(j.to_counts(0.1 * j.node_id)) for j in self.joints}
-        drives = [
-            SimulatedDrive(j.node_id, axes[j.node_id], **drive_kw.get(j.node_id, {}))
+        scales = [
+            JointScale(j.name, j.node_id, j.counts_per_rev, j.gear_ratio, j.sign, j.zero_counts)
             for j in self.joints
-            if drive_kw.get(j.node_id) != "missing"
         ]
-        self.drives = SimulatedDrives(can.Bus(interface="virtual", channel=channel), drives, faults)
-        self.drives.start_thread(lambda: 0.0)
-        self.trace = BusTrace("can0", 1_000_000, simulated_time=True)
-        s = MasterSettings(period_s=P, bitrate=1_000_000, velocity_feedforward=ff, **settings)
+        opts = SimCia402Options(motion="follower", faults=list(faults), **(settings or {}))
+        self.drives = SimulatedDrives(
+            {"interface": "virtual", "channel": channel}, scales, opts, clock="external",
+            initial_q=[0.1 * j.node_id for j in self.joints],
+        )  # fmt: skip
+        self.drives.start()
+        self.trace = BusTrace("can0", 1_000_000, lock_step=True)
+        s = MasterSettings(period_s=P, bitrate=1_000_000, velocity_feedforward=ff, **master)
         self.master = Cia402Master(
             can.Bus(interface="virtual", channel=channel), self.joints, s, self.trace
         )
@@ -70,7 +68,6 @@ class Rig:
     def start(self):
         self.master.configure()
         self.master.prepare()
-        self.drives.stop_thread()
         self.master.start_cyclic(0.0)
         self.q0 = self.master.positions()
 
@@ -81,8 +78,7 @@ class Rig:
         cmd = m.positions() if q is None else q
         m.write(t, cmd, v)
         m.sync(t)
-        self.drives.pump(t)
-        m.pump(t)  # simulated time: the answers to this SYNC are decoded in this cycle
+        self.drives.step(t)
         self.k += 1
 
     def enable(self, cycles=10):
@@ -112,37 +108,40 @@ def rig_factory():
         rig.close()
 
 
-# ---------------------------------------------------------------- state machine table
-def test_state_machine_table_covers_the_standard():
-    numbers = {t.number for t in TRANSITIONS}
-    assert numbers == set(range(17))
-    reached = {t.target for t in TRANSITIONS}
-    assert reached == set(State) - {State.START}
-    for state, (pattern, _mask) in STATUS_PATTERN.items():
-        assert state_of(pattern | 0x0210) is state  # + voltage enabled / remote bits
-    assert command_of(0x06) is Command.SHUTDOWN
-    assert command_of(0x07) is Command.SWITCH_ON
-    assert command_of(0x0F) is Command.ENABLE_OPERATION
-    assert command_of(0x02) is Command.QUICK_STOP
-    assert command_of(0x00) is Command.DISABLE_VOLTAGE
-    assert find_transition(State.OPERATION_ENABLED, Command.QUICK_STOP).number == 11
-    assert find_transition(State.FAULT, Command.FAULT_RESET).number == 15
+# ---------------------------------------------------------------- the master's state machine
+def test_statuswords_and_controlwords_on_canopens_tables():
+    for word, state in [
+        (0x0250, State.SWITCH_ON_DISABLED), (0x0231, State.READY_TO_SWITCH_ON),
+        (0x0233, State.SWITCHED_ON), (0x1637, State.OPERATION_ENABLED),
+        (0x0217, State.QUICK_STOP_ACTIVE), (0x021F, State.FAULT_REACTION_ACTIVE),
+        (0x0218, State.FAULT), (0x0200, State.NOT_READY_TO_SWITCH_ON),
+    ]:  # fmt: skip
+        assert state_of(word) is state, hex(word)
+    up = State.OPERATION_ENABLED
+    assert next_controlword(State.SWITCH_ON_DISABLED, up, 0) == 0x06  # 2
+    assert next_controlword(State.READY_TO_SWITCH_ON, up, 0) == 0x07  # 3
+    assert next_controlword(State.SWITCHED_ON, up, 0) == 0x0F  # 4
+    assert next_controlword(State.OPERATION_ENABLED, State.SWITCHED_ON, 0x0F) == 0x07  # 5
     # the master never enables without being asked; a fault resets only on the way up
     assert next_controlword(State.SWITCHED_ON, State.SWITCHED_ON, 0x07) == 0x07
     assert next_controlword(State.FAULT, State.SWITCHED_ON, 0) == 0x00
-    assert next_controlword(State.FAULT, State.OPERATION_ENABLED, 0) == 0x80
-    assert next_controlword(State.FAULT, State.OPERATION_ENABLED, 0x80) == 0x00
-    assert next_controlword(State.OPERATION_ENABLED, State.SWITCH_ON_DISABLED, 0x0F) == 0x02
+    assert next_controlword(State.FAULT, up, 0) == 0x80
+    assert next_controlword(State.FAULT, up, 0x80) == 0x00
+    off = State.SWITCH_ON_DISABLED
+    assert next_controlword(State.OPERATION_ENABLED, off, 0x0F) == 0x02  # 11
+    assert next_controlword(State.QUICK_STOP_ACTIVE, off, 0x02) == 0x02  # the ramp ends: 12
+    assert next_controlword(State.SWITCHED_ON, off, 0x07) == 0x00  # 10
+    assert next_controlword(State.QUICK_STOP_ACTIVE, up, 0x02) == 0x00  # out, then up again
 
 
 def test_texts_name_the_meaning():
     assert emcy_text(0x8611) == "following error"
     assert emcy_text(0x7121) == "motor blocked"
     assert emcy_text(0x3210) == "DC link over-voltage"
-    assert emcy_text(0xFF42) == "manufacturer specific"
+    assert emcy_text(0xFF42) == "device specific error"  # canopen's class names
     assert emcy_text(0x2399) == "current error"
-    assert "does not exist" in sdo_abort_text(0x06020000)
-    assert "value range" in sdo_abort_text(0x06090030)
+    assert sdo_abort_text(0x06020000) == "Object does not exist"  # canopen's texts
+    assert sdo_abort_text(0x06090030) == "Value range of parameter exceeded"
 
 
 # ---------------------------------------------------------------- bus load
@@ -186,6 +185,7 @@ def test_trace_shows_configuration_state_machine_and_one_frame_per_node_per_sync
     for _ in range(10):
         rig.cycle()
     assert not rig.master.enabled() and rig.master.fault() is None
+    rig.master.pump(rig.k * P)  # the last SYNC's answers (the next read would decode them)
     path = rig.trace.write(tmp_path / "bus_trace.log")
     frames = _decode(can.LogReader(str(path)))
     assert len(frames) == len(rig.trace)
@@ -219,6 +219,10 @@ def test_trace_shows_configuration_state_machine_and_one_frame_per_node_per_sync
         assert w[(0x1801, 2)][-1] == 1 and w[(0x1800, 2)][-1] == 1  # on every SYNC
         # state machine by SDO in prepare: shutdown, switch on
         assert w[(0x6040, 0)][-2:] == [0x06, 0x07]
+    # NMT start comes with activate (prepare), after every SDO of configure
+    starts = [i for i, (_, cid, d, _) in enumerate(tx) if cid == 0 and d[0] == 0x01]
+    mappings = [i for i, (_, cid, d, _) in enumerate(tx) if cid == 0x601 and d[1:3] == b"\x01\x18"]
+    assert min(starts) > max(mappings)
 
     # cyclic: controlword sequence per node in the RPDOs, statusword answers in the TPDOs
     syncs = [t for t, cid, _, rx in frames if cid == 0x80 and not rx]
@@ -257,19 +261,28 @@ def test_trace_shows_configuration_state_machine_and_one_frame_per_node_per_sync
 
 # ---------------------------------------------------------------- faults seen by the master
 FAULTS = {
-    "drive_fault": (f.DriveFault(3, 0.2, 0x7121), r"joint_3 \(node 3\): EMCY 0x7121 motor blocked"),
-    "heartbeat": (f.HeartbeatStop(2, 0.2), r"joint_2 \(node 2\): no heartbeat for 0\.1\d\d s"),
-    "silent": (f.NodeSilent(4, 0.2), r"joint_4 \(node 4\): no TPDO for 2 SYNCs"),
-    "tpdo_drop": (f.TpdoDrop(5, 0.2, None), r"joint_5 \(node 5\): no TPDO for 2 SYNCs"),
-    "tpdo_late": (f.TpdoLate(6, 0.2, 3), r"joint_6 \(node 6\): no TPDO for 2 SYNCs"),
-    "reboot": (f.NodeReboot(1, 0.2), r"joint_1 \(node 1\): drive rebooted"),
+    "drive_fault": (
+        {"kind": "drive_fault", "joint": "joint_3", "emcy_code": 0x7121},
+        r"joint_3 \(node 3\): EMCY 0x7121 motor blocked",
+    ),
+    "heartbeat": (
+        {"kind": "heartbeat_loss", "joint": "joint_2"},
+        r"joint_2 \(node 2\): no heartbeat for 0\.1\d\d s",
+    ),
+    "silent": ({"kind": "drive_silent", "joint": "joint_4"}, r"joint_4 \(node 4\): no TPDO for 2 SYNCs"),
+    "tpdo_drop": ({"kind": "tpdo_drop", "joint": "joint_5"}, r"joint_5 \(node 5\): no TPDO for 2 SYNCs"),
+    "tpdo_late": (
+        {"kind": "tpdo_late", "joint": "joint_6", "delay_cycles": 3},
+        r"joint_6 \(node 6\): no TPDO for 2 SYNCs",
+    ),
+    "reboot": ({"kind": "drive_reboot", "joint": "joint_1"}, r"joint_1 \(node 1\): drive rebooted"),
 }
 
 
 @pytest.mark.parametrize("name", FAULTS)
 def test_injected_fault_becomes_a_joint_fault(rig_factory, name):
     fault, pattern = FAULTS[name]
-    rig = rig_factory(n=6, faults=[fault])
+    rig = rig_factory(n=6, faults=[FaultSpec(**fault, at_s=0.2)])
     rig.start()
     rig.enable()
     for _ in range(150):
@@ -277,12 +290,12 @@ def test_injected_fault_becomes_a_joint_fault(rig_factory, name):
         if rig.master.fault():
             break
     assert rig.master.fault() is not None, name
-    assert __import__("re").search(pattern, rig.master.fault()), rig.master.fault()
+    assert re.search(pattern, rig.master.fault()), rig.master.fault()
     assert rig.k * P < 0.2 + 0.25  # found within a few cycles (heartbeat: 1.5 x 100 ms)
 
 
 def test_one_dropped_tpdo_is_tolerated(rig_factory):
-    rig = rig_factory(n=2, faults=[f.TpdoDrop(1, 0.1, 1)])
+    rig = rig_factory(n=2, faults=[FaultSpec(kind="tpdo_drop", joint="joint_1", at_s=0.1, count=1)])
     rig.start()
     rig.enable()
     for _ in range(60):
@@ -299,8 +312,8 @@ def test_following_error_faults_the_drive_with_emcy(rig_factory):
     for _ in range(20):
         rig.cycle(jump)
     assert "EMCY 0x8611 following error" in rig.master.fault()
-    assert rig.drives.drives[1].state is State.FAULT
-    assert rig.drives.drives[2].state is State.OPERATION_ENABLED
+    assert rig.drives.drives[1].state is PowerState.FAULT
+    assert rig.drives.drives[2].state is PowerState.OPERATION_ENABLED
 
 
 def test_software_limit_clamps_the_demand(rig_factory):
@@ -317,16 +330,18 @@ def test_software_limit_clamps_the_demand(rig_factory):
 
 
 def test_fault_reset_walks_back_to_enabled(rig_factory):
-    rig = rig_factory(n=1, faults=[f.DriveFault(1, 0.05, 0x4310)])
+    fault = FaultSpec(kind="drive_fault", joint="joint_1", at_s=0.05, emcy_code=0x4310)
+    rig = rig_factory(n=1, faults=[fault])
     rig.start()
     rig.enable()
     for _ in range(30):
         rig.cycle(rig.q0)
     assert "0x4310 drive over-temperature" in rig.master.fault()
+    rig.master.pump(rig.k * P)  # the last SYNC's answers first (still FAULT)
     rig.master.clear_faults()
     rig.enable(cycles=20)
-    states = [e for _, e in rig.drives.drives[1].events if e[:2].strip(":").isdigit()]
-    assert [s.split(":")[0] for s in states][-6:] == ["13", "14", "15", "2", "3", "4"]
+    numbers = [n for _, n, _ in rig.drives.drives[1].transitions]
+    assert numbers[-7:] == [13, 14, 15, 2, 3, 4] or numbers[-6:] == [13, 14, 15, 2, 3, 4]
 
 
 def test_bus_write_error_is_a_failed_write_not_an_exception(rig_factory):
@@ -347,31 +362,31 @@ def test_sync_loss_watchdog_stops_the_drive(rig_factory):
     rig.start()
     rig.enable()
     for k in range(30):  # master gone: nobody sends SYNC; the drive lives on its own clock
-        rig.drives.pump((rig.k + k) * P)
+        rig.drives.step((rig.k + k) * P)
     drive = rig.drives.drives[1]
-    assert drive.state is State.FAULT and drive.error_code == 0x8130
+    assert drive.state is PowerState.FAULT and drive.error_code == 0x8130
 
 
 # ---------------------------------------------------------------- refusals before moving
 REFUSALS = {
-    "missing": ({3: "missing"}, {}, r"joint_3 \(node 3\): no boot-up within 0\.3 s"),
+    "missing": ({"missing": ["joint_3"]}, {}, r"joint_3 \(node 3\): no boot-up within 0\.3 s"),
     "identity": (
-        {2: {"identity": (0x1234, 0x402)}},
+        {"identity": {"joint_2": (0x1234, 0x402)}},
         {"vendor_id": 0x00535053},
         r"joint_2 \(node 2\): identity 0x1018 is vendor 0x00001234",
     ),
     "sdo": (
-        {4: {"refuse": {(0x6065, 0): 0x06090030}}},
+        {"refuse": [{"joint": "joint_4", "index": 0x6065}]},
         {},
-        r"joint_4 \(node 4\): SDO write 0x6065:00 = \d+ refused: abort 0x06090030 value range",
+        r"joint_4 \(node 4\): SDO write 0x6065:00 = \d+ refused: abort 0x06090030 Value range",
     ),
     "mapping": (
-        {5: {"refuse": {(0x1A01, 1): 0x06040041}}},
+        {"refuse": [{"joint": "joint_5", "index": 0x1A01, "subindex": 1, "abort": 0x06040041}]},
         {},
-        r"joint_5 \(node 5\): TPDO2 mapping refused: abort 0x06040041 object cannot be mapped",
+        r"joint_5 \(node 5\): TPDO2 mapping refused: abort 0x06040041 Object cannot be mapped",
     ),
     "readback": (
-        {6: {"fixed_mapping": True}},
+        {"fixed_mapping": ["joint_6"]},
         {},
         r"joint_6 \(node 6\): RPDO2 read back maps nothing, expected 0x60B1/32",
     ),
@@ -380,26 +395,51 @@ REFUSALS = {
 
 @pytest.mark.parametrize("name", REFUSALS)
 def test_refused_before_anything_moves(rig_factory, name):
-    drive_kw, joint_kw, pattern = REFUSALS[name]
+    settings, joint_kw, pattern = REFUSALS[name]
     joints = [
         JointDrive(**{**_joint(k).__dict__, **(joint_kw if k == 2 else {})}) for k in range(1, 7)
     ]
-    rig = rig_factory(joints=joints, drive_kw=drive_kw, boot_timeout_s=0.3)
+    rig = rig_factory(joints=joints, settings=settings, boot_timeout_s=0.3)
     with pytest.raises(Refused, match=pattern) as info:
         rig.master.configure()
     assert "\n" not in str(info.value)
     for drive in rig.drives.drives.values():
-        assert drive.state is State.SWITCH_ON_DISABLED and drive.nmt_state != 5
+        assert drive.state is PowerState.SWITCH_ON_DISABLED and drive.nmt_state != 5
+
+
+def test_shut_down_leaves_every_drive_switch_on_disabled_and_pre_operational(rig_factory):
+    """The end of a program as the master sends it: a drive holding torque is quick-stopped
+    (11, then 12 when its ramp ends), one switched on but standing is switched off (10, the
+    state a refusal at preflight leaves), then NMT pre-operational (or stopped); the drives'
+    records show it."""
+    rig = rig_factory(n=2)
+    rig.start()
+    rig.enable()
+    rig.master.start_notifier()
+    rig.drives.run_free()  # no more SYNCs: the ramps run on the drives' own clock
+    assert rig.master.shut_down() == []
+    for drive in rig.drives.drives.values():
+        assert drive.state is PowerState.SWITCH_ON_DISABLED and drive.nmt_state == 0x7F
+        assert [n for _, n, _ in drive.transitions][-2:] == [11, 12]
+    rig.master.prepare()  # activate again: NMT operational, SWITCHED ON
+    assert {d.state for d in rig.drives.drives.values()} == {PowerState.SWITCHED_ON}
+    assert rig.master.shut_down("STOPPED") == []
+    for drive in rig.drives.drives.values():
+        assert drive.state is PowerState.SWITCH_ON_DISABLED and drive.nmt_state == 0x04
+        assert [n for _, n, _ in drive.transitions][-1] == 10
+    nmt = [(e["node"], e["name"]) for e in rig.drives.received() if e["kind"] == "nmt"]
+    assert nmt[-6:] == [(1, "enter pre-operational"), (2, "enter pre-operational"),
+                        (1, "start"), (2, "start"), (1, "stop"), (2, "stop")]  # fmt: skip
 
 
 # ---------------------------------------------------------------- drives in a second process
 def test_drives_in_a_second_process_over_the_loopback_bus(tmp_path):
-    """simdrive serves the bus on 127.0.0.1 (python-can-remote on a virtual channel, an
-    ephemeral port); the master connects as a ``remote`` client, as the stack does to the
-    virtual cell."""
+    """``python -m drivers.sim_cia402`` serves the bus on 127.0.0.1 (python-can-remote on a
+    virtual channel, an ephemeral port); the master connects as a ``remote`` client, as the
+    stack does to the virtual cell."""
     ready = tmp_path / "ready.json"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "drivers.canopen402.simdrive", "--serve", "127.0.0.1:0",
+        [sys.executable, "-m", "drivers.sim_cia402", "--serve", "127.0.0.1:0",
          "--nodes", "1,2,3,4,5,6", "--ready-file", str(ready)],
         env={**os.environ}, stdout=subprocess.DEVNULL,
     )  # fmt: skip
@@ -413,7 +453,7 @@ def test_drives_in_a_second_process_over_the_loopback_bus(tmp_path):
         assert served["interface"] == "remote"
         assert served["channel"].startswith("ws://127.0.0.1:"), served
         joints = [_joint(k) for k in range(1, 7)]
-        trace = BusTrace("loopback", 1_000_000, simulated_time=False)
+        trace = BusTrace("loopback", 1_000_000, lock_step=False)
         master = Cia402Master(
             can.Bus(**served),
             joints,
@@ -451,7 +491,8 @@ def test_drives_in_a_second_process_over_the_loopback_bus(tmp_path):
         assert np.abs(master.positions() - q0).min() > 0.005  # every drive followed
         assert rtt, "no SYNC was answered by all six drives within the period"
         master.request(State.SWITCH_ON_DISABLED)
-        for _ in range(10):
+        deadline = time.monotonic() + 10  # a loaded host's drive process may lag its bus
+        while master.enabled() and time.monotonic() < deadline:
             t = time.monotonic() - t0
             master.pump(t)
             master.write(t, master.positions(), None)
@@ -460,6 +501,12 @@ def test_drives_in_a_second_process_over_the_loopback_bus(tmp_path):
         master.pump(time.monotonic() - t0)
         assert not master.enabled()
         print(f"SYNC -> 12 TPDO round trip p50 {np.percentile(rtt, 50) * 1e3:.2f} ms")
+        quiet = time.monotonic()  # the answers still in flight, into the trace
+        while time.monotonic() - quiet < 0.5:
+            msg = master.bus.recv(0.05)
+            if msg is not None:
+                master._receive(msg)
+                quiet = time.monotonic()
         frames = list(can.LogReader(str(trace.write(tmp_path / "loopback.log"))))
         syncs = [m for m in frames if m.arbitration_id == 0x80]
         assert syncs and not any(m.is_rx for m in syncs)  # sent, never received back

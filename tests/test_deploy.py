@@ -73,7 +73,7 @@ class VirtualCell:
         raise AssertionError("virtual cell did not answer on its control port")
 
     def request(self, cmd: str, **params) -> dict:
-        from drivers.virtual_cell.control import request
+        from stack.jobs.virtual_cell.control import request
 
         return request(self.port, cmd, **params)
 

@@ -1,4 +1,4 @@
-"""The loopback CAN bus (drivers/canopen402/loopback.py): python-can-remote's server on
+"""The loopback CAN bus (drivers/canbus/loopback.py): python-can-remote's server on
 127.0.0.1 over a python-can virtual channel, reached with python-can's ``remote``
 interface; one port per bus, never shared, never off the machine."""
 
@@ -10,7 +10,7 @@ import time
 import can
 import pytest
 
-from drivers.canopen402.loopback import LoopbackCanServer, serve_address, shutdown_bus
+from drivers.canbus.loopback import LoopbackCanServer, serve_address, shutdown_bus
 
 
 def _msg(can_id: int, data: bytes = b"") -> can.Message:

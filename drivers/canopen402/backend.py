@@ -1,17 +1,16 @@
 """``canopen-402``: the arm on CiA 402 servo drives over CAN, behind the HAL.
 
 Lifecycle: ``configure`` opens the bus named in the options and runs the master's
-configuration (presence, identity, SDO parameters, PDO mapping read back, bus load, NMT
-start); ``activate`` brings every drive to SWITCHED ON with target = actual; in the loop
+configuration (bus load, presence, identity, SDO parameters, PDO mapping read back; the
+drives stay SWITCH ON DISABLED in NMT pre-operational); ``activate`` starts the nodes (NMT
+operational) and brings every drive to SWITCHED ON with target = actual; in the loop
 ``read`` decodes the last SYNC's TPDOs, ``write`` sends the RPDOs, ``cycle`` sends the SYNC;
 ``enable()`` / ``disable()`` are requests the statuswords confirm some cycles later.
+``deactivate`` — and ``close`` when a program ended without it — leaves every drive SWITCH
+ON DISABLED and every node in ``end_nmt_state`` (pre-operational by default).
 
-With ``simulate:`` the drives are :mod:`.simdrive` slaves on the same bus. When the executor
-runs in simulated time (lock-step) they are pumped by ``cycle`` right after the SYNC - their
-TPDOs are on the bus before ``cycle`` returns, so a run is deterministic; in real time they
-serve the bus from their own thread on the wall clock. ``motion: plant`` makes them move the
-Drake-simulated arm of the cell's ``drake-sim`` driver (set-point -> plant at the SYNC,
-position actual <- plant), so the film is laid from the simulated motion.
+The driver knows only the wire: whatever answers on the bus as a CiA 402 drive is driven
+the same way (docs/can.md).
 """
 
 from __future__ import annotations
@@ -38,84 +37,12 @@ from stack.hal.interfaces import (
 )
 from stack.motion.plant import urdf_position_limits
 
-from .faults import BusWriteError
-from .master import Cia402Master, JointDrive, MasterSettings, Refused
+from .master import EDS_PATH, Cia402Master, JointDrive, MasterSettings, Refused
 from .options import CanOpen402Options
-from .simdrive import EDS_PATH, FollowerAxis, SimulatedDrive, SimulatedDrives
 from .statemachine import State
 from .trace import BusTrace
 
 TRACE_NAME = "bus_trace.log"
-
-
-class _FaultyBus:
-    """The master's bus with an injected write error (TX queue full / bus-off) in a time
-    window; everything else goes to the real bus."""
-
-    def __init__(self, bus: can.BusABC, fault: BusWriteError):
-        self._bus = bus
-        self._fault = fault
-        self.now = -math.inf
-
-    def send(self, msg, timeout=None):
-        f = self._fault
-        if f.at_s <= self.now and (f.duration_s is None or self.now < f.at_s + f.duration_s):
-            raise can.CanOperationError("injected: transmit buffer full / bus-off")
-        return self._bus.send(msg, timeout)
-
-    def __getattr__(self, name):
-        return getattr(self._bus, name)
-
-
-class PlantAxis:
-    """One drive's axis on the Drake-simulated arm (counts <-> rad through the joint's
-    scaling). The cell's brakes are released when a drive powers up and engaged when one
-    drops out (the sim cell brakes all joints together)."""
-
-    def __init__(self, group: _PlantGroup, index: int, joint: JointDrive):
-        self._g, self._i, self._j = group, index, joint
-
-    def on_sync(self, period_s, max_velocity, max_acceleration) -> None:
-        return None  # the plant moves in the drake-sim driver's cycle
-
-    def sample(self) -> tuple[float, float]:
-        cell, i, j = self._g.cell, self._g.index[self._i], self._j
-        return (
-            j.zero_counts + j.sign * cell.positions()[i] * j.counts_per_rad,
-            j.sign * cell.velocities()[i] * j.counts_per_rad,
-        )
-
-    def command(self, demand: float, velocity: float, powered: bool) -> None:
-        self._g.command(
-            self._i,
-            self._j.to_rad(demand),
-            velocity * self._j.sign / self._j.counts_per_rad,
-            powered,
-        )
-
-    def fault_code(self) -> int | None:
-        return 0x8611 if self._g.cell.drive_fault else None
-
-
-class _PlantGroup:
-    def __init__(self, cell, joints: list[JointDrive]):
-        self.cell = cell
-        self.index = [cell.joint_index(j.name) for j in joints]
-        self.q = cell.positions().copy()
-        self.v = np.zeros(len(self.q))
-        self.powered = [False] * len(joints)
-
-    def command(self, i: int, q: float, v: float, powered: bool) -> None:
-        k = self.index[i]
-        self.q[k], self.v[k] = q, v
-        self.powered[i] = powered
-        cell = self.cell
-        if powered and not cell.enabled and all(self.powered):
-            cell.enable()
-        elif not powered and cell.enabled:
-            cell.disable()
-        if cell.enabled:
-            cell.set_target(self.q.copy(), self.v.copy())
 
 
 class CanArm(ArmInterface):
@@ -207,11 +134,9 @@ class CanOpen402Backend(Backend):
         self.joint_limits = limits
         self._order = [self.joint_names.index(j.name) for j in joints]  # drive -> robot
         self.master: Cia402Master | None = None
-        self.drives: SimulatedDrives | None = None
         self.trace: BusTrace | None = None
         self.cyclic = False
-        self._faulty: _FaultyBus | None = None
-        self._cell = None
+        self._prepared = False  # activate reached the drives: they may hold torque
         self._t = 0.0
         self._last_sync_t: float | None = None
         self._t_wall = time.monotonic()
@@ -281,20 +206,7 @@ class CanOpen402Backend(Backend):
             ahead = t is not None and t > self._last_sync_t + 0.5 * step
             self._t = float(t) if ahead else self._last_sync_t + step
         self._t_wall = time.monotonic()
-        if self._faulty is not None:
-            self._faulty.now = self._t
         return self._t
-
-    def bind(self, cell) -> None:
-        self._cell = cell
-
-    def _sim_cell(self):
-        """The Drake cell of a sibling drake-sim driver (``motion: plant``)."""
-        for driver in getattr(self._cell, "drivers", ()):
-            sim = getattr(driver, "cell", None)
-            if driver is not self and sim is not None and hasattr(sim, "set_target"):
-                return sim
-        return None
 
     # ------------------------------------------------------------------ lifecycle hooks
     def _configure_device(self) -> Result | None:
@@ -307,12 +219,7 @@ class CanOpen402Backend(Backend):
             return Result.fail(
                 f"canopen-402: cannot open CAN bus {opt.bus.interface}:{opt.bus.channel}: {exc}"
             )
-        sim = opt.simulate
-        if sim is not None:
-            for spec in sim.faults:
-                if spec.kind == "bus_write_error":
-                    self._faulty = bus = _FaultyBus(bus, spec.build(None))
-        self.trace = BusTrace(str(opt.bus.channel), opt.bus.bitrate, self.context.simulated_time)
+        self.trace = BusTrace(str(opt.bus.channel), opt.bus.bitrate, self.context.lock_step)
         settings = MasterSettings(
             period_s=period,
             bitrate=opt.bus.bitrate,
@@ -329,101 +236,25 @@ class CanOpen402Backend(Backend):
             eds=Path(opt.eds) if opt.eds else EDS_PATH,
         )
         self.master = Cia402Master(bus, self.joints, settings, self.trace)
-        self.master.real_time = not self.context.simulated_time
+        self.master.real_time = not self.context.lock_step
         try:
             self.master.check_bus_load()
         except Refused as exc:
             return Result.fail(f"canopen-402: {exc}")
-        if sim is not None:
-            r = self._start_simulated_drives()
-            if r is not None:
-                return r
         try:
             self.master.configure()
         except Refused as exc:
             return Result.fail(f"canopen-402: {exc}")
         return None
 
-    def _start_simulated_drives(self) -> Result | None:
-        sim = self.options.simulate
-        by_name = {j.name: j for j in self.joints}
-        axes: dict[str, object] = {}
-        q0 = self.context.initial_q
-        if sim.motion == "plant":
-            cell = self._sim_cell()
-            if cell is None:
-                return Result.fail(
-                    "canopen-402: simulate.motion 'plant' needs the cell's valve or I/O on "
-                    "drake-sim (its simulated arm is what the drives move)"
-                )
-            group = _PlantGroup(cell, self.joints)
-            for i, j in enumerate(self.joints):
-                axes[j.name] = PlantAxis(group, i, j)
-        else:
-            home = np.zeros(len(self.joint_names)) if q0 is None else np.asarray(q0, float)
-            for j in self.joints:
-                axes[j.name] = FollowerAxis(
-                    j.to_counts(float(home[self.joint_names.index(j.name)])), sim.lag_s
-                )
-        refuse: dict[str, dict] = {}
-        for r in sim.refuse:
-            refuse.setdefault(r.joint, {})[(r.index, r.subindex)] = r.abort
-        drives = [
-            SimulatedDrive(
-                j.node_id,
-                axes[j.name],
-                identity=sim.identity.get(j.name),
-                refuse=refuse.get(j.name),
-                fixed_mapping=j.name in sim.fixed_mapping,
-            )
-            for j in self.joints
-            if j.name not in sim.missing
-        ]
-        faults = [
-            spec.build(by_name[spec.joint].node_id)
-            for spec in sim.faults
-            if spec.kind != "bus_write_error"
-        ]
-        b = self.options.bus
-        try:
-            bus = can.Bus(**b.can_kwargs())
-        except (can.CanError, OSError, ValueError) as exc:
-            return Result.fail(f"canopen-402: simulated drives cannot open the bus: {exc}")
-        self.drives = SimulatedDrives(bus, drives, faults)
-        self.drives.start(self._t)
-        self.drives.start_thread(self._drive_clock())
-        return None
-
-    @property
-    def _pumped(self) -> bool:
-        """Simulated drives answer inside ``cycle()``: in simulated time (determinism), and
-        whenever they move the Drake plant (it is stepped in this thread)."""
-        sim = self.options.simulate
-        return (
-            self.drives is not None
-            and sim is not None
-            and (self.context.simulated_time or sim.motion == "plant")
-        )
-
-    def _drive_clock(self):
-        """The simulated drives' clock on their thread: the bus clock, carried on by the
-        wall clock - except before the first cycle in simulated time, when it stands still
-        (injected faults and heartbeats keep their simulated times)."""
-        if self.context.simulated_time and self._last_sync_t is None:
-            return lambda: self._t
-        return lambda: self._t + (time.monotonic() - self._t_wall)
-
     def _activate_device(self) -> Result | None:
-        if self.drives is not None:
-            self.drives.start_thread(self._drive_clock())
         self.master.start_notifier()
+        self._prepared = True
         try:
             self.master.prepare()
         except Refused as exc:
             return Result.fail(f"canopen-402: {exc}")
         self.master.start_cyclic(self._t)
-        if self._pumped:
-            self.drives.stop_thread()  # from now on pumped by cycle()
         self.cyclic = True
         return None
 
@@ -431,6 +262,10 @@ class CanOpen402Backend(Backend):
         if self.master is None or not self.cyclic:
             return Result.fail(f"canopen-402: cannot cycle while {self.state}")
         t = self.now(t)
+        # answers that came since the last read() belong to the last SYNC: decoded before
+        # the next one goes out (a cycle without a read in between, the stop's), never
+        # taken for answers to it
+        self.master.pump(t)
         if not self.master.written:  # a cycle without write(): the held set-point
             self.master.write(t, None, None)
         # A bus that refuses frames is the arm's fault (ArmState.fault, failed write()); the
@@ -438,27 +273,28 @@ class CanOpen402Backend(Backend):
         # them again (the drives' own SYNC watchdog stops them if it never does).
         self.master.sync(t)
         self._last_sync_t = t
-        if self._pumped:
-            self.drives.pump(t)
-            self.master.pump(t)  # decode this SYNC's answers now: stamped right after it
         return OK
 
     def _leave_cyclic(self) -> None:
-        """Back to the blocking phase: drives on their thread, the master's notifier on."""
+        """Back to the blocking phase: the master's notifier on."""
         if not self.cyclic:
             return
         self.cyclic = False
-        if self.drives is not None:
-            self.drives.start_thread(self._drive_clock())
         self.master.start_notifier()
 
-    def _deactivate_device(self) -> Result | None:
+    def _shut_down(self) -> list[str]:
+        """Every drive SWITCH ON DISABLED, every node to ``end_nmt_state`` (blocking)."""
         m = self.master
-        if m is None:
-            return None
         m.request(State.SWITCH_ON_DISABLED)
         self._leave_cyclic()
-        errors = m.quick_stop_by_sdo()
+        m.start_notifier()
+        self._prepared = False
+        return m.shut_down(self.options.end_nmt_state.upper())
+
+    def _deactivate_device(self) -> Result | None:
+        if self.master is None:
+            return None
+        errors = self._shut_down()
         self._write_trace()
         return Result.fail(f"canopen-402: {'; '.join(errors)}") if errors else None
 
@@ -478,21 +314,23 @@ class CanOpen402Backend(Backend):
             with contextlib.suppress(Exception):
                 m.write(self._t, m.positions(), None)
                 m.sync(self._t)
-                if self._pumped:
-                    self.drives.pump(self._t)
 
     def _close_device(self) -> None:
-        self.cyclic = False
-        if self.drives is not None:
-            with contextlib.suppress(Exception):
-                self.drives.close()
-        if self.master is not None:
+        m = self.master
+        if m is not None:
+            if self._prepared:  # never deactivated (activate refused, a crash): end it here
+                with contextlib.suppress(Exception):
+                    self._shut_down()
+            elif m.nodes and not m.shut_down_sent and self.options.end_nmt_state == "stopped":
+                with contextlib.suppress(Exception):  # configured only: pre-operational already
+                    for node in m.nodes:
+                        node.nmt.state = "STOPPED"
+            self.cyclic = False
             with contextlib.suppress(Exception):
                 self._write_trace()
             with contextlib.suppress(Exception):
-                self.master.close()
+                m.close()
         self.master = None
-        self.drives = None
 
     # ------------------------------------------------------------------ reporting
     def _write_trace(self) -> Path | None:

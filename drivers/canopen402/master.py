@@ -1,14 +1,19 @@
 """CANopen master for CiA 402 drives in cyclic synchronous position mode (CSP).
 
-Built on ``canopen`` (Network, RemoteNode, SDO client, PDO maps, NMT, EMCY and heartbeat
-subscriptions) over any python-can bus. Two phases:
+Built on ``canopen`` over any python-can bus: ``Network`` and ``RemoteNode``, the NMT master
+(commands; boot-up and heartbeat consumed by its ``on_heartbeat``, reported through
+heartbeat callbacks), the EMCY consumer (``EmcyConsumer`` callbacks), the SDO client with
+the object dictionary's typed values (``node.sdo[index][sub].raw``), PDO maps, the CiA 402
+tables of ``canopen.profiles.p402.State402`` (:mod:`.statemachine`) and the abort / EMCY
+texts (:mod:`.objects`). Two phases:
 
-* blocking (``configure``, ``prepare``): a ``can.Notifier`` thread feeds the network, SDO
-  transfers wait for their answers (with timeouts). Every refusal is one line naming the
-  joint, the node and what the code means.
-* cyclic (``write`` / ``sync`` / ``read``): no thread, nothing waits. ``read`` drains the
-  receive queue (``bus.recv(0)``) and decodes TPDOs, EMCY, heartbeats; ``write`` sends one
-  RPDO (two with velocity feed-forward) per node; ``sync`` sends the SYNC.
+* blocking (``configure``, ``prepare``, ``shut_down``): a ``can.Notifier`` thread feeds the
+  network, SDO transfers wait for their answers (with timeouts). Every refusal is one line
+  naming the joint, the node and what the code means.
+* cyclic (``write`` / ``sync`` / ``pump``): no thread, nothing waits. ``pump`` drains the
+  receive queue (``bus.recv(0)``), decodes the TPDOs itself and hands every other frame
+  (heartbeat, EMCY) to canopen's consumers; ``write`` sends one RPDO (two with velocity
+  feed-forward) per node; ``sync`` sends the SYNC.
 
 Joint <-> drive units: counts = zero_counts + sign * q * counts_per_rev * gear_ratio / 2 pi.
 """
@@ -29,7 +34,6 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from . import objects as o
 from .busload import cyclic_load
-from .simdrive import EDS_PATH
 from .statemachine import (
     CW_DISABLE_VOLTAGE,
     CW_FAULT_RESET,
@@ -43,7 +47,11 @@ from .statemachine import (
 )
 from .trace import BusTrace
 
-OUR_VENDOR_ID = 0x00535053  # paint_drive.eds: manufacturer objects (0x2000) only for it
+#: the master-side dictionary of a CiA 402 CSP drive: the objects this driver uses
+EDS_PATH = Path(__file__).with_name("cia402_drive.eds")
+#: vendor 0x00535053 (spray-stack's paint drive): its manufacturer object 0x2000, the
+#: SYNC-loss timeout, is written to its drives only
+SYNC_LOSS_VENDOR_ID = 0x00535053
 _INT32 = (-(2**31), 2**31 - 1)
 
 
@@ -189,8 +197,13 @@ class Cia402Master:
             for j in self.joints
             for base in (o.RPDO1_BASE, o.RPDO1_BASE + 0x100, o.SDO_RX_BASE)
         }
-        self._fmt1 = struct.Struct("<Hi")
-        self._fmt2 = struct.Struct("<i")
+        # The cyclic frames are packed and unpacked here with fixed structs, not through
+        # canopen's PdoMap (a per-variable walk and a Message per frame): the loop sends 6-12
+        # RPDOs and decodes 6-12 TPDOs every 4 ms on a shared host. The layouts are the
+        # ones configure() mapped and read back.
+        self._fmt1 = struct.Struct("<Hi")  # controlword + target / statusword + position
+        self._fmt2 = struct.Struct("<i")  # velocity offset / velocity actual
+        self.shut_down_sent = False
 
     # ================================================================ blocking phase
     def start_notifier(self) -> None:
@@ -223,30 +236,32 @@ class Cia402Master:
             )
 
     def configure(self) -> None:
-        """Everything up to NMT OPERATIONAL; raises :class:`Refused` on the first problem."""
+        """Everything up to SWITCH ON DISABLED in NMT PRE-OPERATIONAL: boot, identity, SDO
+        parameters, PDO mapping read back. Raises :class:`Refused` on the first problem."""
         self.check_bus_load()
         for j in self.joints:
             lo, hi = sorted((j.to_counts(j.lower), j.to_counts(j.upper)))
             if lo < _INT32[0] or hi > _INT32[1]:
                 raise Refused(f"{j.label}: position limits do not fit 32-bit counts")
         self.start_notifier()
-        for j in self.joints:
+        for i, j in enumerate(self.joints):
             node = canopen.RemoteNode(j.node_id, str(self.s.eds))
             node.sdo.RESPONSE_TIMEOUT = self.s.sdo_timeout_s
-            self.network.add_node(node)
+            self.network.add_node(node)  # subscribes canopen's NMT, EMCY and SDO consumers
+            node.nmt.add_heartbeat_callback(lambda state, i=i: self._on_heartbeat(i, state))
+            node.emcy.add_callback(lambda error, i=i: self._on_emcy(i, error))
             self.nodes.append(node)
-            self.network.subscribe(o.HEARTBEAT_BASE + j.node_id, self._on_heartbeat)
-            self.network.subscribe(o.EMCY_BASE + j.node_id, self._on_emcy)
         self._boot_all()
         for j, node in zip(self.joints, self.nodes, strict=True):
             self._configure_node(j, node)
-        for node in self.nodes:
-            self.network.send_message(o.NMT_COB, [o.NMT_START, node.id])
 
     def _boot_all(self) -> None:
+        """NMT reset communication, every boot-up seen within ``boot_timeout_s``. The
+        boot-ups are caught by the heartbeat callbacks (canopen's ``wait_for_bootup``
+        waits for one node at a time and misses a boot-up that came before the wait)."""
         self._booted.clear()
-        for j in self.joints:
-            self.network.send_message(o.NMT_COB, [o.NMT_RESET_COMMUNICATION, j.node_id])
+        for node in self.nodes:
+            node.nmt.state = "RESET COMMUNICATION"
         deadline = time.monotonic() + self.s.boot_timeout_s
         while time.monotonic() < deadline and len(self._booted) < len(self.joints):
             time.sleep(0.005)
@@ -256,25 +271,35 @@ class Cia402Master:
                     f"{j.label}: no boot-up within {self.s.boot_timeout_s:g} s after NMT reset "
                     "communication (drive missing or unpowered, wrong node id or bitrate?)"
                 )
-        for j in self.joints:
-            self.network.send_message(o.NMT_COB, [o.NMT_PRE_OPERATIONAL, j.node_id])
+        for node in self.nodes:
+            node.nmt.state = "PRE-OPERATIONAL"
 
-    def _sdo_read(self, j: JointDrive, node, index: int, sub: int, fmt: str) -> int:
+    @staticmethod
+    def _variable(j: JointDrive, node, index: int, sub: int):
+        var = node.sdo.get_variable(index, sub)
+        if var is None:
+            raise Refused(
+                f"{j.label}: 0x{index:04X}:{sub:02X} is not in the master's object dictionary "
+                "(hardware.arm.eds)"
+            )
+        return var
+
+    def _sdo_read(self, j: JointDrive, node, index: int, sub: int = 0):
+        """A typed value read by SDO (the dictionary gives its type)."""
         try:
-            return struct.unpack(fmt, node.sdo.upload(index, sub)[: struct.calcsize(fmt)])[0]
+            return self._variable(j, node, index, sub).raw
         except SdoAbortedError as exc:
             raise Refused(
                 f"{j.label}: SDO read 0x{index:04X}:{sub:02X} refused: abort 0x{exc.code:08X} "
                 f"{o.sdo_abort_text(exc.code)}"
             ) from None
-        except (SdoCommunicationError, struct.error) as exc:
+        except (SdoCommunicationError, ValueError, struct.error) as exc:
             raise Refused(f"{j.label}: SDO read 0x{index:04X}:{sub:02X} failed: {exc}") from None
 
-    def _sdo_write(
-        self, j: JointDrive, node, index: int, sub: int, fmt: str, value: int, optional=False
-    ) -> bool:
+    def _sdo_write(self, j: JointDrive, node, index: int, sub: int, value, optional=False) -> bool:
+        """A typed value written by SDO; ``optional``: a drive without the object is fine."""
         try:
-            node.sdo.download(index, sub, struct.pack(fmt, value))
+            self._variable(j, node, index, sub).raw = value
             return True
         except SdoAbortedError as exc:
             if optional and exc.code in (0x06020000, 0x06090011):
@@ -283,21 +308,21 @@ class Cia402Master:
                 f"{j.label}: SDO write 0x{index:04X}:{sub:02X} = {value} refused: abort "
                 f"0x{exc.code:08X} {o.sdo_abort_text(exc.code)}"
             ) from None
-        except (SdoCommunicationError, struct.error) as exc:
+        except (SdoCommunicationError, ValueError, struct.error) as exc:
             raise Refused(
                 f"{j.label}: SDO write 0x{index:04X}:{sub:02X} = {value} failed: {exc}"
             ) from None
 
     def _configure_node(self, j: JointDrive, node) -> None:
         s = self.s
-        device_type = self._sdo_read(j, node, o.DEVICE_TYPE, 0, "<I")
+        device_type = self._sdo_read(j, node, o.DEVICE_TYPE)
         if device_type & 0xFFFF != 402:
             raise Refused(
                 f"{j.label}: device type 0x{device_type:08X} is profile {device_type & 0xFFFF}, "
                 "not a CiA 402 drive"
             )
-        vendor = self._sdo_read(j, node, o.IDENTITY, 1, "<I")
-        product = self._sdo_read(j, node, o.IDENTITY, 2, "<I")
+        vendor = self._sdo_read(j, node, o.IDENTITY, 1)
+        product = self._sdo_read(j, node, o.IDENTITY, 2)
         if (j.vendor_id is not None and vendor != j.vendor_id) or (
             j.product_code is not None and product != j.product_code
         ):
@@ -307,30 +332,30 @@ class Cia402Master:
                 f"product 0x{j.product_code or product:08X}"
             )
         w = self._sdo_write
-        w(j, node, o.MODES_OF_OPERATION, 0, "<b", o.MODE_CSP)
+        w(j, node, o.MODES_OF_OPERATION, 0, o.MODE_CSP)
         deadline = time.monotonic() + s.sdo_timeout_s
-        while self._sdo_read(j, node, o.MODES_OF_OPERATION_DISPLAY, 0, "<b") != o.MODE_CSP:
+        while self._sdo_read(j, node, o.MODES_OF_OPERATION_DISPLAY) != o.MODE_CSP:
             if time.monotonic() > deadline:
                 raise Refused(f"{j.label}: 0x6061 does not show CSP (8) after 0x6060 = 8")
             time.sleep(0.01)
         value, index = _interpolation_period(s.period_s)
-        w(j, node, o.INTERPOLATION_TIME_PERIOD, 1, "<B", value)
-        w(j, node, o.INTERPOLATION_TIME_PERIOD, 2, "<b", index)
+        w(j, node, o.INTERPOLATION_TIME_PERIOD, 1, value)
+        w(j, node, o.INTERPOLATION_TIME_PERIOD, 2, index)
         lo, hi = sorted((j.to_counts(j.lower), j.to_counts(j.upper)))
-        w(j, node, o.SOFTWARE_POSITION_LIMIT, 1, "<i", lo)
-        w(j, node, o.SOFTWARE_POSITION_LIMIT, 2, "<i", hi)
+        w(j, node, o.SOFTWARE_POSITION_LIMIT, 1, lo)
+        w(j, node, o.SOFTWARE_POSITION_LIMIT, 2, hi)
         window = int(round(s.following_error_window_rad * j.counts_per_rad))
-        w(j, node, o.FOLLOWING_ERROR_WINDOW, 0, "<I", min(window, 0xFFFFFFFE))
-        w(j, node, o.FOLLOWING_ERROR_TIMEOUT, 0, "<H", s.following_error_timeout_ms)
+        w(j, node, o.FOLLOWING_ERROR_WINDOW, 0, min(window, 0xFFFFFFFE))
+        w(j, node, o.FOLLOWING_ERROR_TIMEOUT, 0, s.following_error_timeout_ms)
         vmax = int(round(s.velocity_margin * j.velocity * j.counts_per_rad))
         amax = int(round(s.velocity_margin * j.acceleration * j.counts_per_rad))
-        w(j, node, o.MAX_PROFILE_VELOCITY, 0, "<I", min(vmax, 0xFFFFFFFF))
-        w(j, node, o.MAX_ACCELERATION, 0, "<I", min(amax, 0xFFFFFFFF), optional=True)
-        w(j, node, o.QUICK_STOP_DECELERATION, 0, "<I", min(amax, 0xFFFFFFFF), optional=True)
-        w(j, node, o.QUICK_STOP_OPTION, 0, "<h", 2, optional=True)
-        if vendor == OUR_VENDOR_ID:
-            w(j, node, 0x2000, 0, "<H", s.sync_loss_timeout_ms, optional=True)
-        w(j, node, o.HEARTBEAT_PRODUCER, 0, "<H", s.heartbeat_ms)
+        w(j, node, o.MAX_PROFILE_VELOCITY, 0, min(vmax, 0xFFFFFFFF))
+        w(j, node, o.MAX_ACCELERATION, 0, min(amax, 0xFFFFFFFF), optional=True)
+        w(j, node, o.QUICK_STOP_DECELERATION, 0, min(amax, 0xFFFFFFFF), optional=True)
+        w(j, node, o.QUICK_STOP_OPTION, 0, 2, optional=True)
+        if vendor == SYNC_LOSS_VENDOR_ID:
+            w(j, node, 0x2000, 0, s.sync_loss_timeout_ms, optional=True)
+        w(j, node, o.HEARTBEAT_PRODUCER, 0, s.heartbeat_ms)
         ff = s.velocity_feedforward
         self._map(j, node, node.rpdo, 1, [(o.CONTROLWORD, 16), (o.TARGET_POSITION, 32)], True)
         self._map(j, node, node.rpdo, 2, [(o.VELOCITY_OFFSET, 32)], ff)
@@ -355,7 +380,6 @@ class Cia402Master:
             pdo.trans_type = 1
             pdo.enabled = enabled
             pdo.save()
-            self.network.unsubscribe(cob_id)  # decoded here, not by canopen's PdoMap
             pdo.read()
         except SdoAbortedError as exc:
             if not enabled and exc.code in (0x06020000, 0x06090011):
@@ -366,6 +390,9 @@ class Cia402Master:
             ) from None
         except (SdoCommunicationError, KeyError) as exc:
             raise Refused(f"{j.label}: {kind}{number} mapping failed: {exc}") from None
+        finally:  # decoded here (the cyclic path), not by canopen's PdoMap
+            if cob_id in self.network.subscribers:
+                self.network.unsubscribe(cob_id)
         got = [(v.index, v.length) for v in pdo.map] if pdo.enabled else []
         want = list(entries) if enabled else []
         problems = []
@@ -380,44 +407,62 @@ class Cia402Master:
             raise Refused(f"{j.label}: {kind}{number} read back {'; '.join(problems)}")
 
     def prepare(self) -> None:
-        """Each drive to SWITCHED ON (fault reset if needed), target = actual position."""
+        """Each drive NMT OPERATIONAL and its 402 state machine to SWITCHED ON (a fault reset
+        first if it is in FAULT), target = actual position: all by SDO."""
+        for node in self.nodes:
+            node.nmt.state = "OPERATIONAL"
+        self.shut_down_sent = False
         for i, (j, node) in enumerate(zip(self.joints, self.nodes, strict=True)):
             state = self._state_by_sdo(j, node)
             if state is State.FAULT:
-                self._sdo_write(j, node, o.CONTROLWORD, 0, "<H", CW_DISABLE_VOLTAGE)
-                self._sdo_write(j, node, o.CONTROLWORD, 0, "<H", CW_FAULT_RESET)
+                self._sdo_write(j, node, o.CONTROLWORD, 0, CW_DISABLE_VOLTAGE)
+                self._sdo_write(j, node, o.CONTROLWORD, 0, CW_FAULT_RESET)
                 state = self._wait_state(j, node, {State.SWITCH_ON_DISABLED}, "fault reset")
-            actual = self._sdo_read(j, node, o.POSITION_ACTUAL, 0, "<i")
-            self._sdo_write(j, node, o.TARGET_POSITION, 0, "<i", actual)
+            actual = self._sdo_read(j, node, o.POSITION_ACTUAL)
+            self._sdo_write(j, node, o.TARGET_POSITION, 0, actual)
             for cw, want in ((CW_SHUTDOWN, State.READY_TO_SWITCH_ON), (CW_SWITCH_ON, None)):
-                self._sdo_write(j, node, o.CONTROLWORD, 0, "<H", cw)
+                self._sdo_write(j, node, o.CONTROLWORD, 0, cw)
                 if want is not None:
                     self._wait_state(j, node, {want}, "shutdown")
             self._wait_state(j, node, {State.SWITCHED_ON}, "switch on")
             ax = self.axes[i]
             ax.position = ax.target = actual
             ax.target_at_sync = [actual, actual]
-            ax.statusword = self._sdo_read(j, node, o.STATUSWORD, 0, "<H")
+            ax.statusword = self._sdo_read(j, node, o.STATUSWORD)
             ax.state = state_of(ax.statusword)
             ax.controlword = CW_SWITCH_ON
             ax.fault = None
         self.goal = State.SWITCHED_ON
 
-    def quick_stop_by_sdo(self) -> list[str]:
-        """Outside the loop: every drive still powered is quick-stopped to SWITCH ON
-        DISABLED by SDO (blocking, bounded). Returns the problems."""
+    def shut_down(self, nmt_state: str = "PRE-OPERATIONAL") -> list[str]:
+        """Outside the loop, the end of every program: each drive to SWITCH ON DISABLED by
+        SDO — a drive still holding torque by quick stop (11, then 12 when its ramp ends),
+        a drive switched on but not moving by disable voltage (7, 10) — then every node to
+        NMT ``nmt_state`` (PRE-OPERATIONAL or STOPPED). Blocking, bounded by the SDO timeout
+        per drive; a drive in FAULT stays there (a fault reset is the operator's). Returns
+        the problems, one line each."""
         errors = []
         for j, node in zip(self.joints, self.nodes, strict=True):
             try:
-                if self._state_by_sdo(j, node) in POWERED:
-                    self._sdo_write(j, node, o.CONTROLWORD, 0, "<H", CW_QUICK_STOP)
+                state = self._state_by_sdo(j, node)
+                if state in POWERED:
+                    self._sdo_write(j, node, o.CONTROLWORD, 0, CW_QUICK_STOP)
                     self._wait_state(j, node, {State.SWITCH_ON_DISABLED}, "quick stop")
+                elif state in (State.SWITCHED_ON, State.READY_TO_SWITCH_ON):
+                    self._sdo_write(j, node, o.CONTROLWORD, 0, CW_DISABLE_VOLTAGE)
+                    self._wait_state(j, node, {State.SWITCH_ON_DISABLED}, "disable voltage")
             except Refused as exc:
                 errors.append(str(exc))
+        for j, node in zip(self.joints, self.nodes, strict=True):
+            try:
+                node.nmt.state = nmt_state
+            except (can.CanError, OSError) as exc:
+                errors.append(f"{j.label}: NMT {nmt_state.lower()} not sent: {exc}")
+        self.shut_down_sent = True
         return errors
 
     def _state_by_sdo(self, j, node) -> State | None:
-        return state_of(self._sdo_read(j, node, o.STATUSWORD, 0, "<H"))
+        return state_of(self._sdo_read(j, node, o.STATUSWORD))
 
     def _wait_state(self, j, node, states: set[State], what: str) -> State:
         deadline = time.monotonic() + self.s.sdo_timeout_s
@@ -473,18 +518,14 @@ class Cia402Master:
         elif len(data) >= 4:
             (ax.velocity,) = self._fmt2.unpack_from(data)
 
-    def _on_heartbeat(self, can_id: int, data, timestamp) -> None:
-        node_id = can_id - o.HEARTBEAT_BASE
-        if not data:
-            return
-        state = data[0] & 0x7F
-        if state == 0:
-            self._booted.add(node_id)
-        i = self._by_node[node_id]
-        if self._notifier is not None:
-            return
-        self.axes[i].heartbeat_t = self._now
+    def _on_heartbeat(self, i: int, state: int) -> None:
+        """canopen's NMT master heard node ``i``'s heartbeat (or boot-up, state 0)."""
         j = self.joints[i]
+        if state == 0:
+            self._booted.add(j.node_id)
+        if self._notifier is not None:
+            return  # the blocking phase: boot-ups only
+        self.axes[i].heartbeat_t = self._now
         if state == 0:
             self.axes[i].state = State.SWITCH_ON_DISABLED  # a drive that just booted: no torque
             self._fault(i, f"{j.label}: drive rebooted (boot-up message mid-run)")
@@ -492,17 +533,14 @@ class Cia402Master:
             name = o.NMT_STATE_NAMES.get(state, str(state))
             self._fault(i, f"{j.label}: drive left NMT OPERATIONAL (heartbeat says {name})")
 
-    def _on_emcy(self, can_id: int, data, timestamp) -> None:
-        if len(data) < 3:
+    def _on_emcy(self, i: int, error) -> None:
+        """canopen's EMCY consumer got node ``i``'s emergency (an error reset is none)."""
+        if error.code & 0xFF00 == 0:
             return
-        code, register = struct.unpack_from("<HB", data)
-        if code == 0:
-            return
-        i = self._by_node[can_id - o.EMCY_BASE]
         self._fault(
             i,
-            f"{self.joints[i].label}: EMCY 0x{code:04X} {o.emcy_text(code)} "
-            f"(error register 0x{register:02X})",
+            f"{self.joints[i].label}: EMCY 0x{error.code:04X} {o.emcy_text(error.code)} "
+            f"(error register 0x{error.register:02X})",
         )
 
     def _fault(self, i: int, text: str) -> None:
@@ -667,7 +705,7 @@ class Cia402Master:
         return out
 
     def close(self) -> None:
-        from .loopback import shutdown_bus
+        from drivers.canbus.loopback import shutdown_bus
 
         self.stop_notifier()
         shutdown_bus(self.bus)

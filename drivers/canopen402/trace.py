@@ -1,8 +1,8 @@
 """Bus trace of a run: every frame the master sent or received, on the run's clock, written
 as a candump ``.log`` file (``can.LogReader`` reads it back).
 
-Time stamps: with the simulator owning time the SYNC of a cycle is stamped at that cycle's
-simulated time, the frames sent before it (the RPDOs) just before it and the frames after it
+Time stamps: in a lock-step run (the executor owning time) the SYNC of a cycle is stamped at
+that cycle's run time, the frames sent before it (the RPDOs) just before it and the frames after it
 (TPDOs, heartbeats, EMCY) just after it, each by its length on the wire (frame bits /
 bitrate), so a faster-than-real-time run still shows the exact control period; in real time
 a frame is stamped with its host receive / send time mapped onto the run clock. Frames
@@ -22,10 +22,10 @@ from .busload import frame_bits
 
 
 class BusTrace:
-    def __init__(self, channel: str, bitrate: int, simulated_time: bool):
+    def __init__(self, channel: str, bitrate: int, lock_step: bool):
         self.channel = channel
         self.bitrate = bitrate
-        self.simulated_time = simulated_time
+        self.lock_step = lock_step
         self._frames: list[tuple[float, int, bytes, bool, bool]] = []  # wall or run, ...
         self._pre_run: list[int] = []  # indices of frames stamped on the wall clock
         self._run_started = False
@@ -43,19 +43,19 @@ class BusTrace:
                 ts, *rest = self._frames[i]
                 self._frames[i] = (t - (wall - ts), *rest)
             self._pre_run.clear()
-        if self.simulated_time or not self._ref_set:  # real time: one fixed wall <-> run map
+        if self.lock_step or not self._ref_set:  # real time: one fixed wall <-> run map
             self._ref = (t, wall)
             self._ref_set = True
 
     def add(
         self, can_id: int, data: bytes, rx: bool, wall: float | None = None, at: float | None = None
     ) -> None:
-        """One frame; ``at``: the run time of a SYNC being sent (simulated time)."""
+        """One frame; ``at``: the run time of a SYNC being sent (lock-step)."""
         if not self._run_started:
             self._pre_run.append(len(self._frames))
             self._frames.append((wall or time.time(), can_id, data, rx, False))
             return
-        if not self.simulated_time:
+        if not self.lock_step:
             t, ref_wall = self._ref
             self._frames.append((t + ((wall or time.time()) - ref_wall), can_id, data, rx, False))
             return

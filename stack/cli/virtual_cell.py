@@ -17,9 +17,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.virtual_cell.cell import VirtualCell
     from stack.cli.plan import load_cell
     from stack.jobs.outdir import check_output_directory
+    from stack.jobs.virtual_cell.cell import VirtualCell
 
     cfg = load_cell(args.config)
     out = check_output_directory(args.out, "virtual-cell")  # never a user's own folder
@@ -42,12 +42,16 @@ def run(args: argparse.Namespace) -> int:
     cell = VirtualCell(cfg, out)
     try:
         ep = cell.start()
-        can, mb, ctl = ep["can"], ep["modbus"], ep["control"]
-        nodes = ",".join(str(n) for n in can["nodes"])
-        where = "loopback only" if can["interface"] == "remote" else "leaves this machine"
-        bus = f"{can['interface']}:{can['channel']}"
-        print(f"virtual-cell: CAN {bus} (drives, nodes {nodes}; {where})")
-        print(f"virtual-cell: Modbus TCP {mb['host']}:{mb['port']} (PLC, device {mb['device_id']})")
+        can, mb, ctl = ep.get("can"), ep.get("modbus"), ep["control"]
+        if can is not None:
+            nodes = ",".join(str(n) for n in can["nodes"])
+            where = "leaves this machine" if can["interface"] == "udp_multicast" else "loopback only"
+            bus = f"{can['interface']}:{can['channel']}"
+            print(f"virtual-cell: CAN {bus} (drives, nodes {nodes}; {where})")
+        if mb is not None:
+            print(
+                f"virtual-cell: Modbus TCP {mb['host']}:{mb['port']} (PLC, device {mb['device_id']})"
+            )
         print(f"virtual-cell: control {ctl['host']}:{ctl['port']} (JSON lines)")
         print(f"virtual-cell: log {out}/virtual_cell.log")
         print("virtual-cell: ready", flush=True)

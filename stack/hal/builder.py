@@ -3,7 +3,11 @@ end of a program, whatever ended it.
 
 ``spraystack run``, every ``deploy`` stage and the virtual cell open their cell here, so a
 cell is always brought up in the same order (valve and I/O first, the arm last) and always
-ends the same way: deactivated (valve closed, air off, drives disabled) before it is closed.
+ends the same way: deactivated (valve closed, air off, drives disabled and back to NMT
+pre-operational) before it is closed. Simulated devices hosted in this process
+(:class:`stack.hal.simulated.SimulationHost`) are started before the cell is configured,
+stepped after each cycle in lock-step, let run free for the end of the program and closed
+after the cell.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from collections.abc import Iterator
 from stack.errors import SprayStackError
 from stack.hal.interfaces import CellBackend, DriverContext, Lifecycle
 from stack.hal.registry import build_cell
+from stack.hal.simulated import SimulationHost
 
 
 class CellNotReady(SprayStackError):
@@ -31,12 +36,18 @@ def end_program(cell: CellBackend) -> str | None:
 
 @contextlib.contextmanager
 def active_cell(
-    devices: dict, context: DriverContext, name: str | None = None
+    devices: dict,
+    context: DriverContext,
+    name: str | None = None,
+    host: SimulationHost | None = None,
 ) -> Iterator[CellBackend]:
     """The cell configured and active for the ``with`` body; on leaving it (normally, on a
-    fault, on Ctrl-C) the program is ended and every device closed."""
+    fault, on Ctrl-C, on an exception) the program is ended and every device closed.
+    ``host``: simulated devices to start first (on the cell's transports) and close last."""
     cell = build_cell(devices, context, name)
     try:
+        if host is not None:
+            host.start(cell)
         for step in (cell.configure, cell.activate):
             result = step()
             if not result:
@@ -44,6 +55,12 @@ def active_cell(
         yield cell
     finally:
         try:
+            if host is not None:
+                host.run_free()  # the end of the program is not cycled: devices on their clock
             end_program(cell)
         finally:
-            cell.close()
+            try:
+                cell.close()
+            finally:
+                if host is not None:
+                    host.close()

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
@@ -302,6 +303,12 @@ class DriverContext:
     simulated_time: bool = True  # False when the executor runs in real time
     replay: bool = True  # a simulator may record a replay
 
+    @property
+    def lock_step(self) -> bool:
+        """The executor cycles back to back on its own clock (each cycle one control
+        period), not on the wall clock: what a fieldbus driver times its supervision by."""
+        return self.simulated_time
+
 
 class Backend(Component):
     """A driver: one device connection (a simulator, a CAN bus, a PLC link) that provides
@@ -474,6 +481,9 @@ class CellBackend(Backend):
         )
         for d in unique:
             d.bind(self)
+        #: called as ``listener(t, period)`` after every cycle of the drivers (a host of
+        #: simulated devices stepping them in lock-step)
+        self.cycle_listeners: list[Callable[[float, float], None]] = []
 
     def parts(self) -> tuple[Component, ...]:
         return ()  # the drivers own their parts
@@ -516,6 +526,8 @@ class CellBackend(Backend):
             r = d.cycle(t, period)
             if not r:
                 errors.append(r.error)
+        for listener in self.cycle_listeners:
+            listener(t, period)
         return Result.fail("; ".join(errors)) if errors else OK
 
     def capability(self, protocol: type) -> Any | None:

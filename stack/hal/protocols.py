@@ -7,6 +7,7 @@ from __future__ import annotations
 from typing import Protocol, runtime_checkable
 
 from stack.hal.interfaces import SimulatedCell
+from stack.hal.simulated import PlantAxes, PlantProvider
 
 
 @runtime_checkable
@@ -28,4 +29,10 @@ class SimulatedValveState(Protocol):
     def simulated_open(self, t: float) -> bool | None: ...
 
 
-__all__ = ["ControlPeriodConstraint", "SimulatedCell", "SimulatedValveState"]
+__all__ = [
+    "ControlPeriodConstraint",
+    "PlantAxes",
+    "PlantProvider",
+    "SimulatedCell",
+    "SimulatedValveState",
+]

@@ -13,15 +13,18 @@ name of the driver whose device they stand in for, built-ins merged with the
     [project.entry-points."spraystack.simulated_devices"]
     canopen-402 = "drivers.sim_cia402:Simulator"   # a class following :class:`Simulator`
 
-Who hosts them: the virtual cell (its own process, wall clock) and, for commissioning in one
-process, ``spraystack run`` on a cell whose ``simulated:`` section names a role; the tests.
+Who hosts them: :class:`SimulationHost` — for ``spraystack run`` on a cell whose ``simulated:``
+section names a role (in this process, lock-step or real time), for the virtual cell (its
+own process, wall clock), and for the tests.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
@@ -48,15 +51,37 @@ class PlantAxes(Protocol):
 
     def velocities(self) -> np.ndarray: ...
 
-    def command(self, positions: np.ndarray, velocities: np.ndarray, powered: np.ndarray) -> None:
-        """This SYNC's targets; ``powered``: which drives are in OPERATION ENABLED."""
+    def command(
+        self,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        powered: np.ndarray,
+        at_sync: bool = True,
+    ) -> None:
+        """The drives' targets for the coming interpolation period (``at_sync``: at a SYNC,
+        once per SYNC), or, between SYNCs, a drive whose power changed; ``powered``: which
+        drives hold torque (the arm brakes unless all do)."""
+
+
+@runtime_checkable
+class PlantProvider(Protocol):
+    """A driver whose simulated arm simulated drives may move (drake-sim serving the valve or
+    the I/O of a cell whose arm is on simulated drives)."""
+
+    def plant_axes(self) -> PlantAxes | None: ...
 
 
 @dataclass
 class SimulationContext:
     """What a simulated device may know of the cell beyond the wire: the robot's joints and
     limits (as the drive's own parameters would hold them), the control period the bus runs
-    at, which clock it runs on, and the mechanics it moves or the paint it lets flow."""
+    at, which clock it runs on, and the mechanics it moves.
+
+    ``clock``: ``host`` — the device runs on its own thread on the wall clock from
+    ``start()``; ``external`` — lock-step: device time stands at 0 until the host's first
+    ``step(t)`` and moves only by ``step``, except after ``run_free()``. ``realtime``: its
+    threads under SCHED_FIFO where the OS allows (it stands in for hardware with its own
+    processor)."""
 
     robot: Any  # stack.motion.robot.RobotDescription
     control_period_s: float = 0.004
@@ -64,7 +89,7 @@ class SimulationContext:
     plant: PlantAxes | None = None
     initial_q: np.ndarray | None = None
     log_dir: Path | None = None
-    faults: list[FaultSpec] = field(default_factory=list)
+    realtime: bool = False
 
 
 @runtime_checkable
@@ -72,12 +97,18 @@ class SimulatedDevice(Protocol):
     """A device standing in for a real one, attached to its transport."""
 
     def start(self) -> dict:
-        """Attach to the transport (boot-up on the bus, listen on the port); the endpoints
-        as JSON (``{"host": ..., "port": ...}``)."""
+        """Attach to the transport (boot-up on the bus, listen on the port); its endpoints
+        as top-level JSON entries keyed by transport (``{"can": {...}}``, ``{"modbus":
+        {...}, "plc_watchdog_s": ...}``): what ``virtual_cell.json`` lists."""
 
     def step(self, t: float) -> None:
-        """Lock-step (``clock: external``): answer what arrived and advance to device time
-        ``t``. A free-running device (host clock) ignores it."""
+        """Lock-step (``clock: external``): advance to device time ``t``, right after the
+        cell's cycle. A free-running device (host clock) ignores it."""
+
+    def run_free(self) -> None:
+        """Lock-step: the host stops stepping (the drivers' blocking end of program,
+        deactivate and close): from its last stepped time the device runs on the wall clock
+        until the next ``step(t)``. A free-running device ignores it."""
 
     def inject(self, fault: FaultSpec) -> str:
         """Stage a fault now; what was done, in words (ValueError for a kind it cannot
@@ -91,7 +122,53 @@ class SimulatedDevice(Protocol):
         """What the device was sent that a real device would act on, in order (commands,
         set-points, state requests): what a test checks at every ending of a program."""
 
+    def status(self) -> dict:
+        """What the device shows now, as top-level JSON entries of the virtual cell's
+        ``status`` reply (``{"drives": {...}}``, ``{"plc": {...}}``)."""
+
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class SimulatedPaintFlow(Protocol):
+    """A simulated device at whose gun paint really flows (a PLC's valve): the film of a
+    simulated arm follows it."""
+
+    def paint_flowing(self) -> bool: ...
+
+
+@runtime_checkable
+class SimulatedLine(Protocol):
+    """The production line's side of a simulated cell PLC: the inputs the line's sensors
+    and buttons give the stack, and the cycle report the stack last wrote back."""
+
+    def set_line_inputs(self, part_present: bool, cycle_start: bool, operator_reset: bool) -> None:
+        ...
+
+    def line_report(self) -> tuple[bool, int]:
+        """(cycle done, result code) as the stack last wrote them."""
+
+
+@runtime_checkable
+class ServedDevice(Protocol):
+    """A simulator whose device the virtual cell can serve to the stack in another process
+    of this machine (a loopback bus or port), checked before anything is started."""
+
+    @classmethod
+    def check_served(cls, device: Any) -> None:
+        """ValueError ``key: problem`` (the key inside the device entry, ``bus.channel``)
+        when ``device``'s transport cannot be served to other processes of this machine
+        only."""
+
+    @classmethod
+    def ephemeral(cls, device: Any) -> bool:
+        """Whether the transport takes a port of its own when started (port 0): the stack
+        then asks the running virtual cell for it."""
+
+    @classmethod
+    def served_entry(cls, device: Any, endpoints: dict) -> dict:
+        """The keys of ``device``'s entry as the running virtual cell serves them, from its
+        endpoints (``virtual_cell.json``)."""
 
 
 class Simulator(Protocol):
@@ -103,9 +180,14 @@ class Simulator(Protocol):
     faults: ClassVar[frozenset[FaultKind]]
 
     @classmethod
+    def check(cls, device: Any, settings: Any) -> None:
+        """ValueError (one line) for settings that do not fit the device (a joint without a
+        drive); called when the scenario is read."""
+
+    @classmethod
     def create(cls, device: Any, settings: Any, context: SimulationContext) -> SimulatedDevice:
         """The simulated device for ``device`` (the driver's options entry, the transport
-        as the stack will reach it) with ``settings`` (its ``Options``)."""
+        as the stack will reach it) with ``settings`` (its ``Options``); not started."""
 
 
 @functools.cache
@@ -129,3 +211,112 @@ def simulator_for(driver: str, where: str = "simulated") -> type:
         raise ConfigError(
             f"{where}: simulated device for {driver!r} ({found[driver]}) cannot be loaded: {exc}"
         ) from None
+
+
+class SimulationHost:
+    """The simulated devices of a cell, in this process: one per simulated device entry
+    (roles with equal entries, the valve and the I/O on one PLC, are one device), created
+    from ``settings`` (``{role: its simulator's Options}``) for the driver entries
+    ``devices`` and started before the cell is configured (:func:`stack.hal.builder.
+    active_cell`).
+
+    In lock-step (``context.simulated_time``) the host steps every device right after each
+    cell cycle, on the lock-step clock: the cycle's time, or, while the executor holds its
+    time (enable / disable cycles), one control period after the last — as the drivers' bus
+    clocks count it, since every cycle is a period of simulated time. Before the end of a
+    program it lets them run free (:meth:`run_free`)."""
+
+    def __init__(self, settings: Mapping[str, Any], devices: Mapping[str, Any], context: Any,
+                 realtime: bool = False, plant: PlantAxes | None = None):  # fmt: skip
+        self.settings = dict(settings)
+        self.entries = {role: devices[role] for role in self.settings}
+        self.context = context
+        self.realtime = realtime
+        self.plant = plant
+        self.devices: dict[str, SimulatedDevice] = {}
+        self.endpoints: dict = {}
+        self._unique: list[SimulatedDevice] = []
+        self._last_t: float | None = None
+
+    @property
+    def lock_step(self) -> bool:
+        return bool(getattr(self.context, "simulated_time", False))
+
+    def start(self, cell: Any = None) -> dict:
+        """Create and start every device (the plant from ``cell``'s :class:`PlantProvider`
+        when none was given); in lock-step, step them after each of ``cell``'s cycles.
+        Returns the endpoints (``start()`` entries merged)."""
+        plant = self.plant
+        if plant is None and cell is not None:
+            provider = cell.capability(PlantProvider)
+            plant = provider.plant_axes() if provider is not None else None
+        ctx = self.context
+        sim_context = SimulationContext(
+            robot=ctx.robot,
+            control_period_s=ctx.control_period_s,
+            clock="external" if self.lock_step else "host",
+            plant=plant,
+            initial_q=getattr(ctx, "initial_q", None),
+            log_dir=getattr(ctx, "log_dir", None),
+            realtime=self.realtime,
+        )
+        made: list[tuple[Any, Any, SimulatedDevice]] = []
+        try:
+            for role, settings in self.settings.items():
+                entry = self.entries[role]
+                same = next(((s, d) for e, s, d in made if e == entry), None)
+                if same is not None:
+                    if same[0] != settings:
+                        raise ConfigError(
+                            f"simulated.{role}: one device with another role (equal "
+                            "hardware entries): give its settings once"
+                        )
+                    self.devices[role] = same[1]
+                    continue
+                simulator = simulator_for(entry.driver, f"simulated.{role}")
+                device = simulator.create(entry, settings, sim_context)
+                made.append((entry, settings, device))
+                self.devices[role] = device
+                self._unique.append(device)
+                self.endpoints.update(device.start())
+        except BaseException:
+            self.close()
+            raise
+        if self.lock_step and cell is not None:
+            cell.cycle_listeners.append(self.after_cycle)
+        return self.endpoints
+
+    def after_cycle(self, t: float, period: float) -> None:
+        """A cell cycle ended at executor time ``t``: the devices step to the lock-step
+        clock."""
+        last = self._last_t
+        if last is not None and t <= last + 0.5 * period:
+            t = last + period
+        self._last_t = t
+        self.step(t)
+
+    def step(self, t: float) -> None:
+        for device in self._unique:
+            device.step(t)
+
+    def run_free(self) -> None:
+        for device in self._unique:
+            device.run_free()
+
+    def device(self, role: str) -> SimulatedDevice:
+        return self.devices[role]
+
+    @property
+    def unique_devices(self) -> list[SimulatedDevice]:
+        """Every device once (roles sharing one are one)."""
+        return list(self._unique)
+
+    def capability(self, protocol: type) -> Any | None:
+        """The first device implementing ``protocol`` (e.g. :class:`SimulatedPaintFlow`)."""
+        return next((d for d in self._unique if isinstance(d, protocol)), None)
+
+    def close(self) -> None:
+        for device in reversed(self._unique):
+            with contextlib.suppress(Exception):
+                device.close()
+        self._unique = []

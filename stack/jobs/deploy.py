@@ -129,7 +129,7 @@ class Deployment:
     # ------------------------------------------------------------------ config facts
     def devices(self) -> dict:
         if self.virtual:
-            from drivers.virtual_cell.transports import served_hardware
+            from stack.jobs.virtual_cell.transports import served_hardware
 
             return served_hardware(self.cfg)  # an ephemeral CAN port: the cell's own
         return self.cfg.devices()
@@ -314,7 +314,7 @@ def _can_items(bus, virtual: bool = False) -> list[Item]:
                      "start `spraystack virtual-cell CELL.yaml` first")]  # fmt: skip
     import can
 
-    from drivers.canopen402.loopback import shutdown_bus
+    from drivers.canbus.loopback import shutdown_bus
 
     try:
         b = can.Bus(interface=iface, channel=bus.channel, **_bus_extra(bus))
@@ -1086,7 +1086,7 @@ def _virtual_port(dep: Deployment) -> int:
 
 
 def _virtual_alive(port: int) -> bool:
-    from drivers.virtual_cell.control import request
+    from stack.jobs.virtual_cell.control import request
 
     try:
         request(port, "status", timeout_s=1.0)
@@ -1123,7 +1123,7 @@ def start_virtual_cell(config_path: Path, out: Path, port: int, timeout_s: float
 def stage_dry_run(dep: Deployment, printer=print) -> int:
     """The program on the virtual cell (started here unless one answers on its control port),
     then the film the virtual cell laid, the tracking and the valve timing against the plan."""
-    from drivers.virtual_cell.control import request
+    from stack.jobs.virtual_cell.control import request
 
     if not dep.virtual:
         dep = Deployment(dep.config_path, dep.cfg, True, dep.directory, dep.trajectory)

@@ -19,6 +19,7 @@ from stack.hal.builder import active_cell
 from stack.hal.executor import Executor, RunSummary
 from stack.hal.interfaces import DriverContext
 from stack.hal.protocols import ControlPeriodConstraint, SimulatedCell
+from stack.hal.simulated import SimulationHost
 from stack.io import write_json_atomic
 from stack.jobs.outdir import RunDirectory, check_output_directory
 from stack.jobs.paths import check_coating, deposition_model, load_part, plan_paths
@@ -118,7 +119,9 @@ def commission(
             simulated_time=not realtime,
             replay=replay,
         )
-        with active_cell(devices, context) as backend:
+        simulated = cfg.simulated_settings()
+        host = SimulationHost(simulated, devices, context) if simulated else None
+        with active_cell(devices, context, host=host) as backend:
             seconds["backend"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             executor = Executor(
@@ -176,6 +179,11 @@ def commission(
             "robot": desc.robot_id.to_dict(),
             "backend": backend.name,
             "hardware": {role: d.model_dump(mode="json") for role, d in devices.items()},
+            **(
+                {"simulated": {role: o.model_dump(mode="json") for role, o in simulated.items()}}
+                if simulated
+                else {}
+            ),
             "drivers": drivers_report,
             "completed": summary.completed,
             "stop_reason": summary.stop_reason,

@@ -43,6 +43,7 @@ from stack.scenario.sections import (
     RobotOptions,
     VirtualCellOptions,
 )
+from stack.scenario.simulated import SimulatedBase, check_fit, section_model, simulated_roles
 from stack.scenario.yaml import load_yaml
 from stack.surface.options import (
     CoatingOptions,
@@ -101,6 +102,8 @@ class Scenario(PathsScenario):
     planner: PlannerOptions = PlannerOptions()
     executor: ExecutorOptions = ExecutorOptions()
     hardware: HardwareBase  # the named drivers' union (hardware_model), or the sim: shorthand
+    # per role, the simulated device `spraystack run` hosts on that role's transport
+    simulated: SimulatedBase | None = None
     deploy: DeployOptions = DeployOptions()
     virtual_cell: VirtualCellOptions | None = None
 
@@ -117,6 +120,11 @@ class Scenario(PathsScenario):
                 )
                 if problem:
                     raise ValueError(f"planner.timing.control_period_s: {period} s {problem}")
+        return self
+
+    @model_validator(mode="after")
+    def _simulated_fit_their_devices(self) -> Scenario:
+        check_fit(self.simulated, self.hardware.devices(), "simulated")
         return self
 
     @model_validator(mode="after")
@@ -143,6 +151,10 @@ class Scenario(PathsScenario):
 
     def drivers(self) -> list[str]:
         return self.hardware.drivers()
+
+    def simulated_settings(self) -> dict[str, Any]:
+        """``{role: settings}`` of the simulated devices ``spraystack run`` hosts."""
+        return {} if self.simulated is None else self.simulated.settings()
 
     def device_key(self, role: str) -> str:
         """How the file names a role's device (for messages)."""
@@ -221,9 +233,13 @@ def parse_scenario(
                 data["hardware"] = expand_shorthand({})
                 rename, shorthand = shorthand_location("drake-sim"), True
             names = named_drivers(data["hardware"])
+            simulated = simulated_roles(data.get("simulated"), data["hardware"], "simulated")
+            vc = data.get("virtual_cell")
+            devices = vc.get("devices") if isinstance(vc, dict) else None
+            vc_devices = simulated_roles(devices, data["hardware"], "virtual_cell.devices")
         except ConfigError as exc:
             raise ConfigError(f"{label}: {exc}") from None
-        target = _scenario_model(names)
+        target = _scenario_model(names, simulated, vc_devices)
     context = {"base": Path(base) if base is not None else None, "shorthand": shorthand}
     try:
         scenario = target.model_validate_json(_json_text(data, label), strict=True, context=context)
@@ -235,22 +251,40 @@ def parse_scenario(
     if isinstance(scenario, Scenario):
         scenario._shorthand = shorthand
         if scenario.virtual_cell is not None:
-            scenario.virtual_hardware()  # the replaced entries must still be valid options
+            served = scenario.virtual_hardware()  # the replaced entries: still valid options
+            try:
+                check_fit(scenario.virtual_cell.devices, served.devices(), "virtual_cell.devices")
+            except ValueError as exc:
+                raise ConfigError(f"{label}: {exc}") from None
     return scenario
 
 
-_MODELS: dict[tuple[str, ...], type[Scenario]] = {}
+_MODELS: dict[tuple, type[Scenario]] = {}
 
 
-def _scenario_model(names: tuple[str, ...]) -> type[Scenario]:
-    """The scenario model whose ``hardware:`` is the union of the drivers ``names``."""
+def _scenario_model(
+    names: tuple[str, ...], simulated: tuple = (), vc_devices: tuple = ()
+) -> type[Scenario]:
+    """The scenario model whose ``hardware:`` is the union of the drivers ``names`` and
+    whose ``simulated:`` / ``virtual_cell.devices:`` are typed by the simulators of the
+    (role, driver) pairs they name."""
     from pydantic import create_model
 
-    if names not in _MODELS:
-        _MODELS[names] = create_model(
-            "Scenario", __base__=Scenario, hardware=(hardware_model(names), ...)
+    key = (names, simulated, vc_devices)
+    if key not in _MODELS:
+        vc_model = create_model(
+            "VirtualCellOptions",
+            __base__=VirtualCellOptions,
+            devices=(section_model(vc_devices, "VirtualCellDevices"), None),
         )
-    return _MODELS[names]
+        _MODELS[key] = create_model(
+            "Scenario",
+            __base__=Scenario,
+            hardware=(hardware_model(names), ...),
+            simulated=(section_model(simulated, "SimulatedOptions") | None, None),
+            virtual_cell=(vc_model | None, None),
+        )
+    return _MODELS[key]
 
 
 def parse_section(model: type[Options], data: dict, where: str) -> Options:

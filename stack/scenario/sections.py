@@ -13,6 +13,7 @@ from stack.errors import ConfigError
 from stack.hal.faults import FaultSpec
 from stack.motion.options import IKOptions, PlaceOptions, TimingOptions
 from stack.options import MM, ConfigPath, Options, resolve_config_path
+from stack.scenario.simulated import SimulatedBase
 from stack.sim.options import DrakeSimOptions
 from stack.surface.options import Pose
 from stack.ttoi.options import TTOIOptions
@@ -121,9 +122,12 @@ class LineOptions(Options):
 class VirtualCellOptions(Options):
     """``virtual_cell:``: which transports of ``hardware:`` the virtual cell serves instead
     (``replaces.<role>``: keys of that role's entry, e.g. ``{bus: {...}}``, ``{host:
-    127.0.0.1, port: 15020}``), and how its simulated devices behave."""
+    127.0.0.1, port: 15020}``), and how its simulated devices behave (``devices.<role>``:
+    the settings of the simulated device of that role, typed by its simulator plugin,
+    stack.scenario.simulated)."""
 
     replaces: dict[Literal["arm", "valve", "io"], dict[str, Any]]
+    devices: SimulatedBase | None = None
     control_port: int = Field(0, ge=0, le=65535)  # localhost TCP control port (0: ephemeral)
     start_q_deg: list[float] | None = None  # where the simulated arm stands at power-on
     sim: DrakeSimOptions = DrakeSimOptions(meshcat=False)  # the simulated arm

@@ -192,6 +192,42 @@ class SimCellIO(CellIOInterface):
         return CellInputs(io.estop_pressed, io.door_closed, io.paint_pressure_ok)
 
 
+class SimPlantAxes:
+    """The simulated arm as simulated drives move it (:class:`stack.hal.simulated.PlantAxes`)
+    when the arm is on drives and this driver serves the valve or the I/O: the set-points of
+    each SYNC become the plant's targets; its brakes are released when every drive holds
+    torque (and the safety chain gives power) and applied when one drops out (the simulated
+    cell brakes all joints together). The plant moves in this driver's cycle."""
+
+    def __init__(self, backend: DrakeSimBackend):
+        self._be = backend
+
+    def _cell(self) -> SimCell:
+        if self._be.cell is None:
+            raise RuntimeError("drake-sim: the simulated arm is not configured yet")
+        return self._be.cell
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self._be.joint_names
+
+    def positions(self) -> np.ndarray:
+        return self._cell().positions()
+
+    def velocities(self) -> np.ndarray:
+        return self._cell().velocities()
+
+    def command(self, positions, velocities, powered, at_sync: bool = True) -> None:
+        cell = self._cell()
+        if np.all(powered):
+            if not cell.enabled and cell.power and cell.drive_fault is None:
+                cell.enable()
+        elif cell.enabled:
+            cell.disable()
+        if cell.enabled:
+            cell.set_target(np.asarray(positions, float), np.asarray(velocities, float))
+
+
 class DrakeSimBackend(Backend):
     """A whole simulated cell behind the HAL (see the module doc and docs/sim.md)."""
 
@@ -347,6 +383,10 @@ class DrakeSimBackend(Backend):
         return self._closed_time_s if self.cell is None else self.cell.time
 
     # ------------------------------------------------------------------ simulation extras
+    def plant_axes(self) -> SimPlantAxes:
+        """The simulated arm for simulated drives to move (PlantProvider)."""
+        return SimPlantAxes(self)
+
     def film_um(self) -> np.ndarray | None:
         """Film (µm) deposited so far at the film points (None without a deposition model)."""
         film = self._film if self.cell is None else self.cell.film

@@ -1,6 +1,6 @@
 """A CAN bus that other processes of this machine reach, and nothing beyond it.
 
-The process that plays the devices (the virtual cell, ``simdrive --serve``) hosts
+The process that plays the devices (the virtual cell, ``python -m drivers.sim_cia402 --serve``) hosts
 python-can-remote's server (a websocket bridge onto a python-can bus) on a python-can
 ``virtual`` channel of its own, bound to a loopback address: its simulated drives attach to
 that channel in-process, and the stack in another process connects with python-can's
@@ -76,7 +76,9 @@ class _RemoteServer(RemoteServer):
 
 class _Handoff:
     """Stands in for a python-can virtual bus's receive queue: a frame put on it goes to
-    ``on_frame`` at once, in the sending thread."""
+    ``on_frame`` at once, in the sending thread. ``on_frame`` raising ``queue.Full`` makes
+    the sender's ``send`` fail (python-can's virtual bus: "could not send message to one or
+    more recipients"), as a controller that cannot transmit."""
 
     def __init__(self, on_frame):
         self.on_frame = on_frame
@@ -88,6 +90,24 @@ class _Handoff:
         if block:
             time.sleep(0.1 if timeout is None else timeout)
         raise queue.Empty
+
+
+def attach(channel, on_frame) -> can.BusABC:
+    """An in-process python-can ``virtual`` bus on ``channel`` whose received frames go to
+    ``on_frame(msg)`` in the thread that sent them (another in-process bus's, or a loopback
+    client's connection thread), not to a queue that a thread of the device's would wait on:
+    one thread hop per frame less, which on a busy host is most of the latency, and in a
+    lock-step run every answer is on the bus before the sender's ``send`` returns. python-can's
+    virtual bus keeps one receive queue per bus in its channel's list; the handoff takes this
+    bus's place there."""
+    from can.interfaces import virtual
+
+    bus = can.Bus(interface="virtual", channel=channel)
+    handoff = _Handoff(on_frame)
+    with virtual.channels_lock:
+        bus.channel[bus.channel.index(bus.queue)] = handoff
+        bus.queue = handoff
+    return bus
 
 
 class LoopbackCanServer:
@@ -120,20 +140,9 @@ class LoopbackCanServer:
         return can.Bus(interface="virtual", channel=self.channel)
 
     def attach(self, on_frame) -> can.BusABC:
-        """An in-process bus on the served channel whose received frames go to
-        ``on_frame(msg)`` in the thread that sent them (a client's connection thread, or
-        another in-process bus's), not to a queue that a thread of the device's would wait
-        on: one thread hop per frame less, which on a busy host is most of the latency.
-        python-can's virtual bus keeps one receive queue per bus in its channel's list; the
-        handoff takes this bus's place there."""
-        from can.interfaces import virtual
-
-        bus = can.Bus(interface="virtual", channel=self.channel)
-        handoff = _Handoff(on_frame)
-        with virtual.channels_lock:
-            bus.channel[bus.channel.index(bus.queue)] = handoff
-            bus.queue = handoff
-        return bus
+        """An in-process bus on the served channel whose frames go to ``on_frame`` in the
+        sender's thread (:func:`attach`)."""
+        return attach(self.channel, on_frame)
 
     def close(self) -> None:
         """Stop listening and end every client's connection (they see the bus closed)."""
