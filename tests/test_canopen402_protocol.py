@@ -269,8 +269,14 @@ FAULTS = {
         {"kind": "heartbeat_loss", "joint": "joint_2"},
         r"joint_2 \(node 2\): no heartbeat for 0\.1\d\d s",
     ),
-    "silent": ({"kind": "drive_silent", "joint": "joint_4"}, r"joint_4 \(node 4\): no TPDO for 2 SYNCs"),
-    "tpdo_drop": ({"kind": "tpdo_drop", "joint": "joint_5"}, r"joint_5 \(node 5\): no TPDO for 2 SYNCs"),
+    "silent": (
+        {"kind": "drive_silent", "joint": "joint_4"},
+        r"joint_4 \(node 4\): no TPDO for 2 SYNCs",
+    ),
+    "tpdo_drop": (
+        {"kind": "tpdo_drop", "joint": "joint_5"},
+        r"joint_5 \(node 5\): no TPDO for 2 SYNCs",
+    ),
     "tpdo_late": (
         {"kind": "tpdo_late", "joint": "joint_6", "delay_cycles": 3},
         r"joint_6 \(node 6\): no TPDO for 2 SYNCs",

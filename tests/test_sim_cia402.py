@@ -75,7 +75,9 @@ class Wire:
     def download(self, node: int, index: int, sub: int, data: bytes) -> bytes:
         n = 4 - len(data)
         head = 0x20 | n << 2 | 0x03  # initiate download, expedited, size indicated
-        (answer,) = self.send(0x600 + node, struct.pack("<BHB", head, index, sub) + data.ljust(4, b"\0"))
+        (answer,) = self.send(
+            0x600 + node, struct.pack("<BHB", head, index, sub) + data.ljust(4, b"\0")
+        )
         assert answer.arbitration_id == 0x580 + node
         return bytes(answer.data)
 
@@ -172,10 +174,16 @@ def test_boot_up_nmt_states_and_heartbeat(wire):
     assert not any(m.arbitration_id == 0x705 for m in w.frames())  # 5 has no heartbeat set
     w.nmt(0x01, 3)  # start node 3 only
     assert w.dev.drives[3].nmt_state == 5 and w.dev.drives[5].nmt_state == 127
-    assert bytes(next(m for _ in range(30) for m in w.step() if m.arbitration_id == 0x703).data) == b"\x05"
+    assert (
+        bytes(next(m for _ in range(30) for m in w.step() if m.arbitration_id == 0x703).data)
+        == b"\x05"
+    )
     w.nmt(0x02)  # stop all: only NMT and heartbeat now
     assert w.send(0x603, struct.pack("<BHB4x", 0x40, 0x1000, 0)) == []  # no SDO answer
-    assert bytes(next(m for _ in range(30) for m in w.step() if m.arbitration_id == 0x703).data) == b"\x04"
+    assert (
+        bytes(next(m for _ in range(30) for m in w.step() if m.arbitration_id == 0x703).data)
+        == b"\x04"
+    )
     w.nmt(0x80)  # enter pre-operational: SDO again
     assert w.read(3, 0x1000, 0, "<I") == 0x00020192
     frames = w.nmt(0x82, 3)  # reset communication: boot-up, comm objects back to the EDS
@@ -241,7 +249,9 @@ def test_sdo_writes_are_refused_with_the_standards_abort_codes(wire, index, sub,
     answer = w.download(1, index, sub, data)
     assert answer[0] == 0x80 and answer[1:4] == struct.pack("<HB", index, sub)
     assert abort_of(answer) == code
-    assert {"kind": "sdo_abort", "index": index, "abort": code}.items() <= w.dev.received()[-1].items()
+    assert {"kind": "sdo_abort", "index": index, "abort": code}.items() <= w.dev.received()[
+        -1
+    ].items()
 
 
 def test_block_transfer_is_refused_and_a_segmented_download_lands(wire):
@@ -403,7 +413,9 @@ def test_following_error_and_sync_loss_fault_the_drive(wire):
     for _ in range(8):
         w.send(0x202, struct.pack("<Hi", 0x0F, 0))
         emcy += [m for m in w.sync() if m.arbitration_id in (0x81, 0x82)]
-    assert [(m.arbitration_id, struct.unpack_from("<H", m.data)[0]) for m in emcy] == [(0x81, 0x8611)]
+    assert [(m.arbitration_id, struct.unpack_from("<H", m.data)[0]) for m in emcy] == [
+        (0x81, 0x8611)
+    ]
     emcy = [m for _ in range(20) for m in w.step() if m.arbitration_id == 0x82]  # no SYNC now
     assert [struct.unpack_from("<H", m.data)[0] for m in emcy] == [0x8130]
     assert w.dev.drives[2].state is S.FAULT

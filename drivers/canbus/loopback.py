@@ -1,15 +1,14 @@
 """A CAN bus that other processes of this machine reach, and nothing beyond it.
 
-The process that plays the devices (the virtual cell, ``python -m drivers.sim_cia402 --serve``) hosts
-python-can-remote's server (a websocket bridge onto a python-can bus) on a python-can
-``virtual`` channel of its own, bound to a loopback address: its simulated drives attach to
-that channel in-process, and the stack in another process connects with python-can's
-``remote`` interface, ``{interface: remote, channel: ws://127.0.0.1:PORT/}``. Each server
-has its own TCP port (ephemeral unless one is named) and a listening port is exclusive, so
-two virtual cells on one machine never share frames, and no frame leaves the machine
-(python-can's ``udp_multicast`` sends every frame to a multicast group on the default
-network interface).
-"""
+The process that plays the devices (the virtual cell, ``python -m drivers.sim_cia402
+--serve``) hosts python-can-remote's server (a websocket bridge onto a python-can bus) on a
+python-can ``virtual`` channel of its own, bound to a loopback address: its simulated drives
+attach to that channel in-process, and the stack in another process connects with
+python-can's ``remote`` interface, ``{interface: remote, channel: ws://127.0.0.1:PORT/}``. Each
+server has its own TCP port (ephemeral unless one is named) and a listening port is
+exclusive, so two virtual cells on one machine never share frames, and no frame leaves the
+machine (python-can's ``udp_multicast`` sends every frame to a multicast group on the
+default network interface)."""
 
 from __future__ import annotations
 

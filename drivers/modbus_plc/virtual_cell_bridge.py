@@ -109,7 +109,9 @@ class BridgedPlc:
     def inject(self, fault: FaultSpec) -> str:
         if fault.kind not in _KINDS:
             raise ValueError(f"{fault.kind.value}: the simulated PLC cannot stage it")
-        params = {"pressure_bar": fault.pressure_bar} if fault.kind is FaultKind.PRESSURE_DROP else {}
+        params = (
+            {"pressure_bar": fault.pressure_bar} if fault.kind is FaultKind.PRESSURE_DROP else {}
+        )
         self.plc.inject(_KINDS[fault.kind], **params)
         return fault.kind.value
 

@@ -86,7 +86,9 @@ class Simulator:
 
     @classmethod
     def served_entry(cls, device: Any, endpoints: dict) -> dict:
-        return {"bus": {**device.bus.model_dump(mode="json"), "channel": endpoints["can"]["channel"]}}
+        return {
+            "bus": {**device.bus.model_dump(mode="json"), "channel": endpoints["can"]["channel"]}
+        }
 
     @classmethod
     def create(cls, device: Any, settings: SimCia402Options, context: Any):

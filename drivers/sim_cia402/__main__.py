@@ -14,7 +14,6 @@ Each node is a joint ``node_<id>`` moving its own follower (positions in encoder
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import threading
 from types import SimpleNamespace
@@ -100,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     nodes_text = ",".join(str(n) for n in served["nodes"])
-    print(f"sim_cia402: nodes {nodes_text} on {served['interface']}:{served['channel']}", flush=True)
+    print(
+        f"sim_cia402: nodes {nodes_text} on {served['interface']}:{served['channel']}", flush=True
+    )
     if args.ready_file:
         write_json_atomic(args.ready_file, {k: v for k, v in served.items() if k != "nodes"})
     try:

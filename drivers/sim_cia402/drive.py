@@ -23,7 +23,6 @@ from typing import Protocol
 from canopen import objectdictionary as od_types
 
 from . import cia301 as c
-from .sdo import Abort, SdoServer
 from .cia402 import (
     FAULT_RESET_BIT,
     STATE_BITS,
@@ -39,6 +38,7 @@ from .cia402 import (
     command_in,
     transition,
 )
+from .sdo import Abort, SdoServer
 
 
 class Axis(Protocol):

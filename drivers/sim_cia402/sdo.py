@@ -77,7 +77,9 @@ class SdoServer:
                 index, subindex = self.transfer.index, self.transfer.subindex
             self.transfer = None
             self._aborted(index, subindex, exc.code)
-            self._send(c.SDO_TX + self.node_id, struct.pack("<BHBI", 0x80, index, subindex, exc.code))
+            self._send(
+                c.SDO_TX + self.node_id, struct.pack("<BHBI", 0x80, index, subindex, exc.code)
+            )
 
     def _initiate_download(self, data: bytes, index: int, subindex: int) -> None:
         self.transfer = None
@@ -93,8 +95,8 @@ class SdoServer:
             size = struct.unpack_from("<I", data, 4)[0] if sized else None
             self._lookup(index, subindex)
             self.transfer = _Transfer(False, index, subindex, bytearray(), 0, size)
-        self._send(c.SDO_TX + self.node_id,
-                   struct.pack("<BHB4x", c.SCS_INITIATE_DOWNLOAD << 5, index, subindex))  # fmt: skip
+        head = c.SCS_INITIATE_DOWNLOAD << 5
+        self._send(c.SDO_TX + self.node_id, struct.pack("<BHB4x", head, index, subindex))
 
     def _download_segment(self, data: bytes) -> None:
         tr = self.transfer
@@ -106,7 +108,9 @@ class SdoServer:
         n = (data[0] >> 1) & 0x07
         tr.data += data[1 : 8 - n]
         last = data[0] & 0x01
-        self._send(c.SDO_TX + self.node_id, bytes([c.SCS_DOWNLOAD_SEGMENT << 5 | toggle << 4]) + bytes(7))
+        self._send(
+            c.SDO_TX + self.node_id, bytes([c.SCS_DOWNLOAD_SEGMENT << 5 | toggle << 4]) + bytes(7)
+        )
         tr.toggle ^= 1
         if last:
             self.transfer = None
@@ -140,4 +144,3 @@ class SdoServer:
         tr.toggle ^= 1
         if last:
             self.transfer = None
-

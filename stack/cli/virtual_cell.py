@@ -45,13 +45,14 @@ def run(args: argparse.Namespace) -> int:
         can, mb, ctl = ep.get("can"), ep.get("modbus"), ep["control"]
         if can is not None:
             nodes = ",".join(str(n) for n in can["nodes"])
-            where = "leaves this machine" if can["interface"] == "udp_multicast" else "loopback only"
+            where = (
+                "leaves this machine" if can["interface"] == "udp_multicast" else "loopback only"
+            )
             bus = f"{can['interface']}:{can['channel']}"
             print(f"virtual-cell: CAN {bus} (drives, nodes {nodes}; {where})")
         if mb is not None:
-            print(
-                f"virtual-cell: Modbus TCP {mb['host']}:{mb['port']} (PLC, device {mb['device_id']})"
-            )
+            where = f"{mb['host']}:{mb['port']}"
+            print(f"virtual-cell: Modbus TCP {where} (PLC, device {mb['device_id']})")
         print(f"virtual-cell: control {ctl['host']}:{ctl['port']} (JSON lines)")
         print(f"virtual-cell: log {out}/virtual_cell.log")
         print("virtual-cell: ready", flush=True)

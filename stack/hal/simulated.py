@@ -142,8 +142,9 @@ class SimulatedLine(Protocol):
     """The production line's side of a simulated cell PLC: the inputs the line's sensors
     and buttons give the stack, and the cycle report the stack last wrote back."""
 
-    def set_line_inputs(self, part_present: bool, cycle_start: bool, operator_reset: bool) -> None:
-        ...
+    def set_line_inputs(
+        self, part_present: bool, cycle_start: bool, operator_reset: bool
+    ) -> None: ...
 
     def line_report(self) -> tuple[bool, int]:
         """(cycle done, result code) as the stack last wrote them."""
