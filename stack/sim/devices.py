@@ -13,7 +13,8 @@ class ValveModel:
     effect and stops ``close_delay_s`` after a close. A command that reverses a pending
     change before it completes cancels it (the needle had not moved yet).
 
-    ``stuck_closed``: the valve ignores open commands (still closes). ``power``: False while
+    ``stuck_closed``: the valve ignores open commands (still closes); ``stuck_open``: the
+    needle does not close once open (still opens). ``power``: False while
     the E-stop chain has de-energised the solenoid (the valve closes whatever the command).
     ``monitor_margin_s``: the valve's position feedback raises a fault when the needle is not
     where the command wants it ``delay + margin`` after the command (None = no feedback).
@@ -25,6 +26,7 @@ class ValveModel:
     commanded: bool = False
     flowing: bool = False
     stuck_closed: bool = False
+    stuck_open: bool = False
     power: bool = True
     flow_setpoint: float | None = None
     atomising_air_setpoint: float | None = None
@@ -56,7 +58,8 @@ class ValveModel:
     def update(self, t: float) -> None:
         """Advance the needle to time ``t`` and run the position monitor."""
         if self._flip_at_s is not None and t >= self._flip_at_s - 1e-12:
-            if not (self._target and self.stuck_closed):
+            stuck = self.stuck_closed if self._target else self.stuck_open
+            if not stuck:
                 self.flowing = self._target
                 self._flip_at_s = None
         if self.monitor_margin_s is None or self.fault is not None:
