@@ -1,15 +1,23 @@
-"""Register map: parsing errors are one line naming the entry; conversions round-trip."""
+"""Register map: the default map is the docs/plc.md contract exactly; parsing errors are one
+line naming the entry; conversions round-trip, and the driver's packing agrees with the
+simulated PLC's own reading of the map (written apart, from the contract)."""
 
 from __future__ import annotations
 
 import copy
+import re
+from pathlib import Path
 
 import pytest
 import yaml
 
+from drivers.modbus_plc.backend import missing_line_signals
 from drivers.modbus_plc.regmap import DEFAULT_MAP_PATH, Point, RegisterMap, default_map
+from drivers.sim_plc import MapError, PlcMap
 from stack.errors import ConfigError
 from stack.scenario import parse_section
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "plc.md"
 
 
 def _map() -> dict:
@@ -31,7 +39,7 @@ def _error(data: dict) -> str:
 def test_default_map_parses_and_groups_feedback_in_contiguous_blocks():
     m = default_map()
     blocks = {(b.table, b.address, b.count) for b in m.read_blocks()}
-    assert blocks == {("discrete_input", 0, 7), ("input_register", 0, 4)}
+    assert blocks == {("discrete_input", 0, 4), ("input_register", 0, 4)}
     assert set(m.command_points()) >= {"valve_open", "heartbeat", "flow_setpoint"}
 
 
@@ -120,3 +128,89 @@ def test_values_out_of_the_type_range_are_refused():
         p.encode(7.0)  # 70 000 counts
     with pytest.raises(ValueError, match="finite"):
         p.encode(float("nan"))
+
+
+def _docs_table(heading: str) -> dict[str, dict]:
+    """The signals of one table of docs/plc.md's register contract: name -> entry."""
+    text = DOCS.read_text(encoding="utf-8")
+    section = text.split(heading, 1)[1].split("\n### ", 1)[0].split("\n## ", 1)[0]
+    out = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 5 or not cells[0].startswith("`"):
+            continue
+        name, table, address, kind, scale = cells[:5]
+        entry = {"table": table.replace(" ", "_"), "address": int(address.split("-")[0])}
+        if kind != "bool":
+            entry["type"] = kind
+        factor = re.match(r"([0-9]+) /", scale)
+        if factor and int(factor.group(1)) != 1:
+            entry["scale"] = int(factor.group(1))
+        out[name.strip("`")] = entry
+    return out
+
+
+def test_default_map_is_exactly_the_documented_contract():
+    """Issue 19.5: a PLC programmed to the docs/plc.md tables is what the default map reads
+    and writes; the optional entries of the contract are not in it."""
+    data = _map()
+    for direction, heading in (("commands", "### Commands"), ("feedback", "### Feedback")):
+        documented = _docs_table(heading)
+        assert set(data[direction]) == set(documented), direction
+        for name, entry in documented.items():
+            got = {k: v for k, v in data[direction][name].items() if k != "unit"}
+            assert got == entry, f"{direction}.{name}"
+    optional = _docs_table("### Optional entries")
+    assert set(optional) == {"program_active", "cycle_done", "result_code", "part_present",
+                             "cycle_start", "operator_reset"}  # fmt: skip
+    assert not set(optional) & (set(data["commands"]) | set(data["feedback"]))
+
+
+def test_missing_line_signals_are_listed_for_deploy_check():
+    assert missing_line_signals(default_map()) == [
+        "feedback.part_present", "feedback.cycle_start", "feedback.operator_reset",
+        "commands.cycle_done", "commands.result_code",
+    ]  # fmt: skip
+    data = _map()
+    data["commands"].update(cycle_done={"table": "coil", "address": 3},
+                            result_code={"table": "holding_register", "address": 4,
+                                         "type": "uint16"})  # fmt: skip
+    data["feedback"].update({n: {"table": "discrete_input", "address": a}
+                             for n, a in (("part_present", 4), ("cycle_start", 5),
+                                          ("operator_reset", 6))})  # fmt: skip
+    assert missing_line_signals(_parse(data)) == []
+
+
+@pytest.mark.parametrize("kind", ["uint16", "int16", "uint32", "int32", "float32"])
+@pytest.mark.parametrize("words", ["big", "little"])
+@pytest.mark.parametrize("bytes_", ["big", "little"])
+def test_driver_and_simulated_plc_agree_on_the_wire_layout(kind, words, bytes_):
+    """Two readings of one map entry, written apart (pymodbus' helpers in the driver, struct
+    in the simulated PLC): the registers one packs, the other unpacks to the same value."""
+    entry = {"table": "holding_register", "address": 10, "type": kind, "word_order": words,
+             "byte_order": bytes_, "scale": 100}  # fmt: skip
+    point = Point(**entry)
+    data = _map()
+    data["commands"]["x"] = entry
+    signal = PlcMap.parse(data).command("x")
+    value = -3.21 if kind.startswith("int") else 3.21
+    assert signal.unpack(point.encode(value)) == pytest.approx(value, abs=1e-6)
+    assert point.decode(signal.pack(value)) == pytest.approx(value, abs=1e-6)
+
+
+def test_the_simulated_plc_reads_the_default_map_and_refuses_what_it_cannot_serve():
+    plc_map = PlcMap.load(DEFAULT_MAP_PATH)
+    assert plc_map.command("valve_open").where() == "coil 0"
+    assert plc_map.feedback("flow").where() == "input_register 0-1"
+    data = _map()
+    data["commands"]["valve_open"]["table"] = "discrete_input"
+    with pytest.raises(MapError, match="read-only"):
+        PlcMap.parse(data)
+    data = _map()
+    data["feedback"]["paint_pressure"]["address"] = 1
+    with pytest.raises(MapError, match="overlaps"):
+        PlcMap.parse(data)
+    data = _map()
+    del data["feedback"]["plc_ready"]
+    with pytest.raises(MapError, match="feedback.plc_ready is required"):
+        PlcMap.parse(data)

@@ -2,22 +2,31 @@
 
 Provides the HAL's valve and cell I/O (``provides = {"valve", "io"}``); the arm comes from
 another driver (e.g. ``drake-sim``). Reads and writes inside the control loop never wait on
-the network: they touch the I/O worker's latest :class:`~.worker.Snapshot` and its command
-dict. With ``simulate: true`` the backend starts :class:`~.plc_sim.SimulatedPlc` in-process
-(same register map) and connects to it over TCP on loopback.
+the network: they touch the I/O worker's latest :class:`~.worker.Snapshot` and its commands.
+The driver talks to a PLC by address and port only; a simulated PLC (``drivers.sim_plc``) is
+reached the same way and cannot be told apart.
 
-Lifecycle: ``configure`` connects (with backoff, each try reported), reads every mapped
-address once (an exception answer names the address and the code's meaning), measures the
-request round trip (p50 / p99 over ``round_trip_samples`` requests, warns when it is a large
-share of the valve's delays) and starts the worker, whose heartbeat keeps the PLC ready.
+Lifecycle (docs/plc.md):
+
+* ``configure``: connect (with backoff, each try reported), read every mapped address once
+  (an exception answer names the address and the code's meaning), measure the request round
+  trip, start the I/O worker (in real time a process of its own), whose heartbeat keeps the
+  PLC ready;
+* ``activate`` (the program starts): ``program_active`` where mapped (the PLC's watchdog is
+  armed by it), atomising and fan air on, the PLC reports ready;
+* ``set_flow`` (before the first open, and when a stroke's planned flow changes): the paint
+  flow and air set-points of the plan; the valve does not open at 0 % flow;
+* ``deactivate`` (every ending): the valve closed and confirmed, the air off after
+  ``post_purge_s``, then ``program_active`` cleared (the program ended: the heartbeat may
+  stop); ``close`` stops the heartbeat.
+
 A lost link is a fault: no request is sent after it during the run (the PLC watchdog closes
 the valve, the fault text and the log say so); ``reset`` reconnects with backoff.
 
 Pacing: in a real-time run the worker runs free at the control period on the host clock. In a
-lock-step simulated run (only with ``simulate: true``) the simulated PLC runs on the
-simulated clock and ``cycle`` completes one exchange per control period, so the PLC sees
-every command at the simulated time it was sent; a real PLC is refused in lock-step (its
-valve runs on wall-clock time).
+lock-step run (only against a simulated PLC on the simulated clock) ``cycle`` completes one
+exchange per control period, so the PLC sees every command at the simulated time it was
+sent; a real PLC is refused in lock-step (its valve runs on wall-clock time).
 """
 
 from __future__ import annotations
@@ -26,7 +35,8 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from pathlib import Path
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -44,11 +54,29 @@ from stack.hal.interfaces import (
 )
 
 from .link import Link, LinkLost, LinkOptions, PlcException
-from .plc_sim import FAULT_CODES, PlcSimOptions, SimulatedPlc, watchdog_time_s
+from .process_worker import ProcessWorker
 from .regmap import RegisterMap, default_map
 from .worker import IoWorker
 
 log = logging.getLogger(__name__)
+
+#: fault_code values of the PLC contract (docs/plc.md)
+FAULT_CODES = {0: "no fault", 1: "heartbeat watchdog tripped", 2: "valve position disagrees"}
+
+#: the cell file keys this driver once had, and where they went
+_MOVED = {
+    "simulate": "the simulated PLC is a device of its own: name it in the cell's simulated: "
+    "section (simulated: {valve: {}}), docs/plc.md",
+    "plc": "the simulated PLC's settings go in simulated.valve (docs/plc.md)",
+    "atomising_air_setpoint": "air set-points come from the plan: gun.atomising_air in "
+    "robot.yaml (docs/plc.md)",
+    "fan_air_setpoint": "air set-points come from the plan: gun.fan_air in robot.yaml",
+}
+
+
+def watchdog_time_s(control_period_s: float, configured: float | None = None) -> float:
+    """The PLC's heartbeat watchdog: as configured, else 3 control periods and >= 20 ms."""
+    return configured if configured is not None else max(3 * control_period_s, 0.020)
 
 
 class ModbusPlcOptions(LinkOptions):
@@ -60,8 +88,8 @@ class ModbusPlcOptions(LinkOptions):
     # lock-step only: host time one exchange may take before it is a fault; None = until it
     # completes or a request times out (host stalls on a shared machine are no PLC fault)
     lockstep_deadline_s: float | None = Field(None, gt=0, le=60)
-    # the PLC program's heartbeat watchdog (None: 3 control periods, at least 20 ms); the
-    # simulated PLC runs it, for a real PLC it is what its program is declared to do
+    # the PLC program's heartbeat watchdog as it is programmed (None: 3 control periods, at
+    # least 20 ms): what the fault texts and the end-of-program note say
     watchdog_s: float | None = Field(None, ge=0.005, le=10)
     paint_pressure_min: float = Field(1.0, ge=0)  # in the map's paint_pressure unit
     # planned valve events are sent this much early: "measured" = the configure round-trip
@@ -69,20 +97,38 @@ class ModbusPlcOptions(LinkOptions):
     valve_lead_s: float | Literal["measured"] = "measured"
     round_trip_samples: int = Field(300, ge=10, le=100_000)
     round_trip_warn_fraction: float = Field(0.1, gt=0, le=1)
-    atomising_air_setpoint: float | None = Field(None, ge=0, le=1)
-    fan_air_setpoint: float | None = Field(None, ge=0, le=1)
-    simulate: bool = False  # start the simulated PLC in-process and connect to it
-    plc: PlcSimOptions = PlcSimOptions()
+    # the end of a program: air stays on this long after the valve closed (the gun purges)
+    post_purge_s: float = Field(0.5, ge=0, le=30)
+    # real time: the I/O worker in a process of its own (no GIL shared with the control loop)
+    # or a thread of the stack's process; lock-step always uses the thread
+    io_worker: Literal["process", "thread"] = "process"
+    # activate / deactivate: how long the PLC may take to report ready, to take a command
+    ready_timeout_s: float = Field(2.0, gt=0, le=60)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_keys(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for key, where in _MOVED.items():
+                if key in data:
+                    raise ValueError(f"{key}: no longer an option of modbus-plc; {where}")
+        return data
 
     @model_validator(mode="after")
-    def _check_sim(self) -> ModbusPlcOptions:
-        if self.simulate and self.transport == "rtu":
-            raise ValueError("simulate: the simulated PLC serves TCP (or TLS), not RTU")
-        if self.plc.watchdog_s is not None:
-            raise ValueError("plc.watchdog_s: set watchdog_s of the driver (the PLC runs it)")
+    def _check_lead(self) -> ModbusPlcOptions:
         if isinstance(self.valve_lead_s, float) and not 0 <= self.valve_lead_s <= 1:
             raise ValueError("valve_lead_s: must be 'measured' or between 0 and 1 s")
         return self
+
+
+def missing_line_signals(register_map: RegisterMap) -> list[str]:
+    """The production-line handshake entries (``deploy serve``, docs/deploy.md) the map
+    lacks, as ``commands.x`` / ``feedback.y``: optional in the PLC contract, required only
+    when the line starts the cell's programs."""
+    cmd, fb = register_map.commands, register_map.feedback
+    return [f"feedback.{n}" for n in ("part_present", "cycle_start", "operator_reset")
+            if getattr(fb, n) is None] + [f"commands.{n}" for n in ("cycle_done", "result_code")
+                                          if getattr(cmd, n) is None]  # fmt: skip
 
 
 def _stats_ms(samples) -> dict:
@@ -98,11 +144,16 @@ def _stats_ms(samples) -> dict:
 
 
 @dataclass
-class _ValveLog:
-    """Valve transitions for the per-stroke report: (time, open) in each time base."""
+class _Program:
+    """What the driver commanded in this program, for run.json: times on the driver's clock
+    from activation (s)."""
 
-    commanded: list[tuple[float, bool]] = field(default_factory=list)  # write(t): executor t
-    reported: list[tuple[float, bool]] = field(default_factory=list)  # read(t) feedback
+    t0: float = 0.0
+    setpoints: list[dict] = field(default_factory=list)  # every set_flow: time and values
+    events: list[dict] = field(default_factory=list)  # air on / off, program start / end
+    notes: list[str] = field(default_factory=list)
+    valve_opened: bool = False
+    running: bool = False  # activated, its end not yet sent
 
 
 class ModbusValve(ValveInterface):
@@ -116,13 +167,9 @@ class ModbusValve(ValveInterface):
         if w is None:
             return ValveState(False, False, fault="modbus-plc: not configured")
         snap, age = be.snapshot_and_age()
-        is_open = bool(snap.values.get("valve_open", False))
-        log_ = be.valve_log.reported
-        if t is not None and (not log_ or log_[-1][1] != is_open):
-            log_.append((t, is_open))
         return ValveState(
-            commanded_open=bool(w.acked.get("valve_open", False)),
-            open=is_open,
+            commanded_open=bool(w.acked_value("valve_open", False)),
+            open=bool(snap.values.get("valve_open", False)),
             flow_setpoint=w.desired.get("flow_setpoint"),
             atomising_air_setpoint=w.desired.get("atomising_air_setpoint"),
             fault=be.link_fault(age),
@@ -141,27 +188,51 @@ class ModbusValve(ValveInterface):
             w.set_command("valve_open", False)
             return Result.fail(
                 f"modbus-plc valve: link to the PLC lost ({w.lost}); the valve cannot be "
-                f"commanded: the PLC heartbeat watchdog closes the valve after "
-                f"{be.watchdog_s * 1e3:.0f} ms"
+                f"commanded: {be.fail_safe()}"
             )
-        cmd = be.valve_log.commanded
-        if not cmd or cmd[-1][1] != open_:
-            cmd.append((t, open_))
+        if open_ and "flow_setpoint" in w.desired and not w.desired["flow_setpoint"]:
+            return Result.fail(
+                "modbus-plc valve: not opened at a paint flow set-point of 0 %: the program "
+                "carries no paint set-points (declare gun.flow_fraction or flow_ml_min in "
+                "robot.yaml and re-plan)"
+            )
         w.set_command("valve_open", open_)
+        if open_:
+            be.program.valve_opened = True
         return OK
 
-    def set_flow(self, flow: float | None = None, atomising_air: float | None = None) -> Result:
-        w = self._be.worker
+    def set_flow(
+        self,
+        flow: float | None = None,
+        atomising_air: float | None = None,
+        fan_air: float | None = None,
+    ) -> Result:
+        """Set-points as fractions of full scale; a set-point the map has no entry for is
+        left out (the PLC has no regulator for it) and said so once in run.json."""
+        be = self._be
+        w = be.worker
         if w is None:
             return Result.fail("modbus-plc valve: not configured")
-        for name, value in (("flow_setpoint", flow), ("atomising_air_setpoint", atomising_air)):
+        given = {
+            "flow_setpoint": flow,
+            "atomising_air_setpoint": atomising_air,
+            "fan_air_setpoint": fan_air,
+        }
+        for name, value in given.items():
+            if value is not None and not (math.isfinite(value) and 0.0 <= value <= 1.0):
+                return Result.fail(f"modbus-plc valve: {name} {value} outside [0, 1]")
+        row: dict = {"t_s": round(be.now() - be.program.t0, 6)}
+        for name, value in given.items():
             if value is None:
                 continue
-            if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-                return Result.fail(f"modbus-plc valve: {name} {value} outside [0, 1]")
             if name not in w.desired:
-                return Result.fail(f"modbus-plc valve: the register map has no {name}")
+                note = f"the register map has no {name}: {value:g} not sent"
+                if note not in be.program.notes:
+                    be.program.notes.append(note)
+                continue
             w.set_command(name, float(value))
+            row[name] = float(value)
+        be.program.setpoints.append(row)
         return OK
 
     @property
@@ -170,14 +241,9 @@ class ModbusValve(ValveInterface):
         on time (``valve_lead_s``: the measured round-trip p50, or as configured)."""
         return self._be.valve_lead
 
-    def simulated_open(self, t: float | None = None) -> bool | None:
-        """Simulation only: whether paint really flows at the simulated PLC, for a simulated
-        arm that lays film (at simulated time ``t`` in a lock-step run: the end of its
-        step); None with a real PLC."""
-        be = self._be
-        if be.plc is None:
-            return None
-        return be.plc.valve_flowing(t if be.stepped else None)
+    def fail_safe(self) -> str:
+        """What closes the valve when the stack cannot (stack.hal.protocols.ValveFailSafe)."""
+        return self._be.fail_safe()
 
     def _on_error(self, reason: str) -> None:
         w = self._be.worker
@@ -199,8 +265,7 @@ class ModbusCellIO(CellIOInterface):
         fault = be.link_fault(age)
         if fault is None and not v.get("plc_ready", False):
             code = int(v.get("fault_code", 0) or 0)
-            meaning = FAULT_CODES.get(code, "unknown")
-            fault = f"PLC not ready (fault code {code}: {meaning})"
+            fault = f"PLC not ready (fault code {code}: {FAULT_CODES.get(code, 'unknown')})"
         elif fault is None and v.get("fault_code"):
             code = int(v["fault_code"])
             fault = f"PLC fault code {code} ({FAULT_CODES.get(code, 'unknown')})"
@@ -229,6 +294,7 @@ class ModbusPlcBackend(Backend):
         gun_open_delay_s: float = 0.06,
         gun_close_delay_s: float = 0.04,
         cell_id: dict | None = None,
+        log_dir: Path | None = None,
     ):
         super().__init__(name="modbus-plc", cell_id=dict(cell_id or {}))
         self.options = options
@@ -239,26 +305,29 @@ class ModbusPlcBackend(Backend):
         self.valve = ModbusValve(self)
         self.io = ModbusCellIO(self)
         self.arm = None
-        self.plc: SimulatedPlc | None = None
         self.link: Link | None = None
-        self.worker: IoWorker | None = None
+        self.worker: IoWorker | ProcessWorker | None = None
         self.configure_round_trip_s: list[float] = []
         self.valve_lead: float = 0.0
         self.warnings: list[str] = []
-        self.valve_log = _ValveLog()
+        self.program = _Program()
+        self.end_of_program: list[dict] = []
         self._plc_time = 0.0
         self._cell = None
+        self._log_dir = log_dir
+        self._log_handler: logging.Handler | None = None
         self.stall: str | None = None  # lock-step: an exchange that missed its deadline
 
     @classmethod
     def create(cls, options: ModbusPlcOptions, context) -> ModbusPlcBackend:
         """Not configured yet. A real PLC needs a real-time run (its valve runs on the wall
-        clock); the simulated one follows the simulated clock in a lock-step run."""
+        clock); a simulated one hosted on the simulated clock may run in lock-step."""
         simulated_time = bool(getattr(context, "simulated_time", False))
-        if simulated_time and not options.simulate:
+        simulated_roles = set(getattr(context, "simulated_roles", ()) or ())
+        if simulated_time and not simulated_roles & {"valve", "io"}:
             raise ConfigError(
                 "modbus-plc: a real PLC runs on wall-clock time; run in real time "
-                "(--realtime) or set simulate: true"
+                "(--realtime) or simulate the PLC (simulated: {valve: {}})"
             )
         gun = getattr(getattr(context, "robot", None), "gun", None)
         return cls(
@@ -268,16 +337,20 @@ class ModbusPlcBackend(Backend):
             gun_open_delay_s=getattr(gun, "valve_open_delay_s", 0.06),
             gun_close_delay_s=getattr(gun, "valve_close_delay_s", 0.04),
             cell_id=getattr(context, "cell_id", None),
+            log_dir=getattr(context, "log_dir", None),
         )
 
     # ------------------------------------------------------------------ snapshot
     def now(self) -> float:
-        """The snapshot clock: simulated PLC time when stepped, host monotonic otherwise."""
+        """The snapshot clock: simulated time when stepped, host monotonic otherwise."""
         return self._plc_time if self.stepped else time.perf_counter()
 
     def snapshot_and_age(self):
         snap = self.worker.snapshot
         return snap, max(self.now() - snap.stamp, 0.0)
+
+    def fail_safe(self) -> str:
+        return f"the PLC heartbeat watchdog closes it within {self.watchdog_s * 1e3:.0f} ms"
 
     def link_fault(self, age: float) -> str | None:
         w = self.worker
@@ -303,24 +376,13 @@ class ModbusPlcBackend(Backend):
     # ------------------------------------------------------------------ lifecycle hooks
     def _configure_device(self) -> Result | None:
         o = self.options
-        if o.simulate and self.plc is None:
-            self.plc = SimulatedPlc(
-                o.register_map,
-                o.plc.model_copy(update={"watchdog_s": self.watchdog_s}),
-                control_period_s=self.period_s,
-                device_id=o.device_id,
-                gun_open_delay_s=self.gun_delays_s[0],
-                gun_close_delay_s=self.gun_delays_s[1],
-                clock="external" if self.stepped else "host",
-            )
-            try:
-                host, port = self.plc.start()
-            except RuntimeError as exc:
-                return Result.fail(f"modbus-plc: {exc}")
-            fields = o.model_dump(include=set(LinkOptions.model_fields))
-            link_opt = LinkOptions(**{**fields, "host": host, "port": port})
-        else:
-            link_opt = LinkOptions(**o.model_dump(include=set(LinkOptions.model_fields)))
+        if self._log_handler is None:
+            self._log_handler = _library_log_to(self._log_dir)
+        link_opt = LinkOptions(**o.model_dump(include=set(LinkOptions.model_fields)))
+        worker = None
+        if not self.stepped and o.io_worker == "process":
+            worker = ProcessWorker(link_opt, o.register_map, self.period_s, self.watchdog_s)
+            worker.spawn()  # imports while the round trip is measured
         self.link = Link(link_opt, o.register_map)
         try:
             self.link.connect_with_backoff(report=self._warn)
@@ -328,12 +390,17 @@ class ModbusPlcBackend(Backend):
             self._measure_round_trip()
         except (LinkLost, PlcException) as exc:
             self.link.close()
+            if worker is not None:
+                worker.stop()
             return Result.fail(f"modbus-plc: {exc}")
-        self._start_worker()
+        try:
+            self._start_worker(worker)
+        except LinkLost as exc:
+            return Result.fail(f"modbus-plc: {exc}")
         return None
 
     def _warn(self, text: str) -> None:
-        log.warning(text)
+        log.info(text)
         self.warnings.append(text)
 
     def _read_all(self) -> None:
@@ -363,35 +430,134 @@ class ModbusPlcBackend(Backend):
                 "events reach the valve that much late"
             )
 
-    def _start_worker(self) -> None:
-        o = self.options
-        w = IoWorker(self.link, o.register_map, self.period_s, self.stepped, self.watchdog_s)
-        for name, value in (
-            ("atomising_air_setpoint", o.atomising_air_setpoint),
-            ("fan_air_setpoint", o.fan_air_setpoint),
-        ):
-            if value is not None and name in w.desired:
-                w.desired[name] = value
+    def _start_worker(self, worker: ProcessWorker | None) -> None:
+        if worker is not None:  # its own connection: ours is not needed any more
+            self.link.close()
+            worker.start()
+            self.worker = worker
+            return
+        w = IoWorker(self.link, self.options.register_map, self.period_s, self.stepped,
+                     self.watchdog_s)  # fmt: skip
         w.exchange(self.now())  # a first snapshot before anyone reads
         self.worker = w
         w.start()
 
     def _activate_device(self) -> Result | None:
+        """The program starts: ``program_active`` (the PLC's watchdog is armed by it), the
+        air on; the PLC reports ready and took both."""
         w = self.worker
-        for name in ("atomising_air_on", "fan_air_on"):
-            if name in w.desired:
-                w.set_command(name, True)
-        if self.plc is not None:
-            self.plc.arm_faults()
+        self.program = _Program(t0=self.now(), running=True)
+        self.end_of_program = []
+        names = [n for n in ("program_active", "atomising_air_on", "fan_air_on") if n in w.desired]
+        for name in names:
+            w.set_command(name, True)
+        if "program_active" not in w.desired:
+            self.program.notes.append(
+                "the register map has no program_active: the PLC cannot be told when the "
+                f"program ends, so its heartbeat watchdog trips {self.watchdog_s * 1e3:.0f} ms "
+                "after the driver closes (fault code 1 until the next heartbeat): expected"
+            )
+        ok = self._exchange_until(
+            lambda: (
+                all(w.acked_value(n) is True for n in names)
+                and bool(w.snapshot.values.get("plc_ready", False))
+            ),
+            self.options.ready_timeout_s,
+        )
+        self._event("program start" if "program_active" in names else "air on", ok)
+        if not ok:
+            return Result.fail(
+                f"modbus-plc: the PLC did not take the program start / report ready within "
+                f"{self.options.ready_timeout_s:g} s"
+            )
         return None
 
     def _deactivate_device(self) -> Result | None:
+        return self._end_program()
+
+    def _end_program(self) -> Result | None:
+        """The end of a program, whatever ended it: the valve closed and confirmed, the air
+        off after the post-purge, then ``program_active`` cleared."""
         w = self.worker
-        if w is not None:
-            for name in ("valve_open", "atomising_air_on", "fan_air_on"):
-                if name in w.desired:
-                    w.set_command(name, False)
-        return None
+        if w is None or not self.program.running:
+            return None
+        self.program.running = False
+        if w.lost is not None:
+            self._step("end of program", False, f"link lost: {self.fail_safe()}")
+            return Result.fail(f"modbus-plc: link to the PLC lost; {self.fail_safe()}")
+        problems = []
+        w.set_command("valve_open", False)
+        closing = self.gun_delays_s[1] + 0.2 + self.options.max_snapshot_age_s
+        closed = self._exchange_until(
+            lambda: (
+                w.acked_value("valve_open") is False
+                and not w.snapshot.values.get("valve_open", True)
+            ),
+            closing,
+        )
+        if closed:
+            self._step("valve closed", True, "confirmed by the PLC's valve feedback")
+        else:
+            w.hold_heartbeat_now()  # the watchdog closes it: the heartbeat stops now
+            self._step("valve closed", False, f"close sent, not confirmed; {self.fail_safe()}")
+            problems.append(f"valve close sent, not confirmed; {self.fail_safe()}")
+        if self.program.valve_opened and closed and self.options.post_purge_s > 0:
+            self._exchange_until(lambda: False, self.options.post_purge_s)
+            self._step("post-purge", True, f"air on {self.options.post_purge_s:g} s after")
+        air = [n for n in ("atomising_air_on", "fan_air_on") if n in w.desired]
+        air += [n for n, on in (("atomising_air_setpoint", "atomising_air_on"),
+                                ("fan_air_setpoint", "fan_air_on"))
+                if n in w.desired and on not in w.desired]  # fmt: skip
+        for name in air:
+            w.set_command(name, False if name.endswith("_on") else 0.0)
+        if air:
+            ok = self._exchange_until(
+                lambda: all(not w.acked_value(n, True) for n in air), self.options.ready_timeout_s
+            )
+            self._step("air off", ok, ", ".join(air))
+            if not ok:
+                problems.append("air off not confirmed")
+        if "program_active" in w.desired:
+            w.set_command("program_active", False)
+            ok = self._exchange_until(
+                lambda: w.acked_value("program_active") is False, self.options.ready_timeout_s
+            )
+            self._step("program ended", ok, "program_active cleared: the heartbeat may stop")
+            if not ok:
+                problems.append("the PLC did not take the end of the program")
+        else:
+            self._step("program ended", True, self.program.notes[0] if self.program.notes else "")
+        return Result.fail("modbus-plc: " + "; ".join(problems)) if problems else None
+
+    def _exchange_until(self, done, timeout_s: float) -> bool:
+        """Wait (host time) until ``done()``; in lock-step, run the exchanges meanwhile (the
+        simulated PLC runs on the wall clock outside the loop)."""
+        deadline = time.perf_counter() + timeout_s
+        w = self.worker
+        while True:
+            if self.stepped and w.running:
+                w.step(self.now(), self.options.timeout_s * 4 + 1.0)
+            if done():
+                return True
+            if time.perf_counter() >= deadline or w.lost is not None:
+                return bool(done())
+            time.sleep(min(self.period_s, 0.01))
+
+    def _step(self, step: str, ok: bool, detail: str = "") -> None:
+        self.end_of_program.append(
+            {
+                "step": step,
+                "ok": bool(ok),
+                "t_s": round(self.now() - self.program.t0, 6),
+                "detail": detail,
+            }  # fmt: skip
+        )
+        (log.info if ok else log.warning)("modbus-plc: end of program: %s %s", step, detail)
+
+    def _event(self, what: str, ok: bool) -> None:
+        self.program.events.append(
+            {"event": what, "ok": bool(ok), "t_s": round(self.now() - self.program.t0, 6)}
+        )
 
     def _fail_safe(self, reason: str) -> None:
         """Valve closed by command if the link still works (the PLC watchdog otherwise)."""
@@ -415,18 +581,30 @@ class ModbusPlcBackend(Backend):
             return None
         self.stall = None
         self._stop_worker()
+        o = self.options
+        worker = None
+        if not self.stepped and o.io_worker == "process":
+            link_opt = LinkOptions(**o.model_dump(include=set(LinkOptions.model_fields)))
+            worker = ProcessWorker(link_opt, o.register_map, self.period_s, self.watchdog_s)
+            worker.spawn()
         try:
             self.link.connect_with_backoff(report=self._warn)
             self._read_all()
+            self._start_worker(worker)
         except (LinkLost, PlcException) as exc:
+            if worker is not None:
+                worker.stop()
             return Result.fail(f"modbus-plc: {exc}")
-        self._start_worker()
         return None
 
     def _close_device(self) -> None:
+        w = self.worker
+        if self.program.running and w is not None and w.lost is None:
+            self._end_program()  # a cell closed without deactivate (a fault) ends it too
         self._stop_worker()
-        if self.plc is not None:
-            self.plc.stop()
+        if self._log_handler is not None:
+            _release_library_log(self._log_handler)
+            self._log_handler = None
 
     # ------------------------------------------------------------------ cycle
     def bind(self, cell) -> None:
@@ -437,8 +615,6 @@ class ModbusPlcBackend(Backend):
             return OK
         sim_t = getattr(self._cell, "simulated_time_s", None) if self._cell else None
         self._plc_time = float(sim_t) if sim_t is not None else t + period
-        if self.plc is not None:
-            self.plc.advance_to(self._plc_time)
         if self.worker.running:
             # lock-step: the exchange is part of the simulated step (simulated time stands
             # still meanwhile); each request is bounded by timeout_s, so is the wait
@@ -455,20 +631,28 @@ class ModbusPlcBackend(Backend):
 
     # ------------------------------------------------------------------ report
     def run_report(self) -> dict:
-        """Modbus figures for run.json: round trips, worker rate, valve-command latency, and
-        the valve's open time per stroke against the plan."""
+        """Modbus figures for run.json: round trips, worker rate, valve-command latency, what
+        was commanded (set-points, air, program start and end), and the valve stroke by
+        stroke with the delays the link measured."""
         w = self.worker
         out: dict = {
             "endpoint": self.link.opt.endpoint() if self.link else None,
-            "pacing": "lock-step (simulated PLC clock)" if self.stepped else "free (host clock)",
-            "simulated_plc": self.plc is not None,
+            "pacing": "lock-step (simulated clock)" if self.stepped else "free (host clock)",
+            "io_worker": "thread" if self.stepped else self.options.io_worker,
             "round_trip_ms_configure": _stats_ms(self.configure_round_trip_s),
             "valve_lead_s": self.valve_lead,
             "watchdog_s": self.watchdog_s,
             "warnings": list(self.warnings),
+            "commanded": {
+                "setpoints": list(self.program.setpoints),
+                "events": list(self.program.events),
+                "end_of_program": list(self.end_of_program),
+                "notes": list(self.program.notes),
+            },
         }
+        stats = None
         if w is not None:
-            stats = w.stats
+            stats = w.refresh_stats() if isinstance(w, ProcessWorker) else w.stats
             end = stats.stopped_at or time.perf_counter()
             wall = end - (stats.started_at or end)
             out.update(
@@ -482,43 +666,80 @@ class ModbusPlcBackend(Backend):
                 link_lost=w.lost,
                 plc_error=w.error,
             )
-        if self.plc is not None:
-            out["plc_watchdog_trips_s"] = self.plc.program.watchdog_trips
-        out["valve_per_stroke"] = self._per_stroke()
+        out.update(self._valve_figures(stats.valve_trace if stats is not None else []))
         return out
 
-    def _per_stroke(self) -> list[dict]:
-        """Stroke by stroke: the paint-on time the plan wants (the executor sends the planned
-        valve events; paint should flow from open + open delay to close + close delay), the
-        time the valve reported open over Modbus and, simulated, the time paint really
-        flowed at the PLC; differences in ms."""
+    def _valve_figures(self, trace: list[tuple[float, str, bool]]) -> dict:
+        """Stroke by stroke from what the link saw: when the PLC took each open / close and
+        when its valve feedback followed, i.e. the valve's own delays as measured here,
+        against the delays robot.yaml declares (which the plan was made for): a positive
+        difference is paint that started / stopped that much later than planned."""
         opening, closing = self.gun_delays_s
-        sources = {"reported": _intervals(self.valve_log.reported)}
-        if self.plc is not None:
-            sources["plc_valve"] = _intervals(self.plc.program.valve_events)
-        rows = []
-        for i, (a, b) in enumerate(_intervals(self.valve_log.commanded)):
-            if b is None:
+        rows: list[dict] = []
+        for t, kind, is_open in trace:
+            r = rows[-1] if rows else None
+            if kind == "command" and is_open:
+                rows.append({"command_open": t})
+            elif r is None:
                 continue
-            want = (b + closing) - (a + opening)
-            row = {"stroke": i, "commanded_s": b - a, "planned_paint_s": want}
-            for key, iv in sources.items():
-                if i < len(iv) and iv[i][1] is not None:
-                    got = iv[i][1] - iv[i][0]
-                    row[f"{key}_open_s"] = got
-                    row[f"{key}_minus_planned_ms"] = (got - want) * 1e3
-            rows.append(row)
-        return rows
+            elif kind == "command":
+                r.setdefault("command_close", t)
+            elif is_open and "command_close" not in r:
+                r.setdefault("feedback_open", t)
+            elif not is_open and "command_close" in r and "feedback_open" in r:
+                r.setdefault("feedback_closed", t)
+        rows = [r for r in rows if "command_close" in r]
+        strokes, measured = [], {"open": [], "close": []}
+        for i, r in enumerate(rows):
+            row = {"stroke": i, "commanded_s": r["command_close"] - r["command_open"]}
+            if "feedback_closed" in r:
+                d_open = r["feedback_open"] - r["command_open"]
+                d_close = r["feedback_closed"] - r["command_close"]
+                measured["open"].append(d_open)
+                measured["close"].append(d_close)
+                row.update(
+                    reported_open_s=r["feedback_closed"] - r["feedback_open"],
+                    open_delay_ms=d_open * 1e3,
+                    close_delay_ms=d_close * 1e3,
+                    paint_start_late_ms=(d_open - opening) * 1e3,
+                    paint_stop_late_ms=(d_close - closing) * 1e3,
+                )
+            strokes.append(row)
+        return {
+            "valve_delays_ms": {
+                "declared": {"open": opening * 1e3, "close": closing * 1e3},
+                "measured_open": _stats_ms(measured["open"]),
+                "measured_close": _stats_ms(measured["close"]),
+                "resolution_ms": self.period_s * 1e3,
+            },
+            "valve_per_stroke": strokes,
+        }
 
 
-def _intervals(events: list[tuple[float, bool]]) -> list[tuple[float, float | None]]:
-    out, start = [], None
-    for t, is_open in events:
-        if is_open and start is None:
-            start = t
-        elif not is_open and start is not None:
-            out.append((start, t))
-            start = None
-    if start is not None:
-        out.append((start, None))
-    return out
+# ---------------------------------------------------------------------- pymodbus' own log
+_LIBRARY_LOGGERS = ("pymodbus",)
+
+
+def _library_log_to(log_dir: Path | None) -> logging.Handler | None:
+    """pymodbus' own log lines (a refused connect, a timeout) go to ``modbus.log`` in the
+    run's folder, not the terminal: the driver's fault text says the same in one line."""
+    if log_dir is None:
+        handler: logging.Handler = logging.NullHandler()
+    else:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(Path(log_dir) / "modbus.log", encoding="utf-8")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    for name in _LIBRARY_LOGGERS:
+        logger = logging.getLogger(name)
+        logger.addHandler(handler)
+        logger.propagate = False
+    return handler
+
+
+def _release_library_log(handler: logging.Handler) -> None:
+    for name in _LIBRARY_LOGGERS:
+        logger = logging.getLogger(name)
+        logger.removeHandler(handler)
+        if not logger.handlers:
+            logger.propagate = True
+    handler.close()

@@ -10,6 +10,7 @@ again.
 from __future__ import annotations
 
 import logging
+import socket
 import ssl
 import time
 from typing import Literal
@@ -149,7 +150,7 @@ class Link:
             # RuntimeError: pymodbus' serial client without pyserial installed
             ok, why = False, str(exc).strip().splitlines()[0]
         else:
-            why = "connection refused or timed out"
+            why = "" if ok else self._why_not()
         if not ok:
             self.close()
             self.lost = f"cannot connect to {self.opt.endpoint()}: {why}"
@@ -157,6 +158,32 @@ class Link:
         # a request timeout ends the link at once (no 'retries + 3' grace)
         self.client.set_max_no_responses(0)
         self.lost = None
+
+    def _why_not(self) -> str:
+        """Why a connect failed, in words: pymodbus' client says only that it did (its own
+        log line goes to the run log). TCP / TLS: one plain socket connect tells refused
+        (nothing listens there) from timed out (nothing answers)."""
+        o = self.opt
+        if o.transport == "rtu":
+            return f"cannot open serial port {o.serial.port}"
+        try:
+            with socket.create_connection((o.host, o.port), timeout=o.timeout_s):
+                pass
+        except ConnectionRefusedError:
+            return (
+                f"connection refused: nothing listens on port {o.port} of {o.host} (is the "
+                "PLC's Modbus/TCP server on, the port right?)"
+            )
+        except TimeoutError:
+            return (
+                f"timed out after {o.timeout_s:g} s: {o.host} does not answer (PLC off, wrong "
+                "address, cable or firewall)"
+            )
+        except OSError as exc:
+            return exc.strerror or type(exc).__name__
+        if o.transport == "tls":
+            return "the TCP port answers but the TLS handshake failed (certificate?)"
+        return "the TCP port answers but the Modbus client could not connect"
 
     def connect_with_backoff(self, report=log.warning) -> None:
         """Between runs: ``reconnect_tries`` attempts, the wait doubling from

@@ -133,6 +133,9 @@ class Commands(_Model):
     flow_setpoint: Point | None = None  # fraction of full flow, as the map scales it
     atomising_air_setpoint: Point | None = None
     fan_air_setpoint: Point | None = None
+    # the program handshake (docs/plc.md): set while a program runs; the PLC's heartbeat
+    # watchdog is armed by it, so a heartbeat that stops after the program ended is no fault
+    program_active: Point | None = None
     # production-line handshake (spraystack deploy serve, docs/deploy.md)
     cycle_done: Point | None = None  # the stack: program finished, result_code is valid
     result_code: Point | None = None  # the stack: 0 = good part, else the exit code

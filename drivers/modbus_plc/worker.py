@@ -50,6 +50,8 @@ class WorkerStats:
     valve_latency_s: list[float] = field(default_factory=list)  # write() → PLC took it
     started_at: float | None = None
     stopped_at: float | None = None
+    # the valve as the link saw it: (time, "command" (the PLC took it) | "feedback", open)
+    valve_trace: list[tuple[float, str, bool]] = field(default_factory=list)
 
 
 class IoWorker:
@@ -68,12 +70,13 @@ class IoWorker:
         self.watchdog_s = watchdog_s
         self.commands = register_map.command_points()
         names = [n for n in self.commands if n != "heartbeat"]
-        names.sort(key=lambda n: n != "valve_open")  # the valve first in every exchange
+        names.sort(key=lambda n: n != "valve_open")  # the valve first (a close never waits)
         self._order = names
         self.blocks = register_map.read_blocks()
         self.feedback = register_map.feedback_points()
-        self.desired: dict[str, float | bool] = {
-            n: (False if self.commands[n].type == "bool" else 0.0) for n in names
+        # bits start False (valve closed, air off); values unset until the stack sets them
+        self.desired: dict[str, float | bool | None] = {
+            n: (False if self.commands[n].type == "bool" else None) for n in names
         }
         self.acked: dict[str, float | bool] = {}
         self._changed_at: dict[str, float] = {}
@@ -87,6 +90,7 @@ class IoWorker:
         self._step_t = 0.0
         self._thread: threading.Thread | None = None
         self._hb_point = register_map.commands.heartbeat
+        self.hold_heartbeat = False  # fail-safe: no heartbeat, the PLC watchdog closes the valve
 
     # ------------------------------------------------------------------ control-loop side
     def set_command(self, name: str, value) -> None:
@@ -98,6 +102,15 @@ class IoWorker:
             self._changed_at[name] = time.perf_counter()
             if not self.stepped:
                 self._kick.set()
+
+    def hold_heartbeat_now(self) -> None:
+        """Fail-safe: stop the heartbeat (the PLC watchdog then closes the valve)."""
+        self.hold_heartbeat = True
+        self._kick.set()
+
+    def acked_value(self, name: str, default=None):
+        """The value the PLC last took for command ``name``."""
+        return self.acked.get(name, default)
 
     @property
     def lost(self) -> str | None:
@@ -164,10 +177,13 @@ class IoWorker:
         is lost (the worker then stops)."""
         link, stats = self.link, self.stats
         error = None
+        order = self._order
+        if self.desired.get("valve_open") and self.acked.get("valve_open") is not True:
+            order = order[1:] + order[:1]  # opening: set-points and air first, the valve last
         try:
-            for name in self._order:
+            for name in order:
                 value = self.desired[name]
-                if name in self.acked and self.acked[name] == value:
+                if value is None or name in self.acked and self.acked[name] == value:
                     continue
                 p = self.commands[name]
                 try:
@@ -182,18 +198,21 @@ class IoWorker:
                     continue
                 self.acked[name] = value
                 changed = self._changed_at.pop(name, None)
-                if name == "valve_open" and changed is not None:
-                    stats.valve_latency_s.append(time.perf_counter() - changed)
-            self.heartbeat = (self.heartbeat + 1) & 0xFFFF
-            try:
-                self._timed(
-                    link.write_point,
-                    "commands.heartbeat",
-                    self._hb_point,
-                    self._hb_point.encode(self.heartbeat),
-                )
-            except PlcException as exc:
-                error = error or str(exc)
+                if name == "valve_open":
+                    self.stats.valve_trace.append((self._now(stamp), "command", bool(value)))
+                    if changed is not None:
+                        stats.valve_latency_s.append(time.perf_counter() - changed)
+            if not self.hold_heartbeat:
+                self.heartbeat = (self.heartbeat + 1) & 0xFFFF
+                try:
+                    self._timed(
+                        link.write_point,
+                        "commands.heartbeat",
+                        self._hb_point,
+                        self._hb_point.encode(self.heartbeat),
+                    )
+                except PlcException as exc:
+                    error = error or str(exc)
             values = dict(self.snapshot.values)
             complete = True
             for block in self.blocks:
@@ -220,8 +239,14 @@ class IoWorker:
         stats.exchanges += 1
         if error and self.error is None:
             self.error = error
-        stamp_now = stamp if self.stepped else time.perf_counter()
+        stamp_now = self._now(stamp)
         old = self.snapshot
+        if (
+            complete
+            and "valve_open" in values
+            and values["valve_open"] != old.values.get("valve_open", False)
+        ):
+            self.stats.valve_trace.append((stamp_now, "feedback", bool(values["valve_open"])))
         self.snapshot = Snapshot(
             values,
             stamp_now if complete else old.stamp,
@@ -229,6 +254,9 @@ class IoWorker:
             error,
         )
         return True
+
+    def _now(self, stamp: float) -> float:
+        return stamp if self.stepped else time.perf_counter()
 
     def _timed(self, fn, *args):
         t0 = time.perf_counter()

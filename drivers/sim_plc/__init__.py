@@ -24,7 +24,7 @@ from pydantic import Field, model_validator
 from stack.hal.faults import FaultKind, FaultSpec, check_faults
 from stack.options import ConfigPath, Options
 
-from .device import PLC_FAULTS, SimulatedPlc
+from .device import PLC_FAULTS, SimulatedPlc, _loopback
 from .program import FAULT_CODES, PlcProgram, contract_watchdog_s
 from .registers import MapError, PlcMap, Signal
 
@@ -89,6 +89,29 @@ class Simulator:
         """The device entry can be served: TCP or TLS, a register map the PLC can be
         programmed with (one-line ValueError otherwise)."""
         _program_map(device)
+
+    @classmethod
+    def check_served(cls, device: Any) -> None:
+        """The entry can be served in another process (the virtual cell): TCP on loopback."""
+        _program_map(device)
+        if _field(device, "transport", "tcp") != "tcp":
+            raise ValueError("transport: the simulated PLC serves Modbus TCP (transport: tcp)")
+        host = str(_field(device, "host", "127.0.0.1"))
+        if not _loopback(host):
+            raise ValueError(
+                f"host: {host} is not a loopback address; the simulated PLC serves on "
+                "127.0.0.1 only"
+            )
+
+    @classmethod
+    def ephemeral(cls, device: Any) -> bool:
+        """The entry leaves the port to the device (0): ask it where it listens."""
+        return int(_field(device, "port", 502)) == 0
+
+    @classmethod
+    def served_entry(cls, device: Any, endpoints: dict) -> dict:
+        """What the stack's entry needs to reach the device that :meth:`create` started."""
+        return {"port": endpoints["modbus"]["port"]}
 
     @classmethod
     def create(cls, device: Any, settings: SimPlcOptions | None, context) -> SimulatedPlc:

@@ -10,9 +10,12 @@ with exception 2 (illegal data address), as docs/plc.md requires of a real PLC p
 
 Clock. ``host``: the PLC clock is the host's monotonic clock from :meth:`start`; the program
 scans every ``scan_period_s`` and on every request. ``external`` (lock-step): the host calls
-:meth:`step` with the simulated time at the end of each control cycle; requests between two
-steps are served at the end of the cycle in progress (last step + one control period), as
-the Drake valve takes a command at the SYNC that ends its cycle.
+:meth:`step` ``(t)`` after each control cycle, ``t`` the time the cycle began (the lock-step
+clock); the PLC scans at the cycle's end, and requests until the next step are served at the
+end of the cycle then in progress (one period later), as the Drake valve takes a command at
+the SYNC that ends its cycle: the film is the Drake-only film. Before the first step the PLC
+clock stands at 0; :meth:`run_free` lets it run on from where it stands on the wall clock
+(the end of a program, which nobody cycles).
 """
 
 from __future__ import annotations
@@ -134,10 +137,12 @@ class SimulatedPlc:
         return 0.0 if self._stepped is None else self._stepped + self.period_s
 
     def step(self, t: float) -> None:
-        """Lock-step: the control cycle ended at simulated time ``t``; one scan there."""
+        """Lock-step: the control cycle that began at ``t`` (the host's lock-step clock) is
+        over; one scan at its end, ``t`` + one period."""
         with self.lock:
             self._free_since = None
-            self._stepped = float(t) if self._stepped is None else max(self._stepped, float(t))
+            end = float(t) + self.period_s
+            self._stepped = end if self._stepped is None else max(self._stepped, end)
             self._scan(self._stepped)
 
     def run_free(self) -> None:
@@ -526,4 +531,5 @@ class SimulatedPlc:
 
 
 def _loopback(host: str) -> bool:
+    """127.0.0.0/8, ::1 or localhost: nothing served leaves the machine."""
     return host in ("localhost", "::1") or host.startswith("127.")

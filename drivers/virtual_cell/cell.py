@@ -6,7 +6,7 @@
   (:class:`drivers.canopen402.loopback.LoopbackCanServer`, python-can-remote on a ``virtual``
   channel the drives attach to; another process's master connects as a ``remote`` client),
   on their own thread and the wall clock;
-* the paint-supply PLC (:mod:`drivers.modbus_plc.plc_sim`, same register map, heartbeat
+* the paint-supply PLC (:mod:`drivers.sim_plc`, same register map, heartbeat
   watchdog, valve delays) as a Modbus TCP server on ``virtual_cell.replaces.valve.host/port``;
 * the Drake-simulated arm (:class:`stack.sim.backend.DrakeSimBackend`) that the drives move
   (set-point at the SYNC, position actual from the plant), stepped on the wall clock at the
@@ -192,11 +192,6 @@ class VirtualCell:
                 "virtual_cell: hardware.arm.simulate is set (drives simulated inside the stack); "
                 "the virtual cell stands for real drives: remove it"
             )
-        if self.plc_opt.simulate:
-            raise ConfigError(
-                "virtual_cell: hardware.valve.simulate is true; the virtual cell stands for a "
-                "real PLC: remove it"
-            )
         if self.plc_opt.transport != "tcp":
             raise ConfigError("virtual_cell: the simulated PLC serves Modbus TCP (transport: tcp)")
         self.period_s = 0.004
@@ -222,8 +217,9 @@ class VirtualCell:
         from drivers.canopen402.backend import CanOpen402Backend, PlantAxis, _PlantGroup
         from drivers.canopen402.loopback import LoopbackCanServer, serve_address
         from drivers.canopen402.simdrive import SimulatedDrive
-        from drivers.modbus_plc.plc_sim import SimulatedPlc, watchdog_time_s
+        from drivers.sim_plc import Simulator as PlcSimulator
         from stack.hal.interfaces import DriverContext
+        from stack.hal.simulated import SimulationContext
         from stack.jobs.paths import plan_paths
         from stack.motion.robot import load_robot_description
         from stack.sim.backend import DrakeSimBackend
@@ -271,22 +267,17 @@ class VirtualCell:
 
         # the PLC, as the stack's driver would meet it
         p = self.plc_opt
-        gun = desc.gun
-        watchdog = watchdog_time_s(self.period_s, p.watchdog_s)
-        self.plc = SimulatedPlc(
-            p.register_map,
-            p.plc.model_copy(update={"watchdog_s": watchdog, "faults": []}),
-            control_period_s=self.period_s,
-            device_id=p.device_id,
-            gun_open_delay_s=gun.valve_open_delay_s,
-            gun_close_delay_s=gun.valve_close_delay_s,
-            clock="host",
-            listen=(p.host, p.port),
-        )
         try:
-            host, port = self.plc.start()
-        except RuntimeError as exc:
+            self.plc = PlcSimulator.create(
+                p,
+                PlcSimulator.Options(scan_period_s=self.period_s),
+                SimulationContext(robot=desc, control_period_s=self.period_s, clock="host"),
+            )
+            started = self.plc.start()
+        except (RuntimeError, ValueError) as exc:
             raise ConfigError(f"virtual_cell: PLC on {p.host}:{p.port}: {exc}") from None
+        host, port = started["modbus"]["host"], started["modbus"]["port"]
+        watchdog = started["plc_watchdog_s"]
 
         # the drives, moving the simulated arm
         be = CanOpen402Backend.create(self.arm_opt, context)
@@ -305,7 +296,7 @@ class VirtualCell:
             else:  # udp_multicast (allow_off_host): a simulation spread over machines
                 bus = can.Bus(**bus_opt)
         except Exception as exc:  # python-can raises many kinds for a bus it cannot open
-            self.plc.stop()
+            self.plc.close()
             if self.can_server is not None:
                 self.can_server.close()
             raise ConfigError(
@@ -340,7 +331,7 @@ class VirtualCell:
             self.drives.deliver(msg)
 
     def _paint_flowing(self) -> bool:
-        return self.plc.valve_flowing()
+        return self.plc.paint_flowing()
 
     def step(self, on_sync: bool = True) -> None:
         """One control period of the plant (film, valve, E-stop timers included); a SYNC
@@ -382,35 +373,12 @@ class VirtualCell:
                 self.inject(self._pending.pop(0))
         self._line(now)
 
-    def _point(self, section: str, name: str):
-        return getattr(getattr(self.plc.register_map, section), name, None)
-
-    def _read(self, section: str, name: str):
-        p = self._point(section, name)
-        if p is None:
-            return None
-        image = self.plc.program.image[p.table]
-        return p.decode(image[p.address] if p.type == "bool" else [image[a] for a in p.span])
-
-    def _write(self, name: str, value) -> None:
-        p = self._point("feedback", name)
-        if p is None:
-            return
-        raw = p.encode(value)
-        image = self.plc.program.image[p.table]
-        if p.type == "bool":
-            image[p.address] = raw
-        else:
-            for a, r in zip(p.span, raw, strict=True):
-                image[a] = r
-
     def _line(self, now: float) -> None:
         """Mirror the line state into the PLC image; follow the stack's cycle done."""
         ln = self.line
         with self.plc.lock:
-            done = bool(self._read("commands", "cycle_done"))
+            done, code = self.plc.line_report()
             if done and not ln._done_seen:
-                code = int(self._read("commands", "result_code") or 0)
                 ln.cycles_done += 1
                 ln.results.append(code)
                 self.event("cycle done", result_code=code, cycle=ln.cycles_done)
@@ -422,9 +390,7 @@ class VirtualCell:
                 if ln._left_at is None or now - ln._left_at >= self.opts.line.part_interval_s:
                     ln.part_present = ln.cycle_start = True
                     self.event("part arrived, cycle start")
-            self._write("part_present", ln.part_present)
-            self._write("cycle_start", ln.cycle_start)
-            self._write("operator_reset", ln.operator_reset)
+            self.plc.set_line_inputs(ln.part_present, ln.cycle_start, ln.operator_reset)
 
     # ------------------------------------------------------------------ faults
     def inject(self, fault: FaultSpec) -> str:
@@ -446,14 +412,7 @@ class VirtualCell:
             if kind == "drive_fault":
                 what += f", EMCY 0x{fault.emcy_code:04X}"
         else:
-            plc_kind = {
-                "estop": "estop",
-                "door_open": "door_open",
-                "pressure_drop": "pressure_drop",
-                "plc_link_drop": "drop_connection",
-                "plc_kill": "kill",
-            }[kind]
-            self.plc.inject(plc_kind)
+            self.plc.inject(fault)
             what = kind
         self.event("fault injected", fault=what)
         return what
@@ -461,7 +420,7 @@ class VirtualCell:
     def clear(self, kind: str, joint: str | None = None) -> str:
         """Undo an E-stop, door, pressure drop, or a drive's heartbeat / silence (a drive
         fault with EMCY is reset by the stack: CiA 402 fault reset)."""
-        plc_kind = {"estop": "estop", "door_open": "door_open", "pressure_drop": "pressure_drop"}
+        plc_kind = ("estop", "door_open", "pressure_drop")
         if kind in ("heartbeat_loss", "drive_silent"):
             node = next((j.node_id for j in self.joints if j.name == joint), None)
             if node is None:
@@ -472,7 +431,7 @@ class VirtualCell:
             else:
                 d._silent = False
         elif kind in plc_kind:
-            self.plc.clear(plc_kind[kind])
+            self.plc.clear(kind)
         else:
             raise ConfigError(
                 f"clear: {kind!r} cannot be cleared (estop, door_open, pressure_drop, "
@@ -488,7 +447,6 @@ class VirtualCell:
         log.info("%s %s", what, json.dumps(data) if data else "")
 
     def status(self) -> dict:
-        prog = self.plc.program
         cell = self.sim.cell
         drives = {
             str(d.id): {
@@ -508,17 +466,7 @@ class VirtualCell:
             "q": q,
             "arm_enabled": bool(cell.enabled),
             "drives": drives,
-            "plc": {
-                "ready": prog.ready,
-                "valve_flowing": prog.paint_flowing,
-                "estop_pressed": prog.estop_pressed,
-                "door_closed": prog.door_closed,
-                "pressure_bar": prog.pressure_bar,
-                "fault_code": prog.fault_code,
-                "watchdog_trips_s": prog.watchdog_trips,
-                "requests": self.plc.requests,
-                "killed": self.plc.killed,
-            },
+            **self.plc.status(),
             "spray_time_s": self.sim.simulated_spray_time_s(),
             "line": {
                 "part_present": self.line.part_present,
@@ -595,7 +543,7 @@ class VirtualCell:
         if self.can_server is not None:
             self.can_server.close()
         if self.plc is not None:
-            self.plc.stop()
+            self.plc.close()
         if self.sim is not None:
             self.sim.close()
         self.event("stopped", steps=self.steps, late_steps=self.late_steps)
