@@ -25,3 +25,9 @@ gun:
   standoff_m: 0.10
   valve_open_delay_s: 0.06
   valve_close_delay_s: 0.04
+  # paint and air set-points for the planned film, commanded by the valve driver before the
+  # first open (stack/motion/setpoints.py, docs/plc.md)
+  flow_ml_min: 300           # paint flow the deposition model stands for
+  full_flow_ml_min: 600      # the supply's flow at a 100 % set-point
+  atomising_air: 0.6         # fraction of full atomising air
+  fan_air: 0.5               # fraction of full fan (shaping) air

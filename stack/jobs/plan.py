@@ -238,6 +238,7 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
     from stack.jobs.place import early_reach_check
     from stack.motion.kinematics import solve_gun_path, swept_clearance
     from stack.motion.robot import build_robot_model, load_robot_description
+    from stack.motion.setpoints import paint_setpoints
     from stack.motion.timing import time_joint_path
     from stack.motion.trajectory import from_timed
 
@@ -338,6 +339,7 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
         "spacing_m": paths.overlap.spacing_m,
         "base_pose": pose,
         "part": paths.workpiece.source,
+        "paint_setpoints": paint_setpoints(desc.gun).to_dict(),  # what the valve commands
     }
     trajectory = from_timed(timed, model.robot_id, cell=cfg.identity(), planning=planning)
     return PlanResult(

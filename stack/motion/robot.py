@@ -52,6 +52,12 @@ class GunSpec:
     standoff_m: float = 0.10  # nominal nozzle-to-surface distance
     valve_open_delay_s: float = 0.05  # command-to-spray delay when opening
     valve_close_delay_s: float = 0.03  # command-to-stop delay when closing
+    # paint and air set-points for the planned film (stack.motion.setpoints); None: none
+    flow_fraction: float | None = None  # of the supply's full flow, or flow_ml_min with
+    flow_ml_min: float | None = None  # the supply's full flow
+    full_flow_ml_min: float | None = None
+    atomising_air: float | None = None  # fraction of full atomising air
+    fan_air: float | None = None  # fraction of full fan air
 
 
 @dataclass(frozen=True)
