@@ -150,7 +150,7 @@ def _assert_safe_stop(cb, arm, s, tmp_path, reason, confirmable=True):
         assert abs(drive.demand_velocity) < 1e-6
     ev = events(tmp_path)
     steps = [e.get("step") for e in ev if e["event"] == "safe_stop"]
-    assert steps[0] == "valve closed"
+    assert steps[0] == "valve close sent"
     if confirmable:
         assert "drives disabled" in steps and s.final_arm_enabled is False
     else:  # the master cannot see that drive any more: disabled, but not confirmed

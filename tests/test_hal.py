@@ -146,7 +146,7 @@ def test_faults_mid_stroke_end_in_a_safe_stop(tmp_path, kind, reason):
         for x in (tmp_path / "events.jsonl").read_text().splitlines()
         if json.loads(x)["event"] == "safe_stop"
     ]
-    assert steps[0] == "valve closed"
+    assert steps[0] == "valve close sent"
 
 
 def test_valve_that_never_opens_is_caught(tmp_path):

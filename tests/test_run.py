@@ -108,7 +108,7 @@ def test_estop_from_the_config_is_a_safe_stop(tmp_path):
     assert r["executor"]["final_arm_enabled"] is False
     steps = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
     stop = [e.get("step") for e in steps if e["event"] == "safe_stop"]
-    assert stop[0] == "valve closed" and "drives disabled" in stop
+    assert stop[0] == "valve close sent" and "drives disabled" in stop
 
 
 def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):

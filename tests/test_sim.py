@@ -232,7 +232,7 @@ def assert_safe_stop(be, s, log_dir, reason_part, valve_was_open=True):
     assert reason_part in fault["reason"]
     assert "safe_stop" in kinds and kinds.index("safe_stop") > kinds.index("fault")
     steps = [e.get("step") for e in ev if e["event"] == "safe_stop"]
-    assert steps[0] == "valve closed" and "drives disabled" in steps
+    assert steps[0] == "valve close sent" and "drives disabled" in steps
     summary = ev[-1]
     assert summary["event"] == "summary" and summary["stop_reason"] == s.stop_reason
 
@@ -680,7 +680,7 @@ def test_simulator_failure_mid_stroke_closes_the_valve(tmp_path):
     reasons = [e.get("reason", "") for e in events(tmp_path) if e["event"] == "fault"]
     assert any(r.startswith("backend cannot cycle during the stop") for r in reasons)
     steps = [e.get("step") for e in events(tmp_path) if e["event"] == "safe_stop"]
-    assert steps[0] == "valve closed" and "valve confirmed closed" in steps
+    assert steps[0] == "valve close sent" and "valve confirmed closed" in steps
 
 
 def test_valve_close_refused_at_the_end_is_a_fault(tmp_path):
@@ -739,7 +739,7 @@ def test_system_exit_inside_a_cycle_still_stops_safely(tmp_path):
         Executor(be, sweep_trajectory(), log_dir=tmp_path).run()
     assert not be.valve.read().commanded_open and not be.arm.read().enabled
     steps = [e.get("step") for e in events(tmp_path) if e["event"] == "safe_stop"]
-    assert steps[0] == "valve closed" and "drives disabled" in steps
+    assert steps[0] == "valve close sent" and "drives disabled" in steps
 
 
 def test_valve_confirmation_follows_the_guns_declared_delays():

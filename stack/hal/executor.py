@@ -22,7 +22,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,8 @@ import numpy as np
 from stack.errors import SprayStackError
 from stack.hal.interfaces import ArmState, Backend, Lifecycle, Result
 from stack.hal.options import ExecutorOptions, StopMode
+from stack.hal.protocols import ValveFailSafe
+from stack.motion.setpoints import PaintSetpoints
 from stack.motion.trajectory import TrajectoryFile, check_trajectory
 
 
@@ -169,6 +171,7 @@ class _Step:
     qd: np.ndarray
     valve_open: bool
     sample: int | None  # trajectory sample index (None on the approach)
+    flow: float | None = None  # a valve opening whose stroke's planned flow is this
 
 
 @dataclass
@@ -198,7 +201,11 @@ class _CycleState:
 
 class _RealtimeSection:
     """In real time: SCHED_FIFO where allowed and no collector pauses inside the loop (its
-    garbage is freed by reference counting; the collector runs again afterwards)."""
+    garbage is freed by reference counting; the collector runs again afterwards). Nothing
+    is collected on the way in: a full collection here held the interpreter for ~40 ms
+    right before the first cycles, with the drivers' I/O already running (issue 19); what
+    exists is frozen instead (``gc.freeze`` moves it out of the collector's sight at no
+    cost). Collect before the cell is configured, if at all."""
 
     def __init__(self, realtime: bool):
         self.realtime = realtime
@@ -208,7 +215,6 @@ class _RealtimeSection:
     def __enter__(self):
         if self.realtime:
             self._policy = _raise_priority()
-            gc.collect()
             gc.freeze()
             gc.disable()
         return self
@@ -219,6 +225,12 @@ class _RealtimeSection:
             if self._gc_was_enabled:
                 gc.enable()
             _restore_priority(self._policy)
+
+
+def _confirmed_closed(valve) -> bool:
+    """Closed as the valve's own feedback says, the close taken, and that feedback valid (a
+    faulted link's last reading is not a confirmation)."""
+    return not valve.open and not valve.commanded_open and valve.fault is None
 
 
 class Executor:
@@ -255,6 +267,12 @@ class Executor:
         self.started = False  # preflight passed and the drives were enabled
         self._t = 0.0
         self._stop_due = 0.0
+        # the plan's paint and air set-points; the stroke of each valve opening, in order
+        self.setpoints = PaintSetpoints.of(trajectory.planning.get("paint_setpoints"))
+        self._strokes = [e.stroke for e in sorted(trajectory.valve_events, key=lambda e: e.time_s)
+                         if e.open]  # fmt: skip
+        self._first_stroke = self._strokes[0] if self._strokes else None
+        self._flow: float | None = None
 
     # ------------------------------------------------------------------ preflight
     def preflight(self) -> np.ndarray | None:
@@ -332,6 +350,22 @@ class Executor:
             raise PreflightError(f"approach to the trajectory start refused: {problem}")
         return path
 
+    def _command_setpoints(self) -> str | None:
+        """The program's paint and air set-points to the valve before anything moves (the
+        valve driver writes them before the first open); why not, or None."""
+        sp = self.setpoints
+        if sp.empty:
+            return None
+        r = self.backend.valve.set_flow(
+            flow=sp.flow_for(self._first_stroke), atomising_air=sp.atomising_air, fan_air=sp.fan_air
+        )
+        if not r:
+            return f"paint set-points not taken: {r.error}"
+        self._flow = sp.flow_for(self._first_stroke)
+        self._event("setpoints", flow=self._flow, atomising_air=sp.atomising_air,
+                    fan_air=sp.fan_air)  # fmt: skip
+        return None
+
     def _approach_path(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Joint-interpolated move at a fraction of the velocity limits, smooth (cosine) ends."""
         lim = self.backend.arm.limits
@@ -360,7 +394,7 @@ class Executor:
             self._event("refused", reason=str(exc))
             self._close_log()
             raise
-        problem = self._enable_drives()
+        problem = self._command_setpoints() or self._enable_drives()
         if problem:
             self._event("refused", reason=problem)
             self._close_log()
@@ -411,6 +445,12 @@ class Executor:
         steps += [
             _Step("run", traj.q[k], traj.qd[k], bool(valve[k]), k) for k in range(len(traj.time_s))
         ]
+        if self.setpoints.stroke_flow:  # the planned flow of each opening's stroke
+            rising = [
+                i for i, s in enumerate(steps) if s.valve_open and not steps[i - 1].valve_open
+            ]
+            for i, stroke in zip(rising, self._strokes, strict=False):
+                steps[i] = replace(steps[i], flow=self.setpoints.flow_for(stroke))
         return steps
 
     def _cycle(self, st: _CycleState, cycle: int, step: _Step, t0: float, interrupt) -> str | None:
@@ -447,6 +487,11 @@ class Executor:
         if problem:
             return problem
         r = be.arm.write(self._t, dt, step.q, step.qd)
+        if r and step.flow is not None and step.flow != self._flow:  # before the opening
+            r = be.valve.set_flow(flow=step.flow)
+            if r:
+                self._flow = step.flow
+                self._event("setpoints", flow=step.flow, sample=step.sample)
         if r and step.valve_open != st.valve_cmd:  # sent where it changes
             r = be.valve.write(self._t, dt, step.valve_open)
             if r:
@@ -588,10 +633,10 @@ class Executor:
         # not leave the valve open or the drives powered.
         try:
             r = be.valve.write(self._t, self.traj.control_period_s, False)
-            if r:
-                self._event("safe_stop", reason=reason, step="valve closed")
+            if r:  # sent: only the valve's feedback confirms it (_confirm_valve_closed)
+                self._event("safe_stop", reason=reason, step="valve close sent")
             else:
-                self._event("fault", reason=f"valve close command failed: {r.error}")
+                self._event("fault", reason=f"valve close not sent: {r.error}{self._fail_safe()}")
         except Exception as exc:
             self._event("fault", reason=f"valve close failed: {type(exc).__name__}: {exc}")
         try:
@@ -657,7 +702,7 @@ class Executor:
         cycles = 0
         for _ in range(max(int(self.valve_close_timeout_s / dt), 1)):
             valve = be.valve.read(self._t, dt)
-            if not valve.open and not valve.commanded_open:
+            if _confirmed_closed(valve):
                 self._event("safe_stop", step="valve confirmed closed")
                 return cycles, True
             if valve.commanded_open:  # the close was not taken (e.g. a write timeout): resend
@@ -668,11 +713,28 @@ class Executor:
             cycles += 1
             self._log_stop(hold)
         valve = be.valve.read(self._t, dt)
-        if valve.open or valve.commanded_open:
-            self._event("fault", reason="valve still reported open after the stop")
+        if not _confirmed_closed(valve):
+            seen = (
+                "still reported open"
+                if valve.open
+                else "the close not taken"
+                if valve.commanded_open
+                else f"no valid feedback: {valve.fault}"
+            )
+            self._event(
+                "fault", reason=f"valve close sent, not confirmed ({seen}){self._fail_safe()}"
+            )
             return cycles, False
         self._event("safe_stop", step="valve confirmed closed")
         return cycles, True
+
+    def _fail_safe(self) -> str:
+        """What closes the valve when the stack cannot, as the valve driver says it."""
+        valve = self.backend.valve
+        if isinstance(valve, ValveFailSafe):
+            with contextlib.suppress(Exception):
+                return f" — {valve.fail_safe()}"
+        return ""
 
     def _stop_cycle(self) -> Result:
         """One cycle of the stop; paced at the control period in real time (drives see the

@@ -189,8 +189,8 @@ class FakeValve(ValveInterface):
                 self.shut()  # outside the loop nobody cycles: closed now
         return OK
 
-    def set_flow(self, flow=None, atomising_air=None) -> Result:
-        for name, value in (("flow", flow), ("atomising air", atomising_air)):
+    def set_flow(self, flow=None, atomising_air=None, fan_air=None) -> Result:
+        for name, value in (("flow", flow), ("atomising air", atomising_air), ("fan air", fan_air)):
             if value is not None and not 0.0 <= value <= 1.0:
                 return Result.fail(f"fake valve: {name} set-point {value} outside [0, 1]")
         self.flow, self.air = flow, atomising_air

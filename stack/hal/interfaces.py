@@ -94,6 +94,7 @@ class ValveState:
     atomising_air_setpoint: float | None = None  # fraction, if it has one
     fault: str | None = None
     age_s: float = 0.0
+    fan_air_setpoint: float | None = None  # fraction, if it has one
 
 
 @dataclass(frozen=True)
@@ -267,8 +268,15 @@ class ValveInterface(Component, ABC):
     def write(self, t: float, period: float, open_: bool) -> Result:
         """The command held this cycle (called every cycle; a driver may send on change)."""
 
-    def set_flow(self, flow: float | None = None, atomising_air: float | None = None) -> Result:
-        return Result.fail(f"{self.label}: no flow / atomising-air set-points")
+    def set_flow(
+        self,
+        flow: float | None = None,
+        atomising_air: float | None = None,
+        fan_air: float | None = None,
+    ) -> Result:
+        """The paint flow and air set-points of the program (fractions of full scale; None:
+        leave as is), sent before the valve opens."""
+        return Result.fail(f"{self.label}: no flow / air set-points")
 
     @property
     def command_lead_s(self) -> float:
@@ -301,6 +309,9 @@ class DriverContext:
     log_dir: Path | None = None
     simulated_time: bool = True  # False when the executor runs in real time
     replay: bool = True  # a simulator may record a replay
+    # roles whose device a simulated device stands in for on the simulated clock (hosted
+    # by stack.hal.simulated): a driver that refuses a real device in lock-step allows it
+    simulated_roles: frozenset[str] = frozenset()
 
 
 class Backend(Component):

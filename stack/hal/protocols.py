@@ -28,4 +28,14 @@ class SimulatedValveState(Protocol):
     def simulated_open(self, t: float) -> bool | None: ...
 
 
-__all__ = ["ControlPeriodConstraint", "SimulatedCell", "SimulatedValveState"]
+@runtime_checkable
+class ValveFailSafe(Protocol):
+    """A valve backed by something that closes it when the stack cannot (a PLC's heartbeat
+    watchdog): what the safe-stop log names when a close is not confirmed."""
+
+    def fail_safe(self) -> str:
+        """What closes the valve, and within how long ("the PLC heartbeat watchdog closes
+        it within 20 ms")."""
+
+
+__all__ = ["ControlPeriodConstraint", "SimulatedCell", "SimulatedValveState", "ValveFailSafe"]

@@ -8,6 +8,7 @@ and valve really did: tracking, valve on-time against the plan, the film deposit
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,6 +119,7 @@ def commission(
             simulated_time=not realtime,
             replay=replay,
         )
+        gc.collect()  # now, not in the real-time loop's start (the executor freezes instead)
         with active_cell(devices, context) as backend:
             seconds["backend"] = time.perf_counter() - t0
             t0 = time.perf_counter()

@@ -149,11 +149,16 @@ class SimValve(ValveInterface):
             cell.close_valve_now()  # outside the loop nobody cycles: closed is closed now
         return OK
 
-    def set_flow(self, flow: float | None = None, atomising_air: float | None = None) -> Result:
+    def set_flow(
+        self,
+        flow: float | None = None,
+        atomising_air: float | None = None,
+        fan_air: float | None = None,
+    ) -> Result:
         cell = self._be.cell
         if cell is None:
             return Result.fail("sim valve: simulator not configured")
-        for name, value in (("flow", flow), ("atomising air", atomising_air)):
+        for name, value in (("flow", flow), ("atomising air", atomising_air), ("fan air", fan_air)):
             if value is not None and not 0.0 <= value <= 1.0:
                 return Result.fail(f"sim valve: {name} set-point {value} outside [0, 1]")
         cell.valve.flow_setpoint = flow
