@@ -1,6 +1,8 @@
 # Demo cell with the paint supply on a PLC: the car-hood demo part painted by paint6, the arm
-# simulated in Drake, the spray valve and cell I/O on the simulated PLC reached over Modbus/TCP
-# on loopback (started in-process: simulate: true). Register contract: docs/plc.md.
+# simulated in Drake, the spray valve and cell I/O on a PLC reached over Modbus/TCP: here the
+# simulated PLC (drivers/sim_plc, the simulated: section below), started in this process on
+# an ephemeral loopback port; drop simulated: and name a real PLC's host and port to run the
+# same cell against it (--realtime). Register contract: docs/plc.md.
 cell: {name: demo-hood-plc-cell}
 workpiece:
   mesh: demo:hood
@@ -21,7 +23,8 @@ hardware:
   arm: {driver: drake-sim, meshcat: true}
   valve: &plc
     driver: modbus-plc
-    simulate: true            # start the simulated PLC on 127.0.0.1 (ephemeral port)
+    host: 127.0.0.1
+    port: 0                   # 0: the simulated PLC's ephemeral port (a real PLC: 502)
     device_id: 1
     # one request (default 0.1 s). Generous here: this lock-step demo runs on ordinary,
     # shared hosts where a loopback answer took over 100 ms under load (measured); simulated
@@ -29,14 +32,16 @@ hardware:
     timeout_s: 1.0
     max_snapshot_age_s: 0.04  # older feedback is a fault (real time: host clock)
     paint_pressure_min: 1.5   # bar
+    post_purge_s: 0.5         # air on after the valve closed at the end of the program
     # watchdog_s: the PLC's heartbeat watchdog; default 3 control periods, at least 20 ms.
     # This lock-step demo runs it on the simulated clock; for --realtime on an ordinary host
     # (threads 20-45 ms late now and then) give it 0.15 s, or it trips mid-run.
-    register_map:             # the default map (drivers/modbus_plc/default_map.yaml), spelled out
+    register_map:             # the default map (docs/plc.md) + the program handshake
       commands:
         valve_open:             {table: coil, address: 0}
         atomising_air_on:       {table: coil, address: 1}
         fan_air_on:             {table: coil, address: 2}
+        program_active:         {table: coil, address: 4}
         flow_setpoint:          {table: holding_register, address: 0, type: uint16, scale: 10000, unit: fraction}
         atomising_air_setpoint: {table: holding_register, address: 1, type: uint16, scale: 10000, unit: fraction}
         fan_air_setpoint:       {table: holding_register, address: 2, type: uint16, scale: 10000, unit: fraction}
@@ -49,7 +54,7 @@ hardware:
         flow:                   {table: input_register, address: 0, type: float32, unit: fraction}
         paint_pressure:         {table: input_register, address: 2, type: uint16, scale: 100, unit: bar}
         fault_code:             {table: input_register, address: 3, type: uint16}
-    atomising_air_setpoint: 0.6
-    fan_air_setpoint: 0.5
-    plc: {pressure_nominal_bar: 3.0, faults: []}
   io: *plc
+# the PLC simulated in this process on the valve's transport (its own settings: docs/plc.md)
+simulated:
+  valve: {pressure_nominal_bar: 3.0, faults: []}

@@ -49,9 +49,30 @@ hardware:
     watchdog_s: 0.5                   # the PLC closes the valve 500 ms after the heartbeat stops
     paint_pressure_min: 1.5
     round_trip_samples: 50
-    atomising_air_setpoint: 0.6
-    fan_air_setpoint: 0.5
-    plc: {scan_period_s: 0.004}       # the virtual cell's PLC: one scan per control period
+    post_purge_s: 0.5                 # air on after the valve closed at the end of a program
+    register_map:                     # the contract (docs/plc.md) + its optional entries:
+      commands:                       # the program handshake and the line's signals
+        valve_open:             {table: coil, address: 0}
+        atomising_air_on:       {table: coil, address: 1}
+        fan_air_on:             {table: coil, address: 2}
+        cycle_done:             {table: coil, address: 3}
+        program_active:         {table: coil, address: 4}
+        flow_setpoint:          {table: holding_register, address: 0, type: uint16, scale: 10000, unit: fraction}
+        atomising_air_setpoint: {table: holding_register, address: 1, type: uint16, scale: 10000, unit: fraction}
+        fan_air_setpoint:       {table: holding_register, address: 2, type: uint16, scale: 10000, unit: fraction}
+        heartbeat:              {table: holding_register, address: 3, type: uint16}
+        result_code:            {table: holding_register, address: 4, type: uint16}
+      feedback:
+        valve_open:             {table: discrete_input, address: 0}
+        estop_chain_closed:     {table: discrete_input, address: 1}
+        door_closed:            {table: discrete_input, address: 2}
+        plc_ready:              {table: discrete_input, address: 3}
+        part_present:           {table: discrete_input, address: 4}
+        cycle_start:            {table: discrete_input, address: 5}
+        operator_reset:         {table: discrete_input, address: 6}
+        flow:                   {table: input_register, address: 0, type: float32, unit: fraction}
+        paint_pressure:         {table: input_register, address: 2, type: uint16, scale: 100, unit: bar}
+        fault_code:             {table: input_register, address: 3, type: uint16}
   io: *plc
 deploy:
   directory: deploy/virtual-panel     # relative to the working directory (--dir overrides)

@@ -235,7 +235,8 @@ def test_plc_killed_mid_stroke_valve_closes_within_the_watchdog_time(tmp_path):
     assert program.watchdog_trips[0] - killed_at <= device.watchdog_s + DT + 1e-9
     assert report["link_lost"]
     text = json.dumps(events)
-    assert "valve close sent, not confirmed" in text and "watchdog closes it within 20 ms" in text
+    assert "valve close sent, not confirmed" in text
+    assert "watchdog closes it within 60 ms of the last heartbeat (20 ms watchdog + 40 ms" in text
 
 
 REAL_TIME = {"timeout_s": 1.0, "watchdog_s": 0.3, "max_snapshot_age_s": 0.5}

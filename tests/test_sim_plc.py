@@ -5,6 +5,7 @@ program_active handshake, its faults, and the record of what it received."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -40,16 +41,24 @@ def make(regmap=None, clock="external", **settings):
     return Simulator.create(device, SimPlcOptions(**settings), context)
 
 
+@contextlib.contextmanager
+def connected(device):
+    """``device`` started and a client connected to it; both closed after."""
+    port = device.start()["modbus"]["port"]
+    client = ModbusTcpClient("127.0.0.1", port=port, timeout=2, retries=0)
+    try:
+        assert client.connect()
+        yield device, client
+    finally:
+        client.close()
+        device.close()
+
+
 @pytest.fixture
 def plc():
     """A PLC on the external clock (lock-step) with program_active, and a client on it."""
-    device = make(with_program_active())
-    port = device.start()["modbus"]["port"]
-    client = ModbusTcpClient("127.0.0.1", port=port, timeout=2, retries=0)
-    assert client.connect()
-    yield device, client
-    client.close()
-    device.close()
+    with connected(make(with_program_active())) as pair:
+        yield pair
 
 
 class Master:
@@ -187,19 +196,12 @@ def test_program_handshake_arms_the_watchdog_and_ends_without_a_fault(plc):
 
 def test_without_program_active_in_the_map_the_watchdog_trips_after_every_run():
     """A PLC programmed to the contract before the handshake: armed once the heartbeat ran."""
-    device = make()
-    port = device.start()["modbus"]["port"]
-    c = ModbusTcpClient("127.0.0.1", port=port, timeout=2, retries=0)
-    c.connect()
-    try:
+    with connected(make()) as (device, c):
         m = Master(device, c)
         m.cycles(10)
         m.cycles(10, beat=False)
         assert device.program.watchdog_trips and m.ir(3) == 1
         assert device.report()["program_active"] is None
-    finally:
-        c.close()
-        device.close()
 
 
 def test_received_records_every_command_write_in_order_with_heartbeat_runs(plc):
@@ -301,12 +303,9 @@ def test_valve_stuck_open_makes_the_plc_shut_the_paint_supply(plc):
     assert stopped - closed_at == pytest.approx(0.04 + 0.1, abs=DT + 1e-9)
 
 
-def test_configured_faults_fire_after_the_program_starts(plc):
+def test_configured_faults_fire_after_the_program_starts():
     device = make(with_program_active(), faults=[{"kind": "estop", "at_s": 0.1}])
-    port = device.start()["modbus"]["port"]
-    c = ModbusTcpClient("127.0.0.1", port=port, timeout=2, retries=0)
-    c.connect()
-    try:
+    with connected(device) as (device, c):
         m = Master(device, c)
         m.cycles(50)  # no program yet: nothing fires
         assert not device.program.estop_pressed
@@ -315,9 +314,6 @@ def test_configured_faults_fire_after_the_program_starts(plc):
         while not device.program.estop_pressed:
             m.cycles(1)
         assert device.fired[0][0] - started == pytest.approx(0.1, abs=DT + 1e-9)
-    finally:
-        c.close()
-        device.close()
 
 
 def test_after_the_last_step_the_plc_runs_on_the_wall_clock(plc):

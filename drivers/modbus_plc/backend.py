@@ -350,7 +350,11 @@ class ModbusPlcBackend(Backend):
         return snap, max(self.now() - snap.stamp, 0.0)
 
     def fail_safe(self) -> str:
-        return f"the PLC heartbeat watchdog closes it within {self.watchdog_s * 1e3:.0f} ms"
+        wd, close = self.watchdog_s * 1e3, self.gun_delays_s[1] * 1e3
+        return (
+            f"the PLC heartbeat watchdog closes it within {wd + close:.0f} ms of the last "
+            f"heartbeat ({wd:.0f} ms watchdog + {close:.0f} ms valve closing delay)"
+        )
 
     def link_fault(self, age: float) -> str | None:
         w = self.worker
@@ -497,8 +501,8 @@ class ModbusPlcBackend(Backend):
         )
         if closed:
             self._step("valve closed", True, "confirmed by the PLC's valve feedback")
-        else:
-            w.hold_heartbeat_now()  # the watchdog closes it: the heartbeat stops now
+        else:  # the heartbeat stops now and the program is left running: the watchdog trips
+            w.hold_heartbeat_now()
             self._step("valve closed", False, f"close sent, not confirmed; {self.fail_safe()}")
             problems.append(f"valve close sent, not confirmed; {self.fail_safe()}")
         if self.program.valve_opened and closed and self.options.post_purge_s > 0:
@@ -517,7 +521,9 @@ class ModbusPlcBackend(Backend):
             self._step("air off", ok, ", ".join(air))
             if not ok:
                 problems.append("air off not confirmed")
-        if "program_active" in w.desired:
+        if not closed:
+            self._step("program ended", False, "not sent: the PLC watchdog ends it (fault 1)")
+        elif "program_active" in w.desired:
             w.set_command("program_active", False)
             ok = self._exchange_until(
                 lambda: w.acked_value("program_active") is False, self.options.ready_timeout_s

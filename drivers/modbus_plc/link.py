@@ -64,7 +64,8 @@ class LinkOptions(BaseModel):
 
     transport: Literal["tcp", "tls", "rtu"] = "tcp"
     host: str = "127.0.0.1"
-    port: int = Field(502, ge=1, le=65535)
+    # 0: the port a simulated PLC hosted with the cell listens on (the host fills it in)
+    port: int = Field(502, ge=0, le=65535)
     device_id: int = Field(1, ge=0, le=247)
     timeout_s: float = Field(0.1, gt=0, le=10)  # one request
     serial: SerialOptions | None = None
@@ -143,6 +144,12 @@ class Link:
     def connect(self) -> None:
         """Open the link once; LinkLost with the reason when it cannot."""
         self.close()
+        if self.opt.transport != "rtu" and self.opt.port == 0:
+            self.lost = (
+                f"cannot connect to {self.opt.endpoint()}: port 0 names the port of a "
+                "simulated PLC hosted with the cell (simulated: valve), and none is"
+            )
+            raise LinkLost(self.lost)
         try:
             self.client = self._make_client()
             ok = self.client.connect()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -49,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fault", action="append", default=[], metavar="KIND[@AT_S]",
                     help="stage a fault AT_S after the program starts (repeatable)")  # fmt: skip
     ap.add_argument("--received", type=Path, help="write every command write here (JSON lines)")
+    ap.add_argument("--realtime-priority", action="store_true",
+                    help="SCHED_FIFO where the OS allows it: the PLC as the machine of its "
+                         "own it stands for, not starved by this host's other work")  # fmt: skip
     ap.add_argument("--until-stdin-closes", action="store_true",
                     help="also stop at the end of stdin (the parent went away)")  # fmt: skip
     args = ap.parse_args(argv)
@@ -70,6 +74,11 @@ def main(argv: list[str] | None = None) -> int:
         "register_map": plc_map.to_dict(),
     }
     context = SimpleNamespace(robot=None, control_period_s=args.period_s, clock="host", faults=[])
+    if args.realtime_priority:
+        try:  # threads started later (the server's) inherit it
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+        except (AttributeError, OSError) as exc:
+            print(f"python -m drivers.sim_plc: no real-time priority: {exc}", file=sys.stderr)
     try:
         plc = Simulator.create(device, settings, context)
         endpoint = plc.start()

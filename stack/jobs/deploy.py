@@ -735,7 +735,8 @@ def valve_test_program(like, q, open_s: float):
             ValveEvent(t_close, False, 0, t_close + d.close_s),
         ],  # fmt: skip
         cell=dict(like.cell),
-        planning={"kind": "valve test", "open_s": open_s},
+        planning={"kind": "valve test", "open_s": open_s,  # the production set-points
+                  "paint_setpoints": like.planning.get("paint_setpoints")},  # fmt: skip
         valve_delays=d,
     )
 
