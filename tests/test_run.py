@@ -88,7 +88,9 @@ def test_valve_is_never_open_outside_strokes(plate_run):
     tcp_air, _ = model.tcp_points_axes(traj.q[~traj.valve_open])
     assert tcp_air[:, 2].max() > 0.14  # the retract is there, and it is not painted
     events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
-    assert events[0]["event"] == "start" and events[-1]["event"] == "summary"
+    names = [e["event"] for e in events]
+    # the plan's paint and air set-points go to the valve before anything moves
+    assert names[:2] == ["setpoints", "start"] and names[-1] == "summary"
 
 
 def test_estop_from_the_config_is_a_safe_stop(tmp_path):
@@ -108,7 +110,7 @@ def test_estop_from_the_config_is_a_safe_stop(tmp_path):
     assert r["executor"]["final_arm_enabled"] is False
     steps = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
     stop = [e.get("step") for e in steps if e["event"] == "safe_stop"]
-    assert stop[0] == "valve closed" and "drives disabled" in stop
+    assert stop[0] == "valve close sent" and "drives disabled" in stop
 
 
 def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):

@@ -44,7 +44,14 @@ def active_cell(
     """The cell configured and active for the ``with`` body; on leaving it (normally, on a
     fault, on Ctrl-C, on an exception) the program is ended and every device closed.
     ``host``: simulated devices to start first (on the cell's transports) and close last."""
-    cell = build_cell(devices, context, name)
+    if host is not None:
+        devices = host.serve(devices)  # a device on a port of its own (port 0): started first
+    try:
+        cell = build_cell(devices, context, name)
+    except BaseException:
+        if host is not None:
+            host.close()
+        raise
     try:
         if host is not None:
             host.start(cell)

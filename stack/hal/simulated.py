@@ -151,6 +151,16 @@ class SimulatedLine(Protocol):
 
 
 @runtime_checkable
+class ValveStateFollower(Protocol):
+    """A driver whose simulated film follows a valve (drake-sim serving the arm of a cell
+    whose valve is on a PLC): the host hands it the hosted simulated valve, so the film
+    follows the paint that really flowed (:class:`stack.hal.protocols.SimulatedValveState`,
+    asked at the end of each plant step), not the feedback a scan later."""
+
+    def follow_valve_state(self, valve: Any) -> None: ...
+
+
+@runtime_checkable
 class ServedDevice(Protocol):
     """A simulator whose device the virtual cell can serve to the stack in another process
     of this machine (a loopback bus or port), checked before anything is started."""
@@ -251,8 +261,58 @@ class SimulationHost:
         if plant is None and cell is not None:
             provider = cell.capability(PlantProvider)
             plant = provider.plant_axes() if provider is not None else None
+        sim_context = self._sim_context(plant)
+        try:
+            for role in self.settings:
+                if role not in self.devices:
+                    self._start_role(role, sim_context)
+        except BaseException:
+            self.close()
+            raise
+        if cell is not None:
+            from stack.hal.protocols import SimulatedValveState  # (it imports this module)
+
+            valve = self.capability(SimulatedValveState)
+            follower = cell.capability(ValveStateFollower)
+            if valve is not None and follower is not None:
+                follower.follow_valve_state(valve)
+            if self.lock_step:
+                cell.cycle_listeners.append(self.after_cycle)
+        return self.endpoints
+
+    def serve(self, devices: Mapping[str, Any]) -> dict[str, Any]:
+        """Before the cell is built: start now every device whose transport takes a port of
+        its own when started (``ServedDevice.ephemeral``: a PLC on port 0; it moves no
+        plant), and return ``devices`` with those entries as served (the port it took), for
+        the drivers to reach it."""
+        out = dict(devices)
+        sim_context = self._sim_context(None)
+        try:
+            for role in self.settings:
+                entry = self.entries[role]
+                simulator = simulator_for(entry.driver, f"simulated.{role}")
+                if role in self.devices or not isinstance(simulator, ServedDevice):
+                    continue
+                if not simulator.ephemeral(entry):
+                    continue
+                self._start_role(role, sim_context)
+                served = type(entry).model_validate(
+                    {
+                        **entry.model_dump(mode="json"),
+                        **simulator.served_entry(entry, self.endpoints),
+                    }
+                )
+                for other, e in devices.items():
+                    if e == entry:
+                        out[other] = served
+        except BaseException:
+            self.close()
+            raise
+        return out
+
+    def _sim_context(self, plant: PlantAxes | None) -> SimulationContext:
         ctx = self.context
-        sim_context = SimulationContext(
+        return SimulationContext(
             robot=ctx.robot,
             control_period_s=ctx.control_period_s,
             clock="external" if self.lock_step else "host",
@@ -261,31 +321,24 @@ class SimulationHost:
             log_dir=getattr(ctx, "log_dir", None),
             realtime=self.realtime,
         )
-        made: list[tuple[Any, Any, SimulatedDevice]] = []
-        try:
-            for role, settings in self.settings.items():
-                entry = self.entries[role]
-                same = next(((s, d) for e, s, d in made if e == entry), None)
-                if same is not None:
-                    if same[0] != settings:
-                        raise ConfigError(
-                            f"simulated.{role}: one device with another role (equal "
-                            "hardware entries): give its settings once"
-                        )
-                    self.devices[role] = same[1]
-                    continue
-                simulator = simulator_for(entry.driver, f"simulated.{role}")
-                device = simulator.create(entry, settings, sim_context)
-                made.append((entry, settings, device))
+
+    def _start_role(self, role: str, sim_context: SimulationContext) -> None:
+        """Create and start ``role``'s device, or give it the device of an equal entry."""
+        entry, settings = self.entries[role], self.settings[role]
+        for other, device in self.devices.items():
+            if self.entries[other] == entry:
+                if self.settings[other] != settings:
+                    raise ConfigError(
+                        f"simulated.{role}: one device with another role (equal hardware "
+                        "entries): give its settings once"
+                    )
                 self.devices[role] = device
-                self._unique.append(device)
-                self.endpoints.update(device.start())
-        except BaseException:
-            self.close()
-            raise
-        if self.lock_step and cell is not None:
-            cell.cycle_listeners.append(self.after_cycle)
-        return self.endpoints
+                return
+        simulator = simulator_for(entry.driver, f"simulated.{role}")
+        device = simulator.create(entry, settings, sim_context)
+        self.devices[role] = device
+        self._unique.append(device)
+        self.endpoints.update(device.start())
 
     def after_cycle(self, t: float, period: float) -> None:
         """A cell cycle ended at executor time ``t``: the devices step to the lock-step
@@ -320,4 +373,4 @@ class SimulationHost:
         for device in reversed(self._unique):
             with contextlib.suppress(Exception):
                 device.close()
-        self._unique = []
+        self._unique = []  # self.devices stays: what they received, read after the end

@@ -37,6 +37,7 @@ from stack.hal.interfaces import (
     ValveState,
     first_line,
 )
+from stack.hal.protocols import SimulatedValveState
 from stack.motion.robot import RobotDescription, load_robot_description
 from stack.sim.cell import SimCell
 from stack.sim.options import DrakeSimOptions
@@ -149,11 +150,16 @@ class SimValve(ValveInterface):
             cell.close_valve_now()  # outside the loop nobody cycles: closed is closed now
         return OK
 
-    def set_flow(self, flow: float | None = None, atomising_air: float | None = None) -> Result:
+    def set_flow(
+        self,
+        flow: float | None = None,
+        atomising_air: float | None = None,
+        fan_air: float | None = None,
+    ) -> Result:
         cell = self._be.cell
         if cell is None:
             return Result.fail("sim valve: simulator not configured")
-        for name, value in (("flow", flow), ("atomising air", atomising_air)):
+        for name, value in (("flow", flow), ("atomising air", atomising_air), ("fan air", fan_air)):
             if value is not None and not 0.0 <= value <= 1.0:
                 return Result.fail(f"sim valve: {name} set-point {value} outside [0, 1]")
         cell.valve.flow_setpoint = flow
@@ -271,6 +277,7 @@ class DrakeSimBackend(Backend):
         self._film = None  # kept after close()
         self._closed_time_s: float | None = None
         self._paint_valve: ValveInterface | None = None
+        self._valve_state: SimulatedValveState | None = None  # a hosted simulated valve
         self.joint_names: tuple[str, ...] = tuple(description.joint_names)
         n = len(self.joint_names)
         self.joint_limits = JointLimits(
@@ -323,11 +330,21 @@ class DrakeSimBackend(Backend):
             c.paint_source = self._paint_source(self._paint_valve)
         return None
 
+    def follow_valve_state(self, valve: SimulatedValveState) -> None:
+        """The film follows ``valve``, the simulated device standing in for the valve of
+        another driver (a hosted simulated PLC: stack.hal.simulated.ValveStateFollower)."""
+        self._valve_state = valve
+        if self.cell is not None and self._paint_valve is not None:
+            self.cell.paint_source = self._paint_source(self._paint_valve)
+
     def _paint_source(self, valve: ValveInterface):
-        """What the film follows when the valve is on another driver: that driver's
-        simulated valve (``simulated_open(t)``, its real state at the end of this step) when
-        it has one, else the valve state it reports."""
-        real = getattr(valve, "simulated_open", None)
+        """What the film follows when the valve is on another driver: the simulated valve
+        standing in for it (``simulated_open(t)``, its real state at the end of this step)
+        when there is one, else the valve state the driver reports."""
+        source = self._valve_state
+        if source is None and isinstance(valve, SimulatedValveState):
+            source = valve
+        real = source.simulated_open if source is not None else None
 
         def flowing() -> bool:
             state = real(self.cell.time) if real is not None else None
