@@ -86,6 +86,9 @@ virtual_cell:
     # to virtual_cell.json; `deploy --virtual` asks the control port below for it
     arm: {bus: {interface: remote, channel: 'ws://127.0.0.1:0/', bitrate: 1000000}}
     valve: {host: 127.0.0.1, port: 15020}
+  # the simulated devices' own settings (a role not named: its simulator's defaults)
+  devices:
+    valve: {scan_period_s: 0.004}       # the PLC: one scan per control period
   control_port: 15021
   start_q_deg: [0, -10, 20, 0, 50, 0]   # power-on pose, clear of the part
   # the simulated arm: 2 plant steps per control period (host time is shared); set-points

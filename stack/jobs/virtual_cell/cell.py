@@ -93,10 +93,11 @@ class VirtualCell:
         self.opts = cfg.virtual_cell
         self.served = served_devices(cfg)  # {role: (entry as served, simulator)}
         given = self.opts.devices.settings() if self.opts.devices is not None else {}
-        self.settings = {
-            role: given.get(role) or simulator.Options()
-            for role, (_, simulator) in self.served.items()
-        }
+        self.settings = {}
+        for role, (entry, simulator) in self.served.items():
+            # roles on one device (valve and I/O on one PLC) share the settings given once
+            same = [r for r, (e, _) in self.served.items() if e == entry and r in given]
+            self.settings[role] = given[same[0]] if same else simulator.Options()
         for i, f in enumerate(self.opts.faults):
             if self._stager(f.kind) is None:
                 raise ConfigError(
