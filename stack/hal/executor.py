@@ -30,6 +30,7 @@ import numpy as np
 from stack.errors import SprayStackError
 from stack.hal.interfaces import ArmState, Backend, Lifecycle, Result
 from stack.hal.options import ExecutorOptions, StopMode
+from stack.motion.programs import approach_path
 from stack.motion.trajectory import TrajectoryFile, check_trajectory
 
 
@@ -333,14 +334,9 @@ class Executor:
         return path
 
     def _approach_path(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """Joint-interpolated move at a fraction of the velocity limits, smooth (cosine) ends."""
-        lim = self.backend.arm.limits
-        dt = self.traj.control_period_s
-        speed = self.opt.approach_speed_fraction * lim.velocity
-        duration = max(float(np.max(np.abs(goal - start) / speed)) * math.pi / 2, dt)
-        n = int(math.ceil(duration / dt)) + 1
-        s = 0.5 - 0.5 * np.cos(np.linspace(0.0, math.pi, n))
-        return start + s[:, None] * (goal - start)
+        """The cosine joint move at a fraction of the velocity limits (stack.motion.programs)."""
+        speed = self.opt.approach_speed_fraction * self.backend.arm.limits.velocity
+        return approach_path(start, goal, speed, self.traj.control_period_s)
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunSummary:
