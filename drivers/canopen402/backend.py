@@ -38,6 +38,7 @@ from stack.hal.interfaces import (
 )
 from stack.motion.plant import urdf_position_limits
 
+from . import commissioning
 from .faults import BusWriteError
 from .master import Cia402Master, JointDrive, MasterSettings, Refused
 from .options import CanOpen402Options
@@ -230,7 +231,10 @@ class CanOpen402Backend(Backend):
             )
         missing = [n for n in names if n not in options.joints]
         if missing:
-            raise ConfigError(f"hardware.arm.joints: no drive for {', '.join(missing)}")
+            raise ConfigError(
+                f"hardware.arm.joints: no drive for {', '.join(missing)} of robot {desc.name}: "
+                f"add {missing[0]}: {{node_id: ..., counts_per_rev: ..., gear_ratio: ...}}"
+            )
         # drives need finite software limits: ±pi where the URDF gives none
         lower, upper = (a.tolist() for a in urdf_position_limits(desc, missing=math.pi))
         joints = []
@@ -493,6 +497,17 @@ class CanOpen402Backend(Backend):
                 self.master.close()
         self.master = None
         self.drives = None
+
+    # ------------------------------------------------------------------ deploy check
+    @classmethod
+    def transport_checks(cls, options: CanOpen402Options, context) -> list:
+        return commissioning.transport_checks(options, context)
+
+    def commissioning_checks(self, context) -> list:
+        return commissioning.checks(self, context)
+
+    def manifest_entries(self) -> dict:
+        return commissioning.manifest_entries(self)
 
     # ------------------------------------------------------------------ reporting
     def _write_trace(self) -> Path | None:

@@ -270,6 +270,29 @@ class Cia402Master:
         except (SdoCommunicationError, struct.error) as exc:
             raise Refused(f"{j.label}: SDO read 0x{index:04X}:{sub:02X} failed: {exc}") from None
 
+    def read_object(self, joint: str, index: int | str, subindex: int | str | None = None):
+        """One object of ``joint``'s drive by SDO, typed by the object dictionary (int,
+        float or str); ``index`` / ``subindex`` by number or by the EDS's name, no subindex
+        for a plain variable. Blocking phase only (after :meth:`configure`); raises
+        :class:`Refused` naming the joint, the object and what went wrong."""
+        k = next(i for i, j in enumerate(self.joints) if j.name == joint)
+        j, node = self.joints[k], self.nodes[k]
+        where = f"0x{index:04X}" if isinstance(index, int) else repr(index)
+        if subindex is not None:
+            where += f":{subindex:02X}" if isinstance(subindex, int) else f" {subindex!r}"
+        try:
+            var = node.sdo[index] if subindex is None else node.sdo[index][subindex]
+            return var.raw
+        except KeyError:
+            raise Refused(f"{j.label}: {where} is not in the drive's object dictionary") from None
+        except SdoAbortedError as exc:
+            raise Refused(
+                f"{j.label}: SDO read {where} refused: abort 0x{exc.code:08X} "
+                f"{o.sdo_abort_text(exc.code)}"
+            ) from None
+        except (SdoCommunicationError, ValueError, struct.error) as exc:
+            raise Refused(f"{j.label}: SDO read {where} failed: {exc}") from None
+
     def _sdo_write(
         self, j: JointDrive, node, index: int, sub: int, fmt: str, value: int, optional=False
     ) -> bool:

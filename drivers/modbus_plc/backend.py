@@ -43,6 +43,7 @@ from stack.hal.interfaces import (
     ValveState,
 )
 
+from . import commissioning
 from .link import Link, LinkLost, LinkOptions, PlcException
 from .plc_sim import FAULT_CODES, PlcSimOptions, SimulatedPlc, watchdog_time_s
 from .regmap import RegisterMap, default_map
@@ -452,6 +453,26 @@ class ModbusPlcBackend(Backend):
                 self.stall = f"no answer from PLC for {waited * 1e3:.0f} ms"
                 log.error("modbus-plc: %s (lock-step exchange missed its deadline)", self.stall)
         return OK
+
+    # ------------------------------------------------------------------ deploy check, serve
+    @classmethod
+    def transport_checks(cls, options: ModbusPlcOptions, context) -> list:
+        return commissioning.transport_checks(options, context)
+
+    def commissioning_checks(self, context) -> list:
+        return commissioning.checks(self, context)
+
+    def manifest_entries(self) -> dict:
+        return commissioning.manifest_entries(self)
+
+    def line_signals_missing(self) -> list[str]:
+        return commissioning.line_signals_missing(self.options.register_map)
+
+    def line_inputs(self):
+        return commissioning.line_inputs(self)
+
+    def line_report(self, cycle_done: bool, result_code: int | None = None) -> None:
+        commissioning.line_report(self, cycle_done, result_code)
 
     # ------------------------------------------------------------------ report
     def run_report(self) -> dict:

@@ -1,11 +1,13 @@
 """Capabilities a driver (or its options) may offer beyond the lifecycle, declared here so
-nothing is reached by ``hasattr``: the stack asks ``isinstance(x, Protocol)`` and a driver
-author sees what exists to implement."""
+nothing is reached by ``hasattr``: the stack asks ``isinstance(x, Protocol)`` (a driver
+class: ``issubclass``) and a driver author sees what exists to implement."""
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
 
+from stack.hal.checks import CheckContext, CheckItem
 from stack.hal.interfaces import SimulatedCell
 
 
@@ -28,4 +30,57 @@ class SimulatedValveState(Protocol):
     def simulated_open(self, t: float) -> bool | None: ...
 
 
-__all__ = ["ControlPeriodConstraint", "SimulatedCell", "SimulatedValveState"]
+@runtime_checkable
+class CommissioningChecks(Protocol):
+    """A driver that checks its own transport and devices for ``spraystack deploy check``
+    (device present, identity, firmware, limits, link quality), so the deploy job names no
+    driver. Nothing is enabled and nothing moves during any of these."""
+
+    @classmethod
+    def transport_checks(cls, options: Any, context: CheckContext) -> list[CheckItem]:
+        """What can be checked from the driver's options before connecting (the interface
+        exists and is up, the endpoint answers); ``options``: the driver's ``Options``."""
+
+    def commissioning_checks(self, context: CheckContext) -> list[CheckItem]:
+        """Configure (the driver is UNCONFIGURED when asked), then check the devices. A
+        failed configure is one ✗ row naming the device, with a fix that fits the transport;
+        nothing is enabled."""
+
+    def manifest_entries(self) -> dict:
+        """What the checks read from the devices, for the deployment manifest's ``devices``
+        (JSON-serialisable; e.g. identities, firmware, a PLC's answers)."""
+
+
+@dataclass(frozen=True)
+class LineInputs:
+    """The production line's requests, as the cell PLC last reported them."""
+
+    part_present: bool = False
+    cycle_start: bool = False
+    operator_reset: bool = False
+
+
+@runtime_checkable
+class LineHandshake(Protocol):
+    """The production line's start / done handshake (``spraystack deploy serve``,
+    docs/deploy.md): a device that reads part present, cycle start and operator reset, and is
+    told when a cycle is done and how it went. Never blocks."""
+
+    def line_signals_missing(self) -> list[str]:
+        """The handshake's signals the device cannot carry (not mapped); empty when all are."""
+
+    def line_inputs(self) -> LineInputs:
+        """The latest line inputs (a snapshot, not a request)."""
+
+    def line_report(self, cycle_done: bool, result_code: int | None = None) -> None:
+        """Set ``result_code`` (when given), then ``cycle_done``."""
+
+
+__all__ = [
+    "CommissioningChecks",
+    "ControlPeriodConstraint",
+    "LineHandshake",
+    "LineInputs",
+    "SimulatedCell",
+    "SimulatedValveState",
+]
