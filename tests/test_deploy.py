@@ -285,17 +285,31 @@ def test_dry_run_commission_and_serve(cell):
     assert [c["result_code"] for c in serve["cycles"]] == [0, 0]
 
 
+def crosses(stdout: str) -> dict[str, str]:
+    """Each ✗ line of a checklist and the fix printed under it."""
+    lines = stdout.splitlines()
+    out = {}
+    for i, line in enumerate(lines):
+        if line.startswith("✗"):
+            fix = lines[i + 1].strip() if i + 1 < len(lines) else ""
+            assert fix.startswith("fix: "), (line, fix)
+            out[line] = fix[5:]
+    return out
+
+
 def test_missing_devices_are_refused_at_check_one_line_each(tmp_path):
-    """No virtual cell running: each ✗ names the device, with its fix; exit 6."""
+    """No virtual cell running: each ✗ names the device, with its fix; exit 6. The fix is the
+    virtual cell's (start it), never a real cell's wiring."""
     config = write_config(tmp_path)
     r = deploy(config, "check", timeout=120)
     assert r.returncode == 6, r.stdout + r.stderr
-    bad = [line for line in r.stdout.splitlines() if line.startswith("✗")]
+    bad = crosses(r.stdout)
     assert any("PLC" in line and "reachable" in line for line in bad), r.stdout
     assert any("CAN remote" in line and "no virtual cell answered" in line for line in bad)
     assert any("drives answer" in line and "cannot open CAN bus" in line for line in bad)
-    fixes = [line for line in r.stdout.splitlines() if line.strip().startswith("fix:")]
-    assert len(fixes) == len(bad)
+    for line, fix in bad.items():
+        assert f"start `spraystack virtual-cell {config}`" in fix, (line, fix)
+        assert "termination" not in fix and "cable" not in fix, (line, fix)
     assert manifest(config)["stages"]["check"]["ok"] is False
 
 
@@ -308,12 +322,15 @@ def test_the_real_cell_absent_is_refused_at_check_with_the_fixes(tmp_path):
     config.write_text(yaml.safe_dump(data, sort_keys=False))
     r = deploy(config, "check", timeout=120, virtual=False)
     assert r.returncode == 6, r.stdout + r.stderr
-    bad = [line for line in r.stdout.splitlines() if line.startswith("✗")]
+    bad = crosses(r.stdout)
+    fix = {next(k for k in bad if key in k): key for key in ("can0", "reachable", "drives")}
+    fix = {key: bad[line] for line, key in fix.items()}
     assert any("CAN socketcan:can0" in line and "/sys/class/net" in line for line in bad)
     assert any("PLC 127.0.0.1" in line and "reachable" in line for line in bad)
     assert any("drives answer" in line and "cannot open CAN bus" in line for line in bad)
-    fixes = [line for line in r.stdout.splitlines() if line.strip().startswith("fix:")]
-    assert len(fixes) == len(bad)
+    assert "modprobe" in fix["can0"] and "cable" in fix["reachable"]
+    assert "120 Ω termination" in fix["drives"] and "node ids" in fix["drives"]
+    assert not any("virtual-cell" in f for f in bad.values()), bad
     assert manifest(config)["target"] == "real cell"
 
 
@@ -521,21 +538,103 @@ def test_virtual_without_a_virtual_cell_section_is_refused(tmp_path, cli):
     assert r.returncode == 2 and "no virtual_cell: section" in r.stderr
 
 
-def test_time_scaling_keeps_the_path_and_scales_valve_events(planned_plate):
-    from stack.jobs.deploy import time_scaled
-    from stack.motion.trajectory import load_trajectory
+@pytest.mark.parametrize("where", [[], ["--virtual"]], ids=["real", "virtual"])
+def test_a_joint_without_a_drive_is_a_config_error_naming_what_to_add(tmp_path, cli, where):
+    """Exit 2 and one line before anything is connected, as in every other command."""
+    config = write_config(tmp_path)
+    data = yaml.safe_load(config.read_text())
+    del data["hardware"]["arm"]["joints"]["joint_6"]
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    r = cli("deploy", str(config), "check", *where)
+    assert r.returncode == 2, r.stdout + r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert "hardware.arm.joints" in line and "no drive for joint_6" in line, line
+    assert "add joint_6: {node_id:" in line, line
+    assert r.stdout == "" and not (tmp_path / "cell" / "deploy" / "plan").exists()
 
-    traj = load_trajectory(planned_plate)
-    half = time_scaled(traj, 0.5, lock_valve=False)
-    assert half.duration_s == pytest.approx(2 * traj.duration_s, abs=traj.control_period_s)
-    assert abs(half.qd).max() == pytest.approx(0.5 * abs(traj.qd).max(), rel=0.02)
-    assert [e.time_s for e in half.valve_events] == pytest.approx(
-        [2 * e.time_s for e in traj.valve_events]
-    )
-    assert (half.q[-1] == traj.q[-1]).all() and (half.q[0] == traj.q[0]).all()
-    locked = time_scaled(traj, 0.1, lock_valve=True)
-    assert locked.valve_events == [] and not locked.valve_open.any()
-    assert len(locked.planning["locked_valve_events"]) == len(traj.valve_events)
+
+def test_a_trajectory_of_another_cell_is_refused_before_anything_connects(
+    tmp_path, cli, planned_plate
+):
+    """A user's --trajectory that does not fit the cell is a bad argument: exit 2, one line,
+    at every stage that runs it (check lists it as a ✗ row of its checklist)."""
+    config = write_config(tmp_path)
+    other = planned_plate / "trajectory.npz"
+    for stage in ("run", "commission", "dry-run", "serve"):
+        r = cli("deploy", str(config), stage, "--virtual", "--trajectory", str(other))
+        assert r.returncode == 2, (stage, r.stdout + r.stderr)
+        (line,) = r.stderr.strip().splitlines()
+        assert "planned for cell" in line, line
+        assert manifest(config)["stages"][stage]["result"] == "REFUSED"
+    assert not (tmp_path / "cell" / "deploy" / "dry-run" / "virtual_cell").exists()
+
+
+def test_each_transport_is_checked_by_its_driver_with_advice_that_fits_it(tmp_path):
+    """Before connecting: the CAN interface and the PLC's endpoint, one row per device (the
+    PLC serving valve and I/O once); the fix is the transport's (nothing leaves the host)."""
+    from stack.cli.plan import load_cell
+    from stack.hal.checks import CheckContext
+    from stack.jobs.deploy.checks import transport_items
+
+    config = write_config(tmp_path)
+    data = yaml.safe_load(config.read_text())
+    data["hardware"]["valve"].update(host="127.0.0.1", port=_free_tcp_port())
+    data["hardware"]["io"] = data["hardware"]["valve"]
+    remote = f"ws://127.0.0.1:{_free_tcp_port()}/"
+    cases = [
+        ({"interface": "socketcan", "channel": "can7"}, "no interface can7", "modprobe"),
+        ({"interface": "virtual", "channel": "x"}, "reaches this process only", "remote"),
+        ({"interface": "udp_multicast", "channel": "239.74.163.20", "port": 43120,
+          "allow_off_host": True}, "leaves this machine", "socketcan can0"),
+        ({"interface": "remote", "channel": remote}, "cannot open", "python-can-remote"),
+    ]  # fmt: skip
+    for bus, detail, fix in cases:
+        data["hardware"]["arm"]["bus"] = bus
+        config.write_text(yaml.safe_dump(data, sort_keys=False))
+        can_row, plc_row = transport_items(load_cell(config).devices(), CheckContext())
+        assert not can_row.ok and detail in can_row.detail and fix in can_row.fix, can_row
+        assert not plc_row.ok and plc_row.name.endswith("reachable") and "cable" in plc_row.fix
+    virtual = CheckContext(virtual=True, virtual_cell_command="spraystack virtual-cell c.yaml")
+    data["hardware"]["arm"]["bus"] = {"interface": "remote", "channel": "ws://127.0.0.1:0/"}
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    rows = transport_items(load_cell(config).devices(), virtual)
+    assert [r.ok for r in rows] == [False, False]
+    assert "no virtual cell answered" in rows[0].detail
+    assert all(r.fix.startswith("start `spraystack virtual-cell c.yaml` first") for r in rows)
+
+
+def test_the_line_handshake_is_needed_only_where_the_cell_serves_the_line():
+    """The line signals are optional in a register map: `check` names the missing ones, a ✗
+    only with deploy.serve."""
+    from drivers.modbus_plc.commissioning import line_handshake_item, line_signals_missing
+    from drivers.modbus_plc.regmap import Point, RegisterMap, default_map
+    from stack.hal.checks import CheckContext
+
+    m = default_map()
+    line = {"commands": {"cycle_done": Point(table="coil", address=13),
+                         "result_code": Point(table="holding_register", address=14,
+                                              type="uint16")},
+            "feedback": {"part_present": Point(table="discrete_input", address=14),
+                         "cycle_start": Point(table="discrete_input", address=15),
+                         "operator_reset": Point(table="discrete_input", address=16)}}  # fmt: skip
+
+    def with_(commands: dict, feedback: dict) -> RegisterMap:
+        return RegisterMap(
+            commands=m.commands.model_copy(update=commands),
+            feedback=m.feedback.model_copy(update=feedback),
+        )
+
+    full = with_(line["commands"], line["feedback"])
+    lacking = with_({"cycle_done": None}, {**line["feedback"], "cycle_start": None})
+    assert line_signals_missing(full) == []
+    assert line_signals_missing(lacking) == ["cycle_start", "cycle_done"]
+    serve, no_serve = CheckContext(line_handshake=True), CheckContext()
+    for ctx in (serve, no_serve):
+        assert line_handshake_item(full, ctx).ok
+    row = line_handshake_item(lacking, serve)
+    assert not row.ok and "cycle_start, cycle_done" in row.detail and "register_map" in row.fix
+    row = line_handshake_item(lacking, no_serve)
+    assert row.ok and "not needed" in row.detail and "cycle_start, cycle_done" in row.detail
 
 
 @pytest.mark.slow

@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"spraystack deploy {args.stage}: {exc}", file=sys.stderr)
         dep.record(
             args.stage,
-            {"finished_utc": d._utc(), "ok": False, "exit_code": int(exc.code),
+            {"finished_utc": d.utc_now(), "ok": False, "exit_code": int(exc.code),
              "result": exc.code.name, "error": str(exc)},
         )  # fmt: skip
         return int(exc.code)

@@ -99,6 +99,8 @@ class DeployOptions(Options):
     speed_overrides_pct: list[float] = [10.0, 50.0, 100.0]
     valve_test: ValveTestOptions = ValveTestOptions()
     rtt_max_ms: float = Field(20.0, gt=0)  # PLC round trip p99 above this fails the check
+    # the cell runs `deploy serve` under the line PLC: `check` requires the line handshake
+    serve: bool = False
 
     @field_validator("speed_overrides_pct")
     @classmethod
