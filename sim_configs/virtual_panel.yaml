@@ -58,6 +58,7 @@ deploy:
   realtime_scheduling: optional       # a real cell: required
   speed_overrides_pct: [10, 50, 100]
   valve_test: {q_deg: [0, -10, 20, 0, 50, 0], open_s: 0.5}
+  serve: true                         # runs under the line PLC: check requires its handshake
 virtual_cell:
   replaces:
     # the drives' bus, served by the virtual cell on loopback (python-can-remote; nothing
