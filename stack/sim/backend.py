@@ -37,6 +37,7 @@ from stack.hal.interfaces import (
     ValveState,
     first_line,
 )
+from stack.hal.protocols import SimulatedValveState
 from stack.motion.robot import RobotDescription, load_robot_description
 from stack.sim.cell import SimCell
 from stack.sim.options import DrakeSimOptions
@@ -291,7 +292,7 @@ class DrakeSimBackend(Backend):
         """What the film follows when the valve is on another driver: that driver's
         simulated valve (``simulated_open(t)``, its real state at the end of this step) when
         it has one, else the valve state it reports."""
-        real = getattr(valve, "simulated_open", None)
+        real = valve.simulated_open if isinstance(valve, SimulatedValveState) else None
 
         def flowing() -> bool:
             state = real(self.cell.time) if real is not None else None
