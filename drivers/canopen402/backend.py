@@ -26,6 +26,7 @@ import can
 import numpy as np
 
 from stack.errors import ConfigError
+from stack.hal.checks import CheckContext, CheckItem
 from stack.hal.interfaces import (
     OK,
     ArmInterface,
@@ -500,10 +501,10 @@ class CanOpen402Backend(Backend):
 
     # ------------------------------------------------------------------ deploy check
     @classmethod
-    def transport_checks(cls, options: CanOpen402Options, context) -> list:
+    def transport_checks(cls, options: CanOpen402Options, context: CheckContext) -> list[CheckItem]:
         return commissioning.transport_checks(options, context)
 
-    def commissioning_checks(self, context) -> list:
+    def commissioning_checks(self, context: CheckContext) -> list[CheckItem]:
         return commissioning.checks(self, context)
 
     def manifest_entries(self) -> dict:

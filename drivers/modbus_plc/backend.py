@@ -32,6 +32,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from stack.errors import ConfigError
+from stack.hal.checks import CheckContext, CheckItem
 from stack.hal.interfaces import (
     OK,
     Backend,
@@ -42,6 +43,7 @@ from stack.hal.interfaces import (
     ValveInterface,
     ValveState,
 )
+from stack.hal.protocols import LineInputs
 
 from . import commissioning
 from .link import Link, LinkLost, LinkOptions, PlcException
@@ -456,10 +458,10 @@ class ModbusPlcBackend(Backend):
 
     # ------------------------------------------------------------------ deploy check, serve
     @classmethod
-    def transport_checks(cls, options: ModbusPlcOptions, context) -> list:
+    def transport_checks(cls, options: ModbusPlcOptions, context: CheckContext) -> list[CheckItem]:
         return commissioning.transport_checks(options, context)
 
-    def commissioning_checks(self, context) -> list:
+    def commissioning_checks(self, context: CheckContext) -> list[CheckItem]:
         return commissioning.checks(self, context)
 
     def manifest_entries(self) -> dict:
@@ -468,7 +470,7 @@ class ModbusPlcBackend(Backend):
     def line_signals_missing(self) -> list[str]:
         return commissioning.line_signals_missing(self.options.register_map)
 
-    def line_inputs(self):
+    def line_inputs(self) -> LineInputs:
         return commissioning.line_inputs(self)
 
     def line_report(self, cycle_done: bool, result_code: int | None = None) -> None:
