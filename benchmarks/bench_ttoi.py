@@ -1,34 +1,37 @@
-"""TTOI benchmark: every solver on generated instances, vs an independent reference and a bound.
+"""TTOI benchmark: the default solver on instance families it was not developed on (issue 22).
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_ttoi.py --quick      # ~1-2 min: the headline table
-    .venv/bin/python benchmarks/bench_ttoi.py              # + patch sizes 15, 30, GA, paper
-                                                           #   ACO, box / car rasters (~10 min)
-    .venv/bin/python benchmarks/bench_ttoi.py --out DIR    # where the PNGs / JSON / md go
+    .venv/bin/python benchmarks/bench_ttoi.py             # every stored instance, ils seeds
+                                                          # 0-2 (~5 min on the 2-core host)
+    .venv/bin/python benchmarks/bench_ttoi.py --quick     # seed 0 only (~2 min)
+    .venv/bin/python benchmarks/bench_ttoi.py --legacy    # + the issue 4/15 sections: patch
+                                                          # level, box / car rasters, GA,
+                                                          # paper ACO figures, Table 1 (~10 min)
+    .venv/bin/python benchmarks/bench_ttoi.py --instances uniform_500_s1,part_tray --seeds 0
 
-Multi-patch stroke instances (the headline): ``benchmarks/ttoi_instances/multipatch_<n>.json``
-(100, 500, 2000 strokes in patches of 5-40 parallel strokes placed and turned at random
-in a 4.5 x 1.8 x 1.4 m volume; :func:`stack.ttoi.instances.multipatch`, seed 1) and next to
-each its ``.reference.json``: the best of several LKH-3 runs (elkai; not one of the methods
-here) and a Held-Karp lower bound, both computed once by
-``benchmarks/ttoi_instances/make_reference.py``.  Cost: Euclidean, as ``spraystack order``.
-Gaps are on the **air-move length** (what the order changes; the strokes are the same in
-every tour); a negative gap to the reference means a tour shorter than LKH's.
+The instances and their references live in ``benchmarks/ttoi_instances/`` (written once by
+``make_families.py`` and ``make_reference.py`` there, checked here against each file's
+SHA-256): the families of :mod:`stack.ttoi.families` (uniform, clustered, rasters,
+multiscale, corpus skid; 500 strokes seeds 1-2, 2000 strokes seed 1), the corpus parts
+alone as the planner makes them (``part_*``) and the multi-patch set of issue 15.  Each
+has an LKH-3 reference (best of several elkai runs; no method of this project), the
+Held-Karp bound and, where small enough, the exact optimum.  Gaps are on the **air-move
+length** (what the order changes; the strokes are the same in every tour); a negative gap
+means a tour shorter than LKH's.  Seconds are the solve's process CPU time
+(``time.process_time``, one core: the solver is single-threaded) and wall time; the load
+average is printed, because this host is shared.
 
-Patch-level instances (the paper's granularity): planar patches on a box (1.0 x 0.6 x
-0.5 m) and a car-like body + cabin, one segment per raster, corners free, air moves around
-the part; "best" is the exact DP optimum (<= 15 patches).
-
-Every method runs on a count budget (ils: kicks, aco: iterations, ...), so the lengths are
-the same on any machine; seconds are wall-clock and CPU (``time.process_time``: this host
-is shared, the CPU time is what the method itself used).
+Goal (issue 22): at most 1 % above the reference within 2 s at ~500 strokes, 2 % within
+5 s at ~2000, on every family; ``tune`` / ``held-out`` says which families the solver's
+parameters were chosen on.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -38,6 +41,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from stack.io import write_json_atomic, write_text_atomic  # noqa: E402
 from stack.surface.raster import Stroke  # noqa: E402
 from stack.ttoi import AirMoveCost, cost_matrix, patch_instance, stroke_instance  # noqa: E402
 from stack.ttoi.convergence import plot_convergence  # noqa: E402
@@ -233,86 +237,160 @@ def run_methods(P: Problem, methods: dict[str, int | None], seed: int = 0) -> di
     return out
 
 
-# ---------------------------------------------------------------- multi-patch (headline)
-MULTIPATCH_SIZES = (100, 500, 2000)
-MULTIPATCH_METHODS: dict[str, int | None] = {"ils": None, "aco": None, "greedy": None}
+# ---------------------------------------------------------------- families (headline)
+INSTANCES = Path(__file__).resolve().parent / "ttoi_instances"
+#: family -> role: the solver's parameters were chosen on the "tune" families only
+ROLE = {
+    "uniform": "tune",
+    "clustered": "tune",
+    "rasters": "tune",
+    "multipatch": "tune",
+    "multiscale": "held-out",
+    "corpus": "held-out",
+    "corpus-part": "held-out",
+}
+#: (most strokes, CPU seconds, % above the reference) per size class; above 1000 the second
+GOALS = ((1000, 2.0, 1.0), (10**9, 5.0, 2.0))
 
 
-def bench_multipatch(quick: bool) -> list[dict]:
-    """Each method on the stored multi-patch instances, gaps to the stored LKH reference and
-    Held-Karp bound; ils with seeds 0-2 (the spread), the others with seed 0."""
-    del quick  # the headline table is the same in both modes
-    sys.path.insert(0, str(Path(__file__).resolve().parent / "ttoi_instances"))
-    from make_reference import file_sha256, instance_path, problem, reference_path
+def goal(n: int) -> tuple[float, float]:
+    """(CPU seconds, % above the reference) the issue asks for at ``n`` strokes."""
+    return next((t, g) for top, t, g in GOALS if n <= top)
 
+
+def stored_instances(names: list[str] | None = None) -> list[Path]:
+    """Every instance file that has a reference next to it (sorted by family, size)."""
+    paths = [
+        p
+        for p in sorted(INSTANCES.glob("*.json"))
+        if not p.name.endswith(".reference.json") and p.with_suffix(".reference.json").exists()
+    ]
+    if names is not None:
+        known = {p.stem: p for p in paths}
+        missing = [n for n in names if n not in known]
+        if missing:
+            raise SystemExit(f"no stored instance with a reference: {', '.join(missing)}")
+        paths = [known[n] for n in names]
+    return paths
+
+
+def load_stored(path: Path) -> tuple[Problem, dict, str]:
+    """The instance as a problem (its own cost), its reference file and its family."""
+    from stack.ttoi.families import load_segment_set
+
+    sys.path.insert(0, str(INSTANCES))
+    from make_reference import file_sha256
+
+    ref = json.loads(path.with_suffix(".reference.json").read_text())
+    if ref["instance_sha256"] != file_sha256(path):
+        raise SystemExit(f"{path} changed since its reference was computed")
+    ss = load_segment_set(path)
+    inst = ss.instance()
+    return Problem.build(inst, ss.cost_matrix(inst)), ref, ss.family
+
+
+def bench_families(names: list[str] | None, seeds: tuple[int, ...]) -> list[dict]:
+    """ils (default settings) on every stored instance, per seed: gaps and seconds."""
     rows = []
+    paths = stored_instances(names)
     t0 = time.perf_counter()  # numba: compile (or load the cached kernels) outside the timing
-    solve_problem(problem(MULTIPATCH_SIZES[0]), "ils", iterations=10)
+    solve_problem(load_stored(paths[0])[0], "ils", iterations=10)
     print(f"ils warm-up (numba compile or cache load): {time.perf_counter() - t0:.1f} s")
-    for n in MULTIPATCH_SIZES:
-        ref = json.loads(reference_path(n).read_text())
-        if ref["instance_sha256"] != file_sha256(instance_path(n)):
-            raise SystemExit(f"{instance_path(n)} changed since its reference was computed")
-        t0 = time.perf_counter()
-        P = problem(n)
-        t_cost = time.perf_counter() - t0
-        seg = float(P.L[: P.n, 0].sum())
-        r_air, b_air = ref["reference"]["air_length_m"], ref["lower_bound"]["air_length_m"]
-        seeds = {"ils": (0, 1, 2)}
-        for m, iters in MULTIPATCH_METHODS.items():
-            for seed in seeds.get(m, (0,)):
-                c0 = time.process_time()
-                t = solve_problem(P, m, seed=seed, time_limit=CAP_S, iterations=iters)
-                cpu = time.process_time() - c0
-                air = t.total_length - seg
-                rows.append(
-                    {
-                        "level": "multipatch",
-                        "part": "random",
-                        "size": n,
-                        "method": m,
-                        "seed": seed,
-                        "total_m": t.total_length,
-                        "air_m": air,
-                        "gap_ref_pct": 100 * (air / r_air - 1),
-                        "gap_bound_pct": 100 * (air / b_air - 1),
-                        "seconds": t.seconds,
-                        "cpu_seconds": cpu,
-                        "reference_air_m": r_air,
-                        "bound_air_m": b_air,
-                        "cost_seconds": t_cost,
-                        "stopped_by": t.stopped_by,
-                        "iterations": t.iterations,
-                    }
-                )
+    for path in paths:
+        P, ref, family = load_stored(path)
+        seg = float(P.L[: P.n_real, 0].sum())
+        r_air = ref["reference"]["air_length_m"]
+        b_air = ref["lower_bound"]["air_length_m"]
+        exact = ref.get("exact")
+        for seed in seeds:
+            load = os.getloadavg()[0]
+            c0, w0 = time.process_time(), time.perf_counter()
+            t = solve_problem(P, "ils", seed=seed, time_limit=CAP_S)
+            cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+            air = t.total_length - seg
+            row = {
+                "instance": path.stem,
+                "family": family,
+                "role": ROLE.get(family, "held-out"),
+                "strokes": P.n_real,
+                "seed": seed,
+                "air_m": air,
+                "reference_air_m": r_air,
+                "bound_air_m": b_air,
+                "exact_air_m": None if exact is None else exact["air_length"],
+                "gap_ref_pct": 100 * (air / r_air - 1),
+                "gap_bound_pct": 100 * (air / b_air - 1) if b_air > 0 else float("nan"),
+                "cpu_seconds": cpu,
+                "wall_seconds": wall,
+                "load_1min": load,
+                "iterations": t.iterations,
+                "stopped_by": t.stopped_by,
+            }
+            rows.append(row)
+            print(
+                f"  {path.stem:20s} seed {seed}: {row['gap_ref_pct']:+.2f} % vs LKH,"
+                f" {cpu:.2f} s CPU, {wall:.2f} s wall (load {load:.1f})",
+                flush=True,
+            )
     return rows
 
 
-def multipatch_table(rows: list[dict]) -> list[str]:
+def families_table(rows: list[dict]) -> list[str]:
+    seeds = sorted({r["seed"] for r in rows})
     out = [
-        "Multi-patch stroke instances (air-move length; reference = LKH-3, bound = Held-Karp):",
+        "Per instance (air-move length; reference = LKH-3, bound = Held-Karp; ils, seeds"
+        f" {', '.join(map(str, seeds))}; CPU = process time of the solve):",
         "",
-        "| strokes | method | seed | air / m | vs reference | vs bound | time / s | CPU / s"
-        " | budget |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| instance | family | role | strokes | air / m (best seed) | vs reference | vs bound"
+        " | vs exact | CPU / s | wall / s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
+    by_inst: dict[str, list[dict]] = {}
     for r in rows:
-        its = "" if r["iterations"] is None else r["iterations"]
+        by_inst.setdefault(r["instance"], []).append(r)
+
+    def span(xs, fmt):
+        lo, hi = min(xs), max(xs)
+        return fmt.format(lo) if abs(hi - lo) < 5e-3 else f"{fmt.format(lo)} … {fmt.format(hi)}"
+
+    for name, rs in by_inst.items():
+        r0 = rs[0]
+        ex = ""
+        if r0["exact_air_m"] is not None:
+            ex = span([100 * (r["air_m"] / r0["exact_air_m"] - 1) for r in rs], "{:+.2f} %")
         out.append(
-            f"| {r['size']} | {r['method']} | {r['seed']} | {r['air_m']:.3f} |"
-            f" {r['gap_ref_pct']:+.2f} % | {r['gap_bound_pct']:+.2f} % | {r['seconds']:.2f} |"
-            f" {r['cpu_seconds']:.2f} | {its} |"
+            f"| {name} | {r0['family']} | {r0['role']} | {r0['strokes']} |"
+            f" {min(r['air_m'] for r in rs):.4f} |"
+            f" {span([r['gap_ref_pct'] for r in rs], '{:+.2f} %')} |"
+            f" {span([r['gap_bound_pct'] for r in rs], '{:+.1f} %')} | {ex} |"
+            f" {span([r['cpu_seconds'] for r in rs], '{:.2f}')} |"
+            f" {span([r['wall_seconds'] for r in rs], '{:.2f}')} |"
         )
-    seen = set()
+    out += [
+        "",
+        "Per family and size (worst and mean over instances and seeds; goal: <= 1 % within"
+        " 2 s at ~500 strokes, <= 2 % within 5 s at ~2000):",
+        "",
+        "| family | role | strokes | instances x seeds | vs reference, worst / mean |"
+        " vs bound, mean | CPU / s, max | goal |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        if r["size"] in seen:
-            continue
-        seen.add(r["size"])
+        size = "3-75" if r["family"] == "corpus-part" else str(r["strokes"])
+        groups.setdefault((r["family"], size), []).append(r)
+    for (family, size), rs in groups.items():
+        t_goal, g_goal = goal(max(r["strokes"] for r in rs))
+        worst = max(r["gap_ref_pct"] for r in rs)
+        cpu = max(r["cpu_seconds"] for r in rs)
+        ok = worst <= g_goal and cpu <= t_goal
+        verdict = "met" if ok else f"missed ({worst:+.2f} % / {cpu:.2f} s)"
         out.append(
-            f"{r['size']} strokes: reference {r['reference_air_m']:.3f} m, bound"
-            f" {r['bound_air_m']:.3f} m (reference"
-            f" {100 * (r['reference_air_m'] / r['bound_air_m'] - 1):.1f} % above it);"
-            f" cost matrix {r['cost_seconds']:.2f} s"
+            f"| {family} | {rs[0]['role']} | {size} | {len({r['instance'] for r in rs})} x"
+            f" {len({r['seed'] for r in rs})} | {worst:+.2f} / "
+            f"{np.mean([r['gap_ref_pct'] for r in rs]):+.2f} % |"
+            f" {np.nanmean([r['gap_bound_pct'] for r in rs]):+.1f} % | {cpu:.2f} |"
+            f" {verdict} |"
         )
     return out
 
@@ -512,15 +590,18 @@ def convergence_figures(out_dir: Path, out: list[str]) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="seed 0 only")
+    ap.add_argument("--seeds", metavar="N,N,...", help="ils seeds (default 0,1,2)")
+    ap.add_argument("--instances", metavar="NAME,...", help="stored instances (file stems)")
     ap.add_argument(
-        "--quick",
+        "--legacy",
         action="store_true",
-        help="multi-patch instances + patch level 5, 10 (no GA, no box/car stroke rasters)",
+        help="also the issue 4/15 sections (patch level, box/car rasters, figures, Table 1)",
     )
     ap.add_argument(
         "--stroke-sizes",
         metavar="N,N,...",
-        help="box/car stroke-raster sizes of the full run (default 100,500,2000)",
+        help="box/car stroke-raster sizes of the legacy run (default 100,500,2000)",
     )
     ap.add_argument("--out", default="benchmarks/out")
     args = ap.parse_args(argv)
@@ -530,20 +611,43 @@ def main(argv=None) -> int:
             sizes = [int(x) for x in args.stroke_sizes.split(",")]
         except ValueError:
             ap.error(f"--stroke-sizes: expected comma-separated integers, got {args.stroke_sizes}")
+    try:
+        seeds = (0,) if args.quick else tuple(int(x) for x in (args.seeds or "0,1,2").split(","))
+    except ValueError:
+        ap.error(f"--seeds: expected comma-separated integers, got {args.seeds}")
+    names = None if args.instances is None else args.instances.split(",")
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    mp_rows = bench_multipatch(args.quick)
-    rows = bench_patch_level(args.quick, out_dir)
-    if not args.quick:
-        rows += bench_stroke_level(False, out_dir, sizes)
-    (out_dir / "bench_ttoi.json").write_text(json.dumps(mp_rows + rows, indent=1))
-    lines = multipatch_table(mp_rows) + [""]
-    lines.append(
+    load0 = os.getloadavg()
+    fam_rows = bench_families(names, seeds)
+    load1 = os.getloadavg()
+    lines = [
+        f"load average at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f},"
+        f" at end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} (2 cores, shared)",
+        "",
+        *families_table(fam_rows),
+    ]
+    rows = []
+    if args.legacy:
+        rows = bench_patch_level(False, out_dir) + bench_stroke_level(False, out_dir, sizes)
+        lines += ["", *legacy_table(rows)]
+        convergence_figures(out_dir, lines)
+        table1(lines)
+    write_json_atomic(out_dir / "bench_ttoi.json", fam_rows + rows)
+    lines.append(f"\nbenchmark wall time {time.perf_counter() - t_start:.0f} s")
+    text = "\n".join(lines)
+    write_text_atomic(out_dir / "bench_ttoi.md", text + "\n")
+    print(text)
+    return 0
+
+
+def legacy_table(rows: list[dict]) -> list[str]:
+    lines = [
         "| level | part | size | method | total / m | air / m | gap total | gap air | time / s"
-        " | CPU / s | iterations | stop |"
-    )
-    lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        " | CPU / s | iterations | stop |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         its = "" if r["iterations"] is None else r["iterations"]
         lines.append(
@@ -572,14 +676,7 @@ def main(argv=None) -> int:
                 f" {r['reference_iterations']} iterations"
                 f" ({', '.join(r['reference_stopped_by'])})"
             )
-    if not args.quick:
-        convergence_figures(out_dir, lines)
-        table1(lines)
-    lines.append(f"\nbenchmark wall time {time.perf_counter() - t_start:.0f} s")
-    text = "\n".join(lines)
-    (out_dir / ("bench_ttoi_quick.md" if args.quick else "bench_ttoi.md")).write_text(text + "\n")
-    print(text)
-    return 0
+    return lines
 
 
 if __name__ == "__main__":

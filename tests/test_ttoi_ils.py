@@ -128,3 +128,113 @@ def test_lkh_transform_with_fake_elkai(monkeypatch):
         tour = solve_problem(P, "lkh")
         assert sorted(v.segment for v in tour.visits) == list(range(4))
         assert tour.total_length == pytest.approx(solve_exact(P)[2], rel=1e-4)
+
+
+def _patch_problem(n_patches: int, seed: int) -> Problem:
+    rasters = patch_grid(n_patches, seed=seed)
+    cost = AirMoveCost(retract=0.05)
+    inst, _ = patch_instance(rasters, cost)
+    return Problem.build(inst, cost_matrix(cost, inst.points, inst.axes))
+
+
+def _lk_state(P: Problem, seed: int):
+    """A random tour of P and the scratch arrays the compiled local search works on."""
+    import importlib
+
+    ils_mod = importlib.import_module("stack.ttoi.solvers.ils")  # the module, not the function
+
+    rng = np.random.default_rng(seed)
+    seq = rng.permutation(P.n).astype(np.int64)
+    var = (rng.integers(0, 4, P.n) % P.nvar[seq]).astype(np.int64)
+    arrays = ils_mod._arrays(P)
+    nb, eps, _ = ils_mod._prepare(arrays[0], arrays[5], 8, True, None, 0.3)
+    nbc = np.take_along_axis(arrays[0], nb, axis=1)
+    a, b = P.ent[seq, var].copy(), P.ext[seq, var].copy()
+    pos = np.empty(P.n, np.int64)
+    pos[seq] = np.arange(P.n)
+    depth = 6
+    scratch = (
+        np.zeros((depth, 8), np.int64),
+        np.zeros((3, nb.shape[1])),
+        np.zeros((3, nb.shape[1]), np.int64),
+        np.zeros(2 * depth, np.int64),
+        np.zeros(2 * depth, np.int64),
+    )
+    return ils_mod, arrays, nb, nbc, eps, seq, var, a, b, pos, scratch, depth
+
+
+@pytest.mark.parametrize("kind", ["segments", "home", "patch corners"])
+@pytest.mark.parametrize("seed", range(3))
+def test_lin_kernighan_move_never_lengthens_and_keeps_a_valid_tour(kind, seed):
+    """_try_lk from every end vertex of random tours: the change it reports is the real
+    change, never positive, and the tour still runs every segment once in a valid variant
+    with consistent positions."""
+    if kind == "patch corners":
+        P = _patch_problem(14, seed)
+    else:
+        P = random_problem(40, seed, home=kind == "home")
+    ils_mod, arrays, nb, nbc, eps, seq, var, a, b, pos, scratch, depth = _lk_state(P, seed)
+    C, seg_of, nvar = arrays[0], arrays[5], arrays[4]
+    rng_lohi = np.array([P.n, -1], np.int64)
+    improved = 0
+    for _ in range(3):
+        for t1 in np.concatenate([a, b]).tolist():
+            before = P.cost(seq, var)
+            d, kept = ils_mod._try_lk(
+                t1, C, seg_of, nb, nbc, seq, var, a, b, pos, nvar, P.n, eps, rng_lohi,
+                *scratch, depth, 3, 1, 5,
+            )
+            after = P.cost(seq, var)
+            assert d <= 0.0 and after == pytest.approx(before + d, abs=1e-9)
+            improved += kept > 0
+            check_solution(P, seq, var)
+            assert np.array_equal(a, P.ent[seq, var]) and np.array_equal(b, P.ext[seq, var])
+            assert np.array_equal(pos[seq], np.arange(P.n))
+    assert improved > 0  # a random tour has improving chains
+
+
+@pytest.mark.parametrize("kind", ["segments", "home", "patch corners"])
+def test_block_problem_prices_every_block_tour_as_its_expansion(kind):
+    """Cutting a tour into blocks: the identity order expands to the same tour, and any
+    order / variant of the blocks costs exactly what its expansion costs in P."""
+    from stack.ttoi.solvers.ils import block_problem, expand_blocks
+
+    P = _patch_problem(14, 2) if kind == "patch corners" else random_problem(30, 3, kind == "home")
+    rng = np.random.default_rng(0)
+    seq = rng.permutation(P.n).astype(np.int64)
+    var = (rng.integers(0, 4, P.n) % P.nvar[seq]).astype(np.int64)
+    cuts = rng.choice(P.n, size=6, replace=False)
+    Q, blocks = block_problem(P, seq, var, cuts)
+    assert Q.n == 6
+    s0, v0 = expand_blocks(P, seq, var, blocks, np.arange(6), np.zeros(6, np.int64))
+    assert P.cost(s0, v0) == pytest.approx(P.cost(seq, var), rel=1e-12)
+    assert Q.cost(np.arange(6), np.zeros(6, np.int64)) == pytest.approx(P.cost(seq, var))
+    for _ in range(20):
+        bs = rng.permutation(6)
+        bv = rng.integers(0, 4, 6) % Q.nvar[bs]
+        s, v = expand_blocks(P, seq, var, blocks, bs, bv)
+        check_solution(P, s, v)
+        assert P.cost(s, v) == pytest.approx(Q.cost(bs, bv), rel=1e-12)
+
+
+def test_ils_kicks_are_a_count_and_the_time_limit_only_a_cap():
+    P = multipatch_problem(120)
+    t = solve_problem(P, "ils", seed=1, iterations=800)
+    assert t.stopped_by == "iterations" and t.iterations == 800 and len(t.history) == 801
+    cut = solve_problem(P, "ils", seed=1, iterations=800, time_limit=1e-6)
+    assert cut.stopped_by == "time_limit" and cut.iterations < 800
+    assert sorted(v.segment for v in cut.visits) == list(range(P.n))
+
+
+def test_ils_with_the_lin_kernighan_moves_beats_its_3opt_at_equal_kicks():
+    """Issue 22: the LK chains are what brought uniform random segments within 1 % of LKH;
+    on a small uniform instance they beat the sequential 3-opt of issue 15 at equal kicks
+    (mean of three seeds)."""
+    from stack.ttoi.families import uniform
+
+    ss = uniform(150, seed=3)
+    inst = ss.instance()
+    P = Problem.build(inst, ss.cost_matrix(inst))
+    lk = np.mean([ils(P, seed=s, kicks=600)[2][-1] for s in range(3)])
+    three = np.mean([ils(P, seed=s, kicks=600, lk_depth=0)[2][-1] for s in range(3)])
+    assert lk < three

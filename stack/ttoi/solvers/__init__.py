@@ -51,14 +51,16 @@ def solve_problem(
     """Run one solver on a compiled problem; returns a :class:`Tour` in the cost's units.
 
     The iterative methods stop on *counts*, so the same seed gives the same tour on any
-    machine: ``iterations`` is ils' kicks (default :func:`default_kicks`; ils never looks
-    at the clock, so ``time_limit`` does not apply to it), aco's iteration budget (default
-    :func:`default_iterations`; it also stops after ``stall`` iterations without
-    improvement), ga's ``generations`` (default 500) and paper-aco's ``n_max`` (default
-    100); the one-shot methods ignore it.  ``time_limit`` (s) is only a wall-clock safety
-    cap for aco, paper-aco and ga (aco: :func:`default_time_limit` when None; the others
-    are uncapped); ``Tour.stopped_by == "time_limit"`` tells that it cut the search short
-    and the tour then depends on machine load.  ``options`` go to the solver function.
+    machine: ``iterations`` is ils' kicks (default :func:`default_kicks`), aco's iteration
+    budget (default :func:`default_iterations`; it also stops after ``stall`` iterations
+    without improvement), ga's ``generations`` (default 500) and paper-aco's ``n_max``
+    (default 100); the one-shot methods ignore it.  ``time_limit`` (s) is only a
+    wall-clock safety cap for ils, aco, paper-aco and ga (ils and aco:
+    :func:`default_time_limit` when None, several times what the default budget needs;
+    ils looks at it between its rounds, from the end of the first; the others are
+    uncapped);
+    ``Tour.stopped_by == "time_limit"`` tells that it cut the search short and the tour
+    then depends on machine load.  ``options`` go to the solver function.
     """
     if method not in METHODS:
         raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -73,8 +75,9 @@ def solve_problem(
             seq, var, best = solve_exact(P)
             history = [best]
         else:
+            cap = default_time_limit(P.n) if time_limit is None else time_limit
             seq, var, history, info = ils(
-                P, seed=seed, kicks=iterations, return_info=True, **options
+                P, seed=seed, kicks=iterations, return_info=True, time_limit=cap, **options
             )
     elif method == "aco":
         dl = Deadline(default_time_limit(P.n) if time_limit is None else time_limit)

@@ -1,30 +1,47 @@
-"""The default: iterated local search (2-opt / Or-opt / corner change) compiled with numba.
+"""The default: iterated local search with Lin-Kernighan chains, compiled with numba.
 
 Why this and not the ant colony: on multi-patch parts the tour is decided by the order of
 the patches and the corner each is entered at, i.e. by moves that re-link a few long
 jumps far apart in the tour.  A colony rebuilding windows of the tour rarely finds them;
-an iterated local search whose kicks are *spatially* local finds them all the time:
+an iterated local search whose kicks are *spatially* local finds them all the time.
 
 * start: nearest neighbour from the fixed segment;
-* local search on the segment sequence (every segment keeps its two ends adjacent - the
-  2n-node transform with forced segment edges, without ever removing one): 2-opt
-  (reverses a run of segments, flipping each), Or-opt of 1-3 segments in either
-  direction (a single patch raster in any of its corners), in-place variant change, and
-  *re-phasing* a run of up to 48 segments (flip each in place, order kept: a
-  boustrophedon raster entered at the other corner of the same side - every 2-/3-opt
-  path to it is uphill);
-  candidate lists (the ``neighbours`` vertices of other segments with the smallest
-  alpha-nearness on the spanning tree with the segment edges forced in) and a queue of
-  dirty segments (don't-look bits); cyclic array reversals on the shorter side;
+* local search on the segment sequence (the 2n-vertex tour whose segment edges are never
+  removed), from a queue of dirty segments (don't-look bits):
+
+  - in-place variant change (a patch raster entered at another corner);
+  - **Lin-Kernighan chains** from both ends of the segment (issue 22): remove its air
+    edge, add an edge from the free end to a candidate, remove that vertex's air edge -
+    a 2-opt step, or, when the candidate is its segment's entry, a 3-opt step that flips
+    the segment first - as long as the open path stays shorter than the tour; 3
+    alternatives at the first level, then the best look-ahead, up to 6 steps, 5
+    candidates per vertex.  The steps stay pending (positions mapped through a short
+    list of reversals) until a chain closes shorter, so a failed chain costs no array
+    work.  ``lk_depth=0`` gives the sequential 3-opt of issue 15 instead (used on the
+    block level, below);
+  - *re-phasing* a run of up to 48 segments (flip each in place, order kept: a
+    boustrophedon raster entered at the other corner of the same side - every 2-/3-opt
+    path to it is uphill);
+  - Or-opt of 1-3 segments in either direction (a single patch raster in any corner);
+
+  candidate lists: the vertices of other segments with the smallest alpha-nearness on
+  the spanning tree with the segment edges forced in; cyclic array reversals on the
+  shorter side;
 * kick: a double bridge (segment exchange A B C -> A C B) whose three cuts are mostly
   long air edges near each other in space (a long edge, then the longest edges around
   two of its candidates' positions), else three long edges or a random segment and two
   candidates; then the local search from the six segments next to the cuts; the result
   is kept if it is at most ``accept`` x the median candidate distance longer than the
   best tour (threshold acceptance), else the touched range is restored (no full copies);
+* **block steps** (issue 22): the kicks are spent in ``rounds``; between rounds the best
+  tour is cut at its m longest air edges (m = n/8, n/4, n/16 in turn, at most 256) and
+  the order and corner of the blocks is searched as a problem of its own (each block a
+  segment with a raster's four variants: :func:`block_problem`) - the patch-level moves
+  that single kicks find only by luck; the result is polished from the block ends and
+  kept if shorter;
 * ``kicks`` (default :func:`default_kicks`) is a count, the random numbers come from
-  numba's own generator seeded with ``seed``: the same seed gives the same tour on any
-  machine and under any load.
+  numba's own generator seeded with ``seed`` (and the round): the same seed gives the
+  same tour on any machine and under any load.
 
 The compiled kernels are cached on disk (numba ``cache=True``); the first call in a fresh
 environment compiles them (~10 s), later processes load them in well under a second.
@@ -38,16 +55,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from stack.ttoi.solvers.common import Problem
+from stack.ttoi.solvers.common import Deadline, Problem
 
 
 def default_kicks(n_segments: int) -> int:
-    """Kick budget used when the caller gives none: 40 n, at least 2000, at most 60 000.
+    """Kick budget used when the caller gives none: 3500 + 1.75 n, at most 40 000 (4375 at
+    500 segments, 7000 at 2000).
 
-    About 1 s of CPU at 500 strokes and 4 s at 2000 on the 2-core reference machine
-    (``time.process_time``; see docs/ttoi.md for the quality it buys).
+    About 1.0-1.6 s of CPU at 500 strokes and 3.5-4.5 s at 2000 on the 2-core reference
+    machine (``time.process_time``, one core; docs/ttoi.md has the quality per instance
+    family).  A kick costs more as the tour grows, hence less than linear.
     """
-    return int(min(60_000, max(2000, 40 * n_segments)))
+    return int(min(40_000, 3500 + round(1.75 * max(n_segments, 0))))
 
 
 @njit(cache=True)
@@ -437,6 +456,294 @@ def _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp
 
 
 @njit(cache=True)
+def _vmap(x, vi, vj, m, step, n):
+    """Map a position through the pending reversals vi/vj[:m] (step +1: real -> virtual,
+    in order; -1: virtual -> real, backwards); returns (position, parity of flips).
+    ``vj`` holds each reversal's span (last - first, cyclic)."""
+    par = 0
+    r = 0 if step > 0 else m - 1
+    for _ in range(m):
+        i = vi[r]
+        span = vj[r]
+        o = x - i
+        if o < 0:
+            o += n
+        if o <= span:
+            x = i + span - o
+            if x >= n:
+                x -= n
+            par ^= 1
+        r += step
+    return x, par
+
+
+@njit(cache=True)
+def _va(x, a, b, vi, vj, m, n):
+    """Entry vertex at virtual position x (the tour after the pending reversals)."""
+    x0, par = _vmap(x, vi, vj, m, -1, n)
+    return b[x0] if par else a[x0]
+
+
+@njit(cache=True)
+def _vb(x, a, b, vi, vj, m, n):
+    """Exit vertex at virtual position x."""
+    x0, par = _vmap(x, vi, vj, m, -1, n)
+    return a[x0] if par else b[x0]
+
+
+@njit(cache=True)
+def _vpos(v, seg_of, pos, vi, vj, m, n):
+    """Virtual position of vertex v's segment."""
+    return _vmap(pos[seg_of[v]], vi, vj, m, 1, n)[0]
+
+
+@njit(cache=True)
+def _lk_options(
+    t1, f, fwd, O, C, seg_of, nb, nbc, a, b, pos, n, eps, vi, vj, m, optv, opti, row, limit, kmax
+):
+    """The ``limit`` best next steps of a chain: candidates t3 of the free end f with the
+    open path still shorter than the tour (gain criterion), sorted by the open-path length
+    after the step (LK's look-ahead); returns how many."""
+    cnt = 0
+    sf = seg_of[f]
+    for t in range(min(nb.shape[1], kmax)):
+        g = O + nbc[f, t]
+        if g >= eps:
+            continue
+        t3 = nb[f, t]
+        if t3 == t1 or seg_of[t3] == sf:
+            continue
+        x0 = pos[seg_of[t3]]
+        if a[x0] != t3 and b[x0] != t3:
+            continue  # another corner of a patch raster: not on the tour
+        q, par = _vmap(x0, vi, vj, m, 1, n)
+        if fwd:
+            aq = b[x0] if par else a[x0]
+            bqm = _vb(q - 1 if q > 0 else n - 1, a, b, vi, vj, m, n)
+            if aq == t3:
+                on = g - C[bqm, t3]
+            else:  # t3 exits q: flip q, then the 2-opt step (a sequential 3-opt)
+                aqp = _va(q + 1 if q < n - 1 else 0, a, b, vi, vj, m, n)
+                on = g + C[aq, aqp] - C[bqm, aq] - C[t3, aqp]
+        else:
+            bq = a[x0] if par else b[x0]
+            aqp = _va(q + 1 if q < n - 1 else 0, a, b, vi, vj, m, n)
+            if bq == t3:
+                on = g - C[t3, aqp]
+            else:
+                bqm = _vb((q - 1) % n, a, b, vi, vj, m, n)
+                on = g + C[bqm, bq] - C[bqm, t3] - C[bq, aqp]
+        if cnt < limit:
+            cnt += 1
+            w = cnt - 1
+        elif on < optv[row, limit - 1]:
+            w = limit - 1
+        else:
+            continue
+        while w > 0 and optv[row, w - 1] > on:
+            optv[row, w] = optv[row, w - 1]
+            opti[row, w] = opti[row, w - 1]
+            w -= 1
+        optv[row, w] = on
+        opti[row, w] = t3
+    return cnt
+
+
+@njit(cache=True)
+def _lk_step(p1, fwd, f, t3, seg_of, a, b, pos, n, vi, vj, m, log, d):
+    """Step d of a chain, pending (not applied): add (f, t3), remove t3's air edge on the
+    far side (flipping t3's segment first if needed) and close with (t4, t1) by one
+    reversal; t1 is at position p1, f follows it if ``fwd``.  Returns (t4, the new free
+    end; the number of pending reversals; t1's new position; the new orientation)."""
+    q = _vpos(t3, seg_of, pos, vi, vj, m, n)
+    log[d, 0] = 0
+    if fwd:
+        t4 = _vb(q - 1 if q > 0 else n - 1, a, b, vi, vj, m, n)
+        flip = _va(q, a, b, vi, vj, m, n) != t3
+        if flip:
+            log[d, 6] = _va(q + 1 if q < n - 1 else 0, a, b, vi, vj, m, n)
+        i, j = p1 + 1, q - 1
+    else:
+        t4 = _va(q + 1 if q < n - 1 else 0, a, b, vi, vj, m, n)
+        flip = _vb(q, a, b, vi, vj, m, n) != t3
+        if flip:
+            log[d, 6] = _vb(q - 1 if q > 0 else n - 1, a, b, vi, vj, m, n)
+        i, j = q + 1, p1 - 1
+    if i >= n:
+        i -= n
+    if j < 0:
+        j += n
+    if flip:
+        vi[m], vj[m] = q, 0
+        m += 1
+        log[d, 0] = 1
+    span = j - i
+    if span < 0:
+        span += n
+    if 2 * (span + 1) > n:  # reverse the complement, which holds t1: orientation turns
+        i = j + 1 if j < n - 1 else 0
+        span = n - span - 2
+        o = p1 - i
+        if o < 0:
+            o += n
+        p1 = i + span - o
+        if p1 >= n:
+            p1 -= n
+        fwd = not fwd
+    vi[m], vj[m] = i, span
+    m += 1
+    log[d, 3], log[d, 4], log[d, 5] = f, t3, t4
+    return t4, m, p1, fwd
+
+
+@njit(cache=True)
+def _try_lk(
+    t1,
+    C,
+    seg_of,
+    nb,
+    nbc,
+    seq,
+    var,
+    a,
+    b,
+    pos,
+    nvar,
+    n,
+    eps,
+    rng_lohi,
+    log,
+    optv,
+    opti,
+    vi,
+    vj,
+    depth_max,
+    breadth1,
+    breadth2,
+    kmax,
+):
+    """Lin-Kernighan chain from end vertex t1 on the 2n-vertex tour whose segment edges are
+    never removed: remove t1's air edge, then repeatedly add an edge from the free end to a
+    candidate and remove that vertex's air edge (a 2-opt step, or a 3-opt one that flips the
+    candidate's segment first), as long as the open path stays shorter than the tour;
+    ``breadth1`` / ``breadth2`` alternatives at the first two levels, then the best
+    look-ahead only, up to ``depth_max`` steps.  The steps stay pending (positions mapped
+    through the list of reversals) until a chain closes shorter: then its best closing is
+    applied.  Returns (change of length, steps kept); (0, 0) and nothing changed if none."""
+    p0 = pos[seg_of[t1]]
+    fwd0 = b[p0] == t1
+    f0 = a[p0 + 1 if p0 < n - 1 else 0] if fwd0 else b[p0 - 1 if p0 > 0 else n - 1]
+    O0 = -C[t1, f0]
+    best, bestd, bestm = -eps, 0, 0
+    n0 = _lk_options(
+        t1,
+        f0,
+        fwd0,
+        O0,
+        C,
+        seg_of,
+        nb,
+        nbc,
+        a,
+        b,
+        pos,
+        n,
+        eps,
+        vi,
+        vj,
+        0,
+        optv,
+        opti,
+        0,
+        breadth1,
+        kmax,
+    )
+    for i0 in range(n0):
+        O1 = optv[0, i0]
+        f1, m1, p11, fwd1 = _lk_step(
+            p0, fwd0, f0, opti[0, i0], seg_of, a, b, pos, n, vi, vj, 0, log, 0
+        )
+        D = O1 + C[t1, f1]
+        if D < best:
+            best, bestd, bestm = D, 1, m1
+        n1 = _lk_options(
+            t1,
+            f1,
+            fwd1,
+            O1,
+            C,
+            seg_of,
+            nb,
+            nbc,
+            a,
+            b,
+            pos,
+            n,
+            eps,
+            vi,
+            vj,
+            m1,
+            optv,
+            opti,
+            1,
+            breadth2,
+            kmax,
+        )
+        for i1 in range(n1):
+            O = optv[1, i1]
+            f, m, p1, fwd = _lk_step(
+                p11, fwd1, f1, opti[1, i1], seg_of, a, b, pos, n, vi, vj, m1, log, 1
+            )
+            depth = 2
+            D = O + C[t1, f]
+            if D < best:
+                best, bestd, bestm = D, 2, m
+            while depth < depth_max:
+                if (
+                    _lk_options(
+                        t1,
+                        f,
+                        fwd,
+                        O,
+                        C,
+                        seg_of,
+                        nb,
+                        nbc,
+                        a,
+                        b,
+                        pos,
+                        n,
+                        eps,
+                        vi,
+                        vj,
+                        m,
+                        optv,
+                        opti,
+                        2,
+                        1,
+                        kmax,
+                    )
+                    == 0
+                ):
+                    break
+                O = optv[2, 0]
+                f, m, p1, fwd = _lk_step(
+                    p1, fwd, f, opti[2, 0], seg_of, a, b, pos, n, vi, vj, m, log, depth
+                )
+                depth += 1
+                D = O + C[t1, f]
+                if D < best:
+                    best, bestd, bestm = D, depth, m
+            if bestd > 0:
+                break
+        if bestd > 0:
+            for r in range(bestm):
+                _reverse(seq, var, a, b, pos, nvar, vi[r], (vi[r] + vj[r]) % n, n, rng_lohi)
+            return best, bestd
+    return 0.0, 0
+
+
+@njit(cache=True)
 def _try_mirror(p, C, seq, var, a, b, nvar, n, eps, rng_lohi, max_run, touched):
     """Flip every segment of a run p..e (or s..p) in place, order kept: re-phases a
     boustrophedon raster (enter it at the other corner of the same side), a move whose
@@ -487,6 +794,7 @@ def _local_search(
     nvar,
     seg_of,
     nb,
+    nbc,
     seq,
     var,
     a,
@@ -499,10 +807,25 @@ def _local_search(
     eps,
     tmp,
     touched,
+    log,
+    optv,
+    opti,
+    vi,
+    vj,
+    knobs,
 ):
-    """Descend from the queued segments; returns the total change of tour length."""
+    """Descend from the queued segments; returns the total change of tour length.
+    ``knobs``: LK depth (0: sequential 3-opt instead), breadth at levels 1 and 2, LK
+    candidates, longest run to re-phase."""
     n = seq.shape[0]
     K = nb.shape[1]
+    lk_depth, breadth1, breadth2, lk_cand, max_run = (
+        knobs[0],
+        knobs[1],
+        knobs[2],
+        knobs[3],
+        knobs[4],
+    )  # noqa: E501
     total = 0.0
     if n < 3:
         return total
@@ -510,6 +833,7 @@ def _local_search(
         k = queue[qstate[0]]
         qstate[0] = (qstate[0] + 1) % n
         qstate[1] -= 1
+        qstate[2] += 1
         inq[k] = False
         p = pos[k]
         pm, pp = (p - 1) % n, (p + 1) % n
@@ -530,18 +854,63 @@ def _local_search(
                 _push(seq[pp], queue, inq, qstate, n)
                 _push(k, queue, inq, qstate, n)
                 continue
-        # ---- sequential 2-opt / 3-opt from both ends of p
-        d = _try_3opt(p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp, touched)
-        if d < 0.0:
-            total += d
-            for t in range(6):
-                if touched[t] >= 0:
-                    _push(touched[t], queue, inq, qstate, n)
-                touched[t] = -1
-            _push(k, queue, inq, qstate, n)
-            continue
+        if lk_depth > 0:
+            # ---- Lin-Kernighan chains from both ends of p (each removes its air edge)
+            kept = 0
+            for t1 in (a[p], b[p]):
+                d, kept = _try_lk(
+                    t1,
+                    C,
+                    seg_of,
+                    nb,
+                    nbc,
+                    seq,
+                    var,
+                    a,
+                    b,
+                    pos,
+                    nvar,
+                    n,
+                    eps,
+                    rng_lohi,
+                    log,
+                    optv,
+                    opti,
+                    vi,
+                    vj,
+                    lk_depth,
+                    breadth1,
+                    breadth2,
+                    lk_cand,
+                )
+                if kept > 0:
+                    total += d
+                    _push(seg_of[t1], queue, inq, qstate, n)
+                    for dd in range(kept):
+                        for c in range(3, 6):
+                            _push(seg_of[log[dd, c]], queue, inq, qstate, n)
+                        if log[dd, 0] > 0:
+                            _push(seg_of[log[dd, 6]], queue, inq, qstate, n)
+                    _push(k, queue, inq, qstate, n)
+                    break
+            if kept > 0:
+                continue
+            p = pos[k]
+        else:
+            # ---- sequential 2-opt / 3-opt from both ends of p
+            d = _try_3opt(
+                p, C, seg_of, nb, seq, var, a, b, pos, nvar, n, eps, rng_lohi, tmp, touched
+            )
+            if d < 0.0:
+                total += d
+                for t in range(6):
+                    if touched[t] >= 0:
+                        _push(touched[t], queue, inq, qstate, n)
+                    touched[t] = -1
+                _push(k, queue, inq, qstate, n)
+                continue
         # ---- re-phase a run of segments (mirror it in place)
-        d = _try_mirror(p, C, seq, var, a, b, nvar, n, eps, rng_lohi, 48, touched)
+        d = _try_mirror(p, C, seq, var, a, b, nvar, n, eps, rng_lohi, max_run, touched)
         if d < 0.0:
             total += d
             for t in range(6):
@@ -664,6 +1033,8 @@ def _ils(
     slack,
     near_share,
     window,
+    knobs,
+    dirty,
 ):
     np.random.seed(seed)
     n = seq.shape[0]
@@ -676,12 +1047,24 @@ def _ils(
         pos[seq[p]] = p
     queue = np.empty(n, np.int64)
     inq = np.zeros(n, np.bool_)
-    qstate = np.zeros(2, np.int64)  # head, length
+    qstate = np.zeros(3, np.int64)  # head, length, segments popped so far
     rng_lohi = np.array([n, -1], np.int64)
-    for p in range(n):
-        _push(seq[p], queue, inq, qstate, n)
+    if dirty.shape[0] == 0:
+        for p in range(n):
+            _push(seq[p], queue, inq, qstate, n)
+    for k in dirty:
+        _push(k, queue, inq, qstate, n)
     tmp = np.empty((n, 4), np.int64)
     touched = np.full(48, -1, np.int64)  # [0:6] touched segments, then scratch
+    log = np.zeros((max(knobs[0], 2), 8), np.int64)
+    optv = np.zeros((3, max(K, 1)))
+    opti = np.zeros((3, max(K, 1)), np.int64)
+    vi = np.zeros(2 * max(knobs[0], 2), np.int64)
+    vj = np.zeros(2 * max(knobs[0], 2), np.int64)
+    nbc = np.empty(nb.shape)
+    for i in range(nb.shape[0]):
+        for t in range(nb.shape[1]):
+            nbc[i, t] = C[i, nb[i, t]]
     _local_search(
         C,
         ent,
@@ -690,6 +1073,7 @@ def _ils(
         nvar,
         seg_of,
         nb,
+        nbc,
         seq,
         var,
         a,
@@ -702,12 +1086,18 @@ def _ils(
         eps,
         tmp,
         touched,
+        log,
+        optv,
+        opti,
+        vi,
+        vj,
+        knobs,
     )
     cur = _tour_cost(C, L, seq, var, a, b)
     history = np.empty(kicks + 1)
     history[0] = cur
     if n < 8:
-        return seq, var, history[:1]
+        return seq, var, history[:1], qstate[2]
     s0, v0, a0, b0 = seq.copy(), var.copy(), a.copy(), b.copy()
     sb, vb, best = seq.copy(), var.copy(), cur
     cuts = np.empty(3, np.int64)
@@ -770,6 +1160,7 @@ def _ils(
             nvar,
             seg_of,
             nb,
+            nbc,
             seq,
             var,
             a,
@@ -782,6 +1173,12 @@ def _ils(
             eps,
             tmp,
             touched,
+            log,
+            optv,
+            opti,
+            vi,
+            vj,
+            knobs,
         )
         lo, hi = rng_lohi[0], rng_lohi[1]
         if d <= eps or cur + d <= best + slack:
@@ -796,7 +1193,136 @@ def _ils(
                 seq[p], var[p], a[p], b[p] = s0[p], v0[p], a0[p], b0[p]
                 pos[seq[p]] = p
         history[it + 1] = best
-    return sb, vb, history
+    return sb, vb, history, qstate[2]
+
+
+def _prepare(C, seg_of, neighbours: int, alpha: bool, pi, accept: float):
+    """Candidate lists, the tie tolerance and the acceptance slack of one problem."""
+    k = int(max(1, min(neighbours, int((seg_of >= 0).sum()) - 2)))
+    pi = np.zeros(len(C)) if pi is None else np.ascontiguousarray(pi, np.float64)
+    nb = _alpha_neighbours(C, seg_of, k, pi) if alpha else _neighbours(C, seg_of, k)
+    eps = 1e-10 * max(float(C.max()), 1.0)
+    slack = float(accept) * float(np.median(C[nb[:, 0], np.arange(len(C))]))
+    return nb, eps, slack
+
+
+def _arrays(P: Problem):
+    return (
+        np.ascontiguousarray(P.C, dtype=np.float64),
+        np.ascontiguousarray(P.ent, dtype=np.int64),
+        np.ascontiguousarray(P.ext, dtype=np.int64),
+        np.ascontiguousarray(P.L, dtype=np.float64),
+        np.ascontiguousarray(P.nvar, dtype=np.int64),
+        np.ascontiguousarray(P.seg_of, dtype=np.int64),
+    )
+
+
+def block_problem(P: Problem, seq: np.ndarray, var: np.ndarray, cuts: np.ndarray):
+    """The tour cut at the air edges after positions ``cuts`` into blocks, as a problem of
+    its own: each block a segment with the four variants of a patch raster (run as is,
+    backwards, every segment flipped in place, both), priced by ``P.C``.  Every tour of it
+    expands (:func:`expand_blocks`) to a tour of ``P`` of exactly its length.  Returns the
+    block problem and each block's (first position, last position) in ``seq``."""
+    n = len(seq)
+    cuts = np.unique(np.asarray(cuts, np.int64) % n)
+    a, b = P.ent[seq, var], P.ext[seq, var]
+    first = np.roll(cuts, 1) + 1
+    first[0] = cuts[-1] + 1 - n  # the block across the end of the array
+    last = cuts
+    pos = np.arange(-n, n)
+    lin = lambda x: x % n  # noqa: E731
+    p = lin(pos)
+    run = P.L[seq, var][p]
+    link = P.C[b[p], a[lin(pos + 1)]]
+    mlink = P.C[a[p], b[lin(pos + 1)]]
+    cs = np.concatenate([[0.0], np.cumsum(run)])
+    cl = np.concatenate([[0.0], np.cumsum(link)])
+    cm = np.concatenate([[0.0], np.cumsum(mlink)])
+    f0, l0 = first + n, last + n  # indices into the doubled range
+    inner = cs[l0 + 1] - cs[f0]
+    len0 = inner + cl[l0] - cl[f0]
+    len2 = inner + cm[l0] - cm[f0]
+    fa, fb, la, lb = a[lin(first)], b[lin(first)], a[last], b[last]
+    corners = np.stack([fa, lb, fb, la], axis=1)  # entries of variants 0-3
+    exits = np.stack([lb, fa, la, fb], axis=1)
+    single = first == last
+    nvar = np.where(single, np.minimum(2, P.nvar[seq[last]]), 4)
+    ids, inv = np.unique(np.concatenate([corners.ravel(), exits.ravel()]), return_inverse=True)
+    m = len(cuts)
+    ent = inv[: 4 * m].reshape(m, 4)
+    ext = inv[4 * m :].reshape(m, 4)
+    L = np.stack([len0, len0, len2, len2], axis=1)
+    for v in range(4):  # columns beyond nvar repeat the valid ones
+        col = v % nvar
+        ent[:, v] = ent[np.arange(m), col]
+        ext[:, v] = ext[np.arange(m), col]
+        L[:, v] = L[np.arange(m), col]
+    seg_of = np.full(len(ids), -1, np.int64)
+    seg_of[ent.ravel()] = np.repeat(np.arange(m), 4)
+    Q = Problem(P.C[np.ix_(ids, ids)], ent, ext, L, nvar.astype(np.int64), seg_of, 0, m)
+    return Q, np.stack([first, last], axis=1)
+
+
+def expand_blocks(P: Problem, seq, var, blocks, bseq, bvar):
+    """The tour of ``P`` that runs the blocks in order ``bseq``, variants ``bvar``."""
+    n = len(seq)
+    out_s, out_v = [], []
+    for k, v in zip(bseq, bvar, strict=True):
+        f, l_ = blocks[k]
+        idx = np.arange(f, l_ + 1) % n
+        if v & 1:
+            idx = idx[::-1]
+        s, vv = seq[idx], var[idx]
+        if (v & 1) ^ ((v >> 1) & 1):
+            vv = (vv ^ 1) % P.nvar[s]
+        out_s.append(s)
+        out_v.append(vv)
+    return np.concatenate(out_s), np.concatenate(out_v)
+
+
+def _run(arrays, nb, eps, slack, seq, var, kicks, seed, o, dirty=None):
+    """One call of the compiled search: local search (from the ``dirty`` segments, default
+    all), then ``kicks`` kicks.  Returns (seq, var, best length after each kick, segments
+    searched from)."""
+    C, ent, ext, L, nvar, seg_of = arrays
+    return _ils(
+        C,
+        ent,
+        ext,
+        L,
+        nvar,
+        seg_of,
+        nb,
+        np.array(seq, np.int64),
+        np.array(var, np.int64),
+        int(kicks),
+        int(seed),
+        eps,
+        float(o["long_share"]),
+        int(o["tournament"]),
+        slack,
+        float(o["near_share"]),
+        int(o["window"]),
+        np.array([o[k] for k in ("lk_depth", "breadth1", "breadth2", "lk_cand", "max_run")]),
+        np.zeros(0, np.int64) if dirty is None else np.asarray(dirty, np.int64),
+    )
+
+
+def _block_step(P: Problem, arrays, seq, var, m: int, seed: int, o: dict, block_kicks: int):
+    """Cut the tour at its ``m`` longest air edges and search the order and variants of the
+    blocks (:func:`block_problem`; plain 3-opt local search there, it is small); returns
+    the expanded tour (not yet polished) and the segments at the block ends."""
+    C = arrays[0]
+    a, b = P.ent[seq, var], P.ext[seq, var]
+    cuts = np.argsort(-C[b, np.roll(a, -1)], kind="stable")[:m]
+    Q, blocks = block_problem(P, seq, var, cuts)
+    qa = _arrays(Q)
+    qnb, qeps, qslack = _prepare(qa[0], qa[5], o["neighbours"], o["alpha"], None, o["accept"])
+    ident = (np.arange(Q.n), np.zeros(Q.n, np.int64))
+    ob = dict(o, lk_depth=0)
+    bs, bv, _, _ = _run(qa, qnb, qeps, qslack, *ident, block_kicks * Q.n, seed, ob)
+    ends = np.unique(seq[blocks % len(seq)])  # the segments next to a changed air edge
+    return (*expand_blocks(P, seq, var, blocks, bs, bv), ends)
 
 
 def ils(
@@ -810,55 +1336,78 @@ def ils(
     near_share: float = 0.7,
     window: int = 12,
     tournament: int = 16,
-    accept: float = 2.0,
+    accept: float = 0.3,
     jitter: float = 0.0,
     start: tuple[np.ndarray, np.ndarray] | None = None,
     pi: np.ndarray | None = None,
     return_info: bool = False,
+    lk_depth: int = 6,
+    breadth: tuple[int, int] = (3, 1),
+    lk_candidates: int = 5,
+    max_run: int = 48,
+    rounds: int = 12,
+    block_shares: tuple[float, ...] = (0.125, 0.25, 0.0625),
+    block_kicks: int = 4,
+    max_blocks: int = 256,
+    time_limit: float | None = None,
 ):
     """Returns the best (seq, var) and the tour length after each kick.
 
-    ``kicks`` (default :func:`default_kicks`) is the deterministic budget; ``start`` an
-    optional initial (seq, var) instead of the nearest-neighbour tour.
+    ``kicks`` (default :func:`default_kicks`) is the deterministic budget, spent in
+    ``rounds`` equal parts with a block step between them (``block_shares`` of the
+    segments cut, cycling; ``block_kicks`` kicks per block); ``start`` an optional
+    initial (seq, var) instead of the nearest-neighbour tour.  ``lk_depth`` 0 uses the
+    sequential 3-opt of issue 15 instead of Lin-Kernighan chains.
     """
+    o = dict(
+        long_share=long_share,
+        near_share=near_share,
+        window=window,
+        tournament=tournament,
+        lk_depth=int(lk_depth),
+        breadth1=int(breadth[0]),
+        breadth2=int(breadth[1]),
+        lk_cand=int(lk_candidates),
+        max_run=int(max_run),
+        neighbours=neighbours,
+        alpha=alpha,
+        accept=accept,
+    )
     budget = default_kicks(P.n) if kicks is None else int(kicks)
-    C = np.ascontiguousarray(P.C, dtype=np.float64)
+    arrays = _arrays(P)
+    C = arrays[0]
     if jitter > 0:
         u = np.random.default_rng(12345).random(C.shape)
-        C = C * (1.0 + jitter * (u + u.T))
-    ent = np.ascontiguousarray(P.ent, dtype=np.int64)
-    ext = np.ascontiguousarray(P.ext, dtype=np.int64)
-    L = np.ascontiguousarray(P.L, dtype=np.float64)
-    nvar = np.ascontiguousarray(P.nvar, dtype=np.int64)
-    seg_of = np.ascontiguousarray(P.seg_of, dtype=np.int64)
-    k = int(max(1, min(neighbours, int((seg_of >= 0).sum()) - 2)))
-    pi = np.zeros(len(C)) if pi is None else np.ascontiguousarray(pi, np.float64)
-    nb = _alpha_neighbours(C, seg_of, k, pi) if alpha else _neighbours(C, seg_of, k)
+        arrays = (C * (1.0 + jitter * (u + u.T)), *arrays[1:])
+        C = arrays[0]
+    nb, eps, slack = _prepare(C, arrays[5], neighbours, alpha, pi, accept)
     if start is None:
-        seq, var = _greedy(C, ent, ext, L, nvar, int(P.fixed))
+        seq, var = _greedy(C, *arrays[1:5], int(P.fixed))
     else:
         seq, var = (np.array(x, np.int64) for x in start)
-    eps = 1e-10 * max(float(C.max()), 1.0)
-    slack = float(accept) * float(np.median(C[nb[:, 0], np.arange(len(C))]))
-    seq, var, history = _ils(
-        C,
-        ent,
-        ext,
-        L,
-        nvar,
-        seg_of,
-        nb,
-        seq,
-        var,
-        budget,
-        int(seed),
-        eps,
-        float(long_share),
-        int(tournament),
-        slack,
-        float(near_share),
-        int(window),
-    )
+    rounds = max(1, int(rounds))
+    history = []
+    stopped = "iterations" if P.n >= 8 else "complete"
+    deadline = None
+    for r in range(rounds):
+        if deadline is not None and deadline.over():
+            stopped = "time_limit"
+            break
+        share = budget // rounds + (1 if r < budget % rounds else 0)
+        seq, var, h, _ = _run(arrays, nb, eps, slack, seq, var, share, seed + 7919 * r, o)
+        history.extend((h if r == 0 else h[1:]).tolist())
+        if r == 0 and time_limit is not None:
+            deadline = Deadline(time_limit)
+        m = int(block_shares[r % len(block_shares)] * P.n) if block_shares else 0
+        m = min(m, max_blocks)
+        if r == rounds - 1 or m < 4 or P.n < 8:
+            continue
+        ns, nv, ends = _block_step(P, arrays, seq, var, m, seed + r, o, block_kicks)
+        ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)
+        if P.cost(ns, nv) < P.cost(seq, var) - eps:
+            seq, var = ns, nv
+            history[-1] = min(history[-1], P.cost(seq, var))
+    history = np.minimum.accumulate(np.array(history))
     seq, var = P.canonical(seq, var)
-    info = {"iterations": len(history) - 1, "stopped_by": "iterations" if P.n >= 8 else "complete"}
+    info = {"iterations": len(history) - 1, "stopped_by": stopped}
     return (seq, var, history, info) if return_info else (seq, var, history)
