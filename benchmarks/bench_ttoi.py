@@ -377,9 +377,11 @@ def families_table(rows: list[dict]) -> list[str]:
     ]
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        size = "3-75" if r["family"] == "corpus-part" else str(r["strokes"])
+        size = "parts" if r["family"] == "corpus-part" else str(r["strokes"])
         groups.setdefault((r["family"], size), []).append(r)
     for (family, size), rs in groups.items():
+        if size == "parts":
+            size = f"{min(r['strokes'] for r in rs)}-{max(r['strokes'] for r in rs)}"
         t_goal, g_goal = goal(max(r["strokes"] for r in rs))
         worst = max(r["gap_ref_pct"] for r in rs)
         cpu = max(r["cpu_seconds"] for r in rs)

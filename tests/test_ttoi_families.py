@@ -53,8 +53,10 @@ def test_clusters_differ_in_size_by_orders_of_magnitude():
     sizes = np.bincount(ss.group)
     assert sizes.sum() == 2000 and sizes.min() >= 1
     assert sizes.max() >= 30 * sizes.min() and len(sizes) >= 10
-    spread = [np.ptp(0.5 * (ss.starts + ss.ends)[ss.group == g], axis=0).max() for g in
-              np.flatnonzero(sizes >= 5)]
+    spread = [
+        np.ptp(0.5 * (ss.starts + ss.ends)[ss.group == g], axis=0).max()
+        for g in np.flatnonzero(sizes >= 5)
+    ]
     assert max(spread) > 10 * min(spread)
 
 

@@ -181,8 +181,25 @@ def test_lin_kernighan_move_never_lengthens_and_keeps_a_valid_tour(kind, seed):
         for t1 in np.concatenate([a, b]).tolist():
             before = P.cost(seq, var)
             d, kept = ils_mod._try_lk(
-                t1, C, seg_of, nb, nbc, seq, var, a, b, pos, nvar, P.n, eps, rng_lohi,
-                *scratch, depth, 3, 1, 5,
+                t1,
+                C,
+                seg_of,
+                nb,
+                nbc,
+                seq,
+                var,
+                a,
+                b,
+                pos,
+                nvar,
+                P.n,
+                eps,
+                rng_lohi,
+                *scratch,
+                depth,
+                3,
+                1,
+                5,
             )
             after = P.cost(seq, var)
             assert d <= 0.0 and after == pytest.approx(before + d, abs=1e-9)

@@ -5,7 +5,8 @@ Usage::
     .venv/bin/python benchmarks/ttoi_instances/make_families.py            # everything missing
     .venv/bin/python benchmarks/ttoi_instances/make_families.py --only uniform_500_s1 --force
 
-Instances (:mod:`stack.ttoi.families`; seeds 1 and 2 at 500 strokes, seed 1 at 2000):
+Instances (:mod:`stack.ttoi.families`; seeds 1 and 2 at 500 strokes, seed 1 at 2000, and
+seed 3 at 500 of the held-out families, made after the solver was tuned):
 ``<family>_<n>_s<seed>.json`` for the families uniform, clustered, rasters, multiscale and
 corpus (copies of the corpus parts' stroke sets on a skid).  The corpus stroke sets come
 from the planner itself: every part of :mod:`stack.surface.corpus` through
@@ -50,8 +51,10 @@ HERE = Path(__file__).resolve().parent
 STROKES = HERE / "corpus_strokes.json"
 #: strokes -> (LKH seeds, runs per seed); LKH's default trials (= nodes) per run
 LKH_BUDGET = {500: (3, 10), 2000: (2, 3)}
-#: (strokes, seed) of every generated instance
+#: (strokes, seed) of every generated instance; seed 3 of the held-out families was made
+#: after the solver's parameters were fixed (never seen while tuning)
 SIZES = ((500, 1), (500, 2), (2000, 1))
+FRESH = {"multiscale": ((500, 3),), "corpus": ((500, 3),)}
 #: the detail gun's spray radius (mm) for the second set of corpus strokes
 DETAIL_RADIUS_MM = 30.0
 
@@ -187,7 +190,7 @@ def all_instances() -> list[Path]:
     """The single corpus parts, then every family at every (size, seed)."""
     paths = sorted(p for p in HERE.glob("part_*.json") if ".reference" not in p.name)
     for family in families.FAMILIES:
-        for n, seed in SIZES:
+        for n, seed in SIZES + FRESH.get(family, ()):
             paths.append(HERE / f"{instance_name(family, n, seed)}.json")
     return paths
 

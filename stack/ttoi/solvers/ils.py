@@ -59,14 +59,15 @@ from stack.ttoi.solvers.common import Deadline, Problem
 
 
 def default_kicks(n_segments: int) -> int:
-    """Kick budget used when the caller gives none: 3500 + 1.75 n, at most 40 000 (4375 at
-    500 segments, 7000 at 2000).
+    """Kick budget used when the caller gives none: 20 n, at least 1000, at most
+    3500 + 1.75 n and 40 000 (2000 at 100 segments, 4375 at 500, 7000 at 2000).
 
     About 1.0-1.6 s of CPU at 500 strokes and 3.5-4.5 s at 2000 on the 2-core reference
     machine (``time.process_time``, one core; docs/ttoi.md has the quality per instance
-    family).  A kick costs more as the tour grows, hence less than linear.
+    family).  A kick costs more as the tour grows, hence less than linear above ~200.
     """
-    return int(min(40_000, 3500 + round(1.75 * max(n_segments, 0))))
+    n = max(int(n_segments), 0)
+    return int(min(40_000, 3500 + round(1.75 * n), max(1000, 20 * n)))
 
 
 @njit(cache=True)
