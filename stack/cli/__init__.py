@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "place": ("stack.cli.place", "search a robot base pose that reaches the part"),
     "plan": ("stack.cli.plan", "whole chain to a timed joint trajectory (IK + TOPP-RA)"),
+    "batch": ("stack.cli.batch", "plan a part catalogue on Dask (local cluster or scheduler)"),
     "run": ("stack.cli.run", "execute a trajectory on the simulated cell"),
     "deploy": ("stack.cli.deploy", "check, rehearse, commission and run a real cell (stages)"),
     "virtual-cell": ("stack.cli.virtual_cell", "the cell's drives, PLC and arm in a process"),

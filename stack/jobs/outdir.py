@@ -96,10 +96,16 @@ OUTPUTS["deploy"] = (
     ("manifest.json", "plan"),  # a check that stopped after planning left only the plan
     frozenset({"manifest.json", "plan", *DEPLOY_STAGES}),
 )
+#: `spraystack batch`: the summary beside one plan output per part (stack.jobs.batch)
+OUTPUTS["batch"] = (("summary.json",), frozenset({"summary.json", "summary.csv", "index.html"}))
 #: inside a run's output, these folders are outputs of another command
 _NESTED = {("run", "plan"): "plan", ("deploy", "plan"): "plan"}
 #: folders a command writes itself, whatever they hold, under their name or ``<name>.<n>``
-_OWN_FOLDERS = {"deploy": frozenset(DEPLOY_STAGES)}
+_OWN_FOLDERS = {"deploy": frozenset(DEPLOY_STAGES), "batch": frozenset({"thumbnails"})}
+#: a command whose other folders, whatever their names, are outputs of another (or empty)
+_PART_FOLDERS = {"batch": "plan"}
+#: what staged_output leaves while it writes (a part folder of a batch being replaced)
+_STAGING = (".part", ".partial", ".old")
 
 
 def _own_folder(command: str, name: str) -> bool:
@@ -114,9 +120,14 @@ def _is_output_of(path: Path, command: str) -> bool:
     if not any((path / s).exists() for s in signature):
         return False
     for p in entries:
-        if p.name.startswith(".") and p.name.endswith(".part"):  # our atomic-write temp files
+        if p.name.startswith(".") and p.name.endswith(_STAGING):  # our temp files and folders
             continue
         if p.is_dir() and _own_folder(command, p.name):
+            continue
+        part = _PART_FOLDERS.get(command)
+        if part is not None and p.is_dir() and p.name not in names:
+            if any(p.iterdir()) and not _is_output_of(p, part):
+                return False
             continue
         if p.name not in names:
             return False

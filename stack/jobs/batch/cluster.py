@@ -1,0 +1,176 @@
+"""Where a batch runs: a Dask client of a LocalCluster on this machine (the default) or of
+a scheduler given by address. Everything after :func:`connect` is the same for both.
+
+The LocalCluster: one single-threaded worker process per core (``workers``), each under a
+nanny that restarts it when it dies or outgrows its memory limit; every endpoint (scheduler,
+nannies, workers, dashboards) on 127.0.0.1; a task whose worker dies is retried once
+(``distributed.scheduler.allowed-failures: 1``) and then reported. A cluster of your own
+keeps its scheduler's settings (Dask's default is 3 retries).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+from stack.errors import ConfigError
+
+#: a worker that dies while planning a part: its part is tried once more, then reported
+RETRIES_AFTER_A_DEAD_WORKER = 1
+DASHBOARD = "127.0.0.1:8787"  # Dask's usual port; another free one if it is taken
+
+
+@dataclass(frozen=True)
+class Cluster:
+    client: object  # distributed.Client
+    scheduler: str
+    dashboard: str | None
+    local: bool
+    workers: int
+    memory_limit_bytes: int | None  # per worker (the smallest), None: no limit
+
+    def threads(self) -> int:
+        """Tasks the cluster runs at once now (workers may come and go)."""
+        return max(1, sum(self.client.nthreads().values()))
+
+    def to_dict(self) -> dict:
+        return {
+            "scheduler": self.scheduler,
+            "dashboard": self.dashboard,
+            "local": self.local,
+            "workers": self.workers,
+            "memory_limit_bytes": self.memory_limit_bytes,
+        }
+
+
+def _memory_limit(text: str | None):
+    """``--memory-limit`` as Dask takes it ("auto": the machine's memory shared out)."""
+    if text in (None, "auto"):
+        return "auto"
+    from dask.utils import parse_bytes
+
+    try:
+        value = parse_bytes(text)
+    except (ValueError, TypeError):
+        raise ConfigError(
+            f"--memory-limit {text}: give a size such as 4GB or 800MiB, or auto"
+        ) from None
+    if value <= 0:
+        raise ConfigError(f"--memory-limit {text}: must be more than 0")
+    return value
+
+
+@contextmanager
+def _sigint_ignored():
+    """Processes started in here ignore Ctrl-C (an ignored signal stays ignored in a child):
+    the batch cancels their tasks and stops them itself, rather than each worker dying of
+    the terminal's SIGINT with a traceback of its own."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: nothing to protect
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _describe(client, scheduler: str, dashboard: str | None, local: bool) -> Cluster:
+    info = client.scheduler_info()
+    workers = info.get("workers", {})
+    limits = [w.get("memory_limit") for w in workers.values() if w.get("memory_limit")]
+    return Cluster(client, scheduler, dashboard, local, len(workers), min(limits, default=None))
+
+
+@contextmanager
+def connect(
+    scheduler: str | None = None,
+    workers: int | None = None,
+    memory_limit: str | None = None,
+    wait_s: float = 60.0,
+):
+    """Yield a :class:`Cluster`: a new LocalCluster (closed on exit), or a client of the
+    scheduler at ``scheduler`` (only the client is closed)."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if workers is not None or memory_limit is not None:
+            raise ConfigError(
+                "--workers and --memory-limit size the local cluster; a --scheduler's cluster "
+                "has its own workers"
+            )
+        try:
+            client = Client(scheduler, timeout="10s", set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        try:
+            try:
+                client.wait_for_workers(1, timeout=wait_s)
+            except TimeoutError:
+                raise ConfigError(
+                    f"--scheduler {scheduler}: no worker joined within {wait_s:g} s"
+                ) from None
+            _check_workers(client, scheduler)
+            yield _describe(client, scheduler, client.dashboard_link, local=False)
+        finally:
+            client.close()
+        return
+
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    if n < 1:
+        raise ConfigError(f"--workers {n}: at least 1")
+    limit = _memory_limit(memory_limit)
+    settings = {"distributed.scheduler.allowed-failures": RETRIES_AFTER_A_DEAD_WORKER}
+    with dask.config.set(settings), _sigint_ignored(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "port 8787 is in use": the address is printed
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=DASHBOARD,
+            worker_dashboard_address="127.0.0.1:0",
+            memory_limit=limit,
+            silence_logs=logging.ERROR,
+        )
+    try:
+        client = Client(cluster, set_as_default=False)
+        try:
+            yield _describe(client, cluster.scheduler_address, cluster.dashboard_link, True)
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+def _check_workers(client, scheduler: str) -> None:
+    """The workers must plan with the spray-stack this client hashes inputs for."""
+    from stack.scenario.catalogue import spray_stack_version
+
+    mine = spray_stack_version()
+    try:
+        theirs = client.run(_version)
+    except Exception as exc:  # the worker cannot even import the package
+        raise ConfigError(
+            f"--scheduler {scheduler}: the workers cannot run spray-stack ({exc}); install "
+            "the same spray-stack on them"
+        ) from None
+    other = {w: v for w, v in theirs.items() if v != mine}
+    if other:
+        w, v = next(iter(other.items()))
+        raise ConfigError(
+            f"--scheduler {scheduler}: worker {w} runs spray-stack {v}, this machine {mine}; "
+            "install the same version on both"
+        )
+
+
+def _version() -> str:
+    from stack.scenario.catalogue import spray_stack_version
+
+    return spray_stack_version()

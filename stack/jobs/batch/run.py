@@ -1,0 +1,308 @@
+"""Plan a catalogue on a Dask cluster: one task per part, written as it comes back.
+
+The client (this process) owns the output directory: it skips the parts whose earlier
+output carries the same input hash, submits the others a window at a time (the tasks carry
+their part files, so the scheduler never holds the whole catalogue), writes each result into
+``DIR/<part>/`` through :func:`stack.jobs.outdir.staged_output` as `spraystack plan` would,
+and rewrites the summary after every part, so an interrupted batch leaves a summary of what
+finished and a re-run plans only the rest.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+from stack.errors import ConfigError
+from stack.jobs.batch.summary import Row, drop_thumbnail, make_thumbnail, write_summary
+from stack.jobs.batch.task import CarriedFile, PartOutcome, PartTask, plan_part
+from stack.jobs.outdir import OUTPUTS, check_output_directory, staged_output
+from stack.scenario.catalogue import Catalogue, CataloguePart, file_sha256, spray_stack_version
+
+#: tasks handed to the cluster per thread it has: enough that no worker waits for the next
+WINDOW_PER_THREAD = 2
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    place: bool = False  # search each part's base pose (`spraystack place`) before planning
+    min_in_tolerance: float = 90.0  # % of the gauge points; below it the plan warns
+    strict: bool = False  # a plan with warnings is a failed part
+    force: bool = False  # plan again even where an earlier output has the same inputs
+
+    def hashed(self) -> dict:
+        """The options that change a part's output (part of its input hash)."""
+        return {
+            "place": self.place,
+            "min_in_tolerance": self.min_in_tolerance,
+            "strict": self.strict,
+        }
+
+
+@dataclass
+class BatchResult:
+    out: Path
+    rows: list[Row]
+    summary: dict  # what summary.json holds
+    interrupted: bool = False
+
+    @property
+    def failed(self) -> list[Row]:
+        return [r for r in self.rows if r.status == "failed"]
+
+
+def earlier_output(out: Path, part: CataloguePart, sha: str) -> dict | None:
+    """The part's report.json from an earlier run with the same input hash, or None."""
+    import json
+
+    folder = out / part.name
+    report = folder / "report.json"
+    if not report.is_file() or not (folder / "trajectory.npz").is_file():
+        return None
+    try:
+        doc = json.loads(report.read_text())
+    except (OSError, ValueError):
+        return None
+    batch = doc.get("batch") if isinstance(doc, dict) else None
+    return doc if isinstance(batch, dict) and batch.get("input_sha256") == sha else None
+
+
+@contextmanager
+def _locked(out: Path):
+    """One batch at a time writes ``out`` (a second one is refused, not interleaved)."""
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(
+                f"--out {out}: another spraystack batch is writing there; wait for it"
+            ) from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def _task(part: CataloguePart, sha: str, options: BatchOptions) -> tuple[PartTask, dict]:
+    files = tuple(CarriedFile(path, file_sha256(path)) for path in part.files)
+    payloads = {f.path: Path(f.path).read_bytes() for f in files}
+    task = PartTask(
+        part.name,
+        part.label,
+        part.cell,
+        files,
+        sha,
+        options.place,
+        options.min_in_tolerance,
+        options.strict,
+    )
+    return task, payloads
+
+
+def _write_part(out: Path, outcome: PartOutcome) -> None:
+    """The part's plan output into ``out/<part>/``, whole or not at all."""
+    with staged_output(out / outcome.name, "plan") as tmp:
+        for name, data in outcome.files.items():
+            if "/" in name or name.startswith(".") or name not in OUTPUTS["plan"][1]:
+                raise ConfigError(f"{outcome.name}: the worker sent an unexpected file {name!r}")
+            (tmp / name).write_bytes(data)
+    make_thumbnail(out, outcome.name)
+
+
+def _drop_stale(out: Path, name: str) -> None:
+    """A part that failed now: its folder from an earlier run (other inputs) goes, so no
+    old trajectory stands beside a failed row."""
+    folder = out / name
+    if folder.is_dir():
+        check_output_directory(folder, "plan")  # ours, or refused (never a user's folder)
+        shutil.rmtree(folder)
+    drop_thumbnail(out, name)
+
+
+def run_batch(
+    catalogue: Catalogue,
+    out: str | Path,
+    cluster,
+    options: BatchOptions = BatchOptions(),
+    progress: Callable[[dict], None] | None = None,
+) -> BatchResult:
+    """Plan every part of ``catalogue`` on ``cluster`` (:func:`stack.jobs.batch.connect`)
+    into ``out``. ``progress(state)`` is called whenever a part starts or ends. Ctrl-C
+    cancels the running parts, writes the summary of what finished and re-raises."""
+    out = check_output_directory(out, "batch")
+    out.mkdir(parents=True, exist_ok=True)
+    with _locked(out):
+        return _run(catalogue, out, cluster, options, progress or (lambda state: None))
+
+
+def _run(catalogue, out: Path, cluster, options: BatchOptions, progress) -> BatchResult:
+    import dask
+    from distributed import as_completed
+
+    started = time.time()
+    rows = {p.name: Row(p.name, p.scenario.workpiece.mesh) for p in catalogue.parts}
+    hashes = {p.name: p.input_sha256(options.hashed()) for p in catalogue.parts}
+    todo: list[CataloguePart] = []
+    for part in catalogue.parts:
+        doc = None if options.force else earlier_output(out, part, hashes[part.name])
+        if doc is not None:
+            rows[part.name].take_report(doc).reused = True
+        else:
+            todo.append(part)
+    head = {
+        "catalogue": str(catalogue.path),
+        "catalogue_name": catalogue.name,
+        "template": catalogue.template_label,
+        "spray_stack": spray_stack_version(),
+        "options": {**options.hashed(), "force": options.force},
+        "cluster": cluster.to_dict(),
+        "started": datetime.fromtimestamp(started, UTC).isoformat(timespec="seconds"),
+    }
+
+    def summary(finished: bool, interrupted: bool = False) -> dict:
+        doc = {
+            **head,
+            "finished": finished,
+            "interrupted": interrupted,
+            "wall_s": round(time.time() - started, 3),
+        }
+        return write_summary(out, doc, list(rows.values()))
+
+    summary(finished=False)
+    state = {"total": len(rows), "reused": len(rows) - len(todo), "done": 0, "failed": 0}
+    state.update(running=0, queued=len(todo), started=time.perf_counter(), to_plan=len(todo))
+    pending = list(reversed(todo))  # popped from the end: catalogue order
+    in_flight: dict = {}
+    settings = {"distributed.admin.large-graph-warning-threshold": "1GB"}  # parts carry files
+    client = cluster.client
+
+    def top_up(queue) -> None:
+        while pending and len(in_flight) < WINDOW_PER_THREAD * cluster.threads():
+            part = pending.pop()
+            task, payloads = _task(part, hashes[part.name], options)
+            future = client.submit(
+                plan_part, task, payloads, key=f"plan-{part.name}-{task.input_sha256[:12]}",
+                pure=False,
+            )  # fmt: skip
+            in_flight[future] = part.name
+            queue.add(future)
+
+    def report(state) -> None:
+        state["running"] = min(len(in_flight), cluster.threads())
+        state["queued"] = len(pending) + len(in_flight) - state["running"]
+        progress(state)
+
+    queue = as_completed(loop=client.loop)
+    try:
+        with dask.config.set(settings):
+            top_up(queue)
+            report(state)
+            for future in queue:
+                name = in_flight.pop(future)
+                outcome = _outcome(future, name)
+                row = rows[name]
+                if outcome.status == "planned":
+                    _write_part(out, outcome)
+                    row.take_report(outcome.report)
+                else:
+                    _drop_stale(out, name)
+                    row.status, row.reason = "failed", outcome.reason
+                    row.plan_seconds, row.worker = round(outcome.seconds, 3), outcome.worker
+                    row.input_sha256 = hashes[name]
+                    state["failed"] += 1
+                state["done"] += 1
+                summary(finished=False)
+                top_up(queue)
+                report(state)
+    except KeyboardInterrupt:
+        client.cancel(list(in_flight), force=True)
+        for row in rows.values():
+            if row.status == "queued":
+                row.status, row.reason = "cancelled", "interrupted (Ctrl-C) before it finished"
+        doc = summary(finished=False, interrupted=True)
+        raise BatchInterrupted(BatchResult(out, list(rows.values()), doc, True)) from None
+    doc = summary(finished=True)
+    return BatchResult(out, list(rows.values()), doc)
+
+
+class BatchInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a batch; ``result`` is the summary as written."""
+
+    def __init__(self, result: BatchResult):
+        super().__init__("interrupted")
+        self.result = result
+
+
+def _outcome(future, name: str) -> PartOutcome:
+    """The part's outcome, or a failed one when the task never returned."""
+    from distributed import KilledWorker
+
+    try:
+        return future.result()
+    except KilledWorker as exc:
+        tries = exc.allowed_failures + 1
+        last = getattr(exc.last_worker, "address", "?")
+        return PartOutcome(
+            name,
+            "failed",
+            reason=f"the worker planning it died on each of {tries} tries (killed, or over its "
+            f"memory limit: see --memory-limit); the last was {last}",
+        )
+    except Exception as exc:  # could not run there at all (unpicklable, missing package)
+        text = " ".join(f"{type(exc).__name__}: {exc}".split())
+        return PartOutcome(name, "failed", reason=f"could not run on the worker: {text}")
+    finally:
+        future.release()
+
+
+def print_progress_line(stream=None) -> Callable[[dict], None]:
+    """One line for the whole batch: done / failed / running / queued and the ETA from the
+    parts' rate so far; redrawn in place on a terminal, one line per change in a log."""
+    stream = stream or sys.stderr
+    tty = stream.isatty()
+    last = [""]
+
+    def show(state: dict) -> None:
+        elapsed = time.perf_counter() - state["started"]
+        done, total = state["done"], state["to_plan"]
+        eta = ""
+        if 0 < done < total:
+            eta = f", ETA {_duration(elapsed / done * (total - done))}"
+        text = (
+            f"batch: {done + state['reused']}/{state['total']} parts done "
+            f"({state['failed']} failed{_reused(state)}), {state['running']} running, "
+            f"{state['queued']} queued, {_duration(elapsed)}{eta}"
+        )
+        if text == last[0]:
+            return
+        last[0] = text
+        if tty:
+            stream.write("\r\x1b[2K" + text)
+            if done == total:
+                stream.write("\n")
+        else:
+            stream.write(text + "\n")
+        stream.flush()
+
+    return show
+
+
+def _reused(state) -> str:
+    return f", {state['reused']} from an earlier run" if state["reused"] else ""
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60:02d} s"
+    return f"{seconds // 3600} h {seconds % 3600 // 60:02d} min"
