@@ -170,7 +170,9 @@ def _diff(a, b, at="") -> list[str]:
         keys = sorted(set(a) | set(b))
         return [d for k in keys for d in _diff(a.get(k), b.get(k), f"{at}.{k}")]
     if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _diff(x, y, f"{at}.{i}")]
+        return [
+            d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in _diff(x, y, f"{at}.{i}")
+        ]
     return [] if a == b else [f"{at}: {a!r} != {b!r}"]
 
 
@@ -314,11 +316,12 @@ def test_catalogue_errors_name_the_entry(tmp_path, part_files):
     assert "parts.0 (a): raster.standoff_mm: " in text
     text = bad(tmp_path, {"template": t, "parts": [{"mesh": "nowhere.stl"}]})
     assert "parts.0 (nowhere): mesh: " in text and "no such file" in text
-    assert "cannot name" in bad(tmp_path, {"template": t, "parts": [{"name": "../x", "mesh": mesh}]})
-    assert "cannot name" in bad(
-        tmp_path, {"template": t, "parts": [{"name": "thumbnails", "mesh": mesh}]}
-    )
-    assert "no such cell file" in bad(tmp_path, {"template": "nope.yaml", "parts": [{"mesh": mesh}]})
+    for name in ("../x", "thumbnails", ".hidden"):
+        assert "cannot name" in bad(
+            tmp_path, {"template": t, "parts": [{"name": name, "mesh": mesh}]}
+        )
+    text = bad(tmp_path, {"template": "nope.yaml", "parts": [{"mesh": mesh}]})
+    assert "no such cell file" in text
     text = bad(tmp_path, {"template": {"raster": {"standof_mm": 1}}, "parts": [{"mesh": mesh}]})
     assert "template" in text and "did you mean 'standoff_mm'" in text
     text = bad(tmp_path, {"parts": [{"mesh": mesh, "workpiece": {"mesh": mesh}}]})
