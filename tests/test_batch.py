@@ -197,7 +197,7 @@ def test_rerun_plans_only_what_changed(batch, part_files):
 def test_cli_resumes_on_a_local_cluster(batch, tmp_path, cli):
     """The same command again: nothing left to plan but the broken part (exit 1: a part
     failed); the summary says which came from the earlier run."""
-    res = cli("batch", str(batch.catalogue), "--out", str(batch.out), "--workers", "2")
+    res = cli("batch", str(batch.catalogue), "--out", str(batch.out), "--workers", "1")
     assert res.returncode == 1, res.stderr
     assert "machined_block       done" in res.stdout
     assert "from an earlier run" in res.stdout
@@ -216,12 +216,11 @@ def test_a_separate_scheduler_and_worker(part_files, tmp_path):
     ]  # fmt: skip
     catalogue = write_catalogue(part_files, parts, "remote.yaml")
     scheduler_file = tmp_path / "scheduler.json"
-    env = {**os.environ, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1"}
     procs = [
         subprocess.Popen(
             [str(DASK), "scheduler", "--host", "127.0.0.1", "--port", "0",
              "--dashboard-address", "127.0.0.1:0", "--scheduler-file", str(scheduler_file)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )
     ]  # fmt: skip
     try:
@@ -233,9 +232,9 @@ def test_a_separate_scheduler_and_worker(part_files, tmp_path):
         procs.append(
             subprocess.Popen(
                 [str(DASK), "worker", "--scheduler-file", str(scheduler_file),
-                 "--host", "127.0.0.1", "--nthreads", "1", "--nworkers", "2",
+                 "--host", "127.0.0.1", "--nthreads", "1", "--nworkers", "1",
                  "--dashboard-address", "127.0.0.1:0"],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )
         )  # fmt: skip
         out = tmp_path / "out"
@@ -389,6 +388,7 @@ def test_a_dead_worker_is_retried_once_then_reported(part_files, tmp_path):
                             time.sleep(1.0)  # let it start planning
                             os.kill(pids[worker], signal.SIGKILL)
                             killed[name].append(worker)
+                            print("KILL", name, worker, client.processing(), flush=True)
                 time.sleep(0.2)
 
         thread = threading.Thread(target=killer, daemon=True)

@@ -3,9 +3,8 @@ a scheduler given by address. Everything after :func:`connect` is the same for b
 
 The LocalCluster: one single-threaded worker process per core (``workers``), each under a
 nanny that restarts it when it dies or outgrows its memory limit; every endpoint (scheduler,
-nannies, workers, dashboards) on 127.0.0.1; a task whose worker dies is retried once
-(``distributed.scheduler.allowed-failures: 1``) and then reported. A cluster of your own
-keeps its scheduler's settings (Dask's default is 3 retries).
+nannies, workers, dashboards) on 127.0.0.1. Which part runs where, and what happens
+when a worker dies, is the client's (stack.jobs.batch.run), the same on either cluster.
 """
 
 from __future__ import annotations
@@ -19,8 +18,6 @@ from dataclasses import dataclass
 
 from stack.errors import ConfigError
 
-#: a worker that dies while planning a part: its part is tried once more, then reported
-RETRIES_AFTER_A_DEAD_WORKER = 1
 DASHBOARD = "127.0.0.1:8787"  # Dask's usual port; another free one if it is taken
 
 
@@ -96,7 +93,6 @@ def connect(
 ):
     """Yield a :class:`Cluster`: a new LocalCluster (closed on exit), or a client of the
     scheduler at ``scheduler`` (only the client is closed)."""
-    import dask
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -126,8 +122,7 @@ def connect(
     if n < 1:
         raise ConfigError(f"--workers {n}: at least 1")
     limit = _memory_limit(memory_limit)
-    settings = {"distributed.scheduler.allowed-failures": RETRIES_AFTER_A_DEAD_WORKER}
-    with dask.config.set(settings), _sigint_ignored(), warnings.catch_warnings():
+    with _sigint_ignored(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "port 8787 is in use": the address is printed
         cluster = LocalCluster(
             n_workers=n,

@@ -1,11 +1,13 @@
 """Plan a catalogue on a Dask cluster: one task per part, written as it comes back.
 
 The client (this process) owns the output directory: it skips the parts whose earlier
-output carries the same input hash, submits the others a window at a time (the tasks carry
-their part files, so the scheduler never holds the whole catalogue), writes each result into
-``DIR/<part>/`` through :func:`stack.jobs.outdir.staged_output` as `spraystack plan` would,
-and rewrites the summary after every part, so an interrupted batch leaves a summary of what
-finished and a re-run plans only the rest.
+output carries the same input hash, hands each free worker thread one part (pinned to that
+worker, carrying its files: the scheduler never holds the whole catalogue, and a worker
+holds only what it is planning, so its death is charged to those parts alone and each is
+planned once more elsewhere, then reported), writes each result into ``DIR/<part>/``
+through :func:`stack.jobs.outdir.staged_output` as `spraystack plan` would, and rewrites the
+summary after every part, so an interrupted batch leaves a summary of what finished and a
+re-run plans only the rest.
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ import os
 import shutil
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable
+from concurrent.futures import CancelledError
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -27,8 +31,10 @@ from stack.jobs.batch.task import CarriedFile, PartOutcome, PartTask, plan_part
 from stack.jobs.outdir import OUTPUTS, check_output_directory, staged_output
 from stack.scenario.catalogue import Catalogue, CataloguePart, file_sha256, spray_stack_version
 
-#: tasks handed to the cluster per thread it has: enough that no worker waits for the next
-WINDOW_PER_THREAD = 2
+#: a worker that dies while planning a part: the part is planned once more, then reported
+RETRIES_AFTER_A_DEAD_WORKER = 1
+#: how often the client looks for finished parts, lost workers and free threads (s)
+POLL_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -179,53 +185,96 @@ def _run(catalogue, out: Path, cluster, options: BatchOptions, progress) -> Batc
     summary(finished=False)
     state = {"total": len(rows), "reused": len(rows) - len(todo), "done": 0, "failed": 0}
     state.update(running=0, queued=len(todo), started=time.perf_counter(), to_plan=len(todo))
-    pending = list(reversed(todo))  # popped from the end: catalogue order
-    in_flight: dict = {}
-    settings = {"distributed.admin.large-graph-warning-threshold": "1GB"}  # parts carry files
+    parts = {p.name: p for p in todo}
+    pending = [p.name for p in reversed(todo)]  # popped from the end: catalogue order
+    running: dict = {}  # future -> (part, the worker it is pinned to)
+    deaths: dict[str, list[str]] = {}  # part -> the workers that died planning it
     client = cluster.client
 
-    def top_up(queue) -> None:
-        while pending and len(in_flight) < WINDOW_PER_THREAD * cluster.threads():
-            part = pending.pop()
-            task, payloads = _task(part, hashes[part.name], options)
-            future = client.submit(
-                plan_part, task, payloads, key=f"plan-{part.name}-{task.input_sha256[:12]}",
-                pure=False,
-            )  # fmt: skip
-            in_flight[future] = part.name
-            queue.add(future)
+    def submit(name: str, worker: str) -> None:
+        task, payloads = _task(parts[name], hashes[name], options)
+        tries = len(deaths.get(name, ()))
+        future = client.submit(
+            plan_part, task, payloads, key=f"plan-{name}-{task.input_sha256[:12]}-{tries}",
+            workers=[worker], allow_other_workers=False, pure=False,
+        )  # fmt: skip
+        running[future] = (name, worker)
+        queue.add(future)
 
-    def report(state) -> None:
-        state["running"] = min(len(in_flight), cluster.threads())
-        state["queued"] = len(pending) + len(in_flight) - state["running"]
+    def finish(name: str, outcome: PartOutcome) -> None:
+        row = rows[name]
+        if outcome.status == "planned":
+            _write_part(out, outcome)
+            row.take_report(outcome.report)
+        else:
+            _drop_stale(out, name)
+            row.status, row.reason = "failed", outcome.reason
+            row.plan_seconds, row.worker = round(outcome.seconds, 3), outcome.worker
+            row.input_sha256 = hashes[name]
+            state["failed"] += 1
+        state["done"] += 1
+        summary(finished=False)
+
+    def died(name: str, worker: str) -> None:
+        """The worker planning ``name`` is gone: plan it once more elsewhere, then report."""
+        deaths.setdefault(name, []).append(worker)
+        if len(deaths[name]) <= RETRIES_AFTER_A_DEAD_WORKER:
+            pending.append(name)  # next out
+            return
+        tries = len(deaths[name])
+        finish(name, PartOutcome(name, "failed", worker=worker, reason=(
+            f"the worker planning it died on each of {tries} tries (killed, or over its "
+            f"memory limit: see --memory-limit); the last was {worker}")))  # fmt: skip
+
+    def dispatch() -> None:
+        """Hand a part to each free thread: a worker only ever holds parts it is planning,
+        so a worker's death is charged to those parts alone."""
+        workers = client.nthreads()
+        for future, (name, worker) in list(running.items()):
+            if worker not in workers:  # died (or left): its task cannot run anywhere else
+                del running[future]
+                future.cancel()
+                died(name, worker)
+        busy = Counter(worker for _, worker in running.values())
+        for worker, threads in workers.items():
+            while pending and busy[worker] < threads:
+                submit(pending.pop(), worker)
+                busy[worker] += 1
+        state["running"], state["queued"] = len(running), len(pending)
         progress(state)
 
+    settings = {"distributed.admin.large-graph-warning-threshold": "1GB"}  # parts carry files
     queue = as_completed(loop=client.loop)
     try:
         with dask.config.set(settings):
-            top_up(queue)
-            report(state)
-            for future in queue:
-                name = in_flight.pop(future)
-                outcome = _outcome(future, name)
-                row = rows[name]
-                if outcome.status == "planned":
-                    _write_part(out, outcome)
-                    row.take_report(outcome.report)
-                else:
-                    _drop_stale(out, name)
-                    row.status, row.reason = "failed", outcome.reason
-                    row.plan_seconds, row.worker = round(outcome.seconds, 3), outcome.worker
-                    row.input_sha256 = hashes[name]
-                    state["failed"] += 1
-                state["done"] += 1
-                summary(finished=False)
-                top_up(queue)
-                report(state)
+            dispatch()
+            while running or pending:
+                if not queue.has_ready():
+                    time.sleep(POLL_S)
+                    dispatch()
+                    continue
+                for future in queue.next_batch(block=False):
+                    if future not in running:  # cancelled: its worker was lost
+                        continue
+                    name, worker = running.pop(future)
+                    outcome = _outcome(future, name)
+                    if outcome is None:
+                        died(name, worker)
+                    else:
+                        finish(name, outcome)
+                dispatch()
     except KeyboardInterrupt:
-        client.cancel(list(in_flight), force=True)
-        for row in rows.values():
-            if row.status == "queued":
+        for future, (name, _) in list(running.items()):
+            if future.status == "finished" and rows[name].status == "queued":
+                finish(name, future.result())  # done before the interrupt: keep it
+        client.cancel(list(running), force=True)
+        for name, row in rows.items():
+            if row.status != "queued":
+                continue
+            doc = earlier_output(out, parts[name], hashes[name])  # written as Ctrl-C came
+            if doc is not None:
+                row.take_report(doc)
+            else:
                 row.status, row.reason = "cancelled", "interrupted (Ctrl-C) before it finished"
         doc = summary(finished=False, interrupted=True)
         raise BatchInterrupted(BatchResult(out, list(rows.values()), doc, True)) from None
@@ -241,21 +290,15 @@ class BatchInterrupted(KeyboardInterrupt):
         self.result = result
 
 
-def _outcome(future, name: str) -> PartOutcome:
-    """The part's outcome, or a failed one when the task never returned."""
+def _outcome(future, name: str) -> PartOutcome | None:
+    """The part's outcome; a failed one when the task could not run at all; None when its
+    worker died under it (the scheduler's KilledWorker, or the task lost with it)."""
     from distributed import KilledWorker
 
     try:
         return future.result()
-    except KilledWorker as exc:
-        tries = exc.allowed_failures + 1
-        last = getattr(exc.last_worker, "address", "?")
-        return PartOutcome(
-            name,
-            "failed",
-            reason=f"the worker planning it died on each of {tries} tries (killed, or over its "
-            f"memory limit: see --memory-limit); the last was {last}",
-        )
+    except (KilledWorker, CancelledError):
+        return None
     except Exception as exc:  # could not run there at all (unpicklable, missing package)
         text = " ".join(f"{type(exc).__name__}: {exc}".split())
         return PartOutcome(name, "failed", reason=f"could not run on the worker: {text}")
