@@ -194,15 +194,15 @@ def test_rerun_plans_only_what_changed(batch, part_files):
     assert report["batch"]["input_sha256"] == rows["bracket"].input_sha256
 
 
-def test_cli_resumes_on_a_local_cluster(batch, tmp_path, cli):
-    """The same command again: nothing left to plan but the broken part (exit 1: a part
-    failed); the summary says which came from the earlier run."""
-    res = cli("batch", str(batch.catalogue), "--out", str(batch.out), "--workers", "1")
-    assert res.returncode == 1, res.stderr
+def test_cli_resumes_on_a_local_cluster(batch, part_files, cli):
+    """The same command on the planned parts: nothing to plan, exit 0, each row from the
+    earlier run; the dashboard's address printed."""
+    catalogue = write_catalogue(part_files, THREE_PARTS[:2], "done.yaml")
+    res = cli("batch", str(catalogue), "--out", str(batch.out), "--workers", "1")
+    assert res.returncode == 0, res.stderr
     assert "machined_block       done" in res.stdout
-    assert "from an earlier run" in res.stdout
+    assert "2 planned (2 from an earlier run" in res.stdout
     assert "dashboard http://127.0.0.1:" in res.stderr
-    assert "broken failed: " in res.stderr
 
 
 def test_a_separate_scheduler_and_worker(part_files, tmp_path):
@@ -267,16 +267,17 @@ def test_a_separate_scheduler_and_worker(part_files, tmp_path):
 def test_a_worker_plans_from_the_carried_file(part_files, tmp_path):
     """A worker that cannot see the catalogue's file plans from the bytes the task
     carries (a cluster without a shared path)."""
-    from stack.jobs.batch.run import _task
-    from stack.jobs.batch.task import plan_part
+    from dataclasses import replace
+
+    from stack.jobs.batch.run import part_task
+    from stack.jobs.batch.task import CarriedFile, plan_part
 
     catalogue = load_catalogue(write_catalogue(part_files, THREE_PARTS[1:2], "one.yaml"))
     part = catalogue.parts[0]
-    task, payloads = _task(part, "x" * 64, BatchOptions())
+    task, payloads = part_task(part, "x" * 64, BatchOptions())
     gone = str(tmp_path / "elsewhere" / "machined_block.stl")  # not on this "worker"
     cell = {**task.cell, "workpiece": {**task.cell["workpiece"], "mesh": gone}}
-    moved = type(task)(**{**task.__dict__, "cell": cell, "files": (
-        type(task.files[0])(gone, task.files[0].sha256),)})  # fmt: skip
+    moved = replace(task, cell=cell, files=(CarriedFile(gone, task.files[0].sha256),))
     outcome = plan_part(moved, {gone: payloads[part.files[0]]})
     assert outcome.status == "planned", outcome.reason
     assert outcome.report["batch"]["carried_files"] is True

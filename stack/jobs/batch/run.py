@@ -33,8 +33,9 @@ from stack.scenario.catalogue import Catalogue, CataloguePart, file_sha256, spra
 
 #: a worker that dies while planning a part: the part is planned once more, then reported
 RETRIES_AFTER_A_DEAD_WORKER = 1
-#: how often the client looks for finished parts, lost workers and free threads (s)
-POLL_S = 0.5
+#: how often the client looks for lost workers and new ones (s), and for finished parts
+POLL_S = 1.0
+WAKE_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -97,7 +98,8 @@ def _locked(out: Path):
         os.close(fd)
 
 
-def _task(part: CataloguePart, sha: str, options: BatchOptions) -> tuple[PartTask, dict]:
+def part_task(part: CataloguePart, sha: str, options: BatchOptions) -> tuple[PartTask, dict]:
+    """What travels for ``part``: the task and the bytes of the files it reads."""
     files = tuple(CarriedFile(path, file_sha256(path)) for path in part.files)
     payloads = {f.path: Path(f.path).read_bytes() for f in files}
     task = PartTask(
@@ -113,8 +115,9 @@ def _task(part: CataloguePart, sha: str, options: BatchOptions) -> tuple[PartTas
     return task, payloads
 
 
-def _write_part(out: Path, outcome: PartOutcome) -> None:
-    """The part's plan output into ``out/<part>/``, whole or not at all."""
+def write_part(out: Path, outcome: PartOutcome) -> None:
+    """A planned part's files into ``out/<part>/``, whole or not at all, and its
+    thumbnail."""
     with staged_output(out / outcome.name, "plan") as tmp:
         for name, data in outcome.files.items():
             if "/" in name or name.startswith(".") or name not in OUTPUTS["plan"][1]:
@@ -192,7 +195,7 @@ def _run(catalogue, out: Path, cluster, options: BatchOptions, progress) -> Batc
     client = cluster.client
 
     def submit(name: str, worker: str) -> None:
-        task, payloads = _task(parts[name], hashes[name], options)
+        task, payloads = part_task(parts[name], hashes[name], options)
         tries = len(deaths.get(name, ()))
         future = client.submit(
             plan_part, task, payloads, key=f"plan-{name}-{task.input_sha256[:12]}-{tries}",
@@ -204,7 +207,7 @@ def _run(catalogue, out: Path, cluster, options: BatchOptions, progress) -> Batc
     def finish(name: str, outcome: PartOutcome) -> None:
         row = rows[name]
         if outcome.status == "planned":
-            _write_part(out, outcome)
+            write_part(out, outcome)
             row.take_report(outcome.report)
         else:
             _drop_stale(out, name)
@@ -248,21 +251,28 @@ def _run(catalogue, out: Path, cluster, options: BatchOptions, progress) -> Batc
     try:
         with dask.config.set(settings):
             dispatch()
+            looked = time.monotonic()
             while running or pending:
                 if not queue.has_ready():
-                    time.sleep(POLL_S)
-                    dispatch()
+                    time.sleep(WAKE_S)
+                    if time.monotonic() - looked > POLL_S:  # lost workers, new ones
+                        dispatch()
+                        looked = time.monotonic()
                     continue
+                came = []
                 for future in queue.next_batch(block=False):
-                    if future not in running:  # cancelled: its worker was lost
-                        continue
-                    name, worker = running.pop(future)
-                    outcome = _outcome(future, name)
+                    if future in running:  # else cancelled: its worker was lost
+                        name, worker = running.pop(future)
+                        came.append((name, worker, _outcome(future, name)))
+                for name, worker, outcome in came:
                     if outcome is None:
                         died(name, worker)
-                    else:
+                dispatch()  # the freed threads get their next part before the writing
+                looked = time.monotonic()
+                for name, _, outcome in came:
+                    if outcome is not None:
                         finish(name, outcome)
-                dispatch()
+                progress(state)
     except KeyboardInterrupt:
         for future, (name, _) in list(running.items()):
             if future.status == "finished" and rows[name].status == "queued":

@@ -164,7 +164,8 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
                 "part": task.name,
                 "input_sha256": task.input_sha256,
                 "worker": outcome.worker,
-                "plan_seconds": round(seconds, 3),
+                "plan_seconds": round(seconds, 3),  # paths (+ place) + plan
+                "output_seconds": round(time.perf_counter() - t0 - seconds, 3),  # the files
                 "import_seconds": round(imports, 3),  # a worker's first part imports Drake
                 "carried_files": copied,  # planned from copies sent to the worker
                 "base_pose": {k: list(v) for k, v in cfg.robot.base_pose.as_dict().items()},
