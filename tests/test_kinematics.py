@@ -170,9 +170,31 @@ def test_swept_clearance_finds_a_collision_between_free_poses(paint6):
     c = swept_clearance(m, np.array([0.0, 1.0]), np.vstack([q_a, q_b]))
     assert c.min_clearance_m < 0 and "obstacle" in c.pair
     assert 0.3 < c.time_s < 0.7
-    assert c.checked_configurations == 301  # 0.6 rad in 0.002 rad steps, and the end
+    # the same minimum as a query at each of the 301 configurations 0.002 rad apart (and
+    # where), with far fewer queries: the clearance bounds the next ones
+    f = np.linspace(0.0, 1.0, 301)
+    every = [m.clearance(q_a + x * (q_b - q_a))[0] for x in f]
+    assert c.min_clearance_m == pytest.approx(min(every), abs=1e-9)
+    assert c.time_s == pytest.approx(f[int(np.argmin(every))], abs=1e-9)
+    assert c.checked_configurations < 301
     free = swept_clearance(paint6, np.array([0.0, 1.0]), np.vstack([q_a, q_b]))
     assert free.min_clearance_m > 0.05
+
+
+def test_swept_clearance_misses_no_contact_between_its_queries(paint6):
+    """A thin plate just under the gun's path halfway along a long move: the walk skips
+    queries where the clearance is large, never over the plate."""
+    q_a = paint6.home.copy()
+    q_b = q_a.copy()
+    q_b[0] += 1.0
+    X = paint6.fk((q_a + q_b) / 2)
+    plate = trimesh.creation.box(extents=[0.02, 0.02, 0.004])
+    plate.apply_translation(X.translation() + np.array([0.0, 0.0, -0.005]))
+    m = build_robot_model(builtin_robot_yaml("paint6"), obstacles=[plate])
+    c = swept_clearance(m, np.array([0.0, 2.0]), np.vstack([q_a, q_b]), required_m=0.0)
+    f = np.linspace(0.0, 1.0, 501)
+    every = min(m.clearance(q_a + x * (q_b - q_a))[0] for x in f)
+    assert c.min_clearance_m == pytest.approx(every, abs=1e-9)
 
 
 def test_second_robot_solves_a_raster():

@@ -65,15 +65,39 @@ def test_cruise_speed_within_2_percent(paint6, planned):
     both = tt.painted[1:] & tt.painted[:-1]
     fd = np.linalg.norm(np.diff(p, axis=0), axis=1)[both] / tt.control_period_s
     assert np.all(np.abs(fd / V - 1) <= 0.02)
+    # blended: the gun arrives at each paint edge at speed and never stops in between
+    strokes = [s for s in tt.segments if s.kind == "stroke"]
+    assert len(strokes) == 3 and all(s.speed_scale == 1.0 for s in strokes)
+    for st in strokes:
+        first_painted = np.nonzero((tt.stroke_id == st.stroke) & tt.painted)[0][0]
+        assert tt.tcp_speed_m_s[first_painted] >= 0.98 * V
+    inner = tt.tcp_speed_m_s[np.nonzero(tt.painted)[0][0] : np.nonzero(tt.painted)[0][-1]]
+    assert inner.min() > 0.2 * V
+    # TCP runs on the 3.1 m offset sphere: painted length 0.5 m * 3.1 / 3 per stroke
+    assert r.spray_time_s == pytest.approx(3 * 0.5 * 3.1 / 3.0 / V, rel=0.01)
+    assert r.path_length_m["spray"] > 3 * 0.6
+    assert r.transitions["mode"] == "blended" and r.transitions["rest_to_rest_fallbacks"] == 0
+    assert r.transitions["by_kind"]["turnaround"]["count"] == 2
+
+
+def test_rest_to_rest_stops_at_every_stroke_end(paint6, planned):
+    gp, jp, blended = planned
+    tt = time_joint_path(paint6, gp, jp, TimingOptions(transitions="rest_to_rest"))
+    r = tt.report
+    assert r.tool_speed_within_2pct_fraction == 1.0 and r.joint_limits_ok
     # accelerates only in the lead-in: each stroke starts at rest and is at speed at the edge
     for st in [s for s in tt.segments if s.kind == "stroke"]:
         m = tt.stroke_id == st.stroke
         assert tt.tcp_speed_m_s[np.nonzero(m)[0][0]] < 0.25 * V
+        assert tt.tcp_speed_m_s[np.nonzero(m)[0][-1]] < 0.25 * V
         first_painted = np.nonzero(m & tt.painted)[0][0]
         assert tt.tcp_speed_m_s[first_painted] >= 0.98 * V
-    # TCP runs on the 3.1 m offset sphere: painted length 0.5 m * 3.1 / 3 per stroke
-    assert r.spray_time_s == pytest.approx(3 * 0.5 * 3.1 / 3.0 / V, rel=0.01)
-    assert r.path_length_m["spray"] > 3 * 0.6
+    assert [s.kind for s in tt.segments] == ["stroke", "air"] * 2 + ["stroke"]
+    # the same painted time, more time between the strokes
+    assert r.spray_time_s == pytest.approx(blended.report.spray_time_s, rel=1e-3)
+    t_rest, t_blend = r.transitions["total_s"], blended.report.transitions["total_s"]
+    assert t_blend < 0.85 * t_rest
+    assert r.cycle_time_s - t_rest == pytest.approx(blended.report.cycle_time_s - t_blend, abs=0.02)
 
 
 def test_valve_events_lead_the_paint_edge(paint6, planned):

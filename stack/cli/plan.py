@@ -11,11 +11,12 @@ from pathlib import Path
 
 from stack.errors import ConfigError, PlanningError
 from stack.io import shipped_dir
+from stack.jobs.plan import MIN_IN_TOLERANCE_PERCENT, plan_warnings
 from stack.scenario import Scenario, load_scenario
 
+__all__ = ["MIN_IN_TOLERANCE_PERCENT", "load_cell", "plan_warnings", "run"]
+
 DEMO_CELL = shipped_dir("sim_configs") / "hood.yaml"
-#: below this share of gauge points in tolerance the plan is flagged (--min-in-tolerance)
-MIN_IN_TOLERANCE_PERCENT = 90.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,79 +41,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def load_cell(path: Path | None) -> Scenario:
     """The cell file (default: the demo hood) as a scenario."""
     return load_scenario(path or DEMO_CELL)
-
-
-def plan_warnings(report: dict, cfg: Scenario, min_in_tolerance: float) -> list[str]:
-    """One line per way the plan misses what was asked of it (empty: none).
-
-    The film check reads the film predicted from the *timed* path; when strokes were re-timed
-    slower than the raster needs (the robot cannot reach that gun speed) it says so, since the
-    film is then thicker by the same factor and the remedy is the paint spec, not the robot.
-    """
-    out = []
-    t, ideal = report["thickness_um"], report["thickness_um_ideal_path"]
-    q, tol = cfg.paint.target_um, cfg.paint.tolerance_um
-    share = 100 * t["within_tolerance_fraction"]
-    if share < min_in_tolerance:
-        text = (
-            f"film: only {share:.1f} % of {t['samples']} points within {q:g} ± {tol:g} µm "
-            f"(mean {t['mean']:.1f}, min {t['min']:.1f}, max {t['max']:.1f} µm; "
-            f"--min-in-tolerance {min_in_tolerance:g} %)"
-        )
-        # plan times with on_unreachable_speed "reduce" ("raise" stops it): every issue's
-        # stroke was slowed down
-        slowed = report["timing"].get("speed_issues", [])
-        if slowed:
-            want = max(i["target_speed_m_s"] for i in slowed)
-            lo, hi = (f(i["reachable_speed_m_s"] for i in slowed) for f in (min, max))
-            reach = (
-                f"{1e3 * lo:.0f}"
-                if round(1e3 * lo) == round(1e3 * hi)
-                else (f"{1e3 * lo:.0f}-{1e3 * hi:.0f}")
-            )
-            # a longer lead-in helps an acceleration-limited stroke that is a little short
-            lead = want / lo < 1.5 and any("lead-in" in i.get("limiting", "") for i in slowed)
-            raster = report.get("speed_mm_s")
-            speeds = (
-                f"the {1e3 * want:.0f} mm/s"
-                if raster is None or 1e3 * want <= 1.02 * raster
-                else f"their target speeds ({raster:.0f} mm/s raster speed, up to "
-                f"{1e3 * want:.0f} mm/s where seam tuning speeds the gun up)"
-            )
-            text += (
-                f": {len(slowed)} of {report['strokes']} strokes were painted slower than "
-                f"{speeds} this film needs (reachable {reach} mm/s), so their film is up to "
-                f"{want / lo:.2g}x thicker; "
-                + ("lengthen raster.lead_mm, " if lead else "")
-                + "lower the flow (paint.params.peak_rate_um_s) or raise paint.target_um so "
-                "the gun speed is reachable"
-            )
-        elif 100 * ideal["within_tolerance_fraction"] < min_in_tolerance:
-            text += (
-                f": the strokes miss it before timing too "
-                f"({100 * ideal['within_tolerance_fraction']:.1f} % on the ideal path); check "
-                "paint.*, raster.* and the part"
-            )
-        else:
-            text += (
-                f": the ideal path gives {100 * ideal['within_tolerance_fraction']:.1f} %, so "
-                "timing loses it (speed ramps, valve delays): see tcp_speed.png"
-            )
-        out.append(text)
-    if not report["joint_limits_ok"]:
-        margin = cfg.planner.ik.joint_limit_margin_rad
-        out.append(
-            "the timed trajectory violates joint limits (see joints.png): raise "
-            f"planner.ik.joint_limit_margin_rad (now {margin:g}) so the IK keeps further inside "
-            "them, or move the robot (robot.base_pose; `spraystack place` searches one)"
-        )
-    out += [f"timing: {w}" for w in report["timing"].get("warnings", [])]
-    if report.get("ttoi", {}).get("stopped_by") == "time_limit":
-        out.append(
-            "ttoi: the search was cut short by planner.ttoi.time_limit_s, so the tour depends "
-            "on the machine's load; raise the limit or lower planner.ttoi.iterations"
-        )
-    return out
 
 
 @contextmanager

@@ -9,19 +9,25 @@ from __future__ import annotations
 
 import hashlib
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from stack.errors import PlanningError
-from stack.jobs.paths import CoatingCheck, PathsResult, check_coating, plan_paths
 from stack.motion.trajectory import ValveDelays, ValveEvent
-from stack.scenario import Scenario
-from stack.surface.coating import SprayProgram
-from stack.surface.raster import GunPath
+
+if TYPE_CHECKING:  # pragma: no cover
+    from stack.jobs.paths import CoatingCheck, PathsResult
+    from stack.scenario import Scenario
+    from stack.surface.coating import SprayProgram
+    from stack.surface.raster import GunPath
 
 MM = 1e-3
+#: below this share of gauge points in tolerance the plan is flagged (--min-in-tolerance)
+MIN_IN_TOLERANCE_PERCENT = 90.0
 
 
 def paint_flow(time_s: np.ndarray, valve_events, delays: ValveDelays) -> np.ndarray:
@@ -44,6 +50,8 @@ def planned_spray_program(
 ) -> SprayProgram:
     """The gun as planned: TCP by forward kinematics of ``q``, paint flowing per the valve
     events and delays. Both the plan's report and a run's comparison predict from this."""
+    from stack.surface.coating import SprayProgram
+
     tcp, axes = model.tcp_points_axes(q)
     flowing = paint_flow(time_s, valve_events, delays)
     return SprayProgram.from_samples(tcp, axes, time_s, flowing)
@@ -129,8 +137,11 @@ class PlanResult:
     coating: CoatingCheck
     clearance: object = None  # kinematics.SweptClearance, None without collision geometry
     seconds: dict[str, float] = field(default_factory=dict)
-    # which TTOI order was kept and the cycle time of each (see order_candidates)
+    # which TTOI order was kept and the cycle time of each (see _plan_orders)
     ttoi_choice: dict = field(default_factory=dict)
+    seconds_cpu: dict[str, float] = field(default_factory=dict)
+    ik_passes: dict = field(default_factory=dict)
+    replanned: list = field(default_factory=list)  # strokes re-solved to hold the gun speed
 
     def report(self) -> dict:
         t = self.timed.report
@@ -167,9 +178,22 @@ class PlanResult:
             },
             "reachability": jp.to_dict(),
             "timing": t.to_dict(),
+            "transitions": dict(t.transitions),
+            "tool_speed_within_2pct_of_commanded_fraction": float(
+                t.tool_speed_within_tol_of_commanded_fraction
+            ),
+            "peak_torque_fraction": dict(
+                zip(self.robot.joint_names, t.peak_torque_fraction, strict=False)
+            ),
+            "gravity_torque_fraction": dict(
+                zip(self.robot.joint_names, t.gravity_torque_fraction, strict=False)
+            ),
+            "replanned_strokes": list(self.replanned),
+            "ik_passes": dict(self.ik_passes),
             "samples": int(len(self.trajectory.time_s)),
             "control_period_s": float(self.trajectory.control_period_s),
             "seconds": {k: round(v, 3) for k, v in self.seconds.items()},
+            "seconds_cpu": {k: round(v, 3) for k, v in self.seconds_cpu.items()},
             "notes": self.paths.summary()["notes"],
         }
 
@@ -233,89 +257,68 @@ def unreached_message(joint_path, path: GunPath, paths: PathsResult, model) -> s
     )
 
 
+class _Clock:
+    """Wall and CPU seconds per planning stage (``seconds`` / ``seconds_cpu`` in the report)."""
+
+    def __init__(self):
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, stage: str):
+        w, c = time.perf_counter(), time.process_time()
+        try:
+            yield
+        finally:
+            self.wall[stage] = self.wall.get(stage, 0.0) + time.perf_counter() - w
+            self.cpu[stage] = self.cpu.get(stage, 0.0) + time.process_time() - c
+
+
 def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
-    from stack import ttoi
+    from stack.jobs.paths import check_coating, plan_paths
     from stack.jobs.place import early_reach_check
-    from stack.motion.kinematics import solve_gun_path, swept_clearance
+    from stack.motion.kinematics import swept_clearance
     from stack.motion.robot import build_robot_model, load_robot_description
-    from stack.motion.timing import time_joint_path
     from stack.motion.trajectory import from_timed
 
-    seconds: dict[str, float] = {}
-    t0 = time.perf_counter()
+    clock = _Clock()
 
     def workspace_m() -> float:  # a file without units: the reading no larger than the reach
         from stack.jobs.place import robot_reach
 
         return robot_reach(build_robot_model(load_robot_description(cfg.robot.robot_yaml())))
 
-    paths = plan_paths(cfg, progress=progress, workspace_m=workspace_m)
-    seconds.update({f"paths.{k}": v for k, v in paths.seconds.items()})
-    seconds["paths"] = time.perf_counter() - t0
+    with clock("paths"):
+        paths = plan_paths(cfg, progress=progress, workspace_m=workspace_m)
+    clock.wall.update({f"paths.{k}": v for k, v in paths.seconds.items()})
 
-    t0 = time.perf_counter()
-    desc = load_robot_description(cfg.robot.robot_yaml())
-    pose = cfg.robot.base_pose.as_dict()
-    mesh = paths.workpiece.mesh
-    model = build_robot_model(desc, base_pose=pose, workpiece=mesh)
-    seconds["robot_model"] = time.perf_counter() - t0
+    with clock("robot_model"):
+        desc = load_robot_description(cfg.robot.robot_yaml())
+        pose = cfg.robot.base_pose.as_dict()
+        mesh = paths.workpiece.mesh
+        model = build_robot_model(desc, base_pose=pose, workpiece=mesh)
 
-    t0 = time.perf_counter()
-    early_reach_check(model, cfg, paths)  # an unreachable cell fails in seconds, not minutes
-    seconds["reach_check"] = time.perf_counter() - t0
+    with clock("reach_check"):
+        early_reach_check(model, cfg, paths)  # an unreachable cell fails in seconds, not minutes
 
-    t0 = time.perf_counter()
-    tc = cfg.planner.ttoi
-    home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
-    obstacle = mesh if tc.avoid_part else None
-    retract = tc.retract_m
-    ik_options = cfg.planner.ik
-    candidates = order_candidates(cfg, paths, model, home_tcp, obstacle, ik_options)
-    seconds["ttoi"] = time.perf_counter() - t0
-
-    timing_options = cfg.planner.timing
-    timed_orders = []
-    for label, tour_rep, strokes, tour in candidates:
-        t0 = time.perf_counter()
-        path = ttoi.gun_path(
-            strokes,
-            tour,
-            retract=retract,
-            step=cfg.planner.air_step_m,
-            obstacle=obstacle,
-            home=home_tcp,
-        )
-        seconds["ttoi"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        joint_path = solve_gun_path(model, path, ik_options, seed_q=model.home, progress=progress)
-        seconds["ik"] = seconds.get("ik", 0.0) + time.perf_counter() - t0
-        if joint_path.report.success_fraction < 1.0:
-            if label == "distance":
-                raise PlanningError(unreached_message(joint_path, path, paths, model))
-            continue  # the time order is only an alternative: keep the distance order
-        t0 = time.perf_counter()
-        timed = time_joint_path(model, path, joint_path, timing_options)
-        seconds["timing"] = seconds.get("timing", 0.0) + time.perf_counter() - t0
-        timed_orders.append((label, tour_rep, path, joint_path, timed))
-    ttoi_choice = {"cost": tc.cost}
-    for label, *_, timed in timed_orders:
-        key = "distance" if label == "distance" else "time"
-        ttoi_choice[f"cycle_time_s_{key}_order"] = float(timed.report.cycle_time_s)
-    if tc.cost == "robot_time" and tc.granularity == "stroke":
-        if len(candidates) == 1:  # the robot-time order is the distance order
+    orders = _plan_orders(cfg, paths, model, clock, progress)
+    ttoi_choice = {"cost": cfg.planner.ttoi.cost}
+    for o in orders.timed:
+        key = "distance" if o.label == "distance" else "time"
+        ttoi_choice[f"cycle_time_s_{key}_order"] = float(o.timed.report.cycle_time_s)
+    if cfg.planner.ttoi.cost == "robot_time" and cfg.planner.ttoi.granularity == "stroke":
+        if orders.candidates == 1:  # the robot-time order is the distance order
             ttoi_choice["cycle_time_s_time_order"] = ttoi_choice["cycle_time_s_distance_order"]
         ttoi_choice.setdefault("cycle_time_s_time_order", None)  # None: its IK failed
-    label, tour_for_report, path, joint_path, timed = min(
-        timed_orders, key=lambda o: (o[4].report.cycle_time_s, o[0] != "distance")
-    )
-    ttoi_choice["order_used"] = label
+    best = min(orders.timed, key=lambda o: (o.timed.report.cycle_time_s, o.label != "distance"))
+    ttoi_choice["order_used"] = best.label
+    timed, joint_path, path = best.timed, best.joint_path, best.path
 
     clearance = None
     if model.has_collision_environment:
-        t0 = time.perf_counter()
-        need = cfg.planner.swept_clearance_m
-        clearance = swept_clearance(model, timed.time_s, timed.q, required_m=need)
-        seconds["swept_clearance"] = time.perf_counter() - t0
+        with clock("swept_clearance"):
+            need = cfg.planner.swept_clearance_m
+            clearance = swept_clearance(model, timed.time_s, timed.q, required_m=need)
         if clearance.min_clearance_m < need:
             a, b = clearance.pair
             raise PlanningError(
@@ -324,11 +327,10 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
                 f"planner.swept_clearance_mm is {cfg.planner.swept_clearance_mm:g}"
             )
 
-    t0 = time.perf_counter()
-    delays = timed.valve_delays
-    program = planned_spray_program(model, timed.time_s, timed.q, timed.valve_events, delays)
-    coating = check_coating(paths, program)
-    seconds["coating_timed"] = time.perf_counter() - t0
+    with clock("coating_timed"):
+        delays = timed.valve_delays
+        program = planned_spray_program(model, timed.time_s, timed.q, timed.valve_events, delays)
+        coating = check_coating(paths, program)
 
     planning = {
         "paint": cfg.paint.model_dump(mode="json"),
@@ -340,9 +342,9 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
         "part": paths.workpiece.source,
     }
     trajectory = from_timed(timed, model.robot_id, cell=cfg.identity(), planning=planning)
-    return PlanResult(
+    result = PlanResult(
         paths,
-        tour_for_report,
+        best.tour,
         path,
         model,
         joint_path,
@@ -350,35 +352,62 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
         trajectory,
         coating,
         clearance,
-        seconds,
+        clock.wall,
         ttoi_choice,
     )
+    result.seconds_cpu = clock.cpu
+    result.ik_passes = orders.ik_report()
+    result.replanned = orders.replanned
+    return result
 
 
 # -- TTOI orders to time (issue 15): by TCP distance, and by estimated robot move time -----
-def stroke_end_configs(model, strokes, ik_options, home_q) -> np.ndarray:
-    """Joint configuration at both ends of every stroke (2k: start, 2k+1: end), then home:
-    one IK per end seeded from home (what the joint path starts from), the vertices in the
-    order :func:`stack.ttoi.stroke_instance` numbers them."""
-    from stack.motion.kinematics import GunPoseIK
-
-    ik = GunPoseIK(model, ik_options)
-    q = []
-    for s in strokes:
-        for i in (0, -1):
-            ik.set_target(s.points[i], s.axes[i])
-            q.append(ik.solve(home_q, trust=None).q)
-    q.append(np.asarray(home_q, float))
-    return np.array(q)
+@dataclass
+class _Order:
+    label: str  # "distance" or "robot_time"
+    tour: object  # as reported
+    path: GunPath
+    joint_path: object
+    timed: object
 
 
-def order_candidates(cfg: Scenario, paths: PathsResult, model, home_tcp, obstacle, ik_options):
-    """[(label, tour for the report, strokes as run, stroke tour)]: the distance order, and
-    with ``planner.ttoi.cost: robot_time`` (stroke granularity) the robot-time order too,
-    unless it is the same tour."""
+@dataclass
+class _Orders:
+    """The tour orders a plan compares, all sharing one IK pass over the stroke poses."""
+
+    timed: list[_Order]
+    candidates: int
+    strokes: object  # kinematics.StrokeSolutions
+    air_poses: dict[str, int]
+    replanned: list[dict]
+    cache_hits: int
+
+    def ik_report(self) -> dict:
+        r = self.strokes.report
+        return {
+            "stroke_poses": int(r.poses),
+            "stroke_pass_seconds": round(self.strokes.seconds, 3),
+            "air_poses_per_order": dict(self.air_poses),
+            "stroke_timings_reused": int(self.cache_hits),
+        }
+
+
+def _stroke_visits(tour) -> list[tuple[int, bool]]:
+    return [(v.segment, bool(v.reversed)) for v in tour.visits]
+
+
+def _plan_orders(cfg: Scenario, paths: PathsResult, model, clock, progress: bool) -> _Orders:
+    """Distance order, then the one IK pass over the strokes (in that order), the
+    robot-time order from the strokes' solved end configurations, and per order its air
+    moves' IK and its timing (the strokes' timing shared)."""
     from stack import ttoi
+    from stack.motion.kinematics import solve_strokes, solve_tour
+    from stack.motion.timing import TimingCache, time_joint_path
 
     tc = cfg.planner.ttoi
+    home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
+    obstacle = paths.workpiece.mesh if tc.avoid_part else None
+    ik_options, timing_options = cfg.planner.ik, cfg.planner.timing
     solver = {
         "method": tc.method,
         "home": home_tcp,
@@ -386,24 +415,166 @@ def order_candidates(cfg: Scenario, paths: PathsResult, model, home_tcp, obstacl
         "iterations": tc.iterations,
         "time_limit": tc.time_limit_s,
     }
-    strokes = paths.strokes
     cost = ttoi.AirMoveCost(retract=tc.retract_m, obstacle=obstacle)
-    if tc.granularity == "patch":
-        rasters = [[s for s in strokes if s.patch == p] for p in range(len(paths.patches))]
-        rasters = [r for r in rasters if r]
-        rep = ttoi.order_patches(rasters, cost=cost, **solver)
-        flat, tour = ttoi.expand_patch_tour(rasters, rep)
-        return [("distance", rep, flat, tour)]
-    tour = ttoi.order_strokes(strokes, cost=cost, **solver)
-    out = [("distance", tour, strokes, tour)]
-    if tc.cost == "robot_time":
-        q = stroke_end_configs(model, strokes, ik_options, model.home)
-        if home_tcp is None:
-            q = q[:-1]
-        rt = ttoi.RobotTimeCost(q, model.velocity_limits, model.acceleration_limits)
-        tour_t = ttoi.order_strokes(strokes, cost=rt, **solver)
+    strokes = paths.strokes
+    with clock("ttoi"):
+        if tc.granularity == "patch":
+            rasters = [[s for s in strokes if s.patch == p] for p in range(len(paths.patches))]
+            rasters = [r for r in rasters if r]
+            rep = ttoi.order_patches(rasters, cost=cost, **solver)
+            strokes, tour = ttoi.expand_patch_tour(rasters, rep)
+        else:
+            tour = rep = ttoi.order_strokes(strokes, cost=cost, **solver)
+    with clock("ik"):
+        solved = solve_strokes(
+            model, strokes, _stroke_visits(tour), ik_options, seed_q=model.home, progress=progress
+        )
+    if solved.report.success_fraction < 1.0:
+        raise PlanningError(unreached_message(solved.joint_path, solved.path, paths, model))
+    with clock("ik"):
+        replanned = replan_slow_strokes(model, solved, ik_options, timing_options)
+    candidates = [("distance", rep, tour)]
+    if tc.cost == "robot_time" and tc.granularity == "stroke":
+        with clock("ttoi"):
+            q = solved.end_configs()
+            if home_tcp is not None:
+                q = np.vstack([q, model.home])
+            rt = ttoi.RobotTimeCost(q, model.velocity_limits, model.acceleration_limits)
+            tour_t = ttoi.order_strokes(strokes, cost=rt, **solver)
         if tour_t.visits != tour.visits:
-            out.append(("robot_time", tour_t, strokes, tour_t))
+            candidates.append(("robot_time", tour_t, tour_t))
+    cache = TimingCache()
+    timed, air = [], {}
+    for label, rep_k, tour_k in candidates:
+        with clock("ttoi"):
+            path = ttoi.gun_path(
+                strokes, tour_k, retract=tc.retract_m, step=cfg.planner.air_step_m,
+                obstacle=obstacle, home=home_tcp,
+            )  # fmt: skip
+        with clock("ik"):
+            jp = solve_tour(model, path, solved, ik_options, seed_q=model.home)
+        air[label] = int(np.sum(np.asarray(path.stroke_id) < 0))
+        if jp.report.success_fraction < 1.0:
+            if label == "distance":
+                raise PlanningError(unreached_message(jp, path, paths, model))
+            continue  # the time order is only an alternative: keep the distance order
+        with clock("timing"):
+            t = time_joint_path(model, path, jp, timing_options, cache=cache)
+        timed.append(_Order(label, rep_k, path, jp, t))
+    return _Orders(timed, len(candidates), solved, air, replanned, cache.hits)
+
+
+def replan_slow_strokes(model, solved, ik_options, timing_options) -> list[dict]:
+    """Item 2 of issue 22: a stroke whose joints cannot hold its gun speed is solved again
+    with the gun rolled about its spray axis and on the other wrist branch; the solution
+    that allows the highest uniform speed is kept. Returns what changed, per stroke."""
+    from stack.motion.kinematics import stroke_alternatives
+    from stack.motion.timing import PathDynamics, stroke_speed_limit
+
+    if not ik_options.replan_roll_deg:
+        return []
+    dyn = PathDynamics(model)
+    out = []
+    for k, stroke in enumerate(solved.strokes):
+        sol = solved.solutions[k]
+        sigma, limiting, _ = stroke_speed_limit(model, sol.q, stroke, timing_options, dyn)
+        if sigma >= 1.0:
+            continue
+        best, best_sigma = None, sigma
+        for _label, alt in stroke_alternatives(model, stroke, sol, ik_options):
+            s2, _, _ = stroke_speed_limit(model, alt.q, stroke, timing_options, dyn)
+            if s2 > best_sigma + 1e-3:
+                best, best_sigma = alt, s2
+            if s2 >= 1.0:
+                break
+        entry = {
+            "stroke": k,
+            "patch": int(stroke.patch),
+            "speed_fraction_before": round(sigma, 4),
+            "limiting_before": limiting,
+            "speed_fraction_after": round(min(best_sigma, 1.0), 4),
+            "how": best.replanned if best is not None else "no better solution found",
+        }
+        if best is not None:
+            solved.solutions[k] = best
+        out.append(entry)
+    return out
+
+
+def plan_warnings(report: dict, cfg: Scenario, min_in_tolerance: float) -> list[str]:
+    """One line per way the plan misses what was asked of it (empty: none). Built here for
+    the plan's report.json and repeated by `spraystack run` from that report.
+
+    The film check reads the film predicted from the *timed* path; when strokes were re-timed
+    slower than the raster needs (the robot cannot reach that gun speed) it says so, since the
+    film is then thicker by the same factor and the remedy is the paint spec, not the robot.
+    """
+    out = []
+    t, ideal = report["thickness_um"], report["thickness_um_ideal_path"]
+    q, tol = cfg.paint.target_um, cfg.paint.tolerance_um
+    share = 100 * t["within_tolerance_fraction"]
+    if share < min_in_tolerance:
+        text = (
+            f"film: only {share:.1f} % of {t['samples']} points within {q:g} ± {tol:g} µm "
+            f"(mean {t['mean']:.1f}, min {t['min']:.1f}, max {t['max']:.1f} µm; "
+            f"--min-in-tolerance {min_in_tolerance:g} %)"
+        )
+        # plan times with on_unreachable_speed "reduce" ("raise" stops it): every issue's
+        # stroke was slowed down
+        slowed = report["timing"].get("speed_issues", [])
+        if slowed:
+            want = max(i["target_speed_m_s"] for i in slowed)
+            lo, hi = (f(i["reachable_speed_m_s"] for i in slowed) for f in (min, max))
+            reach = (
+                f"{1e3 * lo:.0f}"
+                if round(1e3 * lo) == round(1e3 * hi)
+                else (f"{1e3 * lo:.0f}-{1e3 * hi:.0f}")
+            )
+            # a longer lead-in helps an acceleration-limited stroke that is a little short
+            lead = want / lo < 1.5 and any(
+                "lead-in" in i.get("limiting", "") or "lead-out" in i.get("limiting", "")
+                for i in slowed
+            )
+            raster = report.get("speed_mm_s")
+            speeds = (
+                f"the {1e3 * want:.0f} mm/s"
+                if raster is None or 1e3 * want <= 1.02 * raster
+                else f"their target speeds ({raster:.0f} mm/s raster speed, up to "
+                f"{1e3 * want:.0f} mm/s where seam tuning speeds the gun up)"
+            )
+            text += (
+                f": {len(slowed)} of {report['strokes']} strokes were painted slower than "
+                f"{speeds} this film needs (reachable {reach} mm/s), so their film is up to "
+                f"{want / lo:.2g}x thicker; "
+                + ("lengthen raster.lead_mm, " if lead else "")
+                + "lower the flow (paint.params.peak_rate_um_s) or raise paint.target_um so "
+                "the gun speed is reachable"
+            )
+        elif 100 * ideal["within_tolerance_fraction"] < min_in_tolerance:
+            text += (
+                f": the strokes miss it before timing too "
+                f"({100 * ideal['within_tolerance_fraction']:.1f} % on the ideal path); check "
+                "paint.*, raster.* and the part"
+            )
+        else:
+            text += (
+                f": the ideal path gives {100 * ideal['within_tolerance_fraction']:.1f} %, so "
+                "timing loses it (speed ramps, valve delays): see tcp_speed.png"
+            )
+        out.append(text)
+    if not report["joint_limits_ok"]:
+        margin = cfg.planner.ik.joint_limit_margin_rad
+        out.append(
+            "the timed trajectory violates joint limits (see joints.png): raise "
+            f"planner.ik.joint_limit_margin_rad (now {margin:g}) so the IK keeps further inside "
+            "them, or move the robot (robot.base_pose; `spraystack place` searches one)"
+        )
+    out += [f"timing: {w}" for w in report["timing"].get("warnings", [])]
+    if report.get("ttoi", {}).get("stopped_by") == "time_limit":
+        out.append(
+            "ttoi: the search was cut short by planner.ttoi.time_limit_s, so the tour depends "
+            "on the machine's load; raise the limit or lower planner.ttoi.iterations"
+        )
     return out
 
 

@@ -172,13 +172,20 @@ class JointPath:
         return self.report.success_fraction
 
 
+def _cross(a, b) -> np.ndarray:
+    """a x b for two 3-vectors (np.cross costs ~20x more on single vectors)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def _frame_from_z(z: np.ndarray) -> np.ndarray:
     """Rotation matrix whose third column is the unit vector z."""
-    z = z / np.linalg.norm(z)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(ref, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
+    z = z / math.sqrt(z @ z)
+    ref = (1.0, 0.0, 0.0) if abs(z[0]) < 0.9 else (0.0, 1.0, 0.0)
+    x = _cross(ref, z)
+    x /= math.sqrt(x @ x)
+    return np.column_stack([x, _cross(z, x), z])
 
 
 @dataclass
@@ -237,6 +244,8 @@ class GunPoseIK:
         self.collision_enabled = (
             self.opt.min_distance_m is not None and model.has_collision_environment
         )
+        self.newton_solves = 0
+        self._w_inv = 1.0 / np.diag(self.W)
 
     def _build(self, collision: bool, tight: bool):
         ik = self._ik_cls(self.plant, self.ctx)
@@ -287,6 +296,7 @@ class GunPoseIK:
         self.target.SetPoseInParentFrame(self.ctx, X)
         self._point = np.asarray(point, float)
         self._axis = np.asarray(axis, float) / np.linalg.norm(axis)
+        self._across = X.rotation().matrix()[:, :2]  # two directions normal to the axis
 
     def errors(self, q: np.ndarray) -> tuple[float, float]:
         """(position error m, angle error rad) of q against the current target."""
@@ -301,7 +311,13 @@ class GunPoseIK:
         """Solve for the current target from ``seed``; ``trust`` = box half-width or None.
 
         The axis is first held within ``axis_target_deg``; only if that fails is the full
-        ``angle_tol_deg`` allowed."""
+        ``angle_tol_deg`` allowed. A continuation step (``trust`` given, no collision
+        constraint) first tries :meth:`newton`, SNOPT deciding whenever it does not converge
+        inside the limits and the trust region."""
+        if trust is not None and not collision and self.opt.newton_continuation:
+            attempt = self.newton(seed, trust)
+            if attempt is not None:
+                return attempt
         attempt = self._solve(seed, trust, collision, tight=True)
         if attempt.ok or self.opt.axis_target_deg >= self.opt.angle_tol_deg:
             return attempt
@@ -334,9 +350,80 @@ class GunPoseIK:
             ok = bool(np.all(np.abs(q - ref) <= trust + 1e-6))
         return _Attempt(q, p_err, ang, self._result.get_solution_result().name, ok)
 
+    def newton(
+        self,
+        seed: np.ndarray,
+        trust: float | None,
+        rotation: np.ndarray | None = None,
+        iterations: int = 8,
+    ) -> _Attempt | None:
+        """Gauss-Newton from ``seed`` onto the exact target (TCP on the point, spray axis on
+        the target axis), each step the least-norm one in the metric of the IK cost, so the
+        free rotation about the spray axis moves as little as it can, as the SNOPT program's
+        cost towards the seed asks. ``rotation``: also hold the whole TCP orientation (a roll
+        chosen about the spray axis). Far cheaper than SNOPT for the small steps along a
+        stroke; None when it does not converge inside the joint limits and ``trust``."""
+        from pydrake.math import RotationMatrix
+        from pydrake.multibody.tree import JacobianWrtVariable
+
+        plant, ctx, w, tcp = self.plant, self.ctx, self.world, self.tcp
+        q = np.clip(np.asarray(seed, float), self.lower, self.upper)
+        ref = q.copy()
+        zero, kq = np.zeros(3), JacobianWrtVariable.kQDot
+        for _ in range(iterations):
+            plant.SetPositions(ctx, q)
+            X = plant.CalcRelativeTransform(ctx, w, tcp)
+            R = X.rotation().matrix()
+            e_p = self._point - X.translation()
+            if rotation is None:
+                e_w = _cross(R @ self.model.spray_axis, self._axis)
+                rows = self._across
+            else:
+                aa = RotationMatrix(rotation @ R.T).ToAngleAxis()  # the rotation still to go
+                e_w = aa.axis() * aa.angle()
+                rows = np.eye(3)
+            if e_p @ e_p < 1e-14 and e_w @ e_w < 1e-12:
+                break
+            J = plant.CalcJacobianSpatialVelocity(ctx, kq, tcp, zero, w, w)
+            A = np.vstack([J[3:], rows.T @ J[:3]])
+            e = np.concatenate([e_p, rows.T @ e_w])
+            AW = A * self._w_inv
+            try:
+                step = self._w_inv * (A.T @ np.linalg.solve(AW @ A.T + 1e-9 * np.eye(len(e)), e))
+            except np.linalg.LinAlgError:
+                return None
+            q = q + step
+            if np.any(q < self.lower) or np.any(q > self.upper):
+                return None
+        else:
+            return None
+        if trust is not None and np.any(np.abs(q - ref) > trust):
+            return None
+        p_err, ang = self.errors(q)
+        if p_err > 1e-5 or ang > max(1e-5, math.radians(self.opt.axis_target_deg)):
+            return None
+        self.newton_solves += 1
+        return _Attempt(q, p_err, ang, "newton", True)
+
     def clearance(self, q: np.ndarray) -> tuple[float, tuple[str, str] | None]:
-        reach = max(0.3, self.opt.min_distance_m + self.opt.influence_distance_m)
+        # the query's cost grows with its reach (about 5x from 0.1 to 0.3 m on the demo hood)
+        reach = max(0.1, self.opt.min_distance_m + self.opt.influence_distance_m)
         return self.model.clearance(q, self.ctx, reach)
+
+    @classmethod
+    def shared(cls, model: RobotModel, options: IKOptions) -> GunPoseIK:
+        """One program per model and options for a whole plan (building one costs a Drake
+        context and two IK programs, ~0.3 s)."""
+        key = (id(model), options.model_dump_json())
+        ik = _SHARED.get(key)
+        if ik is None or ik.model is not model:
+            if len(_SHARED) > 8:
+                _SHARED.clear()
+            ik = _SHARED[key] = cls(model, options)
+        return ik
+
+
+_SHARED: dict = {}
 
 
 class _Solver:
@@ -346,7 +433,8 @@ class _Solver:
         self.m = model
         self.path = path
         self.opt = options
-        self.ik = GunPoseIK(model, options)
+        self.ik = GunPoseIK.shared(model, options)
+        self.calls0 = self.ik.solver_calls
         self.rng = np.random.default_rng(options.seed)
         n_poses = len(path.points)
         n = model.num_joints
@@ -541,17 +629,11 @@ def solve_gun_path(
     """
     opt = options or IKOptions()
     t0 = time.perf_counter()
-    pts = np.asarray(path.points, float)
-    n_poses = len(pts)
-    if n_poses == 0:
+    if len(path.points) == 0:
         raise ValueError("empty gun path")
     s = _Solver(model, path, opt, seed_q)
     runs = _runs(s.sid)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_poses, desc="IK", unit="pose", leave=False)
+    bar = _progress_bar(progress, len(path.points))
     prev_k: int | None = None
     repaired: set[int] = set()
     for r, (a, b, sid) in enumerate(runs):
@@ -569,10 +651,22 @@ def solve_gun_path(
             bar.update(b - a)
     if bar is not None:
         bar.close()
+    return _joint_path(s, path, runs, repaired, s.ik.solver_calls - s.calls0, t0)
+
+
+def _progress_bar(progress: bool, total: int):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="IK", unit="pose", leave=False)
+
+
+def _joint_path(s: _Solver, path: GunPath, runs, repaired, solver_calls: int, t0: float):
+    """The solver's arrays as a JointPath with its reachability report."""
+    model = s.m
     success = np.array([st == PoseStatus.OK for st in s.status])
-    patches = {}
-    for i, st in enumerate(path.strokes):
-        patches[i] = int(st.patch)
+    patches = {i: int(st.patch) for i, st in enumerate(path.strokes)}
     issues = []
     for i in np.nonzero(~success)[0]:
         st = int(s.sid[i])
@@ -611,15 +705,14 @@ def solve_gun_path(
             )
         )
     finite = s.clear[np.isfinite(s.clear)]
-    seconds = time.perf_counter() - t0
     report = ReachabilityReport(
-        poses=n_poses,
+        poses=len(s.sid),
         solved=int(success.sum()),
         issues=tuple(issues),
         strokes=tuple(strokes),
         min_clearance_m=float(finite.min()) if finite.size else math.inf,
-        seconds=seconds,
-        solver_calls=s.ik.solver_calls,
+        seconds=time.perf_counter() - t0,
+        solver_calls=solver_calls,
     )
     return JointPath(
         joint_names=model.joint_names,
@@ -632,6 +725,225 @@ def solve_gun_path(
         stroke_id=s.sid.copy(),
         report=report,
     )
+
+
+# -- one IK pass for every tour order (issue 22) ------------------------------------------
+def stroke_path(strokes, visits) -> GunPath:
+    """The strokes alone, in ``visits`` order [(stroke, reversed)], no air moves between:
+    what :func:`solve_strokes` solves."""
+    P, A, S, V, Sp = [], [], [], [], []
+    for k, rev in visits:
+        st = strokes[k].reversed() if rev else strokes[k]
+        P.append(st.points)
+        A.append(st.axes)
+        S.append(np.full(len(st.points), k))
+        V.append(np.asarray(st.valve_on, bool))
+        Sp.append(np.asarray(st.speed_m_s, float))
+    return GunPath(
+        np.vstack(P), np.vstack(A), np.concatenate(S).astype(np.int64), np.concatenate(V),
+        np.concatenate(Sp), list(strokes),
+    )  # fmt: skip
+
+
+@dataclass
+class StrokeSolution:
+    """The joint solution of one stroke's poses, in the stroke's own pose order."""
+
+    q: np.ndarray  # (N, n)
+    status: np.ndarray  # (N,) PoseStatus
+    position_error_m: np.ndarray
+    angle_error_rad: np.ndarray
+    clearance_m: np.ndarray
+    result: list[str]
+    pair: list
+    repaired: bool = False
+    replanned: str = ""  # what was changed to hold the gun speed ("roll +30 deg", ...)
+
+    @classmethod
+    def of(cls, jp: JointPath, idx, result=None, pair=None, repaired=False, replanned=""):
+        """Poses ``idx`` of ``jp`` (with the solver's result texts and closest pairs)."""
+        result = result or ["ok"] * len(jp.q)
+        pair = pair or [None] * len(jp.q)
+        return cls(
+            jp.q[idx].copy(), jp.status[idx].copy(), jp.position_error_m[idx].copy(),
+            jp.angle_error_rad[idx].copy(), jp.clearance_m[idx].copy(),
+            [result[i] for i in idx], [pair[i] for i in idx], repaired, replanned,
+        )  # fmt: skip
+
+    @property
+    def ok(self) -> bool:
+        return all(st == PoseStatus.OK for st in self.status)
+
+
+@dataclass
+class StrokeSolutions:
+    """Every stroke solved once and shared by every tour order and by both directions of a
+    stroke (a reversed stroke runs the same configurations backwards); only the air moves
+    between strokes are solved per order (:func:`solve_tour`)."""
+
+    strokes: list
+    solutions: list[StrokeSolution]
+    report: ReachabilityReport  # of the stroke poses as first solved
+    seconds: float = 0.0
+    joint_path: JointPath | None = None  # the stroke poses as solved (for diagnostics)
+    path: GunPath | None = None
+
+    def end_configs(self) -> np.ndarray:
+        """(2k, n): start and end configuration of every stroke (vertex order of
+        :func:`stack.ttoi.stroke_instance`)."""
+        return np.array([q for s in self.solutions for q in (s.q[0], s.q[-1])])
+
+
+def solve_strokes(
+    model: RobotModel,
+    strokes,
+    visits,
+    options: IKOptions | None = None,
+    seed_q: np.ndarray | None = None,
+    progress: bool = False,
+) -> StrokeSolutions:
+    """The one IK pass over the stroke poses: strokes solved in ``visits`` order
+    [(stroke, reversed)] (the first from ``seed_q``, each next seeded from its neighbour's
+    end, repaired as :func:`solve_gun_path` does), stored in their own direction."""
+    t0 = time.perf_counter()
+    opt = options or IKOptions()
+    path = stroke_path(strokes, visits)
+    s = _Solver(model, path, opt, seed_q)
+    runs = _runs(s.sid)
+    bar = _progress_bar(progress, len(path.points))
+    repaired: set[int] = set()
+    prev_k = None
+    for a, b, sid in runs:
+        s.run_range(list(range(a, b)), prev_k)
+        if opt.repair_strokes and s.repair_stroke(np.arange(a, b)):
+            repaired.add(sid)
+        good = [i for i in range(a, b) if s.status[i] == PoseStatus.OK]
+        prev_k = good[-1] if good else prev_k
+        if bar is not None:
+            bar.update(b - a)
+    if bar is not None:
+        bar.close()
+    jp = _joint_path(s, path, runs, repaired, s.ik.solver_calls - s.calls0, t0)
+    sols: list[StrokeSolution | None] = [None] * len(strokes)
+    for (a, b, sid), (_, rev) in zip(runs, visits, strict=True):
+        idx = np.arange(a, b)[::-1] if rev else np.arange(a, b)
+        sols[sid] = StrokeSolution.of(jp, idx, s.result, s.pair, sid in repaired)
+    return StrokeSolutions(list(strokes), sols, jp.report, time.perf_counter() - t0, jp, path)
+
+
+def _stroke_direction(path: GunPath, a: int, b: int, stroke) -> bool:
+    """True if poses a..b-1 of ``path`` run ``stroke`` backwards."""
+    pts = np.asarray(path.points[a:b], float)
+    if len(pts) != len(stroke.points):
+        raise ValueError("a stroke of the gun path does not match its solved poses")
+    if np.allclose(pts, stroke.points, atol=1e-9):
+        return False
+    if np.allclose(pts, stroke.points[::-1], atol=1e-9):
+        return True
+    raise ValueError("a stroke of the gun path does not match its solved poses")
+
+
+def solve_tour(
+    model: RobotModel,
+    path: GunPath,
+    solved: StrokeSolutions,
+    options: IKOptions | None = None,
+    seed_q: np.ndarray | None = None,
+) -> JointPath:
+    """The joint path of one tour order: stroke poses from ``solved`` (backwards where the
+    tour reverses a stroke), the air moves between them solved here, each pose seeded on
+    the straight joint-space line between the two stroke ends it joins (so the arm leaves
+    one stroke and enters the next in the configurations they were solved in)."""
+    t0 = time.perf_counter()
+    opt = options or IKOptions()
+    s = _Solver(model, path, opt, seed_q)
+    runs = _runs(s.sid)
+    repaired = set()
+    for a, b, sid in runs:
+        if sid < 0:
+            continue
+        sol = solved.solutions[sid]
+        idx = np.arange(len(sol.q))
+        if _stroke_direction(path, a, b, solved.strokes[sid]):
+            idx = idx[::-1]
+        s.q[a:b], s.status[a:b] = sol.q[idx], sol.status[idx]
+        s.perr[a:b], s.aerr[a:b], s.clear[a:b] = (
+            sol.position_error_m[idx], sol.angle_error_rad[idx], sol.clearance_m[idx],
+        )  # fmt: skip
+        for j, i in enumerate(idx):
+            s.result[a + j], s.pair[a + j] = sol.result[i], sol.pair[i]
+        if sol.repaired:
+            repaired.add(sid)
+    n = len(path.points)
+    pts = np.asarray(path.points, float)
+    for a, b, sid in runs:
+        if sid >= 0:
+            continue
+        left = a - 1 if a > 0 else None
+        right = b if b < n else None
+        lo, hi = a, b
+        if left is None and right is None:
+            s.run_range(list(range(a, b)), None)
+            continue
+        if left is None:  # the program starts here (home): from the seed
+            s.solve_pose(a, None, None)
+            left, lo = a, a + 1
+        elif right is None:  # it ends here (home): from the last stroke's end
+            s.solve_pose(b - 1, s.q[left], None)
+            right, hi = b - 1, b - 1
+        if hi <= lo:
+            continue
+        d = np.concatenate(
+            [[0.0], np.cumsum(np.linalg.norm(np.diff(pts[left : right + 1], axis=0), axis=1))]
+        )
+        frac = d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(d))
+        q0, q1 = s.q[left], s.q[right]
+        for k in range(lo, hi):
+            f = frac[k - left]
+            s.solve_pose(k, (1.0 - f) * q0 + f * q1, None)
+    return _joint_path(s, path, runs, repaired, s.ik.solver_calls - s.calls0, t0)
+
+
+def stroke_alternatives(model: RobotModel, stroke, current: StrokeSolution, options: IKOptions):
+    """Other solutions of one stroke, for a stroke whose gun speed the joints cannot hold:
+    yields (label, StrokeSolution) for the gun rolled about its spray axis at the first pose
+    by each of ``options.replan_roll_deg`` and for the other wrist branch (joints 4 and 6
+    turned half a turn, joint 5 mirrored, where that is the same TCP pose), each then
+    followed along the stroke as usual. Only solutions with every pose solved."""
+    from pydrake.math import RotationMatrix
+
+    ik = GunPoseIK.shared(model, options)
+    q0 = current.q[0]
+    ik.set_target(stroke.points[0], stroke.axes[0])
+    R0 = model.fk(q0).rotation().matrix()
+    axis = np.asarray(stroke.axes[0], float) / np.linalg.norm(stroke.axes[0])
+    seeds = []
+    for deg in options.replan_roll_deg:
+        R = RotationMatrix(_axis_angle(axis, math.radians(deg))).matrix() @ R0
+        a = ik.newton(q0, None, rotation=R, iterations=30)
+        if a is not None:
+            seeds.append((f"roll {deg:+g} deg", a.q))
+    if model.num_joints == 6:
+        flip = q0 + np.array([0.0, 0.0, 0.0, math.pi, 0.0, math.pi])
+        flip[4] = -q0[4]
+        for k in (3, 5):  # bring the half turn inside the limits
+            if flip[k] > ik.upper[k]:
+                flip[k] -= 2 * math.pi
+        if np.all(flip >= ik.lower) and np.all(flip <= ik.upper):
+            p, ang = ik.errors(flip)
+            if p < 1e-6 and ang < 1e-6:
+                seeds.append(("other wrist branch", flip))
+    one = stroke_path([stroke], [(0, False)])
+    for label, seed in seeds:
+        jp = solve_gun_path(model, one, options, seed_q=seed)
+        if jp.success.all():
+            yield label, StrokeSolution.of(jp, np.arange(len(stroke.points)), replanned=label)
+
+
+def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix of ``angle`` about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * (k @ k)
 
 
 @dataclass(frozen=True)
@@ -664,10 +976,17 @@ def swept_clearance(
     max_distance_m: float = 0.1,
     required_m: float = 0.0,
 ) -> SweptClearance:
-    """Signed-distance query at every trajectory sample, and at linearly interpolated
-    configurations wherever consecutive samples are more than ``max_joint_step_rad`` apart
-    in any joint (0.002 rad is 4 mm of sweep at 2 m reach), so a joint curve that dips
-    into the part between two collision-free IK poses is found.
+    """Smallest clearance along a joint trajectory, between the samples as well as at them.
+
+    The path is the samples joined by straight joint-space lines, split wherever two
+    samples are more than ``max_joint_step_rad`` apart in any joint (0.002 rad is 4 mm of
+    sweep at 2 m reach). A signed-distance query at one configuration bounds the clearance
+    at the next ones: no robot point moves further than sum_j r_j |dq_j| (r_j: the farthest
+    any collision geometry outboard of joint j gets from its axis), two robot bodies
+    approach each other by at most twice that. So the walk queries again only where that
+    bound would eat the clearance above ``required_m``; where the clearance is small it
+    queries every configuration, and around the smallest one found it queries all of them,
+    so the minimum (and where it is) is that of a query at every configuration.
 
     ``required_m``: the clearance the caller will demand; the query reaches at least twice
     that, so a minimum beyond ``max_distance_m`` is not reported as "nothing near"."""
@@ -684,10 +1003,93 @@ def swept_clearance(
     ts = np.concatenate(
         [time_s[interval] + frac * (time_s[interval + 1] - time_s[interval]), time_s[-1:]]
     )
-    _, ctx = model.create_context()
-    best, best_t, best_pair = math.inf, math.nan, None
-    for qk, tk in zip(qs, ts, strict=True):
-        d, pair = model.clearance(qk, ctx, max_distance_m)
-        if d < best:
-            best, best_t, best_pair = d, float(tk), pair
-    return SweptClearance(float(best), best_t, best_pair, len(qs), max_distance_m)
+    ctx = model._ctx()
+    lever = 2.0 * _joint_levers(model, qs[:: max(1, len(qs) // 40)], ctx)
+    travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(qs, axis=0)) @ lever)])
+    dist = np.full(len(qs), np.nan)
+    pairs: dict[int, tuple[str, str] | None] = {}
+
+    def query(i: int) -> float:
+        if np.isnan(dist[i]):
+            dist[i], pairs[i] = model.clearance(qs[i], ctx, max_distance_m)
+        return dist[i]
+
+    i = 0
+    while i < len(qs) - 1:
+        room = 0.9 * (min(query(i), max_distance_m) - required_m)
+        j = int(np.searchsorted(travel, travel[i] + room, side="right")) - 1
+        i = min(max(i + 1, j), len(qs) - 1)
+    query(len(qs) - 1)
+    checked = np.flatnonzero(~np.isnan(dist))
+    k = int(np.argmin(np.where(np.isnan(dist), np.inf, dist)))
+    pos = int(np.searchsorted(checked, k))
+    lo, hi = checked[max(0, pos - 1)], checked[min(len(checked) - 1, pos + 1)]
+    for i in range(lo, hi + 1):  # the minimum as a query at every configuration finds it
+        query(i)
+    best = int(np.argmin(np.where(np.isnan(dist), np.inf, dist)))
+    d = float(dist[best])
+    found = math.isfinite(d)
+    return SweptClearance(
+        d,
+        float(ts[best]) if found else math.nan,
+        pairs.get(best) if found else None,
+        int(np.count_nonzero(~np.isnan(dist))),
+        max_distance_m,
+    )
+
+
+def _joint_levers(model: RobotModel, qs: np.ndarray, ctx) -> np.ndarray:
+    """Per joint (plant velocity order), the farthest that any robot collision geometry
+    outboard of it gets from its axis over the configurations ``qs`` (bounding spheres),
+    plus 10 % and 2 cm for the motion in between; inf for a joint that is not revolute."""
+    plant = model.plant
+    inspector = model.scene_graph.model_inspector()
+    robot = plant.GetBodyByName(model.description.base_link).model_instance()
+    spheres = {  # body index -> [(centre in the body frame, radius)]
+        b: [
+            (inspector.GetPoseInFrame(g).translation(), _bounding_radius(inspector.GetShape(g)))
+            for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
+        ]
+        for b in plant.GetBodyIndices(robot)
+    }
+    joints = [plant.get_joint(j) for j in plant.GetJointIndices(robot)]
+    joints = [jt for jt in joints if jt.num_velocities() == 1]
+    out = np.full(plant.num_velocities(), np.inf)
+    world = plant.world_frame()
+    for joint in joints:
+        if joint.type_name() != "revolute":
+            continue
+        outboard = plant.GetBodiesKinematicallyAffectedBy([joint.index()])
+        r = 0.0
+        for qk in qs:
+            plant.SetPositions(ctx, qk)
+            X = plant.CalcRelativeTransform(ctx, world, joint.frame_on_child())
+            o, axis = X.translation(), X.rotation().matrix() @ joint.revolute_axis()
+            for b in outboard:
+                X_WB = plant.EvalBodyPoseInWorld(ctx, plant.get_body(b))
+                for c, rad in spheres.get(b, ()):
+                    v = X_WB.multiply(c) - o
+                    r = max(r, float(np.linalg.norm(v - (v @ axis) * axis)) + rad)
+        out[joint.velocity_start()] = 1.1 * r + 0.02
+    return out
+
+
+def _bounding_radius(shape) -> float:
+    """Radius of a sphere about the shape's frame origin that holds the shape."""
+    from pydrake.geometry import Box, Capsule, Convex, Cylinder, Ellipsoid, Mesh, Sphere
+
+    if isinstance(shape, Box):
+        return 0.5 * float(np.linalg.norm([shape.width(), shape.depth(), shape.height()]))
+    if isinstance(shape, Cylinder):
+        return math.hypot(shape.radius(), 0.5 * shape.length())
+    if isinstance(shape, Sphere):
+        return shape.radius()
+    if isinstance(shape, Capsule):
+        return shape.radius() + 0.5 * shape.length()
+    if isinstance(shape, Ellipsoid):
+        return max(shape.a(), shape.b(), shape.c())
+    if isinstance(shape, Convex | Mesh):
+        hull = shape.GetConvexHull()
+        v = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
+        return float(np.linalg.norm(v, axis=1).max()) if len(v) else 1.0
+    return 1.0

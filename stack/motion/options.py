@@ -21,6 +21,13 @@ class UnreachableSpeed(StrEnum):
     RAISE = "raise"  # refuse the plan
 
 
+class Transitions(StrEnum):
+    """How timing joins one stroke to the next."""
+
+    BLENDED = "blended"  # leave, turn and enter without stopping (one TOPP-RA per transition)
+    REST_TO_REST = "rest_to_rest"  # stop at every stroke end and start again (earlier plans)
+
+
 class IKOptions(Options):
     """Tolerances and tuning of :func:`stack.motion.kinematics.solve_gun_path`."""
 
@@ -49,6 +56,12 @@ class IKOptions(Options):
     # fallback where that fails (on the bound alone SNOPT rides it, tilting every pose by the
     # full tolerance with alternating sign, which stripes the film)
     axis_target_deg: float = Field(0.1, ge=0)
+    # solve the small steps along a stroke / air move by Gauss-Newton on the exact target
+    # (about 10x cheaper than SNOPT); SNOPT still takes every step Newton cannot
+    newton_continuation: bool = True
+    # a stroke the joints cannot paint at its gun speed is solved again with the gun rolled
+    # about its spray axis by these angles (and the other wrist branch); the fastest kept
+    replan_roll_deg: tuple[float, ...] = (-60.0, -30.0, 30.0, 60.0, 90.0, -90.0, 180.0)
 
 
 class TimingOptions(Options):
@@ -68,6 +81,14 @@ class TimingOptions(Options):
     speed_margin: float = Field(0.995, gt=0, le=1)  # reduced speed = margin * reachable
     # skip IK failures (reported) instead of raising: for diagnostics only; a plan refuses it
     allow_failed_poses: bool = False
+    transitions: Transitions = Transitions.BLENDED
+    # the path acceleration of a transition is averaged over this window (an FIR filter on
+    # the time-optimal profile), which bounds the jerk; 0 leaves the profile bang-bang
+    jerk_time_s: float = Field(0.05, ge=0, le=1)
+    # plan the joint torques (Drake's inverse dynamics, URDF effort limits) at this fraction
+    # of the limits: the rest is the drives' reserve for tracking; 1 plans at the limits
+    torque_margin: float = Field(0.9, gt=0, le=1)
+    torque_limits: bool = True  # off: joint velocity and acceleration limits only
 
 
 class PlaceOptions(Options):

@@ -131,6 +131,7 @@ class SimCell:
         self._pending_valve: bool | None = None
         self._step = 0
         self._fixed = None
+        self._applied_torque = None  # controller output over the last plant step
         self.stats = TrackingStats(0, np.zeros(n), np.zeros(n), np.zeros(n))
         self._events = self._fault_events()
         # where paint comes from: this cell's valve model, or (a cell whose valve is on
@@ -320,6 +321,11 @@ class SimCell:
             if self._lagging and self.enabled:
                 q, qd, qdd = self._lagged(q, qd, qdd)
             self._fix(q, qd, qdd)
+            if i == steps - 1 and self.enabled:
+                # what the drives apply over this step: the controller on the state at the
+                # step's start and the set-point for that instant (after the step it would
+                # pair the new state with the old set-point: kp x one step of motion)
+                self._applied_torque = np.array(self._out_torque.Eval(self.context))
             self._step += 1
             self.simulator.AdvanceTo(self._step * self.h)
             self.valve.update(self.time)
@@ -384,7 +390,9 @@ class SimCell:
         np.maximum(st.max_error_rad, err, out=st.max_error_rad)
         st.sum_sq_error += err * err
         if self.enabled:
-            tau = self._out_torque.Eval(self.context)
+            tau = self._applied_torque
+            if tau is None:
+                tau = self._out_torque.Eval(self.context)
             with np.errstate(divide="ignore", invalid="ignore"):
                 frac = np.where(
                     np.isfinite(self.effort_limits), np.abs(tau) / self.effort_limits, 0
