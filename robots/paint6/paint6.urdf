@@ -10,7 +10,10 @@
   from the flange (joint 6) axis. Frame "tcp" sits at the nozzle; its +z axis is
   the spray direction. Collision geometry: boxes and cylinders only.
   Position limits and velocities are repeated in robot.yaml (the planner uses
-  robot.yaml for velocity and acceleration).
+  robot.yaml for velocity and acceleration). Efforts (N m, the drives' peak torque) are
+  sized on this arm's own masses: the largest gravity load over the joint ranges plus the
+  largest diagonal inertia times robot.yaml's acceleration, with about 1.3x to 5x reserve
+  (docs/robot.md, "Torque"); the planner keeps every joint's torque below them.
 -->
 <robot name="paint6">
   <material name="orange"><color rgba="0.95 0.45 0.05 1"/></material>
@@ -28,7 +31,7 @@
   <joint name="joint_1" type="revolute">
     <parent link="base_link"/><child link="link_1"/>
     <origin xyz="0 0 0.45" rpy="0 0 0"/><axis xyz="0 0 1"/>
-    <limit lower="-2.9671" upper="2.9671" velocity="2.618" effort="2000"/>
+    <limit lower="-2.9671" upper="2.9671" velocity="2.618" effort="1500"/>
   </joint>
   <link name="link_1">
     <inertial><origin xyz="0.05 0 0.15"/><mass value="80"/>
@@ -56,7 +59,7 @@
   <joint name="joint_3" type="revolute">
     <parent link="link_2"/><child link="link_3"/>
     <origin xyz="0 0 0.85" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-1.5708" upper="2.9671" velocity="2.792" effort="1500"/>
+    <limit lower="-1.5708" upper="2.9671" velocity="2.792" effort="800"/>
   </joint>
   <link name="link_3">
     <inertial><origin xyz="0.05 0 0.08"/><mass value="25"/>
@@ -70,7 +73,7 @@
   <joint name="joint_4" type="revolute">
     <parent link="link_3"/><child link="link_4"/>
     <origin xyz="0.25 0 0.12" rpy="0 0 0"/><axis xyz="1 0 0"/>
-    <limit lower="-5.2360" upper="5.2360" velocity="6.283" effort="300"/>
+    <limit lower="-5.2360" upper="5.2360" velocity="6.283" effort="80"/>
   </joint>
   <link name="link_4">
     <inertial><origin xyz="0.35 0 0"/><mass value="17"/>
@@ -84,7 +87,7 @@
   <joint name="joint_5" type="revolute">
     <parent link="link_4"/><child link="link_5"/>
     <origin xyz="0.70 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-2.2689" upper="2.2689" velocity="6.283" effort="200"/>
+    <limit lower="-2.2689" upper="2.2689" velocity="6.283" effort="60"/>
   </joint>
   <link name="link_5">
     <inertial><origin xyz="0.03 0 0"/><mass value="5"/>
@@ -98,7 +101,7 @@
   <joint name="joint_6" type="revolute">
     <parent link="link_5"/><child link="link_6"/>
     <origin xyz="0.10 0 0" rpy="0 0 0"/><axis xyz="1 0 0"/>
-    <limit lower="-6.2832" upper="6.2832" velocity="8.727" effort="100"/>
+    <limit lower="-6.2832" upper="6.2832" velocity="8.727" effort="30"/>
   </joint>
   <link name="link_6">
     <inertial><origin xyz="0.01 0 0"/><mass value="1"/>

@@ -46,13 +46,14 @@ def paint_flow(time_s: np.ndarray, valve_events, delays: ValveDelays) -> np.ndar
 
 
 def planned_spray_program(
-    model, time_s: np.ndarray, q: np.ndarray, valve_events, delays: ValveDelays
+    model, time_s: np.ndarray, q: np.ndarray, valve_events, delays: ValveDelays, tcp_axes=None
 ) -> SprayProgram:
-    """The gun as planned: TCP by forward kinematics of ``q``, paint flowing per the valve
-    events and delays. Both the plan's report and a run's comparison predict from this."""
+    """The gun as planned: TCP by forward kinematics of ``q`` (``tcp_axes``: already
+    computed, positions and spray axes), paint flowing per the valve events and delays.
+    Both the plan's report and a run's comparison predict from this."""
     from stack.surface.coating import SprayProgram
 
-    tcp, axes = model.tcp_points_axes(q)
+    tcp, axes = tcp_axes if tcp_axes is not None else model.tcp_points_axes(q)
     flowing = paint_flow(time_s, valve_events, delays)
     return SprayProgram.from_samples(tcp, axes, time_s, flowing)
 
@@ -329,7 +330,10 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
 
     with clock("coating_timed"):
         delays = timed.valve_delays
-        program = planned_spray_program(model, timed.time_s, timed.q, timed.valve_events, delays)
+        program = planned_spray_program(
+            model, timed.time_s, timed.q, timed.valve_events, delays,
+            (timed.tcp_position_m, timed.tcp_axis),
+        )  # fmt: skip
         coating = check_coating(paths, program)
 
     planning = {
@@ -431,8 +435,9 @@ def _plan_orders(cfg: Scenario, paths: PathsResult, model, clock, progress: bool
         )
     if solved.report.success_fraction < 1.0:
         raise PlanningError(unreached_message(solved.joint_path, solved.path, paths, model))
+    cache = TimingCache()  # the strokes' timing, shared by the re-plan and every order
     with clock("ik"):
-        replanned = replan_slow_strokes(model, solved, ik_options, timing_options)
+        replanned = replan_slow_strokes(model, solved, ik_options, timing_options, cache)
     candidates = [("distance", rep, tour)]
     if tc.cost == "robot_time" and tc.granularity == "stroke":
         with clock("ttoi"):
@@ -443,7 +448,6 @@ def _plan_orders(cfg: Scenario, paths: PathsResult, model, clock, progress: bool
             tour_t = ttoi.order_strokes(strokes, cost=rt, **solver)
         if tour_t.visits != tour.visits:
             candidates.append(("robot_time", tour_t, tour_t))
-    cache = TimingCache()
     timed, air = [], {}
     for label, rep_k, tour_k in candidates:
         with clock("ttoi"):
@@ -464,25 +468,23 @@ def _plan_orders(cfg: Scenario, paths: PathsResult, model, clock, progress: bool
     return _Orders(timed, len(candidates), solved, air, replanned, cache.hits)
 
 
-def replan_slow_strokes(model, solved, ik_options, timing_options) -> list[dict]:
+def replan_slow_strokes(model, solved, ik_options, timing_options, cache=None) -> list[dict]:
     """Item 2 of issue 22: a stroke whose joints cannot hold its gun speed is solved again
     with the gun rolled about its spray axis and on the other wrist branch; the solution
     that allows the highest uniform speed is kept. Returns what changed, per stroke."""
     from stack.motion.kinematics import stroke_alternatives
-    from stack.motion.timing import PathDynamics, stroke_speed_limit
+    from stack.motion.timing import TimingCache, stroke_speed_limit
 
-    if not ik_options.replan_roll_deg:
-        return []
-    dyn = PathDynamics(model)
+    cache = cache if cache is not None else TimingCache()
     out = []
     for k, stroke in enumerate(solved.strokes):
         sol = solved.solutions[k]
-        sigma, limiting, _ = stroke_speed_limit(model, sol.q, stroke, timing_options, dyn)
+        sigma, limiting, _ = stroke_speed_limit(model, sol.q, stroke, timing_options, cache)
         if sigma >= 1.0:
             continue
         best, best_sigma = None, sigma
         for _label, alt in stroke_alternatives(model, stroke, sol, ik_options):
-            s2, _, _ = stroke_speed_limit(model, alt.q, stroke, timing_options, dyn)
+            s2, _, _ = stroke_speed_limit(model, alt.q, stroke, timing_options, cache)
             if s2 > best_sigma + 1e-3:
                 best, best_sigma = alt, s2
             if s2 >= 1.0:
@@ -636,18 +638,19 @@ def plot_joints(result: PlanResult, path: Path) -> None:
     from stack.io import save_figure_atomic
 
     timed, model = result.timed, result.robot
-    t = timed.time_s
+    k = max(1, len(timed.time_s) // 1500)  # ~3 points per pixel of an axis draw the same
+    t, q, qd = timed.time_s[::k], timed.q[::k], timed.qd[::k]
     n = len(model.joint_names)
     fig, axes = plt.subplots(n, 2, figsize=(12, 1.6 * n + 1), sharex=True)
     for j, name in enumerate(model.joint_names):
         ax = axes[j, 0]
-        ax.plot(t, np.degrees(timed.q[:, j]), lw=0.8)
+        ax.plot(t, np.degrees(q[:, j]), lw=0.8)
         for lim in (model.position_lower[j], model.position_upper[j]):
             if np.isfinite(lim):
                 ax.axhline(np.degrees(lim), color="tab:red", ls="--", lw=0.7)
         ax.set_ylabel(f"{name}\n(deg)", fontsize=8)
         ax = axes[j, 1]
-        ax.plot(t, np.degrees(timed.qd[:, j]), lw=0.8, color="tab:orange")
+        ax.plot(t, np.degrees(qd[:, j]), lw=0.8, color="tab:orange")
         v = np.degrees(model.velocity_limits[j])
         ax.axhline(v, color="tab:red", ls="--", lw=0.7)
         ax.axhline(-v, color="tab:red", ls="--", lw=0.7)
@@ -656,7 +659,8 @@ def plot_joints(result: PlanResult, path: Path) -> None:
     axes[0, 1].set_title("joint velocity (limits dashed)")
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("time (s)")
-    fig.tight_layout()
+    # fixed margins: tight_layout measures every tick label of the 12 axes (0.4 s)
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.96, bottom=0.05, hspace=0.3, wspace=0.2)
     save_figure_atomic(path, lambda tmp, fmt: fig.savefig(tmp, format=fmt, dpi=100))
     plt.close(fig)
 

@@ -246,6 +246,14 @@ class GunPoseIK:
         )
         self.newton_solves = 0
         self._w_inv = 1.0 / np.diag(self.W)
+        from pydrake.math import RotationMatrix
+        from pydrake.multibody.tree import JacobianWrtVariable
+
+        self._kq, self._zero3, self._rotation_cls = (
+            JacobianWrtVariable.kQDot,
+            np.zeros(3),
+            RotationMatrix,
+        )
 
     def _build(self, collision: bool, tight: bool):
         ik = self._ik_cls(self.plant, self.ctx)
@@ -307,7 +315,9 @@ class GunPoseIK:
         ang = float(math.acos(max(-1.0, min(1.0, float(a @ self._axis)))))
         return p_err, ang
 
-    def solve(self, seed: np.ndarray, trust: float | None, collision: bool = False) -> _Attempt:
+    def solve(
+        self, seed: np.ndarray, trust: float | None, collision: bool = False, guess=None
+    ) -> _Attempt:
         """Solve for the current target from ``seed``; ``trust`` = box half-width or None.
 
         The axis is first held within ``axis_target_deg``; only if that fails is the full
@@ -315,7 +325,7 @@ class GunPoseIK:
         constraint) first tries :meth:`newton`, SNOPT deciding whenever it does not converge
         inside the limits and the trust region."""
         if trust is not None and not collision and self.opt.newton_continuation:
-            attempt = self.newton(seed, trust)
+            attempt = self.newton(seed, trust, guess=guess)
             if attempt is not None:
                 return attempt
         attempt = self._solve(seed, trust, collision, tight=True)
@@ -356,50 +366,51 @@ class GunPoseIK:
         trust: float | None,
         rotation: np.ndarray | None = None,
         iterations: int = 8,
+        guess: np.ndarray | None = None,
     ) -> _Attempt | None:
         """Gauss-Newton from ``seed`` onto the exact target (TCP on the point, spray axis on
         the target axis), each step the least-norm one in the metric of the IK cost, so the
         free rotation about the spray axis moves as little as it can, as the SNOPT program's
         cost towards the seed asks. ``rotation``: also hold the whole TCP orientation (a roll
         chosen about the spray axis). Far cheaper than SNOPT for the small steps along a
-        stroke; None when it does not converge inside the joint limits and ``trust``."""
-        from pydrake.math import RotationMatrix
-        from pydrake.multibody.tree import JacobianWrtVariable
-
+        stroke; None when it does not converge inside the joint limits and ``trust``.
+        ``guess``: where to start (e.g. extrapolated along the stroke), the trust region and
+        the metric staying about ``seed``."""
         plant, ctx, w, tcp = self.plant, self.ctx, self.world, self.tcp
-        q = np.clip(np.asarray(seed, float), self.lower, self.upper)
-        ref = q.copy()
-        zero, kq = np.zeros(3), JacobianWrtVariable.kQDot
+        lower, upper, axis, w_inv = self.lower, self.upper, self.model.spray_axis, self._w_inv
+        ref = np.clip(np.asarray(seed, float), lower, upper)
+        q = ref if guess is None else np.clip(np.asarray(guess, float), lower, upper)
+        rows = self._across if rotation is None else np.eye(3)
+        damp = 1e-9 * np.eye(3 + rows.shape[1])
         for _ in range(iterations):
             plant.SetPositions(ctx, q)
             X = plant.CalcRelativeTransform(ctx, w, tcp)
             R = X.rotation().matrix()
             e_p = self._point - X.translation()
+            a = R @ axis
             if rotation is None:
-                e_w = _cross(R @ self.model.spray_axis, self._axis)
-                rows = self._across
+                e_w = _cross(a, self._axis)
             else:
-                aa = RotationMatrix(rotation @ R.T).ToAngleAxis()  # the rotation still to go
+                aa = self._rotation_cls(rotation @ R.T).ToAngleAxis()  # the rotation to go
                 e_w = aa.axis() * aa.angle()
-                rows = np.eye(3)
             if e_p @ e_p < 1e-14 and e_w @ e_w < 1e-12:
                 break
-            J = plant.CalcJacobianSpatialVelocity(ctx, kq, tcp, zero, w, w)
+            J = plant.CalcJacobianSpatialVelocity(ctx, self._kq, tcp, self._zero3, w, w)
             A = np.vstack([J[3:], rows.T @ J[:3]])
-            e = np.concatenate([e_p, rows.T @ e_w])
-            AW = A * self._w_inv
+            AW = A * w_inv
             try:
-                step = self._w_inv * (A.T @ np.linalg.solve(AW @ A.T + 1e-9 * np.eye(len(e)), e))
+                y = np.linalg.solve(AW @ A.T + damp, np.concatenate([e_p, rows.T @ e_w]))
             except np.linalg.LinAlgError:
                 return None
-            q = q + step
-            if np.any(q < self.lower) or np.any(q > self.upper):
+            q = q + w_inv * (A.T @ y)
+            if (q < lower).any() or (q > upper).any():
                 return None
         else:
             return None
-        if trust is not None and np.any(np.abs(q - ref) > trust):
+        if trust is not None and (np.abs(q - ref) > trust).any():
             return None
-        p_err, ang = self.errors(q)
+        p_err = math.sqrt(e_p @ e_p)
+        ang = math.acos(max(-1.0, min(1.0, float(a @ self._axis))))
         if p_err > 1e-5 or ang > max(1e-5, math.radians(self.opt.axis_target_deg)):
             return None
         self.newton_solves += 1
@@ -472,7 +483,10 @@ class _Solver:
             steps = abs(k - prev_k) if prev_k is not None else 1
             base = opt.trust_region_rad if continuing else opt.air_trust_region_rad
             seed, trust = prev_q, base * max(1, steps)
-        attempts = [ik.solve(seed, trust)]
+        guess = None
+        if continuing and steps == 1 and prev_k > 0 and self.in_stroke_step(prev_k, prev_k - 1):
+            guess = 2.0 * prev_q - self.q[prev_k - 1]  # the step before, once more
+        attempts = [ik.solve(seed, trust, guess=guess)]
         if not attempts[-1].ok and trust is not None:
             attempts.append(ik.solve(seed, None))
         if not attempts[-1].ok:

@@ -225,6 +225,7 @@ class TimedTrajectory:
     report: TimingReport = field(repr=False)
     valve_delays: ValveDelays = ValveDelays()  # what the valve events were advanced by
     torque_nm: np.ndarray | None = None  # (K, n) planned joint torque (rigid-body model)
+    tcp_axis: np.ndarray | None = None  # (K, 3) spray direction
 
     @property
     def duration_s(self) -> float:
@@ -637,7 +638,17 @@ class TimingCache:
 
     def __init__(self):
         self._paint: dict[bytes, tuple[_PaintData, float]] = {}
+        self._dynamics: dict[int, PathDynamics | None] = {}
         self.hits = 0
+
+    def dynamics(self, model: RobotModel, opt: TimingOptions) -> PathDynamics | None:
+        """The model's :class:`PathDynamics` (None without torque limits)."""
+        if not opt.torque_limits:
+            return None
+        if id(model) not in self._dynamics:
+            dyn = PathDynamics(model)
+            self._dynamics[id(model)] = dyn if dyn.active else None
+        return self._dynamics[id(model)]
 
     @staticmethod
     def _key(run: _StrokeRun, opt: TimingOptions, reverse: bool) -> bytes:
@@ -662,30 +673,22 @@ class TimingCache:
         return data
 
 
-def stroke_speed_limit(model: RobotModel, q: np.ndarray, stroke, options=None, dynamics=None):
+def stroke_speed_limit(
+    model: RobotModel, q: np.ndarray, stroke, options=None, cache: TimingCache | None = None
+) -> tuple[float, str, float]:
     """(sigma, limiting, arc position m) of one stroke solution ``q`` (poses in the stroke's
     order): the largest uniform fraction of its target speed the joints can hold over its
     painted part (1 if they hold it), what sets it and where (from the first paint edge).
-    ``dynamics``: a :class:`PathDynamics` to reuse."""
+    ``cache``: the plan's :class:`TimingCache`, so that timing reuses what is computed."""
     opt = options or TimingOptions()
-    dyn = None
-    if opt.torque_limits:
-        dyn = dynamics if dynamics is not None else PathDynamics(model)
-        dyn = dyn if dyn.active else None
+    cache = cache if cache is not None else TimingCache()
     pts, _ = model.tcp_points_axes(q)
     run = _make_run(0, np.arange(len(q)), pts, q, stroke.valve_on, stroke.speed_m_s)
     if run is None or not run.painted:
         return 1.0, "", 0.0
-    kt = opt.torque_margin
-    data = _paint_data(model, run, opt, dyn, (opt.limit_margin, opt.limit_margin, kt))
+    margins = (opt.limit_margin, opt.limit_margin, opt.torque_margin)
+    data = cache.paint(model, run, opt, cache.dynamics(model, opt), margins)
     return data.sigma, data.limiting, data.worst_s - float(run.ss[run.e0])
-
-
-def _dynamics(model: RobotModel, opt: TimingOptions) -> PathDynamics | None:
-    if not opt.torque_limits:
-        return None
-    dyn = PathDynamics(model)
-    return dyn if dyn.active else None
 
 
 def _make_run(stroke, poses, pts, q, on, v) -> _StrokeRun | None:
@@ -918,14 +921,17 @@ def _stroke_piece(run: _StrokeRun) -> _Piece:
     return p
 
 
-def _blended(prog: _Program, opt: TimingOptions, prev, nxt, kind: str) -> _Piece | None:
+def _blended(prog: _Program, opt: TimingOptions, prev, nxt, kind: str, every=False):
     """One transition from the paint edge of ``prev`` (a run, or None: program start) to
-    that of ``nxt``: one C1 spline, the air TCP cap, the edge speed held near each edge."""
+    that of ``nxt``: one C1 spline through the via points (``every``: through every lead and
+    air-move pose), the air TCP cap, the edge speed held near each edge."""
     a = prev.poses[prev.e1] if prev is not None else None
     b = nxt.poses[nxt.e0] if nxt is not None else None
     bc0 = (1, prev.path(np.array([prev.ss[prev.e1]]), 1)[0]) if prev is not None else None
     bc1 = (1, nxt.path(np.array([nxt.ss[nxt.e0]]), 1)[0]) if nxt is not None else None
-    poses = _via_points(prog, prog.between(a, b), prev, nxt)
+    poses = prog.between(a, b)
+    if not every:
+        poses = _via_points(prog, poses, prev, nxt)
     made = _knot_path(poses, prog.pts, prog.q, prog.sid, bc0, bc1)
     if made is None:
         return None
@@ -1040,9 +1046,10 @@ def _join(prog, gun, opt, prev, nxt, model, dyn) -> tuple[list[_Piece], bool]:
     (pieces, True) when a stroke had to be slowed (the layout is then made again)."""
     kind = _classify(gun, prev.stroke if prev else -1, nxt.stroke if nxt else -1)
     if opt.transitions is Transitions.BLENDED:
-        t = _blended(prog, opt, prev, nxt, kind)
-        if t is not None and _time_piece(t, model, dyn, opt):
-            return [t], False
+        for every in (False, True):  # through the via points, else along the whole air move
+            t = _blended(prog, opt, prev, nxt, kind, every)
+            if t is not None and _time_piece(t, model, dyn, opt):
+                return [t], False
     group = _rest_to_rest(prog, opt, prev, nxt, kind)
     for p in group:
         if _time_piece(p, model, dyn, opt):
@@ -1192,6 +1199,7 @@ class _Samples:
     target: np.ndarray  # stroke target speed on painted samples (unscaled), nan elsewhere
     commanded: np.ndarray  # commanded speed on painted samples, nan elsewhere
     tau: np.ndarray | None
+    axes: np.ndarray  # spray direction at the samples
 
 
 def _sample(
@@ -1257,11 +1265,30 @@ def _sample(
     QDD[end] = 0.0
     if TAU is not None and end.any():
         TAU[end] = dyn.gravity(Q[end][:1])[0]
-    P, PD = model.tcp_motion(Q, QD)
+    P, AX, PD = _tcp_states(model, Q, QD)
     return _Samples(
         times, Q, QD, QDD, S_ID, PAINT, which, float(total), P, np.linalg.norm(PD, axis=1),
-        VT, VC, TAU,
+        VT, VC, TAU, AX,
     )  # fmt: skip
+
+
+def _tcp_states(model: RobotModel, Q: np.ndarray, QD: np.ndarray):
+    """TCP positions, spray axes and linear velocities (each (K, 3)) in one Drake pass."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    plant, ctx = model.plant, model._ctx()
+    w, tcp, kq, zero, axis = (
+        plant.world_frame(), model.tcp_frame, JacobianWrtVariable.kQDot, np.zeros(3),
+        model.spray_axis,
+    )  # fmt: skip
+    P, AX, V = (np.empty((len(Q), 3)) for _ in range(3))
+    for i in range(len(Q)):
+        plant.SetPositions(ctx, Q[i])
+        X = plant.CalcRelativeTransform(ctx, w, tcp)
+        P[i] = X.translation()
+        AX[i] = X.rotation().matrix() @ axis
+        V[i] = plant.CalcJacobianTranslationalVelocity(ctx, kq, tcp, zero, w, w) @ QD[i]
+    return P, AX, V
 
 
 def _valve_schedule(pieces, times, delays: ValveDelays, warnings: list[str], opt):
@@ -1400,10 +1427,11 @@ def time_joint_path(
     opt = options or TimingOptions()
     t_start = time.perf_counter()
     keep, skipped = _kept_poses(gun, joint_path, opt)
-    dyn = _dynamics(model, opt)
+    cache = cache if cache is not None else TimingCache()
+    dyn = cache.dynamics(model, opt)
     _check_gravity(model, gun, joint_path.q[keep], np.nonzero(keep)[0], dyn, opt)
     prog = _Program(model, gun, joint_path, keep)
-    pieces = _layout(prog, gun, opt, cache if cache is not None else TimingCache(), dyn)
+    pieces = _layout(prog, gun, opt, cache, dyn)
     issues = _speed_issues(prog, gun, opt)
     delays = resolve_valve_delays(model.description.gun, opt)
     smp = _sample(pieces, model, opt, delays, dyn, prog.sid)
@@ -1439,6 +1467,7 @@ def time_joint_path(
         report=report,
         valve_delays=delays,
         torque_nm=smp.tau,
+        tcp_axis=smp.axes,
     )
 
 
