@@ -123,7 +123,8 @@ def test_trajectory_too_close_to_the_part_is_refused(tmp_path, plate_plan):
     """The timed trajectory is checked between the IK poses; too little clearance: no plan."""
     _, report = plate_plan
     c = report["swept_clearance"]
-    assert c["checked_configurations"] > report["samples"]
+    # queried only where the last clearance could have been used up (test_kinematics)
+    assert 0 < c["checked_configurations"] < report["samples"]
     cfg = tmp_path / "cell.yaml"
     text = PLATE_CELL.read_text()
     assert "\nplanner:\n" in text

@@ -370,3 +370,112 @@ def test_infeasible_paint_spec_is_loud(thin_film_plans):
     (line,) = stderr.strip().splitlines()[-1:]
     assert line.startswith("spraystack plan: error: film: only 0.0 % of 200 points within 2 ± 1")
     assert line.endswith(f"; --strict: nothing written to {out}")
+
+
+# ------------------------------------------------------------------ torque (issue 21.6)
+def _paint6_with_efforts(tmp_path, **efforts) -> Path:
+    """paint6 with other URDF effort limits (N m), as a robot.yaml in ``tmp_path``."""
+    urdf = (ROBOTS_DIR / "paint6" / "paint6.urdf").read_text()
+    for joint, effort in efforts.items():
+        urdf = re.sub(
+            rf'(<joint name="{joint}".*?effort=")[0-9.]+(")', rf"\g<1>{effort}\g<2>", urdf,
+            flags=re.S,
+        )  # fmt: skip
+    (tmp_path / "paint6.urdf").write_text(urdf)
+    (tmp_path / "robot.yaml").write_text((ROBOTS_DIR / "paint6" / "robot.yaml").read_text())
+    return tmp_path / "robot.yaml"
+
+
+def _drake_torques(model, tt) -> np.ndarray:
+    """Joint torques of a sampled trajectory from Drake's inverse dynamics (gravity included),
+    the accelerations by finite differences of the sampled velocities: a reference that
+    shares nothing with the planner's torque coefficients."""
+    from pydrake.multibody.tree import MultibodyForces
+
+    plant = model.plant
+    _, ctx = model.create_context()
+    forces = MultibodyForces(plant)
+    qdd = np.gradient(tt.qd, tt.control_period_s, axis=0)
+    out = np.empty_like(tt.q)
+    for k in range(len(tt.q)):
+        plant.SetPositions(ctx, tt.q[k])
+        plant.SetVelocities(ctx, tt.qd[k])
+        forces.SetZero()
+        plant.CalcForceElementsContribution(ctx, forces)  # gravity
+        out[k] = plant.CalcInverseDynamics(ctx, qdd[k], forces)
+    return out
+
+
+def test_torque_limits_hold_and_are_reported(paint6, planned, tmp_path):
+    """The planned torques (and Drake's own inverse dynamics of the samples) stay inside the
+    URDF efforts; with a weak shoulder the transitions slow down to keep it there."""
+    gp, jp, tt = planned
+    from stack.motion.plant import urdf_effort_limits
+
+    efforts = urdf_effort_limits(paint6.description.urdf_path)
+    limits = np.array([efforts[n] for n in paint6.joint_names])
+    ref = np.abs(_drake_torques(paint6, tt)).max(axis=0) / limits
+    peak = np.array(tt.report.peak_torque_fraction)
+    assert np.all(peak <= 1.0) and np.all(ref <= 1.0)
+    np.testing.assert_allclose(peak, ref, atol=0.03)
+    assert tt.torque_nm.shape == tt.q.shape
+    # a shoulder 40 % over its worst gravity load on this raster: torque now limits the
+    # transitions, which take longer, and still no joint goes past its effort
+    grav = np.max(tt.report.gravity_torque_fraction[1]) * limits[1]
+    weak = build_robot_model(_paint6_with_efforts(tmp_path, joint_2=f"{1.4 * grav:.1f}"))
+    jp_w = solve_gun_path(weak, gp, IKOptions(min_distance_m=None))
+    tw = time_joint_path(weak, gp, jp_w)
+    ref_w = np.abs(_drake_torques(weak, tw)).max(axis=0)[1] / (1.4 * grav)
+    assert tw.report.peak_torque_fraction[1] <= 1.0 and ref_w <= 1.02
+    assert tw.report.peak_torque_fraction[1] > 0.85  # the limit is what holds it back
+    assert tw.report.transitions["total_s"] > 1.05 * tt.report.transitions["total_s"]
+    off = time_joint_path(weak, gp, jp_w, TimingOptions(torque_limits=False))
+    assert off.report.peak_torque_fraction == ()
+
+
+def test_gravity_load_over_an_effort_limit_is_refused(planned, tmp_path):
+    gp, _, _ = planned
+    weak = build_robot_model(_paint6_with_efforts(tmp_path, joint_2="100"))
+    jp = solve_gun_path(weak, gp, IKOptions(min_distance_m=None))
+    with pytest.raises(PlanningError) as exc:
+        time_joint_path(weak, gp, jp)
+    msg = str(exc.value)
+    assert msg.startswith("joint_2: gravity alone needs ") and "at pose 0 (stroke 0, TCP at" in msg
+    assert "over its effort limit 100 N·m" in msg and "\n" not in msg
+
+
+def test_jerk_filter_bounds_the_jerk_at_a_small_cost(paint6, planned):
+    """The FIR filter on the transitions' path acceleration halves the jerk; it costs half a
+    window at each rest end and the edge speed held near each paint edge, no more."""
+    gp, jp, tt = planned
+    raw = time_joint_path(paint6, gp, jp, TimingOptions(jerk_time_s=0.0))
+    cost = tt.report.cycle_time_s - raw.report.cycle_time_s
+    window = TimingOptions().jerk_time_s
+    assert 0.0 <= cost < window * tt.report.transitions["count"]
+    assert max(tt.report.max_jerk_rad_s3) < 0.5 * max(raw.report.max_jerk_rad_s3)
+    assert tt.report.joint_limits_ok and tt.report.tool_speed_within_2pct_fraction == 1.0
+
+
+def test_a_reversed_stroke_reuses_its_timing_mirrored(paint6, planned):
+    """The painted part of a stroke is timed once per solution: flown backwards it is the
+    same motion mirrored in time (same duration, the same speeds at mirrored places)."""
+    from stack.ttoi.graph import Tour, Visit
+    from stack.ttoi.gunpath import gun_path
+
+    gp, jp, tt = planned
+    cache = timing.TimingCache()
+    a = time_joint_path(paint6, gp, jp, cache=cache)
+    hits = cache.hits
+    # the same strokes, every one flown the other way on the same joint solutions
+    visits = tuple(Visit(k, True) for k in range(len(gp.strokes)))
+    rev = gun_path(gp.strokes, Tour(visits, 0.0, 0.0), retract=0.03, step=0.01)
+    b_jp = solve_gun_path(paint6, rev, IKOptions(min_distance_m=None))
+    for k in range(len(gp.strokes)):
+        b_jp.q[rev.stroke_id == k] = jp.q[gp.stroke_id == k][::-1]
+    b = time_joint_path(paint6, rev, b_jp, cache=cache)
+    assert cache.hits == hits + 3
+    sa = [s for s in a.segments if s.kind == "stroke"]
+    sb = [s for s in b.segments if s.kind == "stroke"]
+    for x, y in zip(sa, sb, strict=True):
+        assert x.duration_s == pytest.approx(y.duration_s, abs=1e-9)
+    assert b.report.tool_speed_within_2pct_fraction == 1.0

@@ -280,6 +280,7 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
     from stack.jobs.place import early_reach_check
     from stack.motion.kinematics import swept_clearance
     from stack.motion.robot import build_robot_model, load_robot_description
+    from stack.motion.timing import time_joint_path
     from stack.motion.trajectory import from_timed
 
     clock = _Clock()
@@ -317,9 +318,19 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
 
     clearance = None
     if model.has_collision_environment:
-        with clock("swept_clearance"):
-            need = cfg.planner.swept_clearance_m
-            clearance = swept_clearance(model, timed.time_s, timed.q, required_m=need)
+        need = cfg.planner.swept_clearance_m
+        follow: set[int] = set()
+        while True:
+            with clock("swept_clearance"):
+                clearance = swept_clearance(model, timed.time_s, timed.q, required_m=need)
+            j = timed.join_at(clearance.time_s) if clearance.min_clearance_m < need else None
+            if j is None or j in follow:
+                break
+            follow.add(j)  # a blend cut a corner too close: fly that one along the air move
+            with clock("timing"):
+                timed = time_joint_path(
+                    model, path, joint_path, cfg.planner.timing, orders.cache, frozenset(follow)
+                )
         if clearance.min_clearance_m < need:
             a, b = clearance.pair
             raise PlanningError(
@@ -384,7 +395,7 @@ class _Orders:
     strokes: object  # kinematics.StrokeSolutions
     air_poses: dict[str, int]
     replanned: list[dict]
-    cache_hits: int
+    cache: object  # timing.TimingCache
 
     def ik_report(self) -> dict:
         r = self.strokes.report
@@ -392,7 +403,7 @@ class _Orders:
             "stroke_poses": int(r.poses),
             "stroke_pass_seconds": round(self.strokes.seconds, 3),
             "air_poses_per_order": dict(self.air_poses),
-            "stroke_timings_reused": int(self.cache_hits),
+            "stroke_timings_reused": int(self.cache.hits),
         }
 
 
@@ -465,7 +476,7 @@ def _plan_orders(cfg: Scenario, paths: PathsResult, model, clock, progress: bool
         with clock("timing"):
             t = time_joint_path(model, path, jp, timing_options, cache=cache)
         timed.append(_Order(label, rep_k, path, jp, t))
-    return _Orders(timed, len(candidates), solved, air, replanned, cache.hits)
+    return _Orders(timed, len(candidates), solved, air, replanned, cache)
 
 
 def replan_slow_strokes(model, solved, ik_options, timing_options, cache=None) -> list[dict]:

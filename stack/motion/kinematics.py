@@ -915,6 +915,11 @@ def solve_tour(
         for k in range(lo, hi):
             f = frac[k - left]
             s.solve_pose(k, (1.0 - f) * q0 + f * q1, None)
+            if s.status[k] != PoseStatus.OK and s.status[k - 1] == PoseStatus.OK:
+                s.solve_pose(k, s.q[k - 1], k - 1)  # the line crossed the part: follow on
+        for k in range(hi - 1, lo - 1, -1):  # and what is still unsolved from the far end
+            if s.status[k] != PoseStatus.OK and k + 1 < n and s.status[k + 1] == PoseStatus.OK:
+                s.solve_pose(k, s.q[k + 1], k + 1)
     return _joint_path(s, path, runs, repaired, s.ik.solver_calls - s.calls0, t0)
 
 

@@ -42,6 +42,7 @@ Units: metres, seconds, radians, newton-metres.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import time
@@ -226,6 +227,14 @@ class TimedTrajectory:
     valve_delays: ValveDelays = ValveDelays()  # what the valve events were advanced by
     torque_nm: np.ndarray | None = None  # (K, n) planned joint torque (rigid-body model)
     tcp_axis: np.ndarray | None = None  # (K, 3) spray direction
+    joins: tuple[tuple[float, float], ...] = ()  # (start, end) s of each join (time_joint_path)
+
+    def join_at(self, t: float) -> int | None:
+        """The join (stroke edge to stroke edge) under way at time t, if any."""
+        for i, (a, b) in enumerate(self.joins):
+            if a - 1e-9 <= t <= b + 1e-9:
+                return i
+        return None
 
     @property
     def duration_s(self) -> float:
@@ -233,55 +242,94 @@ class TimedTrajectory:
 
 
 # ---------------------------------------------------------------- paths and dynamics
-class _Path:
-    """A joint-space cubic spline over [s0, s1] of its knots (toppra's geometric path)."""
+@functools.cache
+def _path_classes():
+    """The geometric path classes (toppra's base class, imported on first use: it imports
+    matplotlib)."""
+    from scipy.interpolate import CubicSpline
+    from toppra.interpolator import AbstractGeometricPath
 
-    def __new__(cls, ss: np.ndarray, qs: np.ndarray, bc_type="not-a-knot"):
-        from scipy.interpolate import CubicSpline
-        from toppra.interpolator import AbstractGeometricPath
+    class Path(AbstractGeometricPath):
+        """A joint-space cubic spline over its knots, optionally bent near its ends so that
+        its second derivative there is a given one (``curvature``: {end: q''}) while its
+        value and slope stay: then it joins a stroke's spline with continuous acceleration."""
 
-        class Path(AbstractGeometricPath):
-            def __init__(self):
-                if len(ss) == 2 and bc_type == "not-a-knot":
-                    self.spline = CubicSpline(ss, qs, bc_type="natural")
-                else:
-                    self.spline = CubicSpline(ss, qs, bc_type=bc_type)
-                self.ss = np.asarray(ss, float)
-                self._dof = qs.shape[1]
+        def __init__(self, ss, qs, bc_type="not-a-knot", curvature=None):
+            if len(ss) == 2 and bc_type == "not-a-knot":
+                bc_type = "natural"
+            self.spline = CubicSpline(ss, qs, bc_type=bc_type)
+            self.ss = np.asarray(ss, float)
+            self._dof = qs.shape[1]
+            self.bends = []  # (origin, direction, reach, coefficient)
+            length = float(self.ss[-1] - self.ss[0])
+            for end, want in (curvature or {}).items():
+                s0, sign = (self.ss[0], 1.0) if end == 0 else (self.ss[-1], -1.0)
+                reach = min(0.3 * length, _BEND_M)
+                if reach > 0:
+                    c = 0.5 * (np.asarray(want, float) - self.spline(s0, 2))
+                    self.bends.append((s0, sign, reach, c))
 
-            def __call__(self, s, order=0):
-                return self.spline(s, order)
+        def __call__(self, s, order=0):
+            out = self.spline(s, order)
+            for s0, sign, reach, c in self.bends:
+                x = sign * (np.asarray(s, float) - s0)
+                out = out + np.multiply.outer(_bend(x, reach, order) * sign**order, c)
+            return out
 
-            @property
-            def dof(self):
-                return self._dof
+        @property
+        def dof(self):
+            return self._dof
 
-            @property
-            def path_interval(self):
-                return np.array([self.ss[0], self.ss[-1]])
+        @property
+        def path_interval(self):
+            return np.array([self.ss[0], self.ss[-1]])
 
-        return Path()
+    class Sub(AbstractGeometricPath):
+        """A path restricted to [a, b] of its parameter (toppra checks the grid's ends)."""
+
+        def __init__(self, path, a, b):
+            self.path, self.interval = path, np.array([a, b], float)
+
+        def __call__(self, s, order=0):
+            return self.path(s, order)
+
+        @property
+        def dof(self):
+            return self.path.dof
+
+        @property
+        def path_interval(self):
+            return self.interval
+
+    return Path, Sub
 
 
-class _SubPath:
-    """A path restricted to [a, b] of its parameter (toppra checks the grid's ends)."""
+#: how far along a transition its end is bent to meet the stroke's curvature (m of path)
+_BEND_M = 0.03
 
-    def __new__(cls, path, a: float, b: float):
-        from toppra.interpolator import AbstractGeometricPath
 
-        class Sub(AbstractGeometricPath):
-            def __call__(self, s, order=0):
-                return path(s, order)
+def _bend(x: np.ndarray, reach: float, order: int) -> np.ndarray:
+    """phi(x) = x^2 (1 - x/reach)^3 on [0, reach], 0 elsewhere, or its derivative: 0 and flat
+    at 0 with phi'' = 2 there, gone to the second derivative at ``reach``."""
+    x = np.asarray(x, float)
+    inside = (x >= 0) & (x <= reach)
+    u = np.clip(x / reach, 0.0, 1.0)
+    w = 1.0 - u
+    if order == 0:
+        v = x * x * w**3
+    elif order == 1:
+        v = 2 * x * w**3 - 3 * x * x * w**2 / reach
+    else:
+        v = 2 * w**3 - 12 * x * w**2 / reach + 6 * x * x * w / reach**2
+    return np.where(inside, v, 0.0)
 
-            @property
-            def dof(self):
-                return path.dof
 
-            @property
-            def path_interval(self):
-                return np.array([a, b])
+def _Path(ss, qs, bc_type="not-a-knot", curvature=None):
+    return _path_classes()[0](ss, qs, bc_type, curvature)
 
-        return Sub()
+
+def _SubPath(path, a, b):
+    return _path_classes()[1](path, a, b)
 
 
 class PathDynamics:
@@ -347,15 +395,18 @@ def _torque_constraint(coef, limits: np.ndarray):
     return Torque(None, np.column_stack([-finite, finite]), np.zeros(len(limits)))
 
 
-def _speed_cap(xmax: np.ndarray):
-    """toppra first-order constraint: x = sd^2 <= xmax at every gridpoint."""
+def _speed_cap(xmax: np.ndarray, xmin: np.ndarray | None = None):
+    """toppra first-order constraint: xmin <= x = sd^2 <= xmax at every gridpoint (the
+    xbound of the brief: a tool-speed bound as a bound on the squared path speed)."""
     from toppra.constraint import LinearConstraint
+
+    lo = np.zeros_like(xmax) if xmin is None else xmin
 
     class SpeedCap(LinearConstraint):
         def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
             if len(gridpoints) != len(xmax):
                 raise ValueError("speed cap built for another grid")
-            return None, None, None, None, None, None, np.column_stack([0 * xmax, xmax])
+            return None, None, None, None, None, None, np.column_stack([lo, xmax])
 
     return SpeedCap()
 
@@ -438,12 +489,14 @@ class _SampledLaw:
 
 
 def _jerk_filtered(law: _GridLaw, window: float, h: float, cruise0: bool, cruise1: bool):
-    """``law`` with its path acceleration averaged over ``window`` (a box FIR filter): the
-    jerk is then bounded by twice the largest acceleration over the window; velocity and
-    acceleration stay within the envelope of the unfiltered values nearby. A rest end gains
-    half a window; a cruise end (edge speed, no acceleration for half a window) keeps its
-    time and speed, so the piece still meets the stroke at the paint edge. None when a
-    cruise end does not hold its speed for half a window (then the piece is left as is)."""
+    """``law`` with its path acceleration averaged over ``window`` (a box FIR filter, as
+    jerk-limiting controllers do): the jerk is then bounded by twice the largest acceleration
+    over the window; speed and acceleration stay within the envelope of the unfiltered ones
+    nearby. A rest end gains half a window. A cruise end (a paint edge) keeps its time and
+    its speed exactly: beyond it the motion is taken to go on as it ends, what is left of a
+    mismatch is taken out linearly over the first / last window, and the distance is kept
+    by a smooth bump in the middle, so the piece meets the stroke where and as it should.
+    None if that would bend the profile by more than 5 % (then it is left as it is)."""
     m = max(2, int(round(window / h)))
     h = window / m
     half = window / 2
@@ -452,27 +505,45 @@ def _jerk_filtered(law: _GridLaw, window: float, h: float, cruise0: bool, cruise
     t0 = 0.0 if cruise0 else -half
     t1 = D if cruise1 else D + half
     n = int(math.ceil((t1 - t0) / h - 1e-9))
+    h = (t1 - t0) / n
     t = t0 + h * np.arange(n + 1)
+    # beyond a cruise end the motion goes on as it ends; beyond a rest end it stays at rest
+    u0 = float(law.us[0]) if cruise0 else 0.0
+    u1 = float(law.us[-1]) if cruise1 else 0.0
 
-    def s_ext(tt):  # position on the law extended by its end speeds
+    def s_ext(tt):
         s, _, _ = law.at(np.clip(tt, 0.0, D))
-        return s + np.where(tt < 0, sd0 * tt, 0.0) + np.where(tt > D, sd1 * (tt - D), 0.0)
+        a, b = np.minimum(tt, 0.0), np.maximum(tt - D, 0.0)
+        return s + sd0 * a + 0.5 * u0 * a * a + sd1 * b + 0.5 * u1 * b * b
 
     def sd_ext(tt):
         _, sd, _ = law.at(np.clip(tt, 0.0, D))
-        return np.where(tt < 0, sd0, np.where(tt > D, sd1, sd))
+        return np.where(tt < 0, sd0 + u0 * tt, np.where(tt > D, sd1 + u1 * (tt - D), sd))
 
     sd_f = (s_ext(t + half) - s_ext(t - half)) / window
     sdd_f = (sd_ext(t + half) - sd_ext(t - half)) / window
-    if cruise0 and abs(sd_f[0] - sd0) > 1e-3 * max(sd0, 1e-9):
-        return None
-    if cruise1 and abs(sd_f[-1] - sd1) > 1e-3 * max(sd1, 1e-9):
-        return None
-    # positions by integrating the exact speed and (piecewise linear) acceleration
+    top = max(float(np.max(law.sd)), 1e-9)
+    for cruise, i, want, sign in ((cruise0, 0, sd0, 1.0), (cruise1, -1, sd1, -1.0)):
+        if not cruise:
+            continue
+        d = want - sd_f[i]
+        if abs(d) > 0.05 * top:
+            return None
+        x = (t - t0) / window if sign > 0 else (t1 - t) / window
+        ramp = np.clip(1.0 - x, 0.0, 1.0)
+        sd_f = sd_f + d * ramp
+        sdd_f = sdd_f - sign * d / window * (x < 1.0)
+    # positions by integrating the speed and its (piecewise linear) acceleration
     ds = 0.5 * h * (sd_f[1:] + sd_f[:-1]) + h * h * (sdd_f[:-1] - sdd_f[1:]) / 12
     s_f = np.concatenate([[0.0], np.cumsum(ds)])
-    k = L / s_f[-1] if s_f[-1] > 0 else 1.0
-    return _SampledLaw(h, s_a + s_f * k, sd_f * k, sdd_f * k)
+    e, span = L - s_f[-1], t1 - t0  # the distance still owed, made up in the middle
+    x = (t - t0) / span
+    sd_f = sd_f + e * 30 * x * x * (1 - x) ** 2 / span
+    sdd_f = sdd_f + e * 60 * x * (1 - x) * (1 - 2 * x) / span**2
+    s_f = s_f + e * (10 * x**3 - 15 * x**4 + 6 * x**5)
+    if np.any(sd_f < -1e-9):
+        return None
+    return _SampledLaw(h, s_a + s_f, np.maximum(sd_f, 0.0), sdd_f)
 
 
 # ---------------------------------------------------------------- pieces
@@ -492,10 +563,12 @@ class _Piece:
     scale: float = 1.0
     ps: np.ndarray | None = None  # |dp/ds| at the gridpoints
     coef: tuple | None = None  # torque coefficients (a, b, c) at the gridpoints
+    hold: np.ndarray | None = None  # gridpoints where the edge speed is held (jerk filter)
     law: object = None
     t0: float = 0.0
     transition: str = ""
-    blended_from: int = -1  # a rest-to-rest piece standing in for a failed blend: its index
+    blended_from: int = -1  # >= 0: a rest-to-rest piece standing in for a failed blend
+    join: int = -1  # which join (stroke edge to stroke edge, 0: from the start) it is in
 
     @property
     def duration(self) -> float:
@@ -723,7 +796,7 @@ def _prepare(piece: _Piece, model, dyn) -> None:
         piece.coef = dyn.coefficients(q, qs, qss)
 
 
-def _instance(piece: _Piece, model, dyn, kv: float, ka: float, kt: float):
+def _instance(piece: _Piece, model, dyn, kv: float, ka: float, kt: float, hold=False):
     """toppra's TOPPRA on the piece: joint velocity, acceleration and torque limits (scaled
     by kv, ka, kt) and the TCP speed cap."""
     import toppra.algorithm as algo
@@ -739,7 +812,11 @@ def _instance(piece: _Piece, model, dyn, kv: float, ka: float, kt: float):
         cons.append(_torque_constraint(piece.coef, dyn.limits * kt))
     if piece.cap is not None and np.any(np.isfinite(piece.cap)):
         ps = np.maximum(piece.ps, 1e-9)
-        cons.append(_speed_cap(np.where(np.isfinite(piece.cap), (piece.cap / ps) ** 2, 1e12)))
+        xmax = np.where(np.isfinite(piece.cap), (piece.cap / ps) ** 2, 1e12)
+        xmin = None
+        if hold and piece.hold is not None:  # the edge speed held near the paint edges
+            xmin = np.where(piece.hold, xmax * (1 - 1e-6), 0.0)
+        cons.append(_speed_cap(xmax, xmin))
     return algo.TOPPRA(cons, piece.path, gridpoints=piece.grid, solver_wrapper="seidel")
 
 
@@ -792,9 +869,14 @@ def _time_piece(piece: _Piece, model, dyn, opt: TimingOptions) -> bool:
     kt = opt.torque_margin
     ok_vel = (opt.limit_margin + 1.0) / 2 + 0.005
     ok_tau = (opt.torque_margin + 1.0) / 2
+    hold = opt.jerk_time_s > 0 and piece.hold is not None
     for _ in range(5):
-        inst = _instance(piece, model, dyn, kv, ka, kt)
+        inst = _instance(piece, model, dyn, kv, ka, kt, hold)
         _, sd, _ = inst.compute_parameterization(piece.sd0, piece.sd1)
+        if (sd is None or np.any(~np.isfinite(sd))) and hold:
+            hold = False  # no room to hold the edge speed: time it without, unfiltered there
+            inst = _instance(piece, model, dyn, kv, ka, kt)
+            _, sd, _ = inst.compute_parameterization(piece.sd0, piece.sd1)
         if sd is None or np.any(~np.isfinite(sd)):
             return False
         sd = np.maximum(sd, 0.0)
@@ -830,19 +912,22 @@ def _max_end_speed(piece: _Piece, model, dyn, opt: TimingOptions) -> float:
 
 # ---------------------------------------------------------------- the program's pieces
 def _increments(poses: np.ndarray, pts_of: dict, q: np.ndarray, sid: np.ndarray) -> np.ndarray:
-    """Spline parameter steps between consecutive poses: the TCP arc length inside a stroke,
-    TCP and joint motion together on air moves."""
+    """Spline parameter steps between consecutive poses: the TCP chord (so that |dp/ds| stays
+    near 1, as on the strokes the transitions join), the joint motion where the TCP hardly
+    moves (the arm turning the gun on the spot)."""
     p = np.array([pts_of[int(i)] for i in poses])
     same = (sid[poses[1:]] == sid[poses[:-1]]) & (sid[poses[1:]] >= 0)
     d = np.linalg.norm(np.diff(p, axis=0), axis=1)
     dq = np.linalg.norm(np.diff(q[poses], axis=0), axis=1)
-    return np.where(same, d, np.hypot(d, _AIR_RAD_M * dq))
+    return np.where(same, d, np.maximum(d, _AIR_RAD_M * dq))
 
 
-def _knot_path(poses, pts_of: dict, q: np.ndarray, sid: np.ndarray, bc0=None, bc1=None):
+def _knot_path(poses, pts_of: dict, q, sid, bc0=None, bc1=None, model=None, curvature=None):
     """A spline through ``poses`` (program order) over :func:`_increments`; ``bc0`` /
-    ``bc1``: end tangents (the strokes' own at their paint edges). (path, knot parameters,
-    knot poses) or None if fewer than two distinct poses."""
+    ``bc1``: end tangents (the strokes' own at their paint edges); with ``model``, fitted
+    again over the TCP arc length of its spans (sparse via points: the chord is shorter than
+    the curve, and |dp/ds| would jump from 1 at a clamped end). (path, knot parameters, knot
+    poses) or None if fewer than two distinct poses."""
     poses = np.asarray(poses, int)
     idx = np.nonzero(np.concatenate([[True], _increments(poses, pts_of, q, sid) > 1e-9]))[0]
     idx[-1] = len(poses) - 1  # a repeated end pose stands for its twin
@@ -854,7 +939,16 @@ def _knot_path(poses, pts_of: dict, q: np.ndarray, sid: np.ndarray, bc0=None, bc
     if len(poses) < 4:
         ends = [("natural" if e == "not-a-knot" else e) for e in ends]
     bc = "not-a-knot" if ends == ["not-a-knot", "not-a-knot"] else tuple(ends)
-    return _Path(ss, q[poses], bc), ss, poses
+    path = _Path(ss, q[poses], bc, curvature)
+    if model is not None:  # once more over the TCP arc length of each span: |dp/ds| ~ 1
+        f = np.linspace(0.0, 1.0, 9)
+        inner = (ss[:-1, None] + f[None, :] * np.diff(ss)[:, None]).ravel()
+        tcp = model.tcp_points_axes(path(inner))[0].reshape(len(ss) - 1, len(f), 3)
+        arc = np.linalg.norm(np.diff(tcp, axis=1), axis=2).sum(axis=1)
+        d = np.maximum(arc, np.diff(ss))  # no shorter than the joint-motion floor
+        ss = np.concatenate([[0.0], np.cumsum(d)])
+        path = _Path(ss, q[poses], bc, curvature)
+    return path, ss, poses
 
 
 def _classify(gun: GunPath, a: int, b: int) -> str:
@@ -932,7 +1026,12 @@ def _blended(prog: _Program, opt: TimingOptions, prev, nxt, kind: str, every=Fal
     poses = prog.between(a, b)
     if not every:
         poses = _via_points(prog, poses, prev, nxt)
-    made = _knot_path(poses, prog.pts, prog.q, prog.sid, bc0, bc1)
+    bend = {}  # meet the strokes' curvature at the edges: no acceleration step there
+    if prev is not None:
+        bend[0] = prev.path(np.array([prev.ss[prev.e1]]), 2)[0]
+    if nxt is not None:
+        bend[1] = nxt.path(np.array([nxt.ss[nxt.e0]]), 2)[0]
+    made = _knot_path(poses, prog.pts, prog.q, prog.sid, bc0, bc1, prog.model, bend)
     if made is None:
         return None
     path, ss, kp = made
@@ -940,15 +1039,18 @@ def _blended(prog: _Program, opt: TimingOptions, prev, nxt, kind: str, every=Fal
     piece.transition = kind
     cap = np.full(len(piece.grid), opt.air_tcp_speed_m_s or math.inf)
     hold = 0.75 * opt.jerk_time_s  # half a filter window at the edge speed, with a margin
+    held = np.zeros(len(piece.grid), bool)
     if prev is not None:
         v0 = float(prev.v[prev.e1] * prev.scale)
-        cap[piece.grid <= hold * v0 + 1e-9] = v0
+        near = piece.grid <= hold * v0 + 1e-9
+        cap[near], held[near] = v0, True
         piece.sd0 = _edge_speed(prev, True)
     if nxt is not None:
         v1 = float(nxt.v[nxt.e0] * nxt.scale)
-        cap[piece.grid >= ss[-1] - hold * v1 - 1e-9] = v1
+        near = piece.grid >= ss[-1] - hold * v1 - 1e-9
+        cap[near], held[near] = v1, True
         piece.sd1 = _edge_speed(nxt, False)
-    piece.cap = cap
+    piece.cap, piece.hold = cap, held if held.any() else None
     return piece
 
 
@@ -1041,12 +1143,14 @@ def _lower(run: _StrokeRun, want: float, can: float, opt: TimingOptions, what: s
     run.limit = f"joint acceleration limits: {what} too short for the gun speed"
 
 
-def _join(prog, gun, opt, prev, nxt, model, dyn) -> tuple[list[_Piece], bool]:
-    """The pieces from ``prev``'s paint edge to ``nxt``'s, blended when asked and possible;
-    (pieces, True) when a stroke had to be slowed (the layout is then made again)."""
+def _join(prog, gun, opt, prev, nxt, model, dyn, follow=False) -> tuple[list[_Piece], bool]:
+    """The pieces from ``prev``'s paint edge to ``nxt``'s, blended when asked and possible
+    (``follow``: along every air-move pose, not just the via points); (pieces, True) when a
+    stroke had to be slowed (the layout is then made again)."""
     kind = _classify(gun, prev.stroke if prev else -1, nxt.stroke if nxt else -1)
-    if opt.transitions is Transitions.BLENDED:
-        for every in (False, True):  # through the via points, else along the whole air move
+    if opt.transitions == Transitions.BLENDED:
+        # through the via points, else along the whole air move
+        for every in (True,) if follow else (False, True):
             t = _blended(prog, opt, prev, nxt, kind, every)
             if t is not None and _time_piece(t, model, dyn, opt):
                 return [t], False
@@ -1064,14 +1168,15 @@ def _join(prog, gun, opt, prev, nxt, model, dyn) -> tuple[list[_Piece], bool]:
             f"TOPP-RA found no feasible timing for the air move at poses "
             f"{p.pose_start}-{p.pose_stop}"
         )
-    if opt.transitions is Transitions.BLENDED:
+    if opt.transitions == Transitions.BLENDED:
         for p in group:
             p.blended_from = 0  # a blend that failed, flown rest to rest
     return group, False
 
 
-def _layout(prog: _Program, gun: GunPath, opt: TimingOptions, cache, dyn) -> list[_Piece]:
-    """The program's pieces in order, every stroke's speed scale settled."""
+def _layout(prog: _Program, gun: GunPath, opt: TimingOptions, cache, dyn, follow=()):
+    """The program's pieces in order, every stroke's speed scale settled; the joins in
+    ``follow`` fly along their whole air move."""
     model = prog.model
     margins = (opt.limit_margin, opt.limit_margin, opt.torque_margin)
     for run in prog.painted:
@@ -1085,7 +1190,11 @@ def _layout(prog: _Program, gun: GunPath, opt: TimingOptions, cache, dyn) -> lis
         for i in range(len(bounds) - 1):
             if i > 0:
                 pieces.append(_stroke_piece(bounds[i]))
-            group, slowed = _join(prog, gun, opt, bounds[i], bounds[i + 1], model, dyn)
+            group, slowed = _join(
+                prog, gun, opt, bounds[i], bounds[i + 1], model, dyn, i in follow
+            )
+            for p in group:
+                p.join = i
             pieces.extend(group)
             again |= slowed
         if not again:
@@ -1294,7 +1403,7 @@ def _tcp_states(model: RobotModel, Q: np.ndarray, QD: np.ndarray):
 def _valve_schedule(pieces, times, delays: ValveDelays, warnings: list[str], opt):
     """Valve events advanced by the valve delays, and the valve command at every sample."""
     od, cd = delays.open_s, delays.close_s
-    rest = opt.transitions is Transitions.REST_TO_REST
+    rest = opt.transitions == Transitions.REST_TO_REST
     events: list[ValveEvent] = []
     moving_since = {}  # stroke -> when its first piece starts (rest to rest)
     for p in pieces:
@@ -1405,7 +1514,7 @@ def _transition_report(pieces, gun: GunPath, opt: TimingOptions, fallbacks: int,
     kinds[TransitionKind.HOME.value]["count"] += 1
     kinds[TransitionKind.HOME.value]["time_s"] += total - prev_end
     return {
-        "mode": opt.transitions.value,
+        "mode": Transitions(opt.transitions).value,
         "total_s": sum(k["time_s"] for k in kinds.values()),
         "count": sum(k["count"] for k in kinds.values()),
         "by_kind": kinds,
@@ -1420,10 +1529,13 @@ def time_joint_path(
     joint_path: JointPath,
     options: TimingOptions | None = None,
     cache: TimingCache | None = None,
+    follow: frozenset[int] = frozenset(),
 ) -> TimedTrajectory:
     """Timing of a solved joint path, sampled and verified at the control period: pieces
     (strokes at their speed, transitions by TOPP-RA) → sample → valve schedule → verify.
-    ``cache``: share the strokes' timing between calls (the tour orders of one plan)."""
+    ``cache``: share the strokes' timing between calls (the tour orders of one plan).
+    ``follow``: joins (see ``TimedTrajectory.joins``) blended along every air-move pose
+    instead of through the via points only (one that came too close to the part)."""
     opt = options or TimingOptions()
     t_start = time.perf_counter()
     keep, skipped = _kept_poses(gun, joint_path, opt)
@@ -1431,18 +1543,14 @@ def time_joint_path(
     dyn = cache.dynamics(model, opt)
     _check_gravity(model, gun, joint_path.q[keep], np.nonzero(keep)[0], dyn, opt)
     prog = _Program(model, gun, joint_path, keep)
-    pieces = _layout(prog, gun, opt, cache, dyn)
+    pieces = _layout(prog, gun, opt, cache, dyn, follow)
     issues = _speed_issues(prog, gun, opt)
     delays = resolve_valve_delays(model.description.gun, opt)
     smp = _sample(pieces, model, opt, delays, dyn, prog.sid)
     warnings: list[str] = []
     events, valve = _valve_schedule(pieces, smp.times, delays, warnings, opt)
+    # a transition flown rest to rest costs time, not quality: counted, not warned about
     fallbacks = sum(1 for p in pieces if p.blended_from >= 0 and p.kind is SegmentKind.AIR)
-    if fallbacks:
-        warnings.append(
-            f"{fallbacks} transition(s) could not be blended (no motion within the limits "
-            "between the strokes' edge speeds) and stop at the stroke ends instead"
-        )
     report, commanded = _verify(pieces, smp, model, opt, issues, warnings, skipped, dyn)
     report = dataclasses.replace(
         report,
@@ -1468,7 +1576,20 @@ def time_joint_path(
         valve_delays=delays,
         torque_nm=smp.tau,
         tcp_axis=smp.axes,
+        joins=_join_times(pieces),
     )
+
+
+def _join_times(pieces) -> tuple[tuple[float, float], ...]:
+    """(start, end) time of every join: from the program start / a paint edge to the next
+    paint edge / the program end."""
+    spans: dict[int, list[float]] = {}
+    for p in pieces:
+        if p.join >= 0 and not p.paint_spans:
+            span = spans.setdefault(p.join, [p.t0, p.t0 + p.duration])
+            span[0], span[1] = min(span[0], p.t0), max(span[1], p.t0 + p.duration)
+    n = 1 + max((p.join for p in pieces), default=-1)
+    return tuple(tuple(spans.get(i, (math.nan, math.nan))) for i in range(n))
 
 
 def _segment_infos(pieces) -> tuple[SegmentTiming, ...]:
