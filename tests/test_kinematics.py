@@ -205,3 +205,63 @@ def test_second_robot_solves_a_raster():
     pts, axes = m.tcp_points_axes(jp.q)
     assert np.linalg.norm(pts - gp.points, axis=1).max() < 4e-4
     assert np.min(np.sum(axes * gp.axes, axis=1)) > math.cos(math.radians(2.05))
+
+
+# ------------------------------------------------------------------ one IK pass (issue 22)
+def test_newton_continuation_lands_on_the_target_like_snopt(paint6, small_path):
+    """The Gauss-Newton steps put the TCP on the point and the spray axis on the target
+    axis (to 1e-5); the solutions stay within a hair of SNOPT's along the strokes."""
+    newton = solve_gun_path(paint6, small_path, IKOptions(min_distance_m=None))
+    snopt = solve_gun_path(
+        paint6, small_path, IKOptions(min_distance_m=None, newton_continuation=False)
+    )
+    assert newton.success.all() and snopt.success.all()
+    assert newton.report.solver_calls < 0.05 * snopt.report.solver_calls
+    stroke = np.asarray(small_path.stroke_id) >= 0
+    assert newton.position_error_m[stroke][1:].max() < 1e-5
+    assert np.degrees(newton.angle_error_rad[stroke][1:]).max() < 1e-3
+    assert np.abs(newton.q[stroke] - snopt.q[stroke]).max() < 0.02
+
+
+def test_strokes_are_solved_once_for_every_tour_order(paint6, small_path):
+    """solve_strokes solves each stroke once; solve_tour reuses the solutions (backwards for
+    a reversed stroke) and solves only the air moves of that order."""
+    from stack.motion.kinematics import solve_strokes, solve_tour
+    from stack.ttoi.graph import Tour, Visit
+    from stack.ttoi.gunpath import gun_path
+
+    strokes = small_path.strokes
+    opt = IKOptions(min_distance_m=None)
+    solved = solve_strokes(paint6, strokes, [(0, False), (1, True), (2, False)], opt)
+    assert solved.report.success_fraction == 1.0
+    ends = solved.end_configs()
+    assert ends.shape == (2 * len(strokes), 6)
+    for visits in ([(0, False), (1, True), (2, False)], [(2, True), (0, True), (1, False)]):
+        tour = Tour(tuple(Visit(k, r) for k, r in visits), 0.0, 0.0)
+        path = gun_path(strokes, tour, retract=0.03, step=0.01, home=paint6.fk(paint6.home)
+                        .translation())  # fmt: skip
+        jp = solve_tour(paint6, path, solved, opt, seed_q=paint6.home)
+        assert jp.success.all()
+        sid = np.asarray(path.stroke_id)
+        for k, rev in visits:
+            q = solved.solutions[k].q
+            np.testing.assert_array_equal(jp.q[sid == k], q[::-1] if rev else q)
+        air = sid < 0
+        assert 0 < jp.report.solver_calls <= 3 * air.sum()  # only the air moves are solved
+        # each air move leaves the last stroke pose and reaches the next without a jump
+        assert np.abs(np.diff(jp.q, axis=0)).max() < 0.2
+
+
+def test_a_stroke_can_be_solved_again_with_the_gun_rolled(paint6, small_path):
+    from stack.motion.kinematics import solve_strokes, stroke_alternatives
+
+    stroke = small_path.strokes[0]
+    opt = IKOptions(min_distance_m=None, replan_roll_deg=(-60.0, 60.0))
+    solved = solve_strokes(paint6, [stroke], [(0, False)], opt)
+    alternatives = dict(stroke_alternatives(paint6, stroke, solved.solutions[0], opt))
+    assert {"roll -60 deg", "roll +60 deg"} <= set(alternatives)
+    for alt in alternatives.values():
+        pts, axes = paint6.tcp_points_axes(alt.q)
+        assert np.abs(pts - stroke.points).max() < 1e-3
+        assert np.degrees(np.arccos(np.clip((axes * stroke.axes).sum(1), -1, 1))).max() < 1.0
+        assert np.abs(alt.q - solved.solutions[0].q).max() > 0.3  # another configuration

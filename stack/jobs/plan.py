@@ -307,14 +307,16 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
     ttoi_choice = {"cost": cfg.planner.ttoi.cost}
     for o in orders.timed:
         key = "distance" if o.label == "distance" else "time"
-        ttoi_choice[f"cycle_time_s_{key}_order"] = float(o.timed.report.cycle_time_s)
+        ttoi_choice[f"cycle_time_s_{key}_order"] = float(o.layout.cycle_time_s)
     if cfg.planner.ttoi.cost == "robot_time" and cfg.planner.ttoi.granularity == "stroke":
         if orders.candidates == 1:  # the robot-time order is the distance order
             ttoi_choice["cycle_time_s_time_order"] = ttoi_choice["cycle_time_s_distance_order"]
         ttoi_choice.setdefault("cycle_time_s_time_order", None)  # None: its IK failed
-    best = min(orders.timed, key=lambda o: (o.timed.report.cycle_time_s, o.label != "distance"))
+    best = min(orders.timed, key=lambda o: (o.layout.cycle_time_s, o.label != "distance"))
     ttoi_choice["order_used"] = best.label
-    timed, joint_path, path = best.timed, best.joint_path, best.path
+    joint_path, path = best.joint_path, best.path
+    with clock("timing"):  # only the order kept is sampled and verified
+        timed = best.layout.sample()
 
     clearance = None
     if model.has_collision_environment:
@@ -383,7 +385,7 @@ class _Order:
     tour: object  # as reported
     path: GunPath
     joint_path: object
-    timed: object
+    layout: object  # timing.TimingLayout
 
 
 @dataclass
@@ -417,7 +419,7 @@ def _plan_orders(cfg: Scenario, paths: PathsResult, model, clock, progress: bool
     moves' IK and its timing (the strokes' timing shared)."""
     from stack import ttoi
     from stack.motion.kinematics import solve_strokes, solve_tour
-    from stack.motion.timing import TimingCache, time_joint_path
+    from stack.motion.timing import TimingCache, lay_out_timing
 
     tc = cfg.planner.ttoi
     home_tcp = model.tcp_points_axes(model.home)[0][0] if tc.start_at_home else None
@@ -474,7 +476,7 @@ def _plan_orders(cfg: Scenario, paths: PathsResult, model, clock, progress: bool
                 raise PlanningError(unreached_message(jp, path, paths, model))
             continue  # the time order is only an alternative: keep the distance order
         with clock("timing"):
-            t = time_joint_path(model, path, jp, timing_options, cache=cache)
+            t = lay_out_timing(model, path, jp, timing_options, cache=cache)
         timed.append(_Order(label, rep_k, path, jp, t))
     return _Orders(timed, len(candidates), solved, air, replanned, cache)
 

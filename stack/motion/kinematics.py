@@ -36,6 +36,8 @@ from stack.surface.raster import GunPath
 
 #: distance down the spray axis of the aim point that keeps the axis on target
 AIM_POINT_M = 0.1
+#: largest joint step of one Gauss-Newton iteration (GunPoseIK.newton)
+_NEWTON_STEP_RAD = 0.2
 
 
 class PoseStatus(StrEnum):
@@ -364,15 +366,13 @@ class GunPoseIK:
         self,
         seed: np.ndarray,
         trust: float | None,
-        rotation: np.ndarray | None = None,
         iterations: int = 8,
         guess: np.ndarray | None = None,
     ) -> _Attempt | None:
         """Gauss-Newton from ``seed`` onto the exact target (TCP on the point, spray axis on
         the target axis), each step the least-norm one in the metric of the IK cost, so the
         free rotation about the spray axis moves as little as it can, as the SNOPT program's
-        cost towards the seed asks. ``rotation``: also hold the whole TCP orientation (a roll
-        chosen about the spray axis). Far cheaper than SNOPT for the small steps along a
+        cost towards the seed asks. Far cheaper than SNOPT for the small steps along a
         stroke; None when it does not converge inside the joint limits and ``trust``.
         ``guess``: where to start (e.g. extrapolated along the stroke), the trust region and
         the metric staying about ``seed``."""
@@ -380,19 +380,15 @@ class GunPoseIK:
         lower, upper, axis, w_inv = self.lower, self.upper, self.model.spray_axis, self._w_inv
         ref = np.clip(np.asarray(seed, float), lower, upper)
         q = ref if guess is None else np.clip(np.asarray(guess, float), lower, upper)
-        rows = self._across if rotation is None else np.eye(3)
-        damp = 1e-9 * np.eye(3 + rows.shape[1])
+        rows = self._across
+        damp = 1e-9 * np.eye(5)
         for _ in range(iterations):
             plant.SetPositions(ctx, q)
             X = plant.CalcRelativeTransform(ctx, w, tcp)
             R = X.rotation().matrix()
             e_p = self._point - X.translation()
             a = R @ axis
-            if rotation is None:
-                e_w = _cross(a, self._axis)
-            else:
-                aa = self._rotation_cls(rotation @ R.T).ToAngleAxis()  # the rotation to go
-                e_w = aa.axis() * aa.angle()
+            e_w = _cross(a, self._axis)
             if e_p @ e_p < 1e-14 and e_w @ e_w < 1e-12:
                 break
             J = plant.CalcJacobianSpatialVelocity(ctx, self._kq, tcp, self._zero3, w, w)
@@ -402,7 +398,11 @@ class GunPoseIK:
                 y = np.linalg.solve(AW @ A.T + damp, np.concatenate([e_p, rows.T @ e_w]))
             except np.linalg.LinAlgError:
                 return None
-            q = q + w_inv * (A.T @ y)
+            step = w_inv * (A.T @ y)
+            big = float(np.abs(step).max())
+            if big > _NEWTON_STEP_RAD:  # near a singular wrist: short steps, or it flings
+                step *= _NEWTON_STEP_RAD / big
+            q = q + step
             if (q < lower).any() or (q > upper).any():
                 return None
         else:
@@ -415,6 +415,45 @@ class GunPoseIK:
             return None
         self.newton_solves += 1
         return _Attempt(q, p_err, ang, "newton", True)
+
+    def solve_pose(self, seed: np.ndarray, rotation: np.ndarray, iterations: int = 60):
+        """The whole TCP pose (the current target point, orientation ``rotation`` in the cell
+        frame) by damped least squares (Levenberg-Marquardt: the damping grows while a step
+        makes the error worse, so a singular wrist does not fling the joints). None if it
+        does not converge inside the joint limits."""
+        plant, ctx, w, tcp = self.plant, self.ctx, self.world, self.tcp
+
+        def error(q):
+            plant.SetPositions(ctx, q)
+            X = plant.CalcRelativeTransform(ctx, w, tcp)
+            aa = self._rotation_cls(rotation @ X.rotation().matrix().T).ToAngleAxis()
+            return np.concatenate([self._point - X.translation(), aa.axis() * aa.angle()])
+
+        q = np.clip(np.asarray(seed, float), self.lower, self.upper)
+        e, lam = error(q), 1e-3
+        for _ in range(iterations):
+            if e @ e < 1e-14:
+                break
+            plant.SetPositions(ctx, q)
+            J = plant.CalcJacobianSpatialVelocity(ctx, self._kq, tcp, self._zero3, w, w)
+            A = np.vstack([J[3:], J[:3]])
+            AW = A * self._w_inv
+            step = self._w_inv * (A.T @ np.linalg.solve(AW @ A.T + lam * np.eye(6), e))
+            big = float(np.abs(step).max())
+            if big > _NEWTON_STEP_RAD:
+                step *= _NEWTON_STEP_RAD / big
+            trial = np.clip(q + step, self.lower, self.upper)
+            e_trial = error(trial)
+            if e_trial @ e_trial < e @ e:
+                q, e, lam = trial, e_trial, max(lam / 3, 1e-9)
+            else:
+                lam *= 5
+                if lam > 1e3:
+                    return None
+        else:
+            return None
+        p_err, ang = self.errors(q)
+        return _Attempt(q, p_err, ang, "pose", True)
 
     def clearance(self, q: np.ndarray) -> tuple[float, tuple[str, str] | None]:
         # the query's cost grows with its reach (about 5x from 0.1 to 0.3 m on the demo hood)
@@ -929,8 +968,6 @@ def stroke_alternatives(model: RobotModel, stroke, current: StrokeSolution, opti
     by each of ``options.replan_roll_deg`` and for the other wrist branch (joints 4 and 6
     turned half a turn, joint 5 mirrored, where that is the same TCP pose), each then
     followed along the stroke as usual. Only solutions with every pose solved."""
-    from pydrake.math import RotationMatrix
-
     ik = GunPoseIK.shared(model, options)
     q0 = current.q[0]
     ik.set_target(stroke.points[0], stroke.axes[0])
@@ -938,8 +975,8 @@ def stroke_alternatives(model: RobotModel, stroke, current: StrokeSolution, opti
     axis = np.asarray(stroke.axes[0], float) / np.linalg.norm(stroke.axes[0])
     seeds = []
     for deg in options.replan_roll_deg:
-        R = RotationMatrix(_axis_angle(axis, math.radians(deg))).matrix() @ R0
-        a = ik.newton(q0, None, rotation=R, iterations=30)
+        R = _axis_angle(axis, math.radians(deg)) @ R0
+        a = ik.solve_pose(q0, R)
         if a is not None:
             seeds.append((f"roll {deg:+g} deg", a.q))
     if model.num_joints == 6:

@@ -1190,9 +1190,7 @@ def _layout(prog: _Program, gun: GunPath, opt: TimingOptions, cache, dyn, follow
         for i in range(len(bounds) - 1):
             if i > 0:
                 pieces.append(_stroke_piece(bounds[i]))
-            group, slowed = _join(
-                prog, gun, opt, bounds[i], bounds[i + 1], model, dyn, i in follow
-            )
+            group, slowed = _join(prog, gun, opt, bounds[i], bounds[i + 1], model, dyn, i in follow)
             for p in group:
                 p.join = i
             pieces.extend(group)
@@ -1536,8 +1534,86 @@ def time_joint_path(
     ``cache``: share the strokes' timing between calls (the tour orders of one plan).
     ``follow``: joins (see ``TimedTrajectory.joins``) blended along every air-move pose
     instead of through the via points only (one that came too close to the part)."""
+    return lay_out_timing(model, gun, joint_path, options, cache, follow).sample()
+
+
+@dataclass
+class TimingLayout:
+    """A joint path cut into timed pieces, not yet sampled: its cycle time is known, so the
+    tour orders of a plan are compared on it and only the one kept is sampled."""
+
+    model: RobotModel
+    gun: GunPath
+    options: TimingOptions
+    pieces: list
+    program: object
+    dynamics: PathDynamics | None
+    skipped: tuple[int, ...]
+    issues: list[SpeedIssue]
+    delays: ValveDelays
+    started: float
+
+    @property
+    def cycle_time_s(self) -> float:
+        dwell = _start_dwell(self.pieces, self.delays.open_s, float(self.options.control_period_s))
+        return dwell + sum(p.duration for p in self.pieces)
+
+    def sample(self) -> TimedTrajectory:
+        """Sample at the control period, schedule the valve and verify."""
+        model, gun, opt, pieces, dyn = (
+            self.model,
+            self.gun,
+            self.options,
+            self.pieces,
+            self.dynamics,
+        )
+        smp = _sample(pieces, model, opt, self.delays, dyn, self.program.sid)
+        warnings: list[str] = []
+        events, valve = _valve_schedule(pieces, smp.times, self.delays, warnings, opt)
+        # a transition flown rest to rest costs time, not quality: counted, not warned about
+        fallbacks = sum(1 for p in pieces if p.blended_from >= 0 and p.kind is SegmentKind.AIR)
+        report, commanded = _verify(
+            pieces, smp, model, opt, self.issues, warnings, self.skipped, dyn
+        )
+        report = dataclasses.replace(
+            report,
+            seconds=time.perf_counter() - self.started,
+            transitions=_transition_report(pieces, gun, opt, fallbacks, smp.total),
+        )
+        return TimedTrajectory(
+            joint_names=model.joint_names,
+            control_period_s=float(opt.control_period_s),
+            time_s=smp.times,
+            q=smp.q,
+            qd=smp.qd,
+            qdd=smp.qdd,
+            valve_open=valve,
+            tcp_position_m=smp.tcp,
+            tcp_speed_m_s=smp.speed,
+            target_speed_m_s=commanded,
+            stroke_id=smp.stroke_id,
+            painted=smp.painted,
+            valve_events=tuple(events),
+            segments=_segment_infos(pieces),
+            report=report,
+            valve_delays=self.delays,
+            torque_nm=smp.tau,
+            tcp_axis=smp.axes,
+            joins=_join_times(pieces),
+        )
+
+
+def lay_out_timing(
+    model: RobotModel,
+    gun: GunPath,
+    joint_path: JointPath,
+    options: TimingOptions | None = None,
+    cache: TimingCache | None = None,
+    follow: frozenset[int] = frozenset(),
+) -> TimingLayout:
+    """The pieces of :func:`time_joint_path`, timed but not sampled."""
     opt = options or TimingOptions()
-    t_start = time.perf_counter()
+    started = time.perf_counter()
     keep, skipped = _kept_poses(gun, joint_path, opt)
     cache = cache if cache is not None else TimingCache()
     dyn = cache.dynamics(model, opt)
@@ -1546,38 +1622,7 @@ def time_joint_path(
     pieces = _layout(prog, gun, opt, cache, dyn, follow)
     issues = _speed_issues(prog, gun, opt)
     delays = resolve_valve_delays(model.description.gun, opt)
-    smp = _sample(pieces, model, opt, delays, dyn, prog.sid)
-    warnings: list[str] = []
-    events, valve = _valve_schedule(pieces, smp.times, delays, warnings, opt)
-    # a transition flown rest to rest costs time, not quality: counted, not warned about
-    fallbacks = sum(1 for p in pieces if p.blended_from >= 0 and p.kind is SegmentKind.AIR)
-    report, commanded = _verify(pieces, smp, model, opt, issues, warnings, skipped, dyn)
-    report = dataclasses.replace(
-        report,
-        seconds=time.perf_counter() - t_start,
-        transitions=_transition_report(pieces, gun, opt, fallbacks, smp.total),
-    )
-    return TimedTrajectory(
-        joint_names=model.joint_names,
-        control_period_s=float(opt.control_period_s),
-        time_s=smp.times,
-        q=smp.q,
-        qd=smp.qd,
-        qdd=smp.qdd,
-        valve_open=valve,
-        tcp_position_m=smp.tcp,
-        tcp_speed_m_s=smp.speed,
-        target_speed_m_s=commanded,
-        stroke_id=smp.stroke_id,
-        painted=smp.painted,
-        valve_events=tuple(events),
-        segments=_segment_infos(pieces),
-        report=report,
-        valve_delays=delays,
-        torque_nm=smp.tau,
-        tcp_axis=smp.axes,
-        joins=_join_times(pieces),
-    )
+    return TimingLayout(model, gun, opt, pieces, prog, dyn, skipped, issues, delays, started)
 
 
 def _join_times(pieces) -> tuple[tuple[float, float], ...]:
