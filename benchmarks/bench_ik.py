@@ -6,7 +6,8 @@
 The program: a 1.4 m x 1.1 m crowned panel (3 m crown radius) at 100 mm standoff, strokes
 along the 1.4 m side with 10 mm pose step and 70 mm spacing, 60 mm lead-in/out and 5-pose
 air moves; the panel mesh is the collision workpiece (convex tiles). Targets: >= 800 poses/s
-and >= 99 % solved.
+and >= 99 % solved. ``--snopt``: every pose by SNOPT (no Gauss-Newton continuation), as
+before issue 22.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ def main() -> int:
         default=(1.1, 1.4),
         help="panel size (stroke step direction, stroke direction), m",
     )
+    ap.add_argument("--snopt", action="store_true", help="no Gauss-Newton continuation")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -60,14 +62,17 @@ def main() -> int:
     build_s = time.perf_counter() - t0
     path = synthetic_raster_path(center=args.center, size=args.size)
     opt = IKOptions(
-        min_distance_m=None if args.no_collision else 0.02, collision_check_stride=args.stride
+        min_distance_m=None if args.no_collision else 0.02,
+        collision_check_stride=args.stride,
+        newton_continuation=not args.snopt,
     )
-    runs = []
+    runs, cpu = [], []
     jp = None
     for _ in range(args.repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         jp = solve_gun_path(model, path, opt)
         runs.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     best = min(runs)
     n = len(path.points)
     out = {
@@ -79,6 +84,8 @@ def main() -> int:
         "collision_check_stride": args.stride,
         "model_build_s": round(build_s, 3),
         "solve_s": [round(r, 3) for r in runs],
+        "solve_cpu_s": [round(r, 3) for r in cpu],
+        "snopt_calls": jp.report.solver_calls,
         "poses_per_s": round(n / best, 1),
         "poses_per_s_median": round(n / sorted(runs)[len(runs) // 2], 1),
         "success_fraction": jp.report.success_fraction,

@@ -1,6 +1,6 @@
 """TOPP-RA timing + 4 ms verification of the hood-sized raster (see bench_ik.py).
 
-.venv/bin/python benchmarks/bench_timing.py [--robot paint6] [--json]
+.venv/bin/python benchmarks/bench_timing.py [--robot paint6] [--transitions rest_to_rest] [--json]
 """
 
 from __future__ import annotations
@@ -27,13 +27,17 @@ def main() -> int:
     ap.add_argument("--robot", default="paint6")
     ap.add_argument("--speed", type=float, default=0.2563, help="stroke speed m/s")
     ap.add_argument("--out", default=None, help="also write the trajectory artefact here")
+    ap.add_argument("--transitions", default="blended", choices=("blended", "rest_to_rest"))
+    ap.add_argument("--jerk-time", type=float, default=None, help="jerk_time_s (s)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     model = build_robot_model(builtin_robot_yaml(args.robot))
     path = synthetic_raster_path(speed_m_s=args.speed)
     jp = solve_gun_path(model, path, IKOptions(min_distance_m=None))
     t = time.perf_counter()
-    timed = time_joint_path(model, path, jp, TimingOptions(allow_failed_poses=True))
+    extra = {} if args.jerk_time is None else {"jerk_time_s": args.jerk_time}
+    opt = TimingOptions(allow_failed_poses=True, transitions=args.transitions, **extra)
+    timed = time_joint_path(model, path, jp, opt)
     timing_s = time.perf_counter() - t
     write_s = None
     if args.out:
@@ -56,6 +60,9 @@ def main() -> int:
         "joint_limits_ok": r.joint_limits_ok,
         "max_velocity_ratio": [round(x, 3) for x in r.max_velocity_ratio],
         "max_acceleration_ratio": [round(x, 3) for x in r.max_acceleration_ratio],
+        "peak_torque_fraction": [round(x, 3) for x in r.peak_torque_fraction],
+        "max_jerk_rad_s3": [round(x) for x in r.max_jerk_rad_s3],
+        "transitions": {k: r.transitions[k] for k in ("mode", "total_s", "count")},
         "speed_issues": [i.message() for i in r.speed_issues],
         "warnings": list(r.warnings),
     }
