@@ -15,3 +15,8 @@ class MeshError(SprayStackError):
 
 class PlanningError(SprayStackError):
     """A stage cannot produce a valid result for valid inputs (e.g. unreachable pose)."""
+
+
+class Note(UserWarning):
+    """Something the user should know about their input that changes no result they asked
+    for (a guessed unit, a mended URDF): the CLI prints each once as a ``note:`` line."""

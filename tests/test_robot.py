@@ -350,3 +350,152 @@ def test_a_drivers_folder_in_the_working_directory_shadows_no_driver(tmp_path):
     # the real driver's options: the unknown key named, with the keys it takes
     assert "hardware.arm: unknown key 'no_such_key' (known: boot_timeout_s, bus," in last, last
     assert "cannot be loaded" not in last and "user folder" not in res.stderr
+
+
+# -- ROS transmissions with their typical mistakes (issue 21.4) ---------------------------
+def _xarm_actuators(folder: Path, transmissions: str):
+    """The xArm6-like arm with ``transmissions``: the notes its loading raised, the planner's
+    model, and the simulated cell's actuator names."""
+    import warnings
+
+    from robots_in_code import xarm6_like
+
+    from stack.motion.urdf import UrdfNote
+    from stack.sim.cell import SimCell
+    from stack.sim.options import DrakeSimOptions
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        d = load_robot_description(xarm6_like(folder, transmissions))
+    notes = [str(w.message) for w in caught if issubclass(w.category, UrdfNote)]
+    model = build_robot_model(d)
+    plant = SimCell(d, options=DrakeSimOptions(meshcat=False)).plant
+    names = [plant.get_joint_actuator(i).name() for i in plant.GetJointActuatorIndices()]
+    return notes, model, sorted(names), d
+
+
+def test_the_public_xarm6_transmission_typo_is_renamed_in_the_copy(tmp_path, cache):
+    """The public xArm6 URDF's tran4 names motor3 (tran3's actuator): Drake refuses that
+    file; the copy the planner reads renames it, the user's file stays as it is."""
+    from robots_in_code import XARM6_TRANSMISSIONS
+
+    assert '<transmission name="tran4">' in XARM6_TRANSMISSIONS
+    assert XARM6_TRANSMISSIONS.count('<actuator name="motor3">') == 2
+    notes, model, actuators, d = _xarm_actuators(tmp_path, XARM6_TRANSMISSIONS)
+    assert notes == [
+        "xarm6.urdf: transmission 'tran4' names actuator 'motor3', as 'tran3' does: renamed "
+        "'joint4_motor'"
+    ]
+    assert any("tran4" in c for c in d.urdf_changes)
+    assert actuators == ["joint4_motor", "motor1", "motor2", "motor3", "motor5", "motor6"]
+    assert model.joint_names == tuple(f"joint{i}" for i in range(1, 7))
+    assert d.urdf_path.read_text().count('<actuator name="motor3">') == 2  # not edited
+    # Drake's warnings about the mechanical reductions: one short line for all of them
+    from stack.motion.plant import parser_summary
+
+    assert len(model.parser_warnings) == 6
+    line = parser_summary(model.parser_warnings, "out/drake_parser.log")
+    assert "\n" not in line and len(line) < 260, line
+    assert line.startswith("Drake's URDF parser gave 6 warnings (first: xarm6.urdf:")
+    assert str(cache) not in line  # the user's file is named, not the prepared copy
+
+
+@pytest.mark.parametrize(
+    "fault, note, actuators",
+    [
+        (
+            {5: ("joint5", None)},
+            "transmission 'tran5' has no actuator: dropped (the planner needs none)",
+            ["joint5_motor", "motor1", "motor2", "motor3", "motor4", "motor6"],
+        ),
+        (
+            {6: ("joint7", "motor6")},
+            "transmission 'tran6' drives joint 'joint7', which the URDF does not have: dropped "
+            "(the planner needs none)",
+            ["joint6_motor", "motor1", "motor2", "motor3", "motor4", "motor5"],
+        ),
+        (
+            {6: (None, "motor6")},
+            "transmission 'tran6' names no joint: dropped (the planner needs none)",
+            ["joint6_motor", "motor1", "motor2", "motor3", "motor4", "motor5"],
+        ),
+        (
+            {6: ("joint5", "motor6")},
+            "transmission 'tran6' drives joint 'joint5' again ('tran5' does): dropped (the "
+            "planner needs none)",
+            ["joint6_motor", "motor1", "motor2", "motor3", "motor4", "motor5"],
+        ),
+        (
+            {2: ("joint2", "")},
+            "transmission 'tran2' names no actuator: renamed 'joint2_motor'",
+            ["joint2_motor", "motor1", "motor3", "motor4", "motor5", "motor6"],
+        ),
+        (
+            {3: ("joint3", "motor3", "no type")},
+            "transmission 'tran3' has no <type>: dropped (the planner needs none)",
+            ["joint3_motor", "motor1", "motor2", "motor4", "motor5", "motor6"],
+        ),
+        (  # Drake reads no hardware interface: nothing to mend, nothing said
+            {k: (f"joint{k}", f"motor{k}", "no interface") for k in range(1, 7)},
+            None,
+            [f"motor{k}" for k in range(1, 7)],
+        ),
+    ],
+    ids=["no-actuator", "unknown-joint", "no-joint", "joint-twice", "unnamed-actuator",
+         "no-type", "no-hardware-interface"],  # fmt: skip
+)
+def test_transmission_mistakes_never_stop_a_plan(tmp_path, cache, fault, note, actuators):
+    from robots_in_code import transmission
+
+    blocks = []
+    for k in range(1, 7):
+        joint, act, *how = fault.get(k, (f"joint{k}", f"motor{k}"))
+        text = transmission(f"tran{k}", joint, act, interface="no interface" not in how)
+        if "no type" in how:
+            text = text.replace("<type>transmission_interface/SimpleTransmission</type>", "")
+        blocks.append(text)
+    notes, model, names, _ = _xarm_actuators(tmp_path, "".join(blocks))
+    assert notes == ([f"xarm6.urdf: {note}"] if note else [])
+    assert names == actuators  # one per joint: the sim drives a dropped one itself
+    assert model.num_joints == 6
+
+
+def test_an_iiwa_like_arm_takes_its_gun_from_robot_yaml(tmp_path, cache):
+    from robots_in_code import iiwa7_like
+
+    d = load_robot_description(iiwa7_like(tmp_path))
+    assert d.urdf_changes == ("gun 'gun' mounted on 'lbr_iiwa_link_7'",)
+    m = build_robot_model(d, workpiece=synthetic_panel_mesh())
+    assert m.num_joints == 7 and m.parser_warnings == ()
+    gun = m.plant.GetBodyByName("gun")
+    assert len(m.plant.GetCollisionGeometriesForBody(gun)) == 1
+    flange = m.plant.GetFrameByName("lbr_iiwa_link_7")
+    ctx = m._ctx()
+    m.plant.SetPositions(ctx, m.home)
+    tcp = m.fk(m.home).translation()
+    assert np.linalg.norm(tcp - flange.CalcPoseInWorld(ctx).translation()) == pytest.approx(
+        math.hypot(0.15 * math.sin(math.radians(30)), 0.045 + 0.15 * math.cos(math.radians(30)))
+    )
+
+
+def test_parser_warnings_are_one_short_line_each():
+    """Drake's inertia warning spans 8 lines (the matrix printed): told in one."""
+    from stack.motion.plant import parser_summary, warning_line
+
+    inertia = (
+        "/home/u/.cache/spray-stack/urdf/0a1b/arm.urdf:41: warning: While parsing inertia "
+        "matrix: MakeFromMomentsAndProductsOfInertia(): The rotational inertia\n"
+        "[0.001      0      0]\n[    0  0.001      0]\n[    0      0   0.01]\n"
+        "did not pass the test CouldBePhysicallyValid().\n"
+        "The associated principal moments of inertia:\n0.001  0.001  0.01\n"
+        "do not satisfy the triangle inequality."
+    )
+    assert warning_line(inertia) == (
+        "arm.urdf:41: a link's inertia is not physical (principal moments 0.001 0.001 0.01 do "
+        "not satisfy the triangle inequality)"
+    )
+    friction = "/x/arm.urdf:12: warning: Ignoring friction on joint 'j1'"
+    line = parser_summary([inertia, friction, friction], "out/drake_parser.log")
+    assert "\n" not in line
+    assert line.startswith("Drake's URDF parser gave 3 warnings of 2 kinds (first: arm.urdf:41:")
+    assert line.endswith("; all in out/drake_parser.log")

@@ -8,11 +8,13 @@ stays fast and a broken optional stage cannot take the others down.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import importlib.util
 import sys
+import warnings
 
-from stack.errors import SprayStackError
+from stack.errors import Note, SprayStackError
 
 #: subcommand name -> (module path, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -59,12 +61,33 @@ def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, object | Non
     return parser, chosen
 
 
+@contextlib.contextmanager
+def notes_printed(command: str):
+    """Each :class:`stack.errors.Note` a stage raises, once, as ``spraystack CMD: note: ...``
+    on stderr; other warnings as Python shows them."""
+    seen: set[str] = set()
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", Note)
+        shown = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if not issubclass(category, Note):
+                return shown(message, category, filename, lineno, file, line)
+            if str(message) not in seen:
+                seen.add(str(message))
+                print(f"spraystack {command}: note: {message}", file=sys.stderr)
+
+        warnings.showwarning = show
+        yield
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, module = build_parser(argv)
     args = parser.parse_args(argv)
     try:
-        return int(module.run(args) or 0)
+        with notes_printed(args.command):
+            return int(module.run(args) or 0)
     except SprayStackError as exc:
         print(f"spraystack {args.command}: error: {exc}", file=sys.stderr)
         return 2

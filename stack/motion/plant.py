@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -70,6 +71,8 @@ def add_robot(plant, desc, X_WB, actuate: bool = False, effort_scale: float = 1.
             (model,) = Parser(plant).AddModels(str(desc.model_urdf_path))
     except Exception as exc:  # Drake raises RuntimeError with a multi-line message
         raise ConfigError(f"{desc.urdf_path}: cannot parse URDF: {_first_line(exc)}") from None
+    # the user's file, not the prepared copy, is what the warnings are about
+    records = [r.replace(str(desc.model_urdf_path), str(desc.urdf_path)) for r in records]
     for frame_name in (desc.base_link, desc.tcp_frame):
         if not plant.HasFrameNamed(frame_name, model):
             where = f"{desc.yaml_path}: frame '{frame_name}'"
@@ -85,16 +88,46 @@ def add_robot(plant, desc, X_WB, actuate: bool = False, effort_scale: float = 1.
             f"{_first_line(exc)}"
         ) from None
     if actuate:
-        efforts = urdf_effort_limits(desc.urdf_path)
-        driven = {
-            plant.get_joint_actuator(a).joint().index() for a in plant.GetJointActuatorIndices()
-        }
-        for j in plant.GetJointIndices(model):
-            joint = plant.get_joint(j)
-            if joint.num_velocities() == 1 and joint.index() not in driven:
-                limit = efforts.get(joint.name(), math.inf) * effort_scale
-                plant.AddJointActuator(f"{joint.name()}_motor", joint, limit)
+        actuate_every_joint(plant, model, plant.GetBodyByName(desc.base_link, model), desc,
+                            effort_scale)  # fmt: skip
     return RobotInPlant(model, tuple(records))
+
+
+def actuate_every_joint(plant, model, base, desc, effort_scale: float = 1.0) -> None:
+    """One actuator per 1-DOF joint of ``model`` (before ``Finalize``), in the order of the
+    joints along the arm from ``base`` — a serial arm's velocity order, which the simulated
+    cell's controller feeds — whatever order the URDF's transmissions come in: Drake's from a
+    ``<transmission>`` (its name, effort limit, rotor inertia and gear ratio kept), else
+    ``<joint>_motor`` with the URDF's effort limit times ``effort_scale``."""
+    declared = {}
+    for a in list(plant.GetJointActuatorIndices()):  # (per instance only once finalized)
+        act = plant.get_joint_actuator(a)
+        if act.model_instance() != model:
+            continue
+        declared[int(act.joint().index())] = (
+            act.name(), act.effort_limit(), act.default_rotor_inertia(), act.default_gear_ratio()
+        )  # fmt: skip
+        plant.RemoveJointActuator(act)
+    joints = [plant.get_joint(j) for j in plant.GetJointIndices(model)]
+    parent_of = {int(j.child_body().index()): int(j.parent_body().index()) for j in joints}
+
+    def depth(joint) -> int:
+        body, d = int(joint.child_body().index()), 0
+        while body != int(base.index()) and body in parent_of and d <= len(joints):
+            body, d = parent_of[body], d + 1
+        return d
+
+    efforts = urdf_effort_limits(desc.urdf_path)
+    movable = [j for j in joints if j.num_velocities() == 1]
+    for joint in sorted(movable, key=lambda j: (depth(j), int(j.index()))):
+        if int(joint.index()) in declared:
+            name, limit, rotor, gear = declared[int(joint.index())]
+            act = plant.AddJointActuator(name, joint, limit)
+            act.set_default_rotor_inertia(rotor)
+            act.set_default_gear_ratio(gear)
+        else:
+            limit = efforts.get(joint.name(), math.inf) * effort_scale
+            plant.AddJointActuator(f"{joint.name()}_motor", joint, limit)
 
 
 def urdf_effort_limits(urdf_path: Path) -> dict[str, float]:
@@ -288,13 +321,35 @@ def filter_self_collision(plant, scene_graph, model, desc, allowed: bool = True)
             cfm.Apply(CollisionFilterDeclaration().AllowBetween(GeometrySet(ga), GeometrySet(gb)))
 
 
+_NUMBERS = r"[-+]?[0-9][0-9.eE+-]*(?:\s+[-+]?[0-9][0-9.eE+-]*)*"
+_INERTIA = re.compile(rf"principal moments of inertia:\s*(?P<m>{_NUMBERS})\s+(?P<why>[^.]+)")
+
+
+def warning_line(warning: str, limit: int = 140) -> str:
+    """One of Drake's parser warnings as one short line: the file by its name, whitespace
+    (a printed inertia matrix) folded, an inertia complaint as its principal moments."""
+    text = re.sub(r"\S*/([^/\s:]+):(\d+): warning: ", r"\1:\2: ", warning.strip())
+    text = " ".join(text.split())
+    m = _INERTIA.search(text) if "CouldBePhysicallyValid" in text else None
+    if m:
+        where = text.split(": ", 1)[0] if re.match(r"[^ ]+:\d+: ", text) else ""
+        head = f"{where}: " if where else ""
+        text = f"{head}a link's inertia is not physical (principal moments {m['m']} {m['why']})"
+    return text if len(text) <= limit else text[: limit - 1].rstrip() + "…"
+
+
 def parser_summary(warnings: Sequence[str], log: Path | str | None = None) -> str | None:
-    """One line for Drake's parser warnings (None if there were none)."""
+    """One line for all of Drake's parser warnings (None if there were none): how many, how
+    many kinds, the first in one short line, and where they all are."""
     if not warnings:
         return None
-    first = warnings[0].split(": warning: ", 1)[-1]
+    lines = [warning_line(w) for w in warnings]
+    kinds = len({re.sub(r"^[^ ]+:\d+: ", "", ln) for ln in lines})
+    count = f"{len(warnings)} warning" + ("s" if len(warnings) > 1 else "")
+    if kinds > 1:
+        count += f" of {kinds} kinds"
     where = f"; all in {log}" if log else ""
-    return f"Drake's URDF parser gave {len(warnings)} warnings (first: {first}){where}"
+    return f"Drake's URDF parser gave {count} (first: {lines[0]}){where}"
 
 
 def write_parser_log(out: Path, warnings: Sequence[str]) -> Path | None:

@@ -15,8 +15,18 @@ and no gun. :func:`prepare_urdf` writes a copy into the cache (``$SPRAYSTACK_CAC
 * the gun of robot.yaml's ``tool`` section is added as a link on the flange, with its
   collision geometry, and the TCP frame as a fixed child of the gun.
 
-A URDF that needs none of this is used as it is. ``<transmission>`` elements stay: Drake makes
-actuators of them, and the sim uses those (see :mod:`stack.motion.plant`).
+* ``<transmission>`` blocks Drake would refuse are mended: the planner needs no actuators,
+  so a ROS package's transmission mistakes never stop a plan. One that names no joint, a
+  joint the URDF lacks or a fixed one, a joint an earlier transmission drives already, no
+  actuator or no type is dropped (the simulated cell drives that joint itself); an actuator
+  name that is empty or already taken (the public xArm6 URDF's ``tran4`` names ``motor3``) is
+  renamed ``<joint>_motor``. A missing ``hardwareInterface`` is left as it is (Drake reads
+  none).
+
+A URDF that needs none of this is used as it is. Each change is one phrase of
+:attr:`PreparedUrdf.changes` and one :class:`UrdfNote` warning (the CLI prints it as a
+``note:`` line). Sound ``<transmission>`` elements stay: Drake makes actuators of them, and
+the sim uses those (see :mod:`stack.motion.plant`).
 """
 
 from __future__ import annotations
@@ -25,6 +35,7 @@ import hashlib
 import json
 import math
 import os
+import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,13 +43,17 @@ from typing import Any
 
 import numpy as np
 
-from stack.errors import ConfigError
+from stack.errors import ConfigError, Note
 from stack.io import write_text_atomic
 
 #: mesh formats Drake's parser takes as they are; others are converted to OBJ
 DRAKE_MESHES = {".obj", ".gltf", ".glb", ".vtk"}
 #: bump when the prepared text changes for the same inputs
-_PREPARE_VERSION = 1
+_PREPARE_VERSION = 2
+
+
+class UrdfNote(Note):
+    """What the prepared copy changed in the user's URDF (one line each)."""
 
 
 @dataclass(frozen=True)
@@ -323,6 +338,7 @@ def prepare_urdf(
     changes: list[str] = []
     if _drop_world(root, base_link, where):
         changes.append("world link dropped (the cell config places the base)")
+    changes += mend_transmissions(root)
     converted, resolved = 0, 0
     for el in root.iter():
         for mesh in el.findall("geometry/mesh"):
@@ -341,16 +357,86 @@ def prepare_urdf(
     if tool is not None:
         _add_tool(root, tool, tcp_frame, str(yaml_path))
         changes.append(f"gun '{tool.link}' mounted on '{tool.flange}'")
+    for change in changes:
+        if change.startswith("transmission"):  # a mistake in the user's file: say so
+            warnings.warn(f"{urdf_path.name}: {change}", UrdfNote, stacklevel=2)
     if not changes:
         return PreparedUrdf(urdf_path, ())
-    text = ET.tostring(root, encoding="unicode")
+    # as many lines before <robot> as the user's file has: Drake's warnings then give the
+    # line numbers of the user's file (as long as no element spans a different count)
+    lead = source[: max(source.find(b"<robot"), 0)].count(b"\n")
+    text = '<?xml version="1.0"?>' + "\n" * max(1, lead) + ET.tostring(root, encoding="unicode")
     key = hashlib.sha256(json.dumps([_PREPARE_VERSION, str(urdf_path), text]).encode()).hexdigest()[
         :20
     ]
     out = cache_dir() / "urdf" / key / urdf_path.name
     if not out.is_file():
-        write_text_atomic(out, '<?xml version="1.0"?>\n' + text + "\n")
+        write_text_atomic(out, text + "\n")
     return PreparedUrdf(out, tuple(changes))
+
+
+#: URDF joint types Drake can put an actuator on
+_ACTUABLE = {"revolute", "continuous", "prismatic"}
+
+
+def mend_transmissions(root: ET.Element) -> list[str]:
+    """Drop or rename, in place, the ``<transmission>`` blocks Drake would refuse (see the
+    module doc); one phrase per change, naming the transmission and what was done."""
+    joints = {j.get("name"): j.get("type") for j in root.findall("joint")}
+    driven: dict[str, str] = {}  # joint -> transmission
+    actuators: dict[str, str] = {}  # actuator -> transmission
+    changes = []
+    for t in root.findall("transmission"):
+        name = t.get("name") or "(unnamed)"
+        joint_el = t.find("joint")
+        joint = (joint_el.get("name") or "") if joint_el is not None else ""
+        actuator = t.find("actuator")
+        kind = _simple_or_other(t)
+        why = None
+        if kind is None:
+            why = "has no <type>"
+        elif not joint:
+            why = "names no joint"
+        elif joint not in joints:
+            why = f"drives joint '{joint}', which the URDF does not have"
+        elif joints[joint] not in _ACTUABLE:
+            why = f"drives joint '{joint}', which is {joints[joint]}"
+        elif joint in driven:
+            why = f"drives joint '{joint}' again ('{driven[joint]}' does)"
+        elif actuator is None:
+            why = "has no actuator"
+        if why is not None:
+            root.remove(t)
+            changes.append(f"transmission '{name}' {why}: dropped (the planner needs none)")
+            continue
+        if kind != "simple":
+            continue  # Drake ignores it (and says so)
+        driven[joint] = name
+        act = actuator.get("name") or ""
+        if not act or act in actuators:
+            new = f"{joint}_motor"
+            k = 2
+            while new in actuators or new in {a.get("name") for a in root.iter("actuator")}:
+                new, k = f"{joint}_motor_{k}", k + 1
+            actuator.set("name", new)
+            was = (
+                f"names actuator '{act}', as '{actuators[act]}' does"
+                if act
+                else "names no actuator"
+            )
+            changes.append(f"transmission '{name}' {was}: renamed '{new}'")
+            act = new
+        actuators[act] = name
+    return changes
+
+
+def _simple_or_other(t: ET.Element) -> str | None:
+    """ "simple" for a SimpleTransmission (element or old-style attribute), "other" for
+    another type, None without a type."""
+    kind = (t.findtext("type") or t.get("type") or "").strip()
+    if not kind:
+        return None
+    return "simple" if kind.rsplit("/", 1)[-1] == "SimpleTransmission" else "other"
 
 
 def _owner_name(root: ET.Element, element: ET.Element) -> str:
