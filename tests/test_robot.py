@@ -441,8 +441,15 @@ def test_the_public_xarm6_transmission_typo_is_renamed_in_the_copy(tmp_path, cac
             [f"motor{k}" for k in range(1, 7)],
         ),
     ],
-    ids=["no-actuator", "unknown-joint", "no-joint", "joint-twice", "unnamed-actuator",
-         "no-type", "no-hardware-interface"],  # fmt: skip
+    ids=[
+        "no-actuator",
+        "unknown-joint",
+        "no-joint",
+        "joint-twice",
+        "unnamed-actuator",
+        "no-type",
+        "no-hardware-interface",
+    ],  # fmt: skip
 )
 def test_transmission_mistakes_never_stop_a_plan(tmp_path, cache, fault, note, actuators):
     from robots_in_code import transmission

@@ -33,24 +33,39 @@ def run(args: argparse.Namespace) -> int:
         )
         cfg = cfg.model_copy(update={"robot": cfg.robot.model_copy(update={"place": place})})
     check_output_directory(args.out, "place")
-    result = place_robot(cfg, progress=not args.json)
+    placement = place_robot(cfg, progress=not args.json)
+    result = placement.search
     with staged_output(args.out, "place") as tmp:
-        report = write_place_outputs(result, args.config, tmp)
+        report = write_place_outputs(placement, args.config, tmp)
     if args.json:
         print(json.dumps(report))
     else:
         s = result.seconds
-        print(f"robot reach   {result.reach_m:.2f} m from the base")
+        print(
+            f"robot reach   {result.reach_m:.2f} m from the base with the gun aimed as the part "
+            f"needs ({result.longest_reach_m:.2f} m stretched out)"
+        )
         print(
             f"screened      {result.screened} base poses (coarse {s['coarse']:.1f} s, medium "
-            f"{s['medium']:.1f} s, dense {s['dense']:.1f} s, full check {s['full_check']:.1f} s)"
+            f"{s['medium']:.1f} s, dense {s['dense']:.1f} s, planned {s['full_check']:.1f} s)"
         )
         for c in result.ranked[:3]:
-            full = "" if c.full_fraction is None else f", full check {100 * c.full_fraction:.2f} %"
-            slow = f", {c.slowed_strokes} strokes slowed" if c.slowed_strokes else ""
+            plan = ""
+            if c.plan is not None:
+                plan = (
+                    f", plan accepts it (cycle {c.plan.cycle_time_s:.1f} s)"
+                    if c.plan.accepted
+                    else ", plan refuses it"
+                )
+            slow = (
+                f", {c.plan.slowed_strokes} strokes slowed"
+                if c.accepted and c.plan.slowed_strokes
+                else ""
+            )
+            own = " (the cell's own)" if c.pose.given else ""
             print(
                 f"candidate     {c.pose.mount:8s} xyz {c.pose.as_dict()['xyz']} yaw "
-                f"{c.pose.yaw_deg:7.1f}°: sampled {100 * c.fraction:.1f} %{full}{slow}"
+                f"{c.pose.yaw_deg:7.1f}°{own}: sampled {100 * c.fraction:.1f} %{plan}{slow}"
             )
         print(f"seconds       {sum(s.values()):.1f}")
         print(f"wrote         {args.out}/ (cell.yaml, place.json, reachability.png)")

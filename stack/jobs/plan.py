@@ -214,7 +214,7 @@ def ordered_gun_path(cfg: Scenario, paths: PathsResult, model, method: str | Non
 
 def unreached_message(joint_path, path: GunPath, paths: PathsResult, model) -> str:
     """The IK summary, then where and why poses are not reached, and what to do."""
-    from stack.jobs.place import diagnose_unreached, robot_reach
+    from stack.motion.place import diagnose_unreached, robot_reach
 
     r = joint_path.report
     patch_of = {k: int(s.patch) for k, s in enumerate(path.strokes)}
@@ -235,8 +235,8 @@ def unreached_message(joint_path, path: GunPath, paths: PathsResult, model) -> s
 
 def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
     from stack import ttoi
-    from stack.jobs.place import early_reach_check
     from stack.motion.kinematics import solve_gun_path, swept_clearance
+    from stack.motion.place import early_reach_check
     from stack.motion.robot import build_robot_model, load_robot_description
     from stack.motion.timing import time_joint_path
     from stack.motion.trajectory import from_timed
@@ -245,7 +245,7 @@ def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
     t0 = time.perf_counter()
 
     def workspace_m() -> float:  # a file without units: the reading no larger than the reach
-        from stack.jobs.place import robot_reach
+        from stack.motion.place import robot_reach
 
         return robot_reach(build_robot_model(load_robot_description(cfg.robot.robot_yaml())))
 
