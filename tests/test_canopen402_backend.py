@@ -338,11 +338,11 @@ def test_spraystack_run_with_a_drive_fault_names_it_in_run_json(tmp_path, cli, p
     assert res.returncode == 1, res.stderr  # a safe stop, not a refusal
 
 
-def test_spraystack_run_refuses_a_wrong_identity_with_exit_2(tmp_path, cli, planned_plate):
+def test_spraystack_run_refuses_a_wrong_identity_as_not_ready(tmp_path, cli, planned_plate):
     extra = "    simulate: {motion: follower, identity: {joint_6: [0x99, 0x402]}}\n"
     res = cli("run", str(_plate_cell(tmp_path, extra)), "--out", str(tmp_path / "run"),
               "--trajectory", str(planned_plate / "trajectory.npz"), "--no-replay")  # fmt: skip
-    assert res.returncode == 2, res.stderr
+    assert res.returncode == 3, res.stderr  # Exit.NOT_READY: the device is not the one configured
     lines = res.stderr.strip().splitlines()
     assert "joint_6 (node 6): identity 0x1018 is vendor 0x00000099" in lines[-1]
     assert not (tmp_path / "run" / "execution_log.csv").exists()  # nothing moved

@@ -144,7 +144,7 @@ def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):
     assert log.exists(), "run did not start"
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 1, stderr
+    assert proc.returncode == 4, stderr  # interrupted: safe stop (Exit.INTERRUPTED)
     assert "Traceback" not in stderr
     r = json.loads(stdout)
     assert r["stop_reason"] == "interrupted (SIGINT)"
@@ -163,6 +163,48 @@ def test_trajectory_for_another_robot_is_refused(tmp_path, plate_run):
     assert "planned for robot 'paint6', not 'orbit6'" in last
 
 
+@pytest.mark.parametrize(
+    "edit, told",
+    [
+        (  # the hood cell with the plate's plan: once an IndexError, exit 1
+            lambda t: (ROOT / "sim_configs" / "hood.yaml").read_text(),
+            "a plan of another cell: planned for cell 'demo-plate-cell', part 'demo:plate', "
+            "not this cell's cell 'demo-hood-cell', part 'demo:hood'; plan this cell",
+        ),
+        (
+            lambda t: t.replace("mesh: demo:plate", "mesh: demo:hood"),
+            "a plan of another cell: planned for part 'demo:plate', not this cell's part "
+            "'demo:hood'",
+        ),
+        (
+            lambda t: t.replace("xyz: [-1.2, 0, -0.35]", "xyz: [-1.1, 0, -0.35]"),
+            "planned with the robot at xyz [-1.2, 0.0, -0.35] m, rpy [0.0, 0.0, 0.0]°; this cell "
+            "stands it at xyz [-1.1, 0.0, -0.35] m",
+        ),
+        (
+            lambda t: t.replace("pose: {xyz: [0, 0, 0],", "pose: {xyz: [0, 0, 0.05],"),
+            "planned for another part than this cell's demo:plate as placed here (its gauge "
+            "points lie up to 50 mm off this part's surface: other units or another "
+            "workpiece.pose)",
+        ),
+    ],
+    ids=["another-cell", "another-part", "another-base-pose", "the-part-moved"],
+)
+def test_a_plan_of_another_cell_or_part_is_refused_before_it_is_read(
+    tmp_path, plate_run, edit, told
+):
+    """Exit 2 and one line, before the plan's samples or film points are used and before a
+    backend exists (nothing written in --out)."""
+    out, _ = plate_run
+    cfg = tmp_path / "cell.yaml"
+    cfg.write_text(edit(PLATE_CELL.read_text()))
+    res = run_cli(str(cfg), "--trajectory", str(out / "plan"), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and told in lines[0], lines
+    assert "Traceback" not in res.stderr and not (tmp_path / "o").exists()
+
+
 def test_robot_away_from_the_start_is_refused_unless_approach(tmp_path, plate_run):
     out, _ = plate_run
     cfg = tmp_path / "cell.yaml"
@@ -173,7 +215,7 @@ def test_robot_away_from_the_start_is_refused_unless_approach(tmp_path, plate_ru
         )
     )
     res = run_cli(str(cfg), "--trajectory", str(out / "plan"), "--out", str(tmp_path / "o"))
-    assert res.returncode == 2
+    assert res.returncode == 3  # the cell is not ready (Exit.NOT_READY)
     assert "from the trajectory start" in res.stderr.strip().splitlines()[-1]
     res = run_cli(
         str(cfg),
@@ -264,7 +306,7 @@ def test_a_refused_run_puts_the_previous_one_back(tmp_path, plate_run):
         )
     )
     res = run_cli(str(cfg), "--trajectory", str(plan / "plan"), "--out", str(out))
-    assert res.returncode == 2 and "from the trajectory start" in res.stderr
+    assert res.returncode == 3 and "from the trajectory start" in res.stderr
     assert sorted(p.name for p in out.iterdir()) == ["run.json"]
     assert json.loads((out / "run.json").read_text()) == {"earlier": True}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.yaml", "o"]

@@ -2,7 +2,8 @@
 
 Each stage module that offers a subcommand exposes ``add_arguments(parser)``
 and ``run(args) -> int``; they are imported lazily so ``spraystack --help``
-stays fast and a broken optional stage cannot take the others down.
+stays fast and a broken optional stage cannot take the others down. Every command
+exits with a code of :class:`stack.errors.Exit` (README, "Exit codes").
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import importlib.util
 import sys
 import warnings
 
-from stack.errors import Note, SprayStackError
+from stack.errors import Exit, Note, SprayStackError
 
 #: subcommand name -> (module path, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -90,10 +91,10 @@ def main(argv: list[str] | None = None) -> int:
             return int(module.run(args) or 0)
     except SprayStackError as exc:
         print(f"spraystack {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return int(exc.exit_code)
     except KeyboardInterrupt:
         print(f"spraystack {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return int(Exit.CANCELLED)
 
 
 if __name__ == "__main__":

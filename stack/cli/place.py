@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from stack.errors import Exit
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, help="cell YAML (robot.place sets mounts and bounds)")
@@ -71,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote         {args.out}/ (cell.yaml, place.json, reachability.png)")
     if not result.found:
         print(f"spraystack place: {result.message}", file=sys.stderr)
-        return 1
+        return int(Exit.NOT_FOUND)
     if not args.json:
         print(f"spraystack place: {result.message}; plan it: spraystack plan {args.out}/cell.yaml")
     return 0

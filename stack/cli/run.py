@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from stack.errors import Exit
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, nargs="?", help="cell YAML (default: the demo hood cell)")
@@ -79,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote         {args.out}/ ({', '.join(r['files'])})")
     for w in run_warnings(r, cfg, result.out, args.trajectory):  # last, so they are seen
         print(f"spraystack run: WARNING: {w}", file=sys.stderr)
-    return 0 if r["completed"] else 1
+    return int(Exit.of_program(result.summary))
 
 
 def run_warnings(r: dict, cfg, out: Path, trajectory: Path | None) -> list[str]:

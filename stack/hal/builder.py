@@ -11,12 +11,12 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
-from stack.errors import SprayStackError
+from stack.errors import NotReady
 from stack.hal.interfaces import CellBackend, DriverContext, Lifecycle
 from stack.hal.registry import build_cell
 
 
-class CellNotReady(SprayStackError):
+class CellNotReady(NotReady):
     """A device refused to configure or activate: nothing moved."""
 
 

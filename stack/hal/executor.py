@@ -27,13 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.errors import SprayStackError
+from stack.errors import NotReady, SprayStackError
 from stack.hal.interfaces import ArmState, Backend, Lifecycle, Result
 from stack.hal.options import ExecutorOptions, StopMode
 from stack.motion.trajectory import TrajectoryFile, check_trajectory
 
 
-class PreflightError(SprayStackError):
+class PreflightError(NotReady):
     """The run was refused before the first cycle (nothing moved, valve untouched)."""
 
 

@@ -26,29 +26,14 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
-from enum import IntEnum
 from pathlib import Path
 
 import numpy as np
 
-from stack.errors import ConfigError, SprayStackError
+from stack.errors import ConfigError, Exit, SprayStackError
 from stack.io import write_json_atomic
 from stack.scenario import Scenario
 from stack.scenario.sections import DeployOptions
-
-
-class Exit(IntEnum):
-    """Exit codes of ``deploy run`` / ``serve`` (and the PLC's result code): a PLC or an MES
-    reads these."""
-
-    OK = 0  # program completed, valve confirmed closed, drives disabled
-    SAFE_STOP = 1  # a fault mid-program: safe stop done (valve shut, drives halted)
-    REFUSED = 2  # bad config or arguments: nothing was connected
-    NOT_READY = 3  # the cell refused before anything moved (device missing, E-stop, door...)
-    INTERRUPTED = 4  # stopped by SIGINT / SIGTERM (operator / service manager): safe stop
-    UNSAFE_END = 5  # the stop could not be confirmed (valve not reported closed / drives on)
-    CHECK_FAILED = 6  # `check` found a ✗
-    MISMATCH = 7  # `dry-run`: the virtual cell's result disagrees with the plan
 
 
 class StageFailed(SprayStackError):
@@ -427,7 +412,8 @@ def _device_items(dep: Deployment, devices: dict, traj, facts: dict) -> list[Ite
     try:
         cell = build_cell(devices, context)
     except SprayStackError as exc:
-        return [Item("devices", "cell", False, str(exc).splitlines()[0], "fix hardware:")]
+        fix = f"correct the hardware: section of {dep.config_path.name} (the key is named above)"
+        return [Item("devices", "cell", False, str(exc).splitlines()[0], fix)]
     try:
         for driver in cell.drivers:
             r = driver.configure()
@@ -726,16 +712,7 @@ class StepResult:
 
     @property
     def exit_code(self) -> Exit:
-        s = self.summary
-        if not self.started:
-            return Exit.NOT_READY
-        if s.final_valve_open or "drives still enabled after the run" in s.faults:
-            return Exit.UNSAFE_END
-        if s.completed:
-            return Exit.OK
-        if s.stop_reason and ("SIGINT" in s.stop_reason or "SIGTERM" in s.stop_reason):
-            return Exit.INTERRUPTED
-        return Exit.SAFE_STOP
+        return Exit.of_program(self.summary) if self.started else Exit.NOT_READY
 
     def to_json(self) -> dict:
         s = self.summary

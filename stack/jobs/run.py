@@ -71,10 +71,12 @@ def commission(
         points = FilmPoints.of(plan.paths, plan.coating, traj)
     else:
         traj = load_trajectory(trajectory, robot=desc)
+        refuse_another_cells_plan(traj, cfg, trajectory)
         points = FilmPoints.load(trajectory, traj)
         if points is not None:  # saved with the plan: the part is only loaded
             deposition = deposition_model(cfg)
             workpiece, _ = load_part(cfg, deposition)
+            refuse_points_off_the_part(points, workpiece.mesh, cfg, trajectory)
         else:  # an older plan: plan the part again to find the points and predict there
             paths = plan_paths(cfg, progress=progress)
             workpiece, deposition = paths.workpiece, paths.model
@@ -208,6 +210,75 @@ def commission(
         report["files"] = sorted(written | {"run.json"})
         write_json_atomic(out / "run.json", report)
     return RunResult(summary, report, out)
+
+
+def _plan_it(cfg: Scenario) -> str:
+    return f"plan this cell (`spraystack plan {cfg.source.label}`) or pass its own plan"
+
+
+def refuse_another_cells_plan(traj: TrajectoryFile, cfg: Scenario, path: Path) -> None:
+    """Before anything reads the plan's samples or film points: it must be this cell's —
+    its name, its part and the robot's base pose as the plan recorded them (one line,
+    exit 2). A plan of another part would index that part's points into this one's mesh;
+    one from another base pose would paint beside the part."""
+    planning = traj.planning
+    mine = {"cell": cfg.cell.name, "part": str(cfg.workpiece.mesh)}
+    theirs = {"cell": traj.cell.get("name"), "part": planning.get("part")}
+    differ = [k for k in mine if theirs[k] is not None and not _same(k, theirs[k], mine[k])]
+    if differ:
+        told = ", ".join(f"{k} {theirs[k]!r}" for k in differ)
+        here = ", ".join(f"{k} {mine[k]!r}" for k in differ)
+        raise ConfigError(
+            f"{path}: a plan of another cell: planned for {told}, not this cell's {here}; "
+            + _plan_it(cfg)
+        )
+    pose = planning.get("base_pose")
+    want = cfg.robot.base_pose.as_dict()
+    if isinstance(pose, dict) and not all(
+        np.allclose(np.asarray(pose.get(k, np.nan), float), want[k], atol=1e-6)
+        for k in ("xyz", "rpy_deg")
+    ):
+        raise ConfigError(
+            f"{path}: planned with the robot at xyz {list(pose.get('xyz'))} m, rpy "
+            f"{list(pose.get('rpy_deg'))}°; this cell stands it at xyz {list(want['xyz'])} m, "
+            f"rpy {list(want['rpy_deg'])}°; " + _plan_it(cfg)
+        )
+
+
+def _same(key: str, a, b) -> bool:
+    """Equal, or (a part) the same file content at another path."""
+    if a == b:
+        return True
+    pa, pb = Path(str(a)), Path(str(b))
+    return key == "part" and pa.is_file() and pb.is_file() and pa.read_bytes() == pb.read_bytes()
+
+
+def refuse_points_off_the_part(points: FilmPoints, mesh, cfg: Scenario, path: Path) -> None:
+    """The saved film points must belong to the part as this cell places it (its vertices,
+    and the gauge points on its surface): the same file in other units or another pose is
+    another part to the plan."""
+    import trimesh
+
+    n_vertices, n_faces = len(mesh.vertices), len(mesh.faces)
+    if (points.n_vertices and int(np.max(points.vertex_ids)) >= n_vertices) or (
+        len(points.painted_faces) and int(np.max(points.painted_faces)) >= n_faces
+    ):
+        why = f"its film points name vertices and faces this part's {n_vertices} and {n_faces} lack"
+    else:
+        if not len(points.sample_points):
+            return
+        _, dist, _ = trimesh.proximity.closest_point(mesh, points.sample_points)
+        off = float(np.max(dist))
+        if off <= 1e-3:
+            return
+        why = (
+            f"its gauge points lie up to {off * 1e3:.0f} mm off this part's surface: other "
+            "units or another workpiece.pose"
+        )
+    raise ConfigError(
+        f"{path}: planned for another part than this cell's {cfg.workpiece.mesh} as placed "
+        f"here ({why}); " + _plan_it(cfg)
+    )
 
 
 def _paint_use(cfg, traj, workpiece, points, deposition, planned, film, spray_time) -> dict:
