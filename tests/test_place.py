@@ -126,7 +126,7 @@ def test_place_says_so_when_no_pose_exists(tmp_path):
     )
     cfg.write_text(cfg.read_text().replace("mesh: demo:plate", "mesh: demo:hood"))
     res = cli("place", str(cfg), "--out", str(tmp_path / "place"), "--json")
-    assert res.returncode == 1, res.stderr
+    assert res.returncode == 8, res.stderr  # Exit.NOT_FOUND (1 is a safe stop after a fault)
     last = res.stderr.strip().splitlines()[-1]
     assert last.startswith(
         "spraystack place: no base pose that `spraystack plan` accepts (mounts tried: floor, "

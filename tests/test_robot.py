@@ -141,7 +141,8 @@ def test_yaml_errors_are_clear(tmp_path):
     with pytest.raises(ConfigError, match="package 'nopkg' not found .*add its parent folder"):
         load_robot_description(_write_yaml(tmp_path, BASE.format(urdf=bad, joints=_joints())))
     renamed = BASE.format(urdf=urdf, joints=_joints()).replace("joint_6:", "wrist_x:")
-    with pytest.raises(ConfigError, match="do not match"):
+    with pytest.raises(ConfigError, match=r"joints.wrist_x: no such movable joint in "
+                       r"paint6.urdf — did you mean 'joint_6'\?"):  # fmt: skip
         build_robot_model(_write_yaml(tmp_path, renamed))
     outside = BASE.format(urdf=urdf, joints=_joints()).replace(
         "[0, 0, 0, 0, 45, 0]", "[0, 0, 0, 0, 170, 0]"
@@ -506,3 +507,51 @@ def test_parser_warnings_are_one_short_line_each():
     assert "\n" not in line
     assert line.startswith("Drake's URDF parser gave 3 warnings of 2 kinds (first: arm.urdf:41:")
     assert line.endswith("; all in out/drake_parser.log")
+
+
+@pytest.mark.parametrize(
+    "edit, told",
+    [
+        (("tcp_frame:", "tcp_fram:"), "unknown key 'tcp_fram' — did you mean 'tcp_frame'?"),
+        (
+            ("velocity_deg_s: 100, acceleration", "velocity_deg: 100, acceleration"),
+            "joints.joint_1: unknown key 'velocity_deg' — did you mean 'velocity_deg_s'?",
+        ),
+        (
+            ("home_deg:", "gun: {tilt: 30}\nhome_deg:"),
+            "gun: unknown key 'tilt' — did you mean 'tilt_deg'?",
+        ),  # fmt: skip
+        (("home_deg:", "colour: red\nhome_deg:"), "unknown key 'colour' (known: base_link,"),
+    ],
+    ids=["top", "joint", "gun", "not-close"],
+)
+def test_a_misspelled_robot_yaml_key_is_named_as_typed(tmp_path, edit, told):
+    """robot.yaml gets the cell file's treatment: one line, the key as typed, the nearest
+    valid one (before the key it stands for is reported missing)."""
+    urdf = ROBOTS_DIR / "paint6" / "paint6.urdf"
+    text = BASE.format(urdf=urdf, joints=_joints()).replace(*edit, 1)
+    with pytest.raises(ConfigError) as err:
+        load_robot_description(_write_yaml(tmp_path, text))
+    line = str(err.value)
+    assert "\n" not in line and line.startswith(f"{tmp_path / 'robot.yaml'}: {told}"), line
+
+
+def test_a_misspelled_tool_key_is_named_as_typed(tmp_path, cache):
+    arm = _ros_arm_copy(tmp_path)
+    text = (arm / "robot.yaml").read_text()
+    for old, new, told in (
+        ("  mass_kg: 1.5", "  mass: 1.5", "tool: unknown key 'mass' — did you mean 'mass_kg'?"),
+        (
+            "rpy_deg: [0, 30, 0]}",
+            "rpy: [0, 30, 0]}",
+            "tool.pose: unknown key 'rpy' — did you mean 'rpy_deg'?",
+        ),  # fmt: skip
+        (
+            "xyz: [0, 0, 0.09]}",
+            "xzy: [0, 0, 0.09]}",
+            "tool.collision.0: unknown key 'xzy' — did you mean 'xyz'?",
+        ),  # fmt: skip
+    ):
+        (arm / "robot.yaml").write_text(text.replace(old, new))
+        with pytest.raises(ConfigError, match=f"robot.yaml: {told}".replace("?", r"\?")):
+            load_robot_description(arm / "robot.yaml")

@@ -12,6 +12,7 @@ Units inside: metres, radians, seconds. The YAML uses degrees where marked ``_de
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import math
@@ -26,7 +27,7 @@ import yaml
 from stack.errors import ConfigError
 from stack.io import shipped_dir
 from stack.motion.plant import tile_workpiece  # noqa: F401  (re-exported)
-from stack.motion.urdf import ToolMount, parse_tool, prepare_urdf
+from stack.motion.urdf import ToolMount, check_keys, parse_tool, prepare_urdf
 
 #: Name of the movable IK target frame the model adds to the plant (see kinematics).
 IK_TARGET_FRAME = "spraystack_ik_target"
@@ -88,6 +89,14 @@ class RobotDescription:
         return RobotId(self.name, self.urdf_sha256)
 
 
+#: the keys of robot.yaml (docs/robot.md), and of each entry of its ``joints``
+ROBOT_YAML_KEYS = (
+    "name", "urdf", "base_link", "tcp_frame", "spray_axis", "joints", "home_deg", "gun",
+    "self_collision", "package_path", "tool",
+)  # fmt: skip
+JOINT_KEYS = ("velocity_deg_s", "acceleration_deg_s2", "position_deg")
+
+
 def _fail(path: Path, msg: str) -> ConfigError:
     return ConfigError(f"{path}: {msg}")
 
@@ -111,6 +120,7 @@ def load_robot_description(yaml_path: str | Path) -> RobotDescription:
         raise _fail(path, f"not valid YAML ({exc.__class__.__name__})") from exc
     if not isinstance(data, dict):
         raise _fail(path, "top level must be a mapping")
+    check_keys(path, "", data, ROBOT_YAML_KEYS)  # a misspelled key before the one it misses
     for key in ("name", "urdf", "tcp_frame", "base_link", "joints", "home_deg"):
         if key not in data:
             raise _fail(path, f"missing key '{key}'")
@@ -127,6 +137,7 @@ def load_robot_description(yaml_path: str | Path) -> RobotDescription:
     for jname, spec in joints.items():
         if not isinstance(spec, dict):
             raise _fail(path, f"joints.{jname} must be a mapping")
+        check_keys(path, f"joints.{jname}", spec, JOINT_KEYS)
         for key in ("velocity_deg_s", "acceleration_deg_s2"):
             if key not in spec:
                 raise _fail(path, f"joints.{jname} missing '{key}'")
@@ -162,10 +173,7 @@ def load_robot_description(yaml_path: str | Path) -> RobotDescription:
     gun_data = data.get("gun", {}) or {}
     if not isinstance(gun_data, dict):
         raise _fail(path, "'gun' must be a mapping")
-    known = {f for f in GunSpec.__dataclass_fields__}
-    unknown = set(gun_data) - known
-    if unknown:
-        raise _fail(path, f"gun: unknown keys {sorted(unknown)} (known: {sorted(known)})")
+    check_keys(path, "gun", gun_data, GunSpec.__dataclass_fields__)
     gun_kwargs: dict[str, Any] = {}
     for k, v in gun_data.items():
         gun_kwargs[k] = str(v) if k == "name" else _num(path, f"gun.{k}", v)
@@ -174,13 +182,6 @@ def load_robot_description(yaml_path: str | Path) -> RobotDescription:
         if not isinstance(pair, list) or len(pair) != 2:
             raise _fail(path, "self_collision entries must be [link_a, link_b]")
         pairs.append((str(pair[0]), str(pair[1])))
-    known_top = {
-        "name", "urdf", "base_link", "tcp_frame", "spray_axis", "joints", "home_deg", "gun",
-        "self_collision", "package_path", "tool",
-    }  # fmt: skip
-    unknown_top = sorted(set(data) - known_top)
-    if unknown_top:
-        raise _fail(path, f"unknown keys {unknown_top} (known: {sorted(known_top)})")
     tcp_frame = str(data["tcp_frame"])
     tool = None
     identity = urdf_bytes
@@ -461,10 +462,24 @@ def plant_joints(plant, model, desc: RobotDescription):
             joints[joint.position_start()] = joint
         elif joint.num_positions() > 1:
             raise ConfigError(f"{desc.urdf_path.name}: joint '{joint.name()}' is not 1-DOF")
-    if sorted(names) != sorted(desc.joint_names):
+    extra = [j for j in desc.joint_names if j not in names]
+    missing = [j for j in names if j not in desc.joint_names]
+    if extra:
+        close = (
+            missing
+            if len(extra) == len(missing) == 1
+            # the one left over
+            else (difflib.get_close_matches(extra[0], missing or names, n=1, cutoff=0.5))
+        )
+        hint = f" — did you mean {close[0]!r}?" if close else f" (its joints: {', '.join(names)})"
         raise ConfigError(
-            f"{desc.yaml_path}: joints {list(desc.joint_names)} do not match the URDF's "
-            f"movable joints {names}"
+            f"{desc.yaml_path}: joints.{extra[0]}: no such movable joint in "
+            f"{desc.urdf_path.name}{hint}"
+        )
+    if missing:
+        raise ConfigError(
+            f"{desc.yaml_path}: joints: {', '.join(missing)} of {desc.urdf_path.name} missing "
+            "(every movable joint needs velocity_deg_s and acceleration_deg_s2)"
         )
     return joints, names, [desc.joint_names.index(nm) for nm in names]
 

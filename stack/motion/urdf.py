@@ -31,6 +31,7 @@ the sim uses those (see :mod:`stack.motion.plant`).
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import math
@@ -84,6 +85,24 @@ class ToolMount:
         return json.loads(json.dumps(self, default=lambda o: o.__dict__))
 
 
+def check_keys(path: Path, where: str, data: dict, known) -> None:
+    """robot.yaml's keys as the cell file's are told (stack.scenario.errors): the first
+    unknown key as typed, with the nearest known one — ``PATH: joints.joint_1: unknown key
+    'velocity_deg' — did you mean 'velocity_deg_s'?``."""
+    unknown = [k for k in data if k not in known]
+    if not unknown:
+        return
+    key, known = str(unknown[0]), sorted(known)
+    close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+    text = (
+        f"unknown key {key!r} — did you mean {close[0]!r}?"
+        if close
+        else (f"unknown key {key!r} (known: {', '.join(known)})")
+    )
+    more = f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""
+    raise ConfigError(f"{path}: {where + ': ' if where else ''}{text}{more}")
+
+
 def _vec3(path: Path, where: str, value: Any, degrees: bool = False) -> tuple[float, ...]:
     arr = np.asarray(value if value is not None else [0, 0, 0], dtype=object)
     if arr.shape != (3,) or not all(
@@ -96,8 +115,9 @@ def _vec3(path: Path, where: str, value: Any, degrees: bool = False) -> tuple[fl
 
 def _pose(path: Path, where: str, data: Any) -> tuple[tuple, tuple]:
     data = data or {}
-    if not isinstance(data, dict) or set(data) - {"xyz", "rpy_deg"}:
+    if not isinstance(data, dict):
         raise ConfigError(f"{path}: {where} must be {{xyz: [m, m, m], rpy_deg: [deg, deg, deg]}}")
+    check_keys(path, where, data, ("xyz", "rpy_deg"))
     return _vec3(path, f"{where}.xyz", data.get("xyz")), _vec3(
         path, f"{where}.rpy_deg", data.get("rpy_deg"), degrees=True
     )
@@ -111,9 +131,7 @@ def parse_tool(path: Path, data: Any, tcp_frame: str, search: list[Path]) -> Too
     known = {"flange", "link", "pose", "tcp", "mass_kg", "collision"}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: tool must be a mapping with keys {sorted(known)}")
-    unknown = set(data) - known
-    if unknown:
-        raise ConfigError(f"{path}: tool: unknown keys {sorted(unknown)} (known: {sorted(known)})")
+    check_keys(path, "tool", data, known)
     if not isinstance(data.get("flange"), str):
         raise ConfigError(f"{path}: tool.flange: name the flange link the gun is mounted on")
     xyz, rpy = _pose(path, "tool.pose", data.get("pose"))
@@ -125,7 +143,9 @@ def parse_tool(path: Path, data: Any, tcp_frame: str, search: list[Path]) -> Too
     for i, spec in enumerate(data.get("collision") or []):
         where = f"tool.collision.{i}"
         kinds = [k for k in _SHAPES if isinstance(spec, dict) and k in spec]
-        if len(kinds) != 1 or set(spec) - {kinds[0], "xyz", "rpy_deg"}:
+        if len(kinds) == 1:
+            check_keys(path, where, spec, (kinds[0], "xyz", "rpy_deg"))
+        if len(kinds) != 1:
             raise ConfigError(
                 f"{path}: {where} needs one of box: [x, y, z], cylinder: [radius, length], "
                 "sphere: radius, mesh: FILE (plus xyz, rpy_deg)"

@@ -14,6 +14,7 @@ never read the file again; nothing below the jobs imports this package.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 from dataclasses import dataclass
@@ -174,7 +175,7 @@ class Scenario(PathsScenario):
             return model.model_validate_json(json.dumps(merged), strict=True)
         except ValidationError as exc:
             where = describe(exc, model)
-            raise ConfigError(f"{self.source.label}: virtual_cell.replaces: {where}") from None
+            raise ConfigError(f"{self.source.label}: virtual_cell.replaces.{where}") from None
 
 
 def _json_text(data: dict, source: str) -> str:
@@ -215,6 +216,10 @@ def parse_scenario(
                 backend = sim.get("backend", "drake-sim") if isinstance(sim, dict) else None
                 rename, shorthand = shorthand_location(backend), True
             elif "hardware" not in data:
+                strays = [str(k) for k in data if k not in model.model_fields]
+                typo = difflib.get_close_matches("sim", strays, n=1, cutoff=0.6)
+                if typo:
+                    raise ConfigError(f"unknown key {typo[0]!r} — did you mean 'sim'?")
                 data["hardware"] = expand_shorthand({})
                 rename, shorthand = shorthand_location("drake-sim"), True
             names = named_drivers(data["hardware"])

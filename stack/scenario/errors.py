@@ -119,12 +119,19 @@ def describe(exc: ValidationError, root: type[BaseModel], rename=None) -> str:
     if rename is not None:
         shown = rename(shown)
     dropped = 0
-    if first["type"] == "extra_forbidden":
-        key = shown[-1] if shown else "?"
-        parent, holder, _ = walk(root, tuple(first["loc"][:-1]))
-        if rename is not None:
+    literal_key = first["type"] == "literal_error" and first["loc"][-1:] == ("[key]",)
+    if first["type"] == "extra_forbidden" or literal_key:
+        # an unknown key of a model, or of a mapping whose keys are a fixed few
+        loc = tuple(first["loc"][:-2] if literal_key else first["loc"][:-1])
+        key = str(first["input"]) if literal_key else (shown[-1] if shown else "?")
+        parent, holder, _ = walk(root, loc)
+        if literal_key:
+            known = re.findall(r"'([^']*)'", first.get("ctx", {}).get("expected", ""))
+        else:
+            known = _known(holder)
+        if rename is not None:  # the keys as the user's shorthand spells them
+            known = sorted(rename([*parent, k])[-1] for k in known)
             parent = rename(parent)
-        known = _known(holder)
         close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
         if close:
             text = f"unknown key {key!r} — did you mean {close[0]!r}?"

@@ -97,6 +97,11 @@ def named_drivers(hardware: Any) -> tuple[str, ...]:
             raise ConfigError(f"hardware.{role}: required, {{driver: NAME, <its options>}}")
         name = entry.get("driver") if isinstance(entry, dict) else None
         if not isinstance(name, str):
+            typo = difflib.get_close_matches("driver", list(entry or {}), n=1, cutoff=0.6)
+            if "driver" not in (entry or {}) and typo:
+                raise ConfigError(
+                    f"hardware.{role}: unknown key {typo[0]!r} — did you mean 'driver'?"
+                )
             raise ConfigError(f"hardware.{role}.driver: required, a driver name")
         if name not in registered_drivers():
             known = ", ".join(sorted(registered_drivers()))
