@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -555,3 +556,25 @@ def test_a_misspelled_tool_key_is_named_as_typed(tmp_path, cache):
         (arm / "robot.yaml").write_text(text.replace(old, new))
         with pytest.raises(ConfigError, match=f"robot.yaml: {told}".replace("?", r"\?")):
             load_robot_description(arm / "robot.yaml")
+
+
+def test_a_ros_urdf_with_a_duplicated_actuator_name_plans_and_runs_unedited(tmp_path, cache):
+    """The xArm6's tran4/motor3 typo as the public file has it: `spraystack run` plans and
+    executes the cell on the simulated arm, saying once what the copy changed."""
+    from conftest import run_in_process
+    from robots_in_code import panel_cell, xarm6_like
+
+    urdf_yaml = xarm6_like(tmp_path)
+    before = (urdf_yaml.parent / "xarm6.urdf").read_bytes()
+    cfg = panel_cell(tmp_path / "cell", urdf_yaml, "{xyz: [0, -0.45, 0], rpy_deg: [0, 0, 90]}")
+    res = run_in_process("run", str(cfg), "--out", str(tmp_path / "run"), "--no-replay", "--json")
+    assert res.returncode == 0, res.stderr
+    r = json.loads(res.stdout)
+    assert r["completed"] and r["robot"]["name"] == "xarm6"
+    assert r["thickness_um"]["simulated"]["within_tolerance_fraction"] > 0.95
+    notes = [ln for ln in res.stderr.splitlines() if ": note: " in ln]
+    assert notes == [
+        "spraystack run: note: xarm6.urdf: transmission 'tran4' names actuator 'motor3', as "
+        "'tran3' does: renamed 'joint4_motor'"
+    ]
+    assert (urdf_yaml.parent / "xarm6.urdf").read_bytes() == before  # unedited
