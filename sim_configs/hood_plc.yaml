@@ -24,7 +24,7 @@ hardware:
     simulate: true            # start the simulated PLC on 127.0.0.1 (ephemeral port)
     device_id: 1
     # one request (default 0.1 s). Generous here: this lock-step demo runs on ordinary,
-    # shared hosts where a loopback answer took over 100 ms under load (measured); simulated
+    # shared hosts where a loopback answer took over 100 ms under load (bench_modbus.py); simulated
     # time stands still while it waits
     timeout_s: 1.0
     max_snapshot_age_s: 0.04  # older feedback is a fault (real time: host clock)

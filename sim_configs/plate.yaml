@@ -14,6 +14,7 @@ planner:
   ik: {angle_tol_deg: 1.0}
   timing: {control_period_s: 0.004}
 # watchdog: this demo runs on ordinary (non real-time) hosts, where a cycle can start
-# 20-40 ms late now and then (measured here); on a real-time kernel use 2 periods.
+# 20-40 ms late now and then (benchmarks/bench_run.py, real-time jitter); on a real-time
+# kernel use 2 periods.
 executor: {watchdog_periods: 10}
 sim: {backend: drake-sim, meshcat: true}
