@@ -15,16 +15,28 @@ and no gun. :func:`prepare_urdf` writes a copy into the cache (``$SPRAYSTACK_CAC
 * the gun of robot.yaml's ``tool`` section is added as a link on the flange, with its
   collision geometry, and the TCP frame as a fixed child of the gun.
 
-A URDF that needs none of this is used as it is. ``<transmission>`` elements stay: Drake makes
-actuators of them, and the sim uses those (see :mod:`stack.motion.plant`).
+* ``<transmission>`` blocks Drake would refuse are mended: the planner needs no actuators,
+  so a ROS package's transmission mistakes never stop a plan. One that names no joint, a
+  joint the URDF lacks or a fixed one, a joint an earlier transmission drives already, no
+  actuator or no type is dropped (the simulated cell drives that joint itself); an actuator
+  name that is empty or already taken (the public xArm6 URDF's ``tran4`` names ``motor3``) is
+  renamed ``<joint>_motor``. A missing ``hardwareInterface`` is left as it is (Drake reads
+  none).
+
+A URDF that needs none of this is used as it is. Each change is one phrase of
+:attr:`PreparedUrdf.changes` and one :class:`UrdfNote` warning (the CLI prints it as a
+``note:`` line). Sound ``<transmission>`` elements stay: Drake makes actuators of them, and
+the sim uses those (see :mod:`stack.motion.plant`).
 """
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import math
 import os
+import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,13 +44,17 @@ from typing import Any
 
 import numpy as np
 
-from stack.errors import ConfigError
+from stack.errors import ConfigError, Note
 from stack.io import write_text_atomic
 
 #: mesh formats Drake's parser takes as they are; others are converted to OBJ
 DRAKE_MESHES = {".obj", ".gltf", ".glb", ".vtk"}
 #: bump when the prepared text changes for the same inputs
-_PREPARE_VERSION = 1
+_PREPARE_VERSION = 2
+
+
+class UrdfNote(Note):
+    """What the prepared copy changed in the user's URDF (one line each)."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +85,24 @@ class ToolMount:
         return json.loads(json.dumps(self, default=lambda o: o.__dict__))
 
 
+def check_keys(path: Path, where: str, data: dict, known) -> None:
+    """robot.yaml's keys as the cell file's are told (stack.scenario.errors): the first
+    unknown key as typed, with the nearest known one — ``PATH: joints.joint_1: unknown key
+    'velocity_deg' — did you mean 'velocity_deg_s'?``."""
+    unknown = [k for k in data if k not in known]
+    if not unknown:
+        return
+    key, known = str(unknown[0]), sorted(known)
+    close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+    text = (
+        f"unknown key {key!r} — did you mean {close[0]!r}?"
+        if close
+        else (f"unknown key {key!r} (known: {', '.join(known)})")
+    )
+    more = f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""
+    raise ConfigError(f"{path}: {where + ': ' if where else ''}{text}{more}")
+
+
 def _vec3(path: Path, where: str, value: Any, degrees: bool = False) -> tuple[float, ...]:
     arr = np.asarray(value if value is not None else [0, 0, 0], dtype=object)
     if arr.shape != (3,) or not all(
@@ -81,8 +115,9 @@ def _vec3(path: Path, where: str, value: Any, degrees: bool = False) -> tuple[fl
 
 def _pose(path: Path, where: str, data: Any) -> tuple[tuple, tuple]:
     data = data or {}
-    if not isinstance(data, dict) or set(data) - {"xyz", "rpy_deg"}:
+    if not isinstance(data, dict):
         raise ConfigError(f"{path}: {where} must be {{xyz: [m, m, m], rpy_deg: [deg, deg, deg]}}")
+    check_keys(path, where, data, ("xyz", "rpy_deg"))
     return _vec3(path, f"{where}.xyz", data.get("xyz")), _vec3(
         path, f"{where}.rpy_deg", data.get("rpy_deg"), degrees=True
     )
@@ -96,9 +131,7 @@ def parse_tool(path: Path, data: Any, tcp_frame: str, search: list[Path]) -> Too
     known = {"flange", "link", "pose", "tcp", "mass_kg", "collision"}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: tool must be a mapping with keys {sorted(known)}")
-    unknown = set(data) - known
-    if unknown:
-        raise ConfigError(f"{path}: tool: unknown keys {sorted(unknown)} (known: {sorted(known)})")
+    check_keys(path, "tool", data, known)
     if not isinstance(data.get("flange"), str):
         raise ConfigError(f"{path}: tool.flange: name the flange link the gun is mounted on")
     xyz, rpy = _pose(path, "tool.pose", data.get("pose"))
@@ -110,7 +143,9 @@ def parse_tool(path: Path, data: Any, tcp_frame: str, search: list[Path]) -> Too
     for i, spec in enumerate(data.get("collision") or []):
         where = f"tool.collision.{i}"
         kinds = [k for k in _SHAPES if isinstance(spec, dict) and k in spec]
-        if len(kinds) != 1 or set(spec) - {kinds[0], "xyz", "rpy_deg"}:
+        if len(kinds) == 1:
+            check_keys(path, where, spec, (kinds[0], "xyz", "rpy_deg"))
+        if len(kinds) != 1:
             raise ConfigError(
                 f"{path}: {where} needs one of box: [x, y, z], cylinder: [radius, length], "
                 "sphere: radius, mesh: FILE (plus xyz, rpy_deg)"
@@ -323,6 +358,7 @@ def prepare_urdf(
     changes: list[str] = []
     if _drop_world(root, base_link, where):
         changes.append("world link dropped (the cell config places the base)")
+    changes += mend_transmissions(root)
     converted, resolved = 0, 0
     for el in root.iter():
         for mesh in el.findall("geometry/mesh"):
@@ -341,16 +377,86 @@ def prepare_urdf(
     if tool is not None:
         _add_tool(root, tool, tcp_frame, str(yaml_path))
         changes.append(f"gun '{tool.link}' mounted on '{tool.flange}'")
+    for change in changes:
+        if change.startswith("transmission"):  # a mistake in the user's file: say so
+            warnings.warn(f"{urdf_path.name}: {change}", UrdfNote, stacklevel=2)
     if not changes:
         return PreparedUrdf(urdf_path, ())
-    text = ET.tostring(root, encoding="unicode")
+    # as many lines before <robot> as the user's file has: Drake's warnings then give the
+    # line numbers of the user's file (as long as no element spans a different count)
+    lead = source[: max(source.find(b"<robot"), 0)].count(b"\n")
+    text = '<?xml version="1.0"?>' + "\n" * max(1, lead) + ET.tostring(root, encoding="unicode")
     key = hashlib.sha256(json.dumps([_PREPARE_VERSION, str(urdf_path), text]).encode()).hexdigest()[
         :20
     ]
     out = cache_dir() / "urdf" / key / urdf_path.name
     if not out.is_file():
-        write_text_atomic(out, '<?xml version="1.0"?>\n' + text + "\n")
+        write_text_atomic(out, text + "\n")
     return PreparedUrdf(out, tuple(changes))
+
+
+#: URDF joint types Drake can put an actuator on
+_ACTUABLE = {"revolute", "continuous", "prismatic"}
+
+
+def mend_transmissions(root: ET.Element) -> list[str]:
+    """Drop or rename, in place, the ``<transmission>`` blocks Drake would refuse (see the
+    module doc); one phrase per change, naming the transmission and what was done."""
+    joints = {j.get("name"): j.get("type") for j in root.findall("joint")}
+    driven: dict[str, str] = {}  # joint -> transmission
+    actuators: dict[str, str] = {}  # actuator -> transmission
+    changes = []
+    for t in root.findall("transmission"):
+        name = t.get("name") or "(unnamed)"
+        joint_el = t.find("joint")
+        joint = (joint_el.get("name") or "") if joint_el is not None else ""
+        actuator = t.find("actuator")
+        kind = _simple_or_other(t)
+        why = None
+        if kind is None:
+            why = "has no <type>"
+        elif not joint:
+            why = "names no joint"
+        elif joint not in joints:
+            why = f"drives joint '{joint}', which the URDF does not have"
+        elif joints[joint] not in _ACTUABLE:
+            why = f"drives joint '{joint}', which is {joints[joint]}"
+        elif joint in driven:
+            why = f"drives joint '{joint}' again ('{driven[joint]}' does)"
+        elif actuator is None:
+            why = "has no actuator"
+        if why is not None:
+            root.remove(t)
+            changes.append(f"transmission '{name}' {why}: dropped (the planner needs none)")
+            continue
+        if kind != "simple":
+            continue  # Drake ignores it (and says so)
+        driven[joint] = name
+        act = actuator.get("name") or ""
+        if not act or act in actuators:
+            new = f"{joint}_motor"
+            k = 2
+            while new in actuators or new in {a.get("name") for a in root.iter("actuator")}:
+                new, k = f"{joint}_motor_{k}", k + 1
+            actuator.set("name", new)
+            was = (
+                f"names actuator '{act}', as '{actuators[act]}' does"
+                if act
+                else "names no actuator"
+            )
+            changes.append(f"transmission '{name}' {was}: renamed '{new}'")
+            act = new
+        actuators[act] = name
+    return changes
+
+
+def _simple_or_other(t: ET.Element) -> str | None:
+    """ "simple" for a SimpleTransmission (element or old-style attribute), "other" for
+    another type, None without a type."""
+    kind = (t.findtext("type") or t.get("type") or "").strip()
+    if not kind:
+        return None
+    return "simple" if kind.rsplit("/", 1)[-1] == "SimpleTransmission" else "other"
 
 
 def _owner_name(root: ET.Element, element: ET.Element) -> str:

@@ -3,23 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import IntEnum
 from pathlib import Path
 
-from stack.errors import SprayStackError
-
-
-class Exit(IntEnum):
-    """Exit codes of the ``deploy`` stages (and the result code ``serve`` writes to the PLC)."""
-
-    OK = 0  # program completed, valve confirmed closed, drives disabled
-    SAFE_STOP = 1  # a fault mid-program: safe stop done (valve shut, drives halted)
-    REFUSED = 2  # bad config or arguments: nothing was connected
-    NOT_READY = 3  # the cell refused before anything moved (device missing, E-stop, door...)
-    INTERRUPTED = 4  # stopped by SIGINT / SIGTERM (operator / service manager): safe stop
-    UNSAFE_END = 5  # the stop could not be confirmed (valve not reported closed / drives on)
-    CHECK_FAILED = 6  # `check` found a ✗
-    MISMATCH = 7  # `dry-run`: the virtual cell's result disagrees with the plan
+from stack.errors import Exit, SprayStackError  # noqa: F401  (Exit: re-exported)
 
 
 class StageFailed(SprayStackError):
@@ -42,16 +28,7 @@ class StepResult:
 
     @property
     def exit_code(self) -> Exit:
-        s = self.summary
-        if not self.started:
-            return Exit.NOT_READY
-        if s.final_valve_open or "drives still enabled after the run" in s.faults:
-            return Exit.UNSAFE_END
-        if s.completed:
-            return Exit.OK
-        if s.stop_reason and ("SIGINT" in s.stop_reason or "SIGTERM" in s.stop_reason):
-            return Exit.INTERRUPTED
-        return Exit.SAFE_STOP
+        return Exit.of_program(self.summary) if self.started else Exit.NOT_READY
 
     def to_json(self) -> dict:
         s = self.summary
