@@ -163,8 +163,8 @@ def test_a_part_is_planned_as_spraystack_plan_plans_it(batch, tmp_path, cli):
 
 
 def _diff(a, b, at="") -> list[str]:
-    """Where two reports differ, but for the time their stages took ("seconds")."""
-    if at.endswith(".seconds"):
+    """Where two reports differ, but for the time things took (keys named "...seconds...")."""
+    if "seconds" in at.rsplit(".", 1)[-1]:
         return []
     if isinstance(a, dict) and isinstance(b, dict):
         keys = sorted(set(a) | set(b))
@@ -198,6 +198,8 @@ def test_cli_resumes_on_a_local_cluster(batch, part_files, cli):
     """The same command on the planned parts: nothing to plan, exit 0, each row from the
     earlier run; the dashboard's address printed."""
     catalogue = write_catalogue(part_files, THREE_PARTS[:2], "done.yaml")
+    # another test may have re-planned a part with other settings into the same folder
+    run_batch(load_catalogue(catalogue), batch.out, batch.cluster)
     res = cli("batch", str(catalogue), "--out", str(batch.out), "--workers", "1")
     assert res.returncode == 0, res.stderr
     assert "machined_block       done" in res.stdout

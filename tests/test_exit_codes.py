@@ -222,6 +222,8 @@ def test_a_misspelled_key_is_named_as_typed_in_every_section():
     checked, wrong = 0, []
     for path in sorted((ROOT / "sim_configs").glob("*.yaml")):
         data = load_yaml(path)
+        if "template" in data and "parts" in data:
+            continue  # a part catalogue (`spraystack batch`): tests/test_batch.py
         for where, key in _keys(data):
             if tuple(p for p in where if not isinstance(p, int)) in FREE_KEYS:
                 continue

@@ -72,15 +72,21 @@ def test_valve_is_never_open_outside_strokes(plate_run):
     opened = np.flatnonzero(np.diff(traj.valve_open.astype(int)) == 1)
     assert len(opened) == len([e for e in traj.valve_events if e["open"]])
     assert not traj.valve_open[0] and not traj.valve_open[-1]
-    # geometry, independent of the timing code: wherever the valve is open the gun is at the
-    # 100 mm standoff over the plate (z = 0, painted from +z) and aims straight down; the air
-    # moves between strokes retract 50 mm and never spray
+    # geometry, independent of the timing code: wherever paint leaves the gun (from the
+    # opening's paint edge to the closing's: the valve's lead and lag before them) the gun is
+    # at the 100 mm standoff over the plate (z = 0, painted from +z) and aims straight down;
+    # the air moves between strokes retract 50 mm and never spray
     from stack.motion.robot import build_robot_model, builtin_robot_yaml
 
     model = build_robot_model(
         builtin_robot_yaml("paint6"), base_pose={"xyz": [-1.2, 0, -0.35], "rpy_deg": [0, 0, 0]}
     )
-    tcp, axis = model.tcp_points_axes(traj.q[traj.valve_open])
+    flowing = np.zeros(len(traj.time_s), bool)
+    events = traj.valve_events
+    for on, off in zip(events[::2], events[1::2], strict=True):
+        assert on.open and not off.open and on.stroke == off.stroke
+        flowing |= (traj.time_s >= on.paint_edge_time_s) & (traj.time_s <= off.paint_edge_time_s)
+    tcp, axis = model.tcp_points_axes(traj.q[flowing])
     assert np.abs(tcp[:, 2] - 0.100).max() < 0.002
     assert (axis @ [0, 0, -1.0]).min() > np.cos(np.radians(1.5))
     half = np.array([0.5, 0.3]) + 0.06 + 0.08  # plate half-size + spray radius + lead

@@ -72,6 +72,7 @@ def corpus_stroke_sets(force: bool = False) -> list[families.StrokeSet]:
     if STROKES.exists() and not force:
         return [families.StrokeSet.from_json(d) for d in json.loads(STROKES.read_text())]
     from stack.config import PathsConfig, parse_config
+
     from stack.errors import PlanningError
     from stack.jobs.paths import plan_paths
     from stack.surface.corpus import write_corpus

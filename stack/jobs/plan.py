@@ -277,8 +277,8 @@ class _Clock:
 
 def plan_cell(cfg: Scenario, progress: bool = False) -> PlanResult:
     from stack.jobs.paths import check_coating, plan_paths
-    from stack.motion.place import early_reach_check
     from stack.motion.kinematics import swept_clearance
+    from stack.motion.place import early_reach_check
     from stack.motion.robot import build_robot_model, load_robot_description
     from stack.motion.timing import time_joint_path
     from stack.motion.trajectory import from_timed

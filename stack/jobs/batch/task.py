@@ -96,19 +96,22 @@ def local_cell(task: PartTask, payloads: dict[str, bytes], folder: Path) -> tupl
     return cell, True
 
 
-def _placed(cfg, task: PartTask) -> tuple[object, dict]:
-    """The cell with the base pose `spraystack place` finds for the part."""
-    from stack.jobs.place import place_robot
-    from stack.surface.options import Pose
+def _placed(cfg, task: PartTask) -> tuple[object, object, dict]:
+    """The cell with the base pose `spraystack place` finds for the part, and the plan
+    `place` made there (it plans every finalist with `plan`'s own chain)."""
+    from stack.jobs.place import place_robot, with_base_pose
 
-    found = place_robot(cfg)
-    if not found.found:
-        raise PlanningError(f"place: {found.message}")
-    pose = found.best.pose.as_dict()
-    pose = {k: [float(x) for x in v] for k, v in pose.items()}
-    robot = cfg.robot.model_copy(update={"base_pose": Pose(**pose)})
-    placed = cfg.model_copy(update={"robot": robot})
-    return placed, {"base_pose": pose, "mount": found.best.pose.mount, "message": found.message}
+    placement = place_robot(cfg)
+    if not placement.found:
+        raise PlanningError(f"place: {placement.message}")
+    best = placement.search.best.pose
+    pose = {k: [float(x) for x in v] for k, v in best.as_dict().items()}
+    placed = with_base_pose(cfg, best)
+    return (
+        placed,
+        placement.plan,
+        {"base_pose": pose, "mount": best.mount, "message": placement.message},
+    )
 
 
 def import_planner() -> float:
@@ -148,10 +151,11 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
         try:
             cell, copied = local_cell(task, payloads, Path(tmp))
             cfg = parse_scenario(cell, task.label, None, Scenario)
-            place = None
+            place, result = None, None
             if task.place:
-                cfg, place = _placed(cfg, task)
-            result = plan_cell(cfg)
+                cfg, result, place = _placed(cfg, task)
+            if result is None:
+                result = plan_cell(cfg)
             seconds = time.perf_counter() - t0
             flaws = _plan_warnings(result.report(), cfg, task.min_in_tolerance)
             if task.strict and flaws:
