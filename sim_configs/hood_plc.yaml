@@ -27,7 +27,7 @@ hardware:
     port: 0                   # 0: the simulated PLC's ephemeral port (a real PLC: 502)
     device_id: 1
     # one request (default 0.1 s). Generous here: this lock-step demo runs on ordinary,
-    # shared hosts where a loopback answer took over 100 ms under load (measured); simulated
+    # shared hosts where a loopback answer took over 100 ms under load (bench_modbus.py); simulated
     # time stands still while it waits
     timeout_s: 1.0
     max_snapshot_age_s: 0.04  # older feedback is a fault (real time: host clock)

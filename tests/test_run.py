@@ -72,15 +72,21 @@ def test_valve_is_never_open_outside_strokes(plate_run):
     opened = np.flatnonzero(np.diff(traj.valve_open.astype(int)) == 1)
     assert len(opened) == len([e for e in traj.valve_events if e["open"]])
     assert not traj.valve_open[0] and not traj.valve_open[-1]
-    # geometry, independent of the timing code: wherever the valve is open the gun is at the
-    # 100 mm standoff over the plate (z = 0, painted from +z) and aims straight down; the air
-    # moves between strokes retract 50 mm and never spray
+    # geometry, independent of the timing code: wherever paint leaves the gun (from the
+    # opening's paint edge to the closing's: the valve's lead and lag before them) the gun is
+    # at the 100 mm standoff over the plate (z = 0, painted from +z) and aims straight down;
+    # the air moves between strokes retract 50 mm and never spray
     from stack.motion.robot import build_robot_model, builtin_robot_yaml
 
     model = build_robot_model(
         builtin_robot_yaml("paint6"), base_pose={"xyz": [-1.2, 0, -0.35], "rpy_deg": [0, 0, 0]}
     )
-    tcp, axis = model.tcp_points_axes(traj.q[traj.valve_open])
+    flowing = np.zeros(len(traj.time_s), bool)
+    events = traj.valve_events
+    for on, off in zip(events[::2], events[1::2], strict=True):
+        assert on.open and not off.open and on.stroke == off.stroke
+        flowing |= (traj.time_s >= on.paint_edge_time_s) & (traj.time_s <= off.paint_edge_time_s)
+    tcp, axis = model.tcp_points_axes(traj.q[flowing])
     assert np.abs(tcp[:, 2] - 0.100).max() < 0.002
     assert (axis @ [0, 0, -1.0]).min() > np.cos(np.radians(1.5))
     half = np.array([0.5, 0.3]) + 0.06 + 0.08  # plate half-size + spray radius + lead
@@ -146,7 +152,7 @@ def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):
     assert log.exists(), "run did not start"
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 1, stderr
+    assert proc.returncode == 4, stderr  # interrupted: safe stop (Exit.INTERRUPTED)
     assert "Traceback" not in stderr
     r = json.loads(stdout)
     assert r["stop_reason"] == "interrupted (SIGINT)"
@@ -165,6 +171,48 @@ def test_trajectory_for_another_robot_is_refused(tmp_path, plate_run):
     assert "planned for robot 'paint6', not 'orbit6'" in last
 
 
+@pytest.mark.parametrize(
+    "edit, told",
+    [
+        (  # the hood cell with the plate's plan: once an IndexError, exit 1
+            lambda t: (ROOT / "sim_configs" / "hood.yaml").read_text(),
+            "a plan of another cell: planned for cell 'demo-plate-cell', part 'demo:plate', "
+            "not this cell's cell 'demo-hood-cell', part 'demo:hood'; plan this cell",
+        ),
+        (
+            lambda t: t.replace("mesh: demo:plate", "mesh: demo:hood"),
+            "a plan of another cell: planned for part 'demo:plate', not this cell's part "
+            "'demo:hood'",
+        ),
+        (
+            lambda t: t.replace("xyz: [-1.2, 0, -0.35]", "xyz: [-1.1, 0, -0.35]"),
+            "planned with the robot at xyz [-1.2, 0.0, -0.35] m, rpy [0.0, 0.0, 0.0]°; this cell "
+            "stands it at xyz [-1.1, 0.0, -0.35] m",
+        ),
+        (
+            lambda t: t.replace("pose: {xyz: [0, 0, 0],", "pose: {xyz: [0, 0, 0.05],"),
+            "planned for another part than this cell's demo:plate as placed here (its gauge "
+            "points lie up to 50 mm off this part's surface: other units or another "
+            "workpiece.pose)",
+        ),
+    ],
+    ids=["another-cell", "another-part", "another-base-pose", "the-part-moved"],
+)
+def test_a_plan_of_another_cell_or_part_is_refused_before_it_is_read(
+    tmp_path, plate_run, edit, told
+):
+    """Exit 2 and one line, before the plan's samples or film points are used and before a
+    backend exists (nothing written in --out)."""
+    out, _ = plate_run
+    cfg = tmp_path / "cell.yaml"
+    cfg.write_text(edit(PLATE_CELL.read_text()))
+    res = run_cli(str(cfg), "--trajectory", str(out / "plan"), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and told in lines[0], lines
+    assert "Traceback" not in res.stderr and not (tmp_path / "o").exists()
+
+
 def test_robot_away_from_the_start_is_refused_unless_approach(tmp_path, plate_run):
     out, _ = plate_run
     cfg = tmp_path / "cell.yaml"
@@ -175,7 +223,7 @@ def test_robot_away_from_the_start_is_refused_unless_approach(tmp_path, plate_ru
         )
     )
     res = run_cli(str(cfg), "--trajectory", str(out / "plan"), "--out", str(tmp_path / "o"))
-    assert res.returncode == 2
+    assert res.returncode == 3  # the cell is not ready (Exit.NOT_READY)
     assert "from the trajectory start" in res.stderr.strip().splitlines()[-1]
     res = run_cli(
         str(cfg),
@@ -266,7 +314,7 @@ def test_a_refused_run_puts_the_previous_one_back(tmp_path, plate_run):
         )
     )
     res = run_cli(str(cfg), "--trajectory", str(plan / "plan"), "--out", str(out))
-    assert res.returncode == 2 and "from the trajectory start" in res.stderr
+    assert res.returncode == 3 and "from the trajectory start" in res.stderr
     assert sorted(p.name for p in out.iterdir()) == ["run.json"]
     assert json.loads((out / "run.json").read_text()) == {"earlier": True}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.yaml", "o"]

@@ -42,6 +42,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from stack.errors import ConfigError
+from stack.hal.checks import CheckContext, CheckItem
 from stack.hal.interfaces import (
     OK,
     Backend,
@@ -52,7 +53,9 @@ from stack.hal.interfaces import (
     ValveInterface,
     ValveState,
 )
+from stack.hal.protocols import LineInputs
 
+from . import commissioning
 from .link import Link, LinkLost, LinkOptions, PlcException
 from .process_worker import ProcessWorker
 from .regmap import RegisterMap, default_map
@@ -634,6 +637,26 @@ class ModbusPlcBackend(Backend):
                 self.stall = f"no answer from PLC for {waited * 1e3:.0f} ms"
                 log.error("modbus-plc: %s (lock-step exchange missed its deadline)", self.stall)
         return OK
+
+    # ------------------------------------------------------------------ deploy check, serve
+    @classmethod
+    def transport_checks(cls, options: ModbusPlcOptions, context: CheckContext) -> list[CheckItem]:
+        return commissioning.transport_checks(options, context)
+
+    def commissioning_checks(self, context: CheckContext) -> list[CheckItem]:
+        return commissioning.checks(self, context)
+
+    def manifest_entries(self) -> dict:
+        return commissioning.manifest_entries(self)
+
+    def line_signals_missing(self) -> list[str]:
+        return commissioning.line_signals_missing(self.options.register_map)
+
+    def line_inputs(self) -> LineInputs:
+        return commissioning.line_inputs(self)
+
+    def line_report(self, cycle_done: bool, result_code: int | None = None) -> None:
+        commissioning.line_report(self, cycle_done, result_code)
 
     # ------------------------------------------------------------------ report
     def run_report(self) -> dict:

@@ -15,13 +15,13 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
-from stack.errors import SprayStackError
+from stack.errors import NotReady
 from stack.hal.interfaces import CellBackend, DriverContext, Lifecycle
 from stack.hal.registry import build_cell
 from stack.hal.simulated import SimulationHost
 
 
-class CellNotReady(SprayStackError):
+class CellNotReady(NotReady):
     """A device refused to configure or activate: nothing moved."""
 
 
