@@ -625,7 +625,8 @@ def test_the_line_handshake_is_needed_only_where_the_cell_serves_the_line():
         )
 
     full = with_(line["commands"], line["feedback"])
-    lacking = with_({"cycle_done": None}, {**line["feedback"], "cycle_start": None})
+    lacking = with_({**line["commands"], "cycle_done": None},
+                    {**line["feedback"], "cycle_start": None})  # fmt: skip
     assert line_signals_missing(full) == []
     assert line_signals_missing(lacking) == ["cycle_start", "cycle_done"]
     serve, no_serve = CheckContext(line_handshake=True), CheckContext()

@@ -90,8 +90,20 @@ def test_realtime_plate_against_a_plc_in_another_process(tmp_path):
     received = tmp_path / "received.jsonl"
     cfg = plate_on_plc(tmp_path, port=1, watchdog_s=0.3, max_snapshot_age_s=0.3)
     server = subprocess.Popen(
-        [sys.executable, "-m", "drivers.sim_plc", "--map", str(cfg), "--port", "0",
-         "--watchdog-s", "0.3", "--until-stdin-closes", "--received", str(received)],  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "drivers.sim_plc",
+            "--map",
+            str(cfg),
+            "--port",
+            "0",
+            "--watchdog-s",
+            "0.3",
+            "--until-stdin-closes",
+            "--received",
+            str(received),
+        ],  # fmt: skip
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,

@@ -31,8 +31,8 @@ from stack.errors import NotReady, SprayStackError
 from stack.hal.interfaces import ArmState, Backend, Lifecycle, Result
 from stack.hal.options import ExecutorOptions, StopMode
 from stack.hal.protocols import ValveFailSafe
-from stack.motion.setpoints import PaintSetpoints
 from stack.motion.programs import approach_path
+from stack.motion.setpoints import PaintSetpoints
 from stack.motion.trajectory import TrajectoryFile, check_trajectory
 
 
