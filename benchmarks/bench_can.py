@@ -1,10 +1,10 @@
 """CAN arm in real time: 6 simulated CiA 402 drives, the executor streaming a program at a
-fixed control rate through the canopen-402 driver, exactly as it would to real drives (no
-``simulate:`` in the driver; the drives run in a second process that serves the bus on
-loopback, ``simdrive --serve 127.0.0.1:0``, and the driver connects to it as the stack does
-to the virtual cell, ``{interface: remote, channel: ws://127.0.0.1:PORT/}``; with
-``--drives thread`` they are the driver's own simulated drives on the in-process virtual
-bus, on their thread).
+fixed control rate through the canopen-402 driver, exactly as it would to real drives (the
+drives, drivers/sim_cia402, run in a second process that serves the bus on loopback,
+``python -m drivers.sim_cia402 --serve 127.0.0.1:0``, and the driver connects to it as the
+stack does to the virtual cell, ``{interface: remote, channel: ws://127.0.0.1:PORT/}``; with
+``--drives thread`` they are hosted in this process on the in-process virtual bus, on their
+own thread, as ``spraystack run --realtime`` hosts a cell's ``simulated:`` drives).
 
 Measured from the bus trace (host send / receive times on the run clock):
 SYNC period error |period - nominal| p50 / p99 / max, TPDO age (master side), CPU time per
@@ -46,12 +46,14 @@ sys.path.insert(0, str(ROOT))
 
 from drivers.canopen402.backend import CanOpen402Backend  # noqa: E402
 from drivers.canopen402.master import Cia402Master  # noqa: E402
-from drivers.canopen402.options import CanOpen402Options  # noqa: E402
+from drivers.sim_cia402.options import SimCia402Options  # noqa: E402
 from stack.hal.executor import Executor, ExecutorOptions  # noqa: E402
 from stack.hal.fake import FakeBackend, FakeOptions  # noqa: E402
 from stack.hal.interfaces import CellBackend, DriverContext  # noqa: E402
+from stack.hal.simulated import SimulationHost  # noqa: E402
 from stack.motion.robot import builtin_robot_yaml, load_robot_description  # noqa: E402
 from stack.motion.trajectory import TrajectoryFile, load_trajectory  # noqa: E402
+from stack.scenario.hardware import device_model  # noqa: E402
 
 PAINT6 = load_robot_description(builtin_robot_yaml("paint6"))
 _groups = itertools.count(20)
@@ -62,11 +64,12 @@ def _load() -> str:
 
 
 def start_drives(log_dir: Path, nodes: list[int], counts: list[int] | None = None):
-    """``simdrive --serve 127.0.0.1:0`` in a second process; (process, bus options)."""
+    """``python -m drivers.sim_cia402 --serve 127.0.0.1:0`` in a second process; (process,
+    bus options)."""
     ready = log_dir / "drives.ready"
     positions = [f"--positions={','.join(map(str, counts))}"] if counts else []
     proc = subprocess.Popen(
-        [sys.executable, "-m", "drivers.canopen402.simdrive", "--serve", "127.0.0.1:0",
+        [sys.executable, "-m", "drivers.sim_cia402", "--serve", "127.0.0.1:0",
          "--nodes", ",".join(map(str, nodes)), *positions, "--ready-file", str(ready),
          "--realtime"],
         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL,
@@ -105,8 +108,9 @@ def _load_figure_only(master: Cia402Master) -> None:
     master.compute_bus_load()
 
 
-def arm_backend(bus: dict, period: float, ctx: DriverContext, simulate: dict | None):
-    options = CanOpen402Options.model_validate(
+def arm_options(bus: dict, period: float):
+    """The ``hardware.arm`` entry (with its ``driver:`` tag, as the scenario gives it)."""
+    return device_model("canopen-402").model_validate(
         {
             "bus": {**bus, "bitrate": 1_000_000},
             "joints": joint_table(),
@@ -118,10 +122,12 @@ def arm_backend(bus: dict, period: float, ctx: DriverContext, simulate: dict | N
             # this shared host would otherwise end the run at its first occurrence)
             "tpdo_max_age_cycles": 100,
             "sync_loss_timeout_ms": 1000,  # the drives' watchdog: host stalls of > 100 ms
-            "simulate": simulate,
         }
     )
-    return CanOpen402Backend.create(options, ctx)
+
+
+def arm_backend(bus: dict, period: float, ctx: DriverContext):
+    return CanOpen402Backend.create(arm_options(bus, period), ctx)
 
 
 def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
@@ -133,17 +139,21 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
         log_dir=log_dir,
         simulated_time=False,
     )
-    proc = None
+    proc = host = None
     if drives == "process":
-        joints = arm_backend({"interface": "virtual", "channel": "-"}, period, ctx, None).joints
+        joints = arm_backend({"interface": "virtual", "channel": "-"}, period, ctx).joints
         counts = [j.to_counts(float(traj.q[0][k])) for k, j in enumerate(joints)]
         proc, bus = start_drives(log_dir, [j.node_id for j in joints], counts)
-        arm = arm_backend(bus, period, ctx, None)
+        arm = arm_backend(bus, period, ctx)
     else:
         bus = {"interface": "virtual", "channel": f"bench{next(_groups)}"}
-        arm = arm_backend(bus, period, ctx, {"motion": "follower"})
+        entry = arm_options(bus, period)
+        arm = CanOpen402Backend.create(entry, ctx)
+        host = SimulationHost({"arm": SimCia402Options(motion="follower")}, {"arm": entry}, ctx)
     fake = FakeBackend.create(FakeOptions(), ctx)
     cell = CellBackend({"arm": arm, "valve": fake, "io": fake})
+    if host is not None:
+        host.start(cell)  # real time: the drives on their own thread, the wall clock
     # The host is measured past what one 1 Mbit/s bus carries (the driver refuses that on a
     # real bus; the row reports the load): the bus-load check is off for this benchmark.
     check, Cia402Master.check_bus_load = Cia402Master.check_bus_load, _load_figure_only
@@ -165,6 +175,8 @@ def run_once(traj: TrajectoryFile, drives: str, log_dir: Path) -> dict:
     finally:
         Cia402Master.check_bus_load = check
         cell.close()
+        if host is not None:
+            host.close()
         if proc is not None:
             proc.terminate()
             proc.wait(10)
@@ -211,10 +223,10 @@ def round_trips(n: int, log_dir: Path, period: float = 0.004) -> dict:
         robot=PAINT6, control_period_s=period, initial_q=PAINT6.home, log_dir=log_dir,
         simulated_time=False,
     )  # fmt: skip
-    joints = arm_backend({"interface": "virtual", "channel": "-"}, period, ctx, None).joints
+    joints = arm_backend({"interface": "virtual", "channel": "-"}, period, ctx).joints
     counts = [j.to_counts(float(PAINT6.home[k])) for k, j in enumerate(joints)]
     proc, bus = start_drives(log_dir, [j.node_id for j in joints], counts)
-    arm = arm_backend(bus, period, ctx, None)
+    arm = arm_backend(bus, period, ctx)
     fake = FakeBackend.create(FakeOptions(), ctx)
     cell = CellBackend({"arm": arm, "valve": fake, "io": fake})
     rtt, late = [], 0

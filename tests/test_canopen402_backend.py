@@ -321,6 +321,7 @@ def test_refused_at_configure_in_one_line(tmp_path, closing, name):
         ({"joints": joints(joint_2={"node_id": 1})}, "joint_1 and joint_2 both use node id 1"),
         ({"joints": joints(joint_3={"gear_ratio": 0})}, "greater than 0"),
         ({"joints": joints(joint_3={"counts_per_rev": -5})}, "greater than 0"),
+        ({"simulate": {"motion": "plant"}}, "in the cell's simulated: section"),
     ],
 )
 def test_bad_joint_tables_are_refused_by_the_options(options, message):

@@ -195,6 +195,8 @@ def test_the_process_worker_keeps_the_plc_ready_and_commands_it_without_blocking
         while plc.paint_flowing() and time.monotonic() < deadline:
             time.sleep(0.005)
         assert not plc.paint_flowing() and plc.program.watchdog_trips
+        while w.snapshot.values.get("valve_open") and time.monotonic() < deadline:
+            time.sleep(0.005)  # the worker's next read sees it closed (a loaded host: later)
         stats = w.refresh_stats()
         assert stats.exchanges > 10 and stats.valve_latency_s
         assert [(k, v) for _, k, v in stats.valve_trace] == [

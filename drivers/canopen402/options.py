@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -26,6 +26,17 @@ class JointDriveOptions(BaseModel):
 
 class CanOpen402Options(BaseModel):
     model_config = _STRICT
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_keys(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "simulate" in data:
+            raise ValueError(
+                "simulate: no longer an option of canopen-402; the simulated drives are a "
+                "device of their own: give their settings in the cell's simulated: section "
+                "(simulated: {arm: {motion: plant}}), docs/can.md"
+            )
+        return data
 
     bus: BusOptions
     joints: dict[str, JointDriveOptions]

@@ -232,9 +232,10 @@ def parse_scenario(
                 rename, shorthand = shorthand_location(backend), True
             elif "hardware" not in data:
                 strays = [str(k) for k in data if k not in model.model_fields]
-                typo = difflib.get_close_matches("sim", strays, n=1, cutoff=0.6)
-                if typo:
-                    raise ConfigError(f"unknown key {typo[0]!r} — did you mean 'sim'?")
+                for want in ("hardware", "sim"):  # before simulated: is read against it
+                    typo = difflib.get_close_matches(want, strays, n=1, cutoff=0.6)
+                    if typo:
+                        raise ConfigError(f"unknown key {typo[0]!r} — did you mean {want!r}?")
                 data["hardware"] = expand_shorthand({})
                 rename, shorthand = shorthand_location("drake-sim"), True
             names = named_drivers(data["hardware"])
