@@ -1143,6 +1143,14 @@ def _lower(run: _StrokeRun, want: float, can: float, opt: TimingOptions, what: s
     run.limit = f"joint acceleration limits: {what} too short for the gun speed"
 
 
+def _inside_position_limits(piece: _Piece, model) -> bool:
+    """Whether a blend's spline stays inside the joints' ranges: its knots are IK poses
+    (inside by the IK's margin), but between sparse via points it can swing past a limit;
+    such a blend is not flown (the next choice is tried)."""
+    q = piece.path(piece.grid)
+    return bool(np.all(q >= model.position_lower) and np.all(q <= model.position_upper))
+
+
 def _join(prog, gun, opt, prev, nxt, model, dyn, follow=False) -> tuple[list[_Piece], bool]:
     """The pieces from ``prev``'s paint edge to ``nxt``'s, blended when asked and possible
     (``follow``: along every air-move pose, not just the via points); (pieces, True) when a
@@ -1152,7 +1160,11 @@ def _join(prog, gun, opt, prev, nxt, model, dyn, follow=False) -> tuple[list[_Pi
         # through the via points, else along the whole air move
         for every in (True,) if follow else (False, True):
             t = _blended(prog, opt, prev, nxt, kind, every)
-            if t is not None and _time_piece(t, model, dyn, opt):
+            if (
+                t is not None
+                and _inside_position_limits(t, model)
+                and _time_piece(t, model, dyn, opt)
+            ):
                 return [t], False
     group = _rest_to_rest(prog, opt, prev, nxt, kind)
     for p in group:
