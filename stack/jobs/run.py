@@ -108,6 +108,7 @@ def commission(
         planned = points.planned_um
 
         t0 = time.perf_counter()
+        simulated = cfg.simulated_settings()  # the devices hosted here, on the cell's transports
         context = DriverContext(
             robot=desc,
             control_period_s=traj.control_period_s,
@@ -121,9 +122,8 @@ def commission(
             log_dir=out,
             simulated_time=not realtime,
             replay=replay,
-            simulated_roles=frozenset(cfg.simulated_settings()),
+            simulated_roles=frozenset(simulated),
         )
-        simulated = cfg.simulated_settings()
         host = SimulationHost(simulated, devices, context) if simulated else None
         gc.collect()  # now, not in the real-time loop's start (the executor freezes instead)
         with active_cell(devices, context, host=host) as backend:
