@@ -33,7 +33,7 @@ from pymodbus.server import ModbusTcpServer, ModbusTlsServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from stack.hal.faults import FaultKind, FaultSpec
-from stack.sim.devices import ValveModel
+from stack.hal.valve import ValveModel
 
 from .program import FAULT_CODES, PlcProgram
 from .registers import BIT_TABLES, PlcMap

@@ -27,7 +27,7 @@ from __future__ import annotations
 import logging
 import math
 
-from stack.sim.devices import ValveModel
+from stack.hal.valve import ValveModel
 
 from .registers import BIT_TABLES, PlcMap, Signal
 

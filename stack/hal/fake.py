@@ -33,10 +33,10 @@ from stack.hal.interfaces import (
     ValveInterface,
     ValveState,
 )
+from stack.hal.valve import ValveModel
 from stack.motion.plant import urdf_position_limits
 from stack.motion.trajectory import ValveDelays
 from stack.options import Options
-from stack.sim.devices import ValveModel
 
 #: what the fake cell can stage (stack.hal.faults)
 FAKE_FAULTS = frozenset(

@@ -7,9 +7,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
+
 from stack.hal.checks import CheckContext, CheckItem
 from stack.hal.interfaces import SimulatedCell
-from stack.hal.simulated import PlantAxes, PlantProvider
 
 
 @runtime_checkable
@@ -20,6 +21,37 @@ class ControlPeriodConstraint(Protocol):
 
     def control_period_problem(self, period_s: float, key: str = "hardware") -> str | None:
         """Why ``period_s`` does not suit this device (a phrase after the period), or None."""
+
+
+@runtime_checkable
+class PlantAxes(Protocol):
+    """The simulated mechanics a simulated drive moves (the Drake arm of the virtual cell or
+    of the drake-sim driver): per joint, in radians, as a motor shaft would see it."""
+
+    joint_names: tuple[str, ...]
+
+    def positions(self) -> np.ndarray: ...
+
+    def velocities(self) -> np.ndarray: ...
+
+    def command(
+        self,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        powered: np.ndarray,
+        at_sync: bool = True,
+    ) -> None:
+        """The drives' targets for the coming interpolation period (``at_sync``: at a SYNC,
+        once per SYNC), or, between SYNCs, a drive whose power changed; ``powered``: which
+        drives hold torque (the arm brakes unless all do)."""
+
+
+@runtime_checkable
+class PlantProvider(Protocol):
+    """A driver whose simulated arm simulated drives may move (drake-sim serving the valve or
+    the I/O of a cell whose arm is on simulated drives)."""
+
+    def plant_axes(self) -> PlantAxes | None: ...
 
 
 @runtime_checkable

@@ -33,42 +33,12 @@ import numpy as np
 
 from stack.errors import ConfigError
 from stack.hal.faults import FaultKind, FaultSpec
+from stack.hal.protocols import PlantAxes, PlantProvider, SimulatedValveState
 
 GROUP = "spraystack.simulated_devices"
 
 #: built-in simulators (driver name -> ``module:class``); entry points take precedence
 BUILTIN_SIMULATORS: dict[str, str] = {}
-
-
-@runtime_checkable
-class PlantAxes(Protocol):
-    """The simulated mechanics a simulated drive moves (the Drake arm of the virtual cell or
-    of the drake-sim driver): per joint, in radians, as a motor shaft would see it."""
-
-    joint_names: tuple[str, ...]
-
-    def positions(self) -> np.ndarray: ...
-
-    def velocities(self) -> np.ndarray: ...
-
-    def command(
-        self,
-        positions: np.ndarray,
-        velocities: np.ndarray,
-        powered: np.ndarray,
-        at_sync: bool = True,
-    ) -> None:
-        """The drives' targets for the coming interpolation period (``at_sync``: at a SYNC,
-        once per SYNC), or, between SYNCs, a drive whose power changed; ``powered``: which
-        drives hold torque (the arm brakes unless all do)."""
-
-
-@runtime_checkable
-class PlantProvider(Protocol):
-    """A driver whose simulated arm simulated drives may move (drake-sim serving the valve or
-    the I/O of a cell whose arm is on simulated drives)."""
-
-    def plant_axes(self) -> PlantAxes | None: ...
 
 
 @dataclass
@@ -270,8 +240,6 @@ class SimulationHost:
             self.close()
             raise
         if cell is not None:
-            from stack.hal.protocols import SimulatedValveState  # (it imports this module)
-
             valve = self.capability(SimulatedValveState)
             follower = cell.capability(ValveStateFollower)
             if valve is not None and follower is not None:

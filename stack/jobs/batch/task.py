@@ -58,10 +58,8 @@ def worker_id() -> str:
 
 
 def _plan_warnings(report: dict, cfg, min_in_tolerance: float) -> list[str]:
-    try:  # the plan job builds them (issue 20); until then the plan CLI does
-        from stack.jobs.plan import plan_warnings
-    except ImportError:
-        from stack.cli.plan import plan_warnings
+    from stack.jobs.plan import plan_warnings
+
     return plan_warnings(report, cfg, min_in_tolerance)
 
 
