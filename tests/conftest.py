@@ -25,6 +25,9 @@ import netguard  # noqa: E402
 if not os.environ.get(netguard.LOG_ENV):
     _log_dir = tempfile.mkdtemp(prefix="spraystack-netguard-")
     os.environ[netguard.LOG_ENV] = os.path.join(_log_dir, "refused.jsonl")
+if os.environ.get("PYTEST_XDIST_WORKER"):  # a worker of `pytest -n N`: a log of its own, so
+    # a refusal fails the test of the worker (or of its child) that made it, and no other
+    os.environ[netguard.LOG_ENV] += "." + os.environ["PYTEST_XDIST_WORKER"]
 os.environ["PYTHONPATH"] = os.pathsep.join(
     [str(NETGUARD), *filter(None, [os.environ.get("PYTHONPATH")])]
 )  # child processes: sitecustomize.py installs the guard
@@ -105,9 +108,28 @@ def cli():
 
 
 @pytest.fixture(scope="session")
-def planned_plate(tmp_path_factory) -> Path:
-    """``spraystack plan sim_configs/plate.yaml`` once per session: the plan directory."""
+def planned_plate_json(tmp_path_factory) -> tuple[Path, dict]:
+    """``spraystack plan sim_configs/plate.yaml --json`` once per session: the plan
+    directory and the report printed on stdout (tests only read them)."""
     out = tmp_path_factory.mktemp("planned") / "plate"
-    res = run_in_process("plan", str(ROOT / "sim_configs" / "plate.yaml"), "--out", str(out))
+    res = run_in_process(
+        "plan", str(ROOT / "sim_configs" / "plate.yaml"), "--out", str(out), "--json"
+    )
     assert res.returncode == 0, res.stderr
-    return out
+    return out, json.loads(res.stdout)
+
+
+@pytest.fixture(scope="session")
+def planned_plate(planned_plate_json) -> Path:
+    """The plan directory of the demo plate cell, planned once per session."""
+    return planned_plate_json[0]
+
+
+@pytest.fixture(scope="session")
+def paths_plate(tmp_path_factory) -> tuple[Path, dict]:
+    """``spraystack paths demo:plate --json`` once per session: the output directory (alone
+    in its folder) and the summary printed on stdout. Tests that change it copy it first."""
+    out = tmp_path_factory.mktemp("paths") / "plate"
+    res = run_in_process("paths", "demo:plate", "--out", str(out), "--json")
+    assert res.returncode == 0, res.stderr
+    return out, json.loads(res.stdout)

@@ -207,7 +207,7 @@ def test_cli_resumes_on_a_local_cluster(batch, part_files, cli):
     assert "dashboard http://127.0.0.1:" in res.stderr
 
 
-def test_a_separate_scheduler_and_worker(part_files, tmp_path):
+def test_a_separate_scheduler_and_worker(part_files, tmp_path, cli):
     """`dask scheduler` + `dask worker` started on 127.0.0.1 by hand, the same command with
     --scheduler: a planned part, a refused plan and a broken mesh as rows."""
     parts = [
@@ -240,11 +240,7 @@ def test_a_separate_scheduler_and_worker(part_files, tmp_path):
             )
         )  # fmt: skip
         out = tmp_path / "out"
-        res = subprocess.run(
-            [sys.executable, "-m", "stack.cli", "batch", str(catalogue), "--out", str(out),
-             "--scheduler", address, "--json"],
-            capture_output=True, text=True, timeout=600,
-        )  # fmt: skip
+        res = cli("batch", str(catalogue), "--out", str(out), "--scheduler", address, "--json")
         sockets = [s for p in procs for s in listening(p.pid)]
     finally:
         for p in reversed(procs):

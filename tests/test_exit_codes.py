@@ -67,6 +67,29 @@ def test_every_command_refuses_a_bad_input_with_2_in_one_line(tmp_path, command)
     assert not (tmp_path / "out").exists()
 
 
+def test_the_installed_entry_point_answers_as_the_in_process_runner(tmp_path, monkeypatch):
+    """The console script `spraystack` (the one the README runs), as a process of its own:
+    the exit code and the output the in-process runner of these tests gives for the same
+    argv, on a refused cell and on --help."""
+    import subprocess
+    import sys
+
+    script = Path(sys.executable).with_name("spraystack")
+    assert script.is_file(), script
+    monkeypatch.setenv("COLUMNS", "100")  # --help wraps to the same width in both
+    args, told = bad_input("plan", tmp_path)
+    real = {}
+    for name, argv in (("refused", ["plan", *args]), ("help", ["plan", "--help"])):
+        real[name] = subprocess.run([str(script), *argv], capture_output=True, text=True, cwd=ROOT)
+        here = cli(*argv)
+        assert (real[name].returncode, real[name].stdout, real[name].stderr) == (
+            here.returncode, here.stdout, here.stderr
+        ), argv  # fmt: skip
+    assert real["refused"].returncode == Exit.REFUSED
+    assert told in real["refused"].stderr.strip().splitlines()[-1]
+    assert real["help"].returncode == Exit.OK and "usage: spraystack plan" in real["help"].stdout
+
+
 @pytest.mark.parametrize("command", list(SUBCOMMANDS))
 def test_a_usage_error_is_2(command):
     res = cli(command, "--no-such-option")

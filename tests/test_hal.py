@@ -267,9 +267,9 @@ def test_result_is_falsy_on_failure():
 
 def test_spraystack_run_on_a_cell_that_names_the_fake_driver(tmp_path):
     """A new driver needs one module and one entry point: the fake one, through `run`."""
-    import subprocess
-    import sys
     from pathlib import Path
+
+    from conftest import run_in_process
 
     root = Path(__file__).resolve().parents[1]
     text = (root / "sim_configs" / "plate.yaml").read_text()
@@ -280,12 +280,7 @@ def test_spraystack_run_on_a_cell_that_names_the_fake_driver(tmp_path):
     cfg = tmp_path / "cell.yaml"
     cfg.write_text("".join(lines))
     out = tmp_path / "run"
-    res = subprocess.run(
-        [sys.executable, "-m", "stack.cli", "run", str(cfg), "--out", str(out), "--json"],
-        capture_output=True,
-        text=True,
-        cwd=root,
-    )
+    res = run_in_process("run", str(cfg), "--out", str(out), "--json", cwd=root)
     assert res.returncode == 0, res.stderr
     report = json.loads(res.stdout)
     assert report["completed"] and report["backend"] == "fake"

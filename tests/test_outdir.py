@@ -3,13 +3,14 @@ is ever moved or deleted; unwritable or `.` refused in one line before any work.
 
 from __future__ import annotations
 
+import json
 import os
-import subprocess
-import sys
+import shutil
 import time
 from pathlib import Path
 
 import pytest
+from conftest import run_in_process
 
 from stack.errors import ConfigError
 from stack.jobs.outdir import RunDirectory, check_output_directory, staged_output
@@ -25,12 +26,7 @@ COMMANDS = {
 
 
 def cli(command, *args, cwd=ROOT):
-    return subprocess.run(
-        [sys.executable, "-m", "stack.cli", command, *COMMANDS[command], *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-    )
+    return run_in_process(command, *COMMANDS[command], *args, cwd=cwd)
 
 
 def read_only_dir(tmp_path: Path) -> Path:
@@ -98,22 +94,23 @@ def test_read_only_and_dot_are_refused_up_front(tmp_path, command):
     one_line_error(res, command, "not this one or /")
 
 
-def test_the_output_of_another_command_is_refused(tmp_path):
+def test_the_output_of_another_command_is_refused(tmp_path, paths_plate):
     out = tmp_path / "o"
-    res = cli("paths", "--out", str(out), "--json")
-    assert res.returncode == 0, res.stderr
+    shutil.copytree(paths_plate[0], out)  # what `spraystack paths --out o` wrote
     before = sorted(p.name for p in out.iterdir())
     res = cli("plan", "--out", str(out))
     one_line_error(res, "plan", "(it is a paths output)")
     assert sorted(p.name for p in out.iterdir()) == before
 
 
-def test_paths_replaces_its_own_earlier_output(tmp_path):
+def test_paths_replaces_its_own_earlier_output(tmp_path, paths_plate):
     out = tmp_path / "o"
-    for _ in range(2):
-        res = cli("paths", "--out", str(out), "--json")
-        assert res.returncode == 0, res.stderr
-    assert (out / "summary.json").is_file()
+    shutil.copytree(paths_plate[0], out)  # an earlier `spraystack paths --out o`
+    (out / "summary.json").write_text("{}")
+    res = cli("paths", "--out", str(out), "--json")
+    assert res.returncode == 0, res.stderr
+    written = json.loads((out / "summary.json").read_text())
+    assert written["poses"] == json.loads(res.stdout)["poses"]  # this run's, not the "{}"
     assert [p.name for p in tmp_path.iterdir()] == ["o"]  # no hidden staging left behind
 
 

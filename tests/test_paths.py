@@ -1,13 +1,12 @@
 """Raster strokes, gun poses, seam tuning and the `spraystack paths` CLI on real meshes."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
+from conftest import run_in_process
 
 from stack.deposition import ParabolicModel, optimise_overlap
 from stack.errors import ConfigError
@@ -123,13 +122,8 @@ def test_plan_cli_refuses_a_step_typo_in_one_line(tmp_path):
     text = (ROOT / "sim_configs" / "plate.yaml").read_text()
     assert "step_mm: 10," in text
     (tmp_path / "cell.yaml").write_text(text.replace("step_mm: 10,", "step_mm: 1e-6,"))
-    res = subprocess.run(
-        [sys.executable, "-m", "stack.cli", "plan", str(tmp_path / "cell.yaml"), "--json"]
-        + ["--out", str(tmp_path / "o")],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=120,
+    res = run_in_process(
+        "plan", str(tmp_path / "cell.yaml"), "--json", "--out", str(tmp_path / "o"), cwd=ROOT
     )
     assert res.returncode == 2
     line = res.stderr.strip().splitlines()[-1]
@@ -187,16 +181,12 @@ def test_compound_five_patches_and_seam_tuning(compound_result):
 
 
 def run_cli(*args, cwd=ROOT):
-    return subprocess.run(
-        [sys.executable, "-m", "stack.cli", "paths", *args], capture_output=True, text=True, cwd=cwd
-    )
+    return run_in_process("paths", *args, cwd=cwd)
 
 
-def test_cli_json_and_outputs(tmp_path):
-    out = tmp_path / "plate"
-    res = run_cli("demo:plate", "--out", str(out), "--json")
-    assert res.returncode == 0, res.stderr
-    data = json.loads(res.stdout)
+def test_cli_json_and_outputs(paths_plate):
+    """`spraystack paths demo:plate --json`, run once per session (conftest)."""
+    out, data = paths_plate
     assert data["patches"] == 1 and data["strokes"] == 10
     assert data["poses"] > 1000 and 10.0 < data["spray_length_m"] < 12.5
     t = data["thickness_um"]
@@ -216,7 +206,7 @@ def test_cli_json_and_outputs(tmp_path):
     assert len(strokes) == 10 and sum(len(s.points) for s in strokes) == data["poses"]
     coating = json.loads((out / "coating.json").read_text())
     assert len(coating["sample_film_um"]) == 200
-    assert not list(tmp_path.glob(".*partial"))
+    assert [p.name for p in out.parent.iterdir()] == [out.name]  # no staging left behind
 
 
 def test_cli_real_cad_mesh_in_mm(tmp_path):

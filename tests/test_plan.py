@@ -8,28 +8,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import run_in_process
 
-from stack.errors import SprayStackError
+from stack.errors import ConfigError, SprayStackError
 from stack.jobs.plan import paint_flow
 from stack.motion.robot import builtin_robot_yaml, load_robot_description
 from stack.motion.trajectory import ValveDelays, ValveEvent, load_trajectory
+from stack.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PLATE_CELL = ROOT / "sim_configs" / "plate.yaml"
 
 
 def run_cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "stack.cli", "plan", *args], capture_output=True, text=True, cwd=ROOT
-    )
+    return run_in_process("plan", *args, cwd=ROOT)
 
 
-@pytest.fixture(scope="module")
-def plate_plan(tmp_path_factory):
-    out = tmp_path_factory.mktemp("plan") / "plate"
-    res = run_cli(str(PLATE_CELL), "--out", str(out), "--json")
-    assert res.returncode == 0, res.stderr
-    return out, json.loads(res.stdout)
+@pytest.fixture()
+def plate_plan(planned_plate_json):
+    """`spraystack plan plate.yaml --json`, planned once per session (conftest)."""
+    return planned_plate_json
 
 
 def test_plan_report_contract(plate_plan):
@@ -112,6 +110,9 @@ def test_bad_cell_configs(tmp_path, content, message):
     for section, values in yaml.safe_load(content).items():  # merged: no duplicate keys
         data[section] = {**data.get(section, {}), **values}
     cfg.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as exc:  # refused on the model, before any planning
+        load_scenario(cfg)
+    assert message in str(exc.value) and "\n" not in str(exc.value)
     res = run_cli(str(cfg), "--out", str(tmp_path / "o"))
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
@@ -175,12 +176,13 @@ def test_tour_cut_short_by_the_time_cap_is_flagged():
 ROS_ARM = ROOT / "tests" / "data" / "ros_arm"
 
 
-def test_ros_style_urdf_plans_and_runs_unedited(tmp_path):
+def test_ros_style_urdf_plans_and_runs_unedited(tmp_path, capfd):
     """World link, transmissions, STL meshes, package:// URIs, gun from robot.yaml: plan and
     run take the ROS package as it is; Drake's parser warnings are one line and a log."""
     urdf = ROS_ARM / "ros_arm_description" / "urdf" / "ros_arm.urdf"
     before = urdf.read_bytes()
     cell = ROS_ARM / "plate_cell.yaml"
+    capfd.readouterr()
     res = run_cli(str(cell), "--out", str(tmp_path / "plan"))
     assert res.returncode == 0, res.stderr
     notes = [x for x in res.stderr.splitlines() if "parser" in x]
@@ -188,28 +190,15 @@ def test_ros_style_urdf_plans_and_runs_unedited(tmp_path):
         res.stderr
     )
     assert "safety_controller" not in res.stderr.replace(notes[0], "")
+    assert "safety_controller" not in capfd.readouterr().err  # nor from Drake's C++ logger
     log = tmp_path / "plan" / "drake_parser.log"
     assert "safety_controller" in log.read_text()
     report = json.loads((tmp_path / "plan" / "report.json").read_text())
     assert report["ik_success_fraction"] == 1.0 and report["robot"]["name"] == "ros_arm"
-    run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "stack.cli",
-            "run",
-            str(cell),
-            "--trajectory",
-            str(tmp_path / "plan"),
-            "--out",
-            str(tmp_path / "run"),
-            "--no-replay",
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    run = run_in_process(
+        "run", str(cell), "--trajectory", str(tmp_path / "plan"), "--out", str(tmp_path / "run"),
+        "--no-replay", "--json", cwd=ROOT,
+    )  # fmt: skip
     assert run.returncode == 0, run.stderr
     r = json.loads(run.stdout)
     assert r["completed"] is True and r["robot"]["name"] == "ros_arm"
@@ -286,82 +275,26 @@ def test_empty_config_is_refused(tmp_path):
 
 
 def test_paths_previews_a_cell_config(tmp_path):
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "stack.cli",
-            "paths",
-            "--config",
-            str(PLATE_CELL),
-            "--out",
-            str(tmp_path / "p"),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
+    res = run_in_process(
+        "paths", "--config", str(PLATE_CELL), "--out", str(tmp_path / "p"), "--json", cwd=ROOT
     )
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["part"] == "demo:plate"
     bad = tmp_path / "cell.yaml"
     bad.write_text(PLATE_CELL.read_text().replace("cell: {name:", "cell: {nam:"))
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "stack.cli",
-            "paths",
-            "--config",
-            str(bad),
-            "--out",
-            str(tmp_path / "q"),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    res = run_in_process("paths", "--config", str(bad), "--out", str(tmp_path / "q"), cwd=ROOT)
     # checked as the cell it is
     assert res.returncode == 2 and "cell: unknown key 'nam'" in res.stderr
 
 
 def test_a_part_in_the_wrong_units_says_so_first(tmp_path):
     part = ROOT / "tests" / "data" / "block_pocket_mm.stl"
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "stack.cli",
-            "paths",
-            str(part),
-            "--units",
-            "m",
-            "--out",
-            str(tmp_path / "p"),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    res = run_in_process("paths", str(part), "--units", "m", "--out", str(tmp_path / "p"))
     assert res.returncode == 2
     last = res.stderr.strip().splitlines()[-1]
     assert "200 x 120 x 40 m" in last and "check the units" in last, last
-    res = subprocess.run(  # refinement off: the size is checked before "too coarse"
-        [
-            sys.executable,
-            "-m",
-            "stack.cli",
-            "paths",
-            str(part),
-            "--units",
-            "m",
-            "--no-subdivide",
-            "--out",
-            str(tmp_path / "p"),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
+    res = run_in_process(  # refinement off: the size is checked before "too coarse"
+        "paths", str(part), "--units", "m", "--no-subdivide", "--out", str(tmp_path / "p")
     )
     assert res.returncode == 2
     last = res.stderr.strip().splitlines()[-1]
@@ -370,6 +303,7 @@ def test_a_part_in_the_wrong_units_says_so_first(tmp_path):
 
 
 def test_ctrl_c_while_planning_says_so_in_one_line(tmp_path):
+    """A real SIGINT to a real process (the point is the signal and the exit code)."""
     import signal
     import time
 

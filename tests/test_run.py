@@ -97,7 +97,8 @@ def test_valve_is_never_open_outside_strokes(plate_run):
     assert events[0]["event"] == "start" and events[-1]["event"] == "summary"
 
 
-def test_estop_from_the_config_is_a_safe_stop(tmp_path):
+def test_estop_from_the_config_is_a_safe_stop(tmp_path, plate_run):
+    plan, _ = plate_run  # the plate's plan: the fault is in the cell, not in the plan
     cfg = tmp_path / "cell.yaml"
     text = PLATE_CELL.read_text().replace(
         "sim: {backend: drake-sim, meshcat: true}",
@@ -105,7 +106,7 @@ def test_estop_from_the_config_is_a_safe_stop(tmp_path):
     )
     cfg.write_text(text)
     out = tmp_path / "o"
-    res = run_cli(str(cfg), "--out", str(out), "--json")
+    res = run_cli(str(cfg), "--trajectory", str(plan / "plan"), "--out", str(out), "--json")
     assert res.returncode == 1, res.stderr
     r = json.loads(res.stdout)
     assert not r["completed"] and r["stop_reason"] == "E-stop pressed"
@@ -118,6 +119,8 @@ def test_estop_from_the_config_is_a_safe_stop(tmp_path):
 
 
 def test_ctrl_c_mid_run_ends_in_a_safe_stop(tmp_path):
+    """A real SIGINT to a real process running in real time: the signal, the exit code and
+    the safe stop are the point, so this stays a subprocess."""
     # A loaded CI host can start a cycle 40 ms late; the test is about Ctrl-C, not the watchdog.
     cell = tmp_path / "plate.yaml"
     cfg = PLATE_CELL.read_text()
@@ -262,27 +265,41 @@ def test_bad_sim_options_are_refused_before_planning(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["run.json"]
 
 
-def test_a_new_run_replaces_the_previous_one(tmp_path, plate_run):
-    """run.json lists only this run's files; an earlier run's leftovers are gone."""
+@pytest.fixture(scope="module")
+def saved_plan_run(plate_run, tmp_path_factory):
+    """`spraystack run --trajectory PLAN` of the plate's saved plan into the folder of an
+    earlier run (its run.json and replay.html), planning forbidden: the tests of a new run
+    replacing the previous one and of a saved plan not planned again share it."""
+    import stack.jobs.run as run_job
+
     plan, _ = plate_run
-    out = tmp_path / "o"
+    tmp = tmp_path_factory.mktemp("saved")
+    out = tmp / "o"
     out.mkdir()
     (out / "run.json").write_text("{}")  # an earlier run
     (out / "replay.html").write_text("an earlier run")
-    res = run_cli(
-        str(PLATE_CELL),
-        "--trajectory",
-        str(plan / "plan"),
-        "--out",
-        str(out),
-        "--no-replay",
-        "--json",
-    )
+
+    def no_replanning(*args, **kwargs):
+        raise AssertionError("run --trajectory planned the part again")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(run_job, "plan_paths", no_replanning)
+        mp.setattr(run_job, "check_coating", no_replanning)
+        res = run_cli(
+            str(PLATE_CELL), "--trajectory", str(plan / "plan"), "--out", str(out),
+            "--no-replay", "--json",
+        )  # fmt: skip
+    return tmp, out, res
+
+
+def test_a_new_run_replaces_the_previous_one(saved_plan_run):
+    """run.json lists only this run's files; an earlier run's leftovers are gone."""
+    tmp, out, res = saved_plan_run
     assert res.returncode == 0, res.stderr
     r = json.loads(res.stdout)
     assert "replay.html" not in r["files"] and not (out / "replay.html").exists()
     assert sorted(p.name for p in out.iterdir()) == r["files"]
-    assert [p.name for p in tmp_path.iterdir()] == ["o"]  # nothing hidden left behind
+    assert [p.name for p in tmp.iterdir()] == ["o"]  # nothing hidden left behind
 
 
 def test_out_that_is_not_a_run_directory_is_refused_before_planning(tmp_path):
@@ -318,23 +335,11 @@ def test_a_refused_run_puts_the_previous_one_back(tmp_path, plate_run):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.yaml", "o"]
 
 
-def test_run_of_a_saved_plan_does_not_plan_the_part_again(tmp_path, plate_run, monkeypatch):
+def test_run_of_a_saved_plan_does_not_plan_the_part_again(plate_run, saved_plan_run):
     """The plan saved its film points and prediction: `run --trajectory` only loads the
     part, and reports the same planned film as the run that planned it."""
-    import stack.jobs.run as run_job
-
-    out, first = plate_run
-
-    def no_replanning(*args, **kwargs):
-        raise AssertionError("run --trajectory planned the part again")
-
-    monkeypatch.setattr(run_job, "plan_paths", no_replanning)
-    monkeypatch.setattr(run_job, "check_coating", no_replanning)
-    cfg = tmp_path / "cell.yaml"
-    cfg.write_text(PLATE_CELL.read_text().replace("meshcat: true", "meshcat: false"))
-    res = run_cli(
-        str(cfg), "--trajectory", str(out / "plan"), "--out", str(tmp_path / "o"), "--json"
-    )
+    _, first = plate_run
+    _, _, res = saved_plan_run
     assert res.returncode == 0, res.stderr
     r = json.loads(res.stdout)
     assert r["completed"] and "prediction" not in r["seconds"]

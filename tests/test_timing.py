@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
-from subprocess import PIPE
 
 import numpy as np
 import pytest
+from conftest import run_in_process
 from synthetic import synthetic_raster_path
 
 from stack.errors import ConfigError, PlanningError
@@ -319,22 +317,33 @@ THIN_FILM = {  # plate.yaml with a 2 µm film: its 9.3 m/s gun speed is far out 
 
 @pytest.fixture(scope="module")
 def thin_film_plans(tmp_path_factory):
-    """`spraystack plan` on the thin-film cell, plain and --strict, run side by side."""
+    """`spraystack plan` on the thin-film cell, plain and --strict. The cell is planned once:
+    the --strict run is handed the plain run's plan of the same scenario (its digest
+    checked), so it tests what --strict does with the plan, not the planning again."""
+    import stack.jobs.plan as plan_job
+
     tmp = tmp_path_factory.mktemp("thin")
     text = PLATE_CELL.read_text()
     for old, new in THIN_FILM.items():
         assert old in text
         text = text.replace(old, new)
     (tmp / "thin.yaml").write_text(text)
-    runs = {}
-    for name, extra in (("plain", []), ("strict", ["--strict"])):
-        cmd = [sys.executable, "-m", "stack.cli", "plan", str(tmp / "thin.yaml")]
-        cmd += ["--out", str(tmp / name), *extra]
-        runs[name] = subprocess.Popen(cmd, stdout=PIPE, stderr=PIPE, text=True, cwd=ROOT)
+    plan_cell, planned = plan_job.plan_cell, {}
+
+    def plan_once(cfg, **kwargs):
+        if not planned:
+            planned[cfg.digest()] = plan_cell(cfg, **kwargs)
+        return planned[cfg.digest()]  # a KeyError: another scenario than the plain run's
+
     out = {}
-    for name, proc in runs.items():
-        stdout, stderr = proc.communicate(timeout=600)
-        out[name] = (proc.returncode, stdout, stderr, tmp / name)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(plan_job, "plan_cell", plan_once)
+        for name, extra in (("plain", []), ("strict", ["--strict"])):
+            res = run_in_process(
+                "plan", str(tmp / "thin.yaml"), "--out", str(tmp / name), *extra, cwd=ROOT
+            )
+            out[name] = (res.returncode, res.stdout, res.stderr, tmp / name)
+    assert len(planned) == 1
     return out
 
 

@@ -3,17 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from stack.errors import ConfigError
 from stack.ttoi import RobotTimeCost, endpoint_instance, move_time, solve
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_move_time_by_hand():
@@ -83,25 +78,11 @@ def test_robot_time_cost_checks_the_vertex_count():
         RobotTimeCost(np.zeros((3, 6)), np.ones(6), np.ones(6)).matrix(np.zeros((4, 3)))
 
 
-def test_plan_reports_both_orders_and_keeps_the_faster(tmp_path):
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "stack.cli",
-            "plan",
-            str(ROOT / "sim_configs" / "plate.yaml"),
-            "--out",
-            str(tmp_path / "o"),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    assert res.returncode == 0, res.stderr
-    t = json.loads(res.stdout)["ttoi"]
-    report = json.loads((tmp_path / "o" / "report.json").read_text())
+def test_plan_reports_both_orders_and_keeps_the_faster(planned_plate_json):
+    """`spraystack plan plate.yaml --json`, planned once per session (conftest)."""
+    out, printed = planned_plate_json
+    t = printed["ttoi"]
+    report = json.loads((out / "report.json").read_text())
     assert report["ttoi"] == t
     assert t["cost"] == "robot_time"
     d, r = t["cycle_time_s_distance_order"], t["cycle_time_s_time_order"]
