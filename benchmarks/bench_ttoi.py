@@ -9,6 +9,8 @@ Usage::
                                                           # level, box / car rasters, GA,
                                                           # paper ACO figures, Table 1 (~10 min)
     .venv/bin/python benchmarks/bench_ttoi.py --instances uniform_500_s1,part_tray --seeds 0
+    .venv/bin/python benchmarks/bench_ttoi.py --cpu-target  # ils' adaptive budget instead
+                                                          # of its fixed kick count
 
 The instances and their references live in ``benchmarks/ttoi_instances/`` (written once by
 ``make_families.py`` and ``make_reference.py`` there, checked here against each file's
@@ -289,8 +291,14 @@ def load_stored(path: Path) -> tuple[Problem, dict, str]:
     return Problem.build(inst, ss.cost_matrix(inst)), ref, ss.family
 
 
-def bench_families(names: list[str] | None, seeds: tuple[int, ...]) -> list[dict]:
-    """ils (default settings) on every stored instance, per seed: gaps and seconds."""
+def bench_families(
+    names: list[str] | None, seeds: tuple[int, ...], cpu_target: bool = False
+) -> list[dict]:
+    """ils on every stored instance, per seed: gaps and seconds.  Default settings (the
+    fixed kick count of ``default_kicks``: reproducible), or with ``cpu_target`` the
+    adaptive budget (``default_cpu_target`` CPU seconds; the kicks it chose are stored,
+    and replay the tour as ``--iterations``)."""
+    options = {"cpu_target": True} if cpu_target else {}
     rows = []
     paths = stored_instances(names)
     t0 = time.perf_counter()  # numba: compile (or load the cached kernels) outside the timing
@@ -305,7 +313,7 @@ def bench_families(names: list[str] | None, seeds: tuple[int, ...]) -> list[dict
         for seed in seeds:
             load = os.getloadavg()[0]
             c0, w0 = time.process_time(), time.perf_counter()
-            t = solve_problem(P, "ils", seed=seed, time_limit=CAP_S)
+            t = solve_problem(P, "ils", seed=seed, time_limit=CAP_S, **options)
             cpu, wall = time.process_time() - c0, time.perf_counter() - w0
             air = t.total_length - seg
             row = {
@@ -342,8 +350,8 @@ def families_table(rows: list[dict]) -> list[str]:
         f" {', '.join(map(str, seeds))}; CPU = process time of the solve):",
         "",
         "| instance | family | role | strokes | air / m (best seed) | vs reference | vs bound"
-        " | vs exact | CPU / s | wall / s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        " | vs exact | kicks | CPU / s | wall / s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     by_inst: dict[str, list[dict]] = {}
     for r in rows:
@@ -363,6 +371,7 @@ def families_table(rows: list[dict]) -> list[str]:
             f" {min(r['air_m'] for r in rs):.4f} |"
             f" {span([r['gap_ref_pct'] for r in rs], '{:+.2f} %')} |"
             f" {span([r['gap_bound_pct'] for r in rs], '{:+.1f} %')} | {ex} |"
+            f" {span([r['iterations'] or 0 for r in rs], '{:d}')} |"
             f" {span([r['cpu_seconds'] for r in rs], '{:.2f}')} |"
             f" {span([r['wall_seconds'] for r in rs], '{:.2f}')} |"
         )
@@ -605,6 +614,12 @@ def main(argv=None) -> int:
         metavar="N,N,...",
         help="box/car stroke-raster sizes of the legacy run (default 100,500,2000)",
     )
+    ap.add_argument(
+        "--cpu-target",
+        action="store_true",
+        help="ils with its adaptive budget (default_cpu_target CPU seconds) instead of the"
+        " fixed default kick count; writes bench_ttoi_cpu.md / .json",
+    )
     ap.add_argument("--out", default="benchmarks/out")
     args = ap.parse_args(argv)
     sizes = None
@@ -622,9 +637,17 @@ def main(argv=None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     load0 = os.getloadavg()
-    fam_rows = bench_families(names, seeds)
+    fam_rows = bench_families(names, seeds, args.cpu_target)
     load1 = os.getloadavg()
+    budget = (
+        "ils budget: cpu_target (default_cpu_target: 1.6 s at 500, 4.0 s at 2000; kicks"
+        " chosen per run, replayable as --iterations)"
+        if args.cpu_target
+        else "ils budget: default_kicks (fixed count, reproducible)"
+    )
     lines = [
+        budget,
+        "",
         f"load average at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f},"
         f" at end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} (2 cores, shared)",
         "",
@@ -636,10 +659,11 @@ def main(argv=None) -> int:
         lines += ["", *legacy_table(rows)]
         convergence_figures(out_dir, lines)
         table1(lines)
-    write_json_atomic(out_dir / "bench_ttoi.json", fam_rows + rows)
+    stem = "bench_ttoi_cpu" if args.cpu_target else "bench_ttoi"
+    write_json_atomic(out_dir / f"{stem}.json", fam_rows + rows)
     lines.append(f"\nbenchmark wall time {time.perf_counter() - t_start:.0f} s")
     text = "\n".join(lines)
-    write_text_atomic(out_dir / "bench_ttoi.md", text + "\n")
+    write_text_atomic(out_dir / f"{stem}.md", text + "\n")
     print(text)
     return 0
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from ttoi_helpers import brute_force, patch_grid, random_problem
 
+from stack.errors import ConfigError
 from stack.ttoi import AirMoveCost, EuclideanCost, cost_matrix, endpoint_instance, patch_instance
 from stack.ttoi.bound import held_karp_bound
 from stack.ttoi.instances import instance_json, multipatch, patch_sizes
@@ -255,3 +256,30 @@ def test_ils_with_the_lin_kernighan_moves_beats_its_3opt_at_equal_kicks():
     lk = np.mean([ils(P, seed=s, kicks=600)[2][-1] for s in range(3)])
     three = np.mean([ils(P, seed=s, kicks=600, lk_depth=0)[2][-1] for s in range(3)])
     assert lk < three
+
+
+def test_round_shares_spend_exactly_the_kicks():
+    from stack.ttoi.solvers.ils import round_shares
+
+    assert round_shares(4375, 12, 365) == [365] * 7 + [364] * 5  # the old even split
+    for kicks in (0, 1, 100, 365, 800, 9999):
+        shares = round_shares(kicks, 12, 365)
+        assert len(shares) == 12 and sum(shares) == kicks and min(shares) >= 0
+    assert round_shares(50, 1, 365) == [50]
+
+
+def test_ils_cpu_target_sets_the_kicks_and_the_count_replays_the_tour():
+    """The adaptive budget is not reproducible across machines, but the count it chose is:
+    passed as ``iterations`` it gives the same tour."""
+    P = multipatch_problem(120)
+    t = solve_problem(P, "ils", seed=2, cpu_target=0.3)
+    assert t.stopped_by == "cpu_target" and t.iterations == len(t.history) - 1 > 0
+    again = solve_problem(P, "ils", seed=2, iterations=t.iterations)
+    assert again.stopped_by == "iterations"
+    assert again.visits == t.visits and again.transition_length == t.transition_length
+    more = solve_problem(P, "ils", seed=2, cpu_target=3.0)
+    assert more.iterations > t.iterations  # a larger target buys more kicks
+    *_, info = ils(P, seed=2, cpu_target=True, return_info=True)
+    assert info["stopped_by"] == "cpu_target" and info["kicks_per_cpu_second"] > 0
+    with pytest.raises(ConfigError, match="cpu_target"):
+        ils(P, cpu_target=-1.0)

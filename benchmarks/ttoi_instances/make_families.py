@@ -134,12 +134,18 @@ def problem(path: Path) -> Problem:
     return Problem.build(inst, ss.cost_matrix(inst))
 
 
-def make_reference(path: Path) -> dict:
-    """LKH-3 best of seeds x runs (+ the exact optimum if small) and the Held-Karp bound."""
+def make_reference(
+    path: Path, budget: tuple[int, int] | None = None, note: str | None = None
+) -> dict:
+    """LKH-3 best of seeds x runs (+ the exact optimum if small) and the Held-Karp bound.
+
+    ``budget`` (LKH seeds, runs per seed) overrides :data:`LKH_BUDGET`; ``note`` says why,
+    in the reference file.
+    """
     P = problem(path)
     seg = float(P.L[: P.n_real, 0].sum())
     n = P.n_real
-    seeds, runs = LKH_BUDGET.get(n, (3, 10) if n < 1000 else (2, 3))
+    seeds, runs = budget or LKH_BUDGET.get(n, (3, 10) if n < 1000 else (2, 3))
     best, t0 = None, time.perf_counter()
     c0 = time.process_time()
     for s in range(1, seeds + 1):
@@ -171,6 +177,7 @@ def make_reference(path: Path) -> dict:
             "air_length_m": air,
             "total_length_m": air + seg,
             "tour": [[int(k), int(v)] for k, v in zip(seq, var, strict=True)],
+            **({"note": note} if note else {}),
         },
         "exact": exact,
         "lower_bound": {
@@ -200,7 +207,20 @@ def main(argv=None) -> int:
     ap.add_argument("--only", help="comma-separated instance names (file stems)")
     ap.add_argument("--force", action="store_true", help="rebuild even if the files exist")
     ap.add_argument("--no-reference", action="store_true", help="write the instances only")
+    ap.add_argument(
+        "--lkh-budget",
+        metavar="SEEDS,RUNS",
+        help="LKH seeds and runs per seed for the 2000-stroke instances (default 2,3)",
+    )
+    ap.add_argument("--note", help="why the budget differs (stored in the reference file)")
     args = ap.parse_args(argv)
+    budget = None
+    if args.lkh_budget:
+        try:
+            seeds, runs = (int(x) for x in args.lkh_budget.split(","))
+        except ValueError:
+            ap.error(f"--lkh-budget: expected SEEDS,RUNS (two integers), got {args.lkh_budget!r}")
+        budget = (seeds, runs)
     sets = corpus_stroke_sets(args.force and args.only is None)
     only = None if args.only is None else set(args.only.split(","))
     for path in all_instances():
@@ -216,7 +236,8 @@ def main(argv=None) -> int:
         if ref.exists() and not args.force:
             if json.loads(ref.read_text())["instance_sha256"] == file_sha256(path):
                 continue
-        make_reference(path)
+        big = budget is not None and generated and int(path.stem.rsplit("_", 2)[1]) >= 1000
+        make_reference(path, budget if big else None, args.note if big else None)
     return 0
 
 

@@ -52,9 +52,12 @@ environment compiles them (~10 s), later processes load them in well under a sec
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from numba import njit
 
+from stack.errors import ConfigError
 from stack.ttoi.solvers.common import Deadline, Problem
 
 
@@ -68,6 +71,29 @@ def default_kicks(n_segments: int) -> int:
     """
     n = max(int(n_segments), 0)
     return int(min(40_000, 3500 + round(1.75 * n), max(1000, 20 * n)))
+
+
+def default_cpu_target(n_segments: int) -> float:
+    """CPU seconds ``cpu_target=True`` aims at: 3.2 ms per segment, at most 0.8 s + 1.6 ms
+    per segment (0.32 s at 100 segments, 1.6 s at 500, 4.0 s at 2000: the issue-22 goals,
+    2 s at ~500 and 5 s at ~2000, with a fifth in hand for the estimate's error)."""
+    n = max(int(n_segments), 1)
+    return min(0.0032 * n, 0.8 + 0.0016 * n)
+
+
+def round_shares(kicks: int, rounds: int, first: int, n_first: int = 2) -> list[int]:
+    """The kicks of each round: ``first`` in each of the first ``n_first`` rounds (as far
+    as ``kicks`` goes), the rest spread evenly over the others.  A function of the counts
+    only, so a run that chose its kicks from a CPU target is replayed exactly by passing
+    that count."""
+    kicks, n_first = int(kicks), min(int(n_first), rounds - 1)
+    if n_first <= 0:
+        return [kicks]
+    head = []
+    for _ in range(n_first):
+        head.append(min(int(first), kicks - sum(head)))
+    rest, k = kicks - sum(head), rounds - n_first
+    return head + [rest // k + (1 if r < rest % k else 0) for r in range(k)]
 
 
 @njit(cache=True)
@@ -1351,14 +1377,24 @@ def ils(
     block_kicks: int = 4,
     max_blocks: int = 256,
     time_limit: float | None = None,
+    cpu_target: float | bool | None = None,
 ):
     """Returns the best (seq, var) and the tour length after each kick.
 
     ``kicks`` (default :func:`default_kicks`) is the deterministic budget, spent in
-    ``rounds`` equal parts with a block step between them (``block_shares`` of the
+    ``rounds`` parts (:func:`round_shares`: rounds 0 and 1 get ``default_kicks / rounds``
+    each, the others share the rest) with a block step between them (``block_shares`` of the
     segments cut, cycling; ``block_kicks`` kicks per block); ``start`` an optional
     initial (seq, var) instead of the nearest-neighbour tour.  ``lk_depth`` 0 uses the
     sequential 3-opt of issue 15 instead of Lin-Kernighan chains.
+
+    ``cpu_target`` (seconds of process CPU for the whole call; ``True``:
+    :func:`default_cpu_target`), used when ``kicks`` is None: rounds 0 and 1 run their
+    default shares, then the kick count is set from what their kicks and block steps
+    cost on this instance and this machine (dense instances get fewer kicks, cheap ones
+    more; at most 4 x the default).  Not reproducible across machines or loads, but the
+    count chosen (``info["iterations"]``, ``stopped_by == "cpu_target"``) replays the
+    same tour as ``kicks``.
     """
     o = dict(
         long_share=long_share,
@@ -1374,6 +1410,13 @@ def ils(
         alpha=alpha,
         accept=accept,
     )
+    c_start = time.process_time()
+    first = -(-default_kicks(P.n) // max(1, int(rounds)))
+    if cpu_target is True:
+        cpu_target = default_cpu_target(P.n)
+    adaptive = kicks is None and cpu_target not in (None, False)
+    if adaptive and not (np.isfinite(cpu_target) and cpu_target > 0):
+        raise ConfigError(f"ils cpu_target must be > 0 s, got {cpu_target}")
     budget = default_kicks(P.n) if kicks is None else int(kicks)
     arrays = _arrays(P)
     C = arrays[0]
@@ -1387,28 +1430,52 @@ def ils(
     else:
         seq, var = (np.array(x, np.int64) for x in start)
     rounds = max(1, int(rounds))
+    shares = round_shares(budget, rounds, first, 2)
     history = []
     stopped = "iterations" if P.n >= 8 else "complete"
     deadline = None
+    rate = None
+    if P.n >= 8:  # the descent from the start alone, so that the kicks can be timed
+        seq, var, h, _ = _run(arrays, nb, eps, slack, seq, var, 0, seed, o)
+    t_kicks = t_blocks = 0.0
+    measured = 2  # rounds timed before an adaptive budget is fixed
     for r in range(rounds):
         if deadline is not None and deadline.over():
             stopped = "time_limit"
             break
-        share = budget // rounds + (1 if r < budget % rounds else 0)
-        seq, var, h, _ = _run(arrays, nb, eps, slack, seq, var, share, seed + 7919 * r, o)
+        dirty = None if P.n < 8 or r > 0 else seq[:1]  # round 0: already a local optimum
+        c0 = time.process_time()
+        seq, var, h, _ = _run(
+            arrays, nb, eps, slack, seq, var, shares[r], seed + 7919 * r, o, dirty
+        )
+        c1 = time.process_time()
+        t_kicks += c1 - c0
         history.extend((h if r == 0 else h[1:]).tolist())
         if r == 0 and time_limit is not None:
             deadline = Deadline(time_limit)
         m = int(block_shares[r % len(block_shares)] * P.n) if block_shares else 0
         m = min(m, max_blocks)
-        if r == rounds - 1 or m < 4 or P.n < 8:
-            continue
-        ns, nv, ends = _block_step(P, arrays, seq, var, m, seed + r, o, block_kicks)
-        ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)
-        if P.cost(ns, nv) < P.cost(seq, var) - eps:
-            seq, var = ns, nv
-            history[-1] = min(history[-1], P.cost(seq, var))
+        if r < rounds - 1 and m >= 4 and P.n >= 8:
+            ns, nv, ends = _block_step(P, arrays, seq, var, m, seed + r, o, block_kicks)
+            ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)
+            if P.cost(ns, nv) < P.cost(seq, var) - eps:
+                seq, var = ns, nv
+                history[-1] = min(history[-1], P.cost(seq, var))
+        t_blocks += time.process_time() - c1
+        if adaptive and r == measured - 1 and r < rounds - 1 and P.n >= 8:
+            done = sum(shares[:measured])
+            per_kick = max(t_kicks, 1e-9) / max(done, 1)
+            blocks_left = rounds - 1 - measured
+            left = float(cpu_target) - (time.process_time() - c_start)
+            left -= blocks_left * t_blocks / measured
+            budget = done + max(0, int(left / per_kick))
+            budget = min(budget, 4 * default_kicks(P.n))
+            shares = round_shares(budget, rounds, first, measured)
+            rate = 1.0 / per_kick
+            stopped = "cpu_target"
     history = np.minimum.accumulate(np.array(history))
     seq, var = P.canonical(seq, var)
     info = {"iterations": len(history) - 1, "stopped_by": stopped}
+    if rate is not None:
+        info["kicks_per_cpu_second"] = rate
     return (seq, var, history, info) if return_info else (seq, var, history)
