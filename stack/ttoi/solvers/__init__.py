@@ -60,7 +60,10 @@ def solve_problem(
     ils looks at it between its rounds, from the end of the first; the others are
     uncapped);
     ``Tour.stopped_by == "time_limit"`` tells that it cut the search short and the tour
-    then depends on machine load.  ``options`` go to the solver function.
+    then depends on machine load.  ``options`` go to the solver function (ils:
+    ``cpu_target=S`` for a CPU-seconds budget instead of the kick count;
+    ``stopped_by == "cpu_target"`` and ``iterations`` the count it chose, which replays
+    the tour).
     """
     if method not in METHODS:
         raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")

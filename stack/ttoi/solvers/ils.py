@@ -41,7 +41,9 @@ an iterated local search whose kicks are *spatially* local finds them all the ti
   kept if shorter;
 * ``kicks`` (default :func:`default_kicks`) is a count, the random numbers come from
   numba's own generator seeded with ``seed`` (and the round): the same seed gives the
-  same tour on any machine and under any load.
+  same tour on any machine and under any load.  Opt-in ``cpu_target`` (seconds) sets the
+  count from what the first two rounds cost instead (:func:`default_cpu_target`); the
+  count it chose replays the tour.
 
 The compiled kernels are cached on disk (numba ``cache=True``); the first call in a fresh
 environment compiles them (~10 s), later processes load them in well under a second.
