@@ -4,6 +4,8 @@ Usage::
 
     .venv/bin/python benchmarks/ttoi_instances/make_families.py            # everything missing
     .venv/bin/python benchmarks/ttoi_instances/make_families.py --only uniform_500_s1 --force
+    .venv/bin/python benchmarks/ttoi_instances/make_families.py --only corpus_2000_s1 \
+        --lkh-budget 1,2 --note "why fewer runs"      # a smaller LKH budget at 2000, noted
 
 Instances (:mod:`stack.ttoi.families`; seeds 1 and 2 at 500 strokes, seed 1 at 2000, and
 seed 3 at 500 of the held-out families, made after the solver was tuned):
