@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from stack.errors import ConfigError
 
+NO_PROFILER = {"distributed.worker.profile.enabled": False}
 DASHBOARD = "127.0.0.1:8787"  # Dask's usual port; another free one if it is taken
 
 
@@ -93,6 +94,7 @@ def connect(
 ):
     """Yield a :class:`Cluster`: a new LocalCluster (closed on exit), or a client of the
     scheduler at ``scheduler`` (only the client is closed)."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -122,7 +124,10 @@ def connect(
     if n < 1:
         raise ConfigError(f"--workers {n}: at least 1")
     limit = _memory_limit(memory_limit)
-    with _sigint_ignored(), warnings.catch_warnings():
+    # Dask's statistical profiler samples every worker thread's stack each 10 ms: a
+    # planning task holds the GIL most of the time, so the sampling costs it real time
+    # (measured: bench_batch). The nannies hand this config to their worker processes.
+    with _sigint_ignored(), warnings.catch_warnings(), dask.config.set(NO_PROFILER):
         warnings.simplefilter("ignore")  # "port 8787 is in use": the address is printed
         cluster = LocalCluster(
             n_workers=n,
