@@ -17,9 +17,8 @@ import numpy as np
 from stack.errors import ConfigError
 from stack.ttoi.costs import EuclideanCost, cost_matrix
 from stack.ttoi.graph import Instance, endpoint_instance
+from stack.ttoi.instances import UNITS
 from stack.ttoi.solvers import METHODS, Problem, solve_problem
-
-UNITS = {"mm": 1e-3, "m": 1.0, "in": 0.0254}
 
 
 def _vec3(x, where: str) -> list[float]:

@@ -375,7 +375,7 @@ def load_segment_set(path: str | Path) -> SegmentSet:
     """Read a file written from :func:`segment_set_json`, or any ``spraystack order``
     instance (units, segments with start / end, optional home; e.g. the multi-patch files
     of :mod:`stack.ttoi.instances`, whose ``patch`` is read as the group)."""
-    from stack.cli.order import UNITS
+    from stack.ttoi.instances import UNITS
 
     path = Path(path)
     try:

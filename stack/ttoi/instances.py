@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 #: car-sized volume the patch centres are drawn in (m)
+#: the length units of a tour-instance file (`spraystack order`), in metres
+UNITS = {"mm": 1e-3, "m": 1.0, "in": 0.0254}
 CAR_VOLUME_M = (4.5, 1.8, 1.4)
 
 
