@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from stack.errors import Exit, SprayStackError  # noqa: F401  (Exit: re-exported)
+from stack.errors import Exit, SprayStackError
 
 
 class StageFailed(SprayStackError):
