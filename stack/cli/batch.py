@@ -66,9 +66,11 @@ def _run(args: argparse.Namespace) -> int:
         where = "local cluster" if cluster.local else "cluster"
         limit = cluster.memory_limit_bytes
         memory = f", {limit / 2**30:.1f} GiB each" if limit else ""
+        n, w = len(catalogue.parts), cluster.workers
         print(
-            f"spraystack batch: {len(catalogue.parts)} parts on a {where} of {cluster.workers} "
-            f"workers{memory} at {cluster.scheduler}; dashboard {cluster.dashboard or 'none'}",
+            f"spraystack batch: {n} part{'s' * (n != 1)} on a {where} of {w} "
+            f"worker{'s' * (w != 1)}{memory} at {cluster.scheduler}; "
+            f"dashboard {cluster.dashboard or 'none'}",
             file=sys.stderr,
             flush=True,
         )
