@@ -57,12 +57,6 @@ def worker_id() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
-def _plan_warnings(report: dict, cfg, min_in_tolerance: float) -> list[str]:
-    from stack.jobs.plan import plan_warnings
-
-    return plan_warnings(report, cfg, min_in_tolerance)
-
-
 def local_cell(task: PartTask, payloads: dict[str, bytes], folder: Path) -> tuple[dict, bool]:
     """The part's cell with each carried file at a path this worker can read: the
     catalogue's own path where this machine sees the same content there (one machine, or a
@@ -136,7 +130,7 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
     imports = import_planner()
 
     from stack.io import write_json_atomic
-    from stack.jobs.plan import plan_cell, write_plan_outputs
+    from stack.jobs.plan import plan_cell, plan_warnings, write_plan_outputs
     from stack.scenario import Scenario, parse_scenario
 
     t0 = time.perf_counter()
@@ -155,7 +149,7 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
             if result is None:
                 result = plan_cell(cfg)
             seconds = time.perf_counter() - t0
-            flaws = _plan_warnings(result.report(), cfg, task.min_in_tolerance)
+            flaws = plan_warnings(result.report(), cfg, task.min_in_tolerance)
             if task.strict and flaws:
                 more = f" (and {len(flaws) - 1} more)" if len(flaws) > 1 else ""
                 raise PlanningError(f"{flaws[0]}{more}; --strict")
