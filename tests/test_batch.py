@@ -90,7 +90,7 @@ def test_every_endpoint_on_loopback(batch):
         assert address.startswith("tcp://127.0.0.1:")
         assert w["nanny"].startswith("tcp://127.0.0.1:")
         assert w["memory_limit"] > 0
-    # scheduler, its dashboard, two nannies, two workers and their dashboards: all loopback
+    # scheduler, its dashboard, two nannies, two workers: all loopback
     assert len(batch.sockets) >= 6
     assert {ip for ip, _, _ in batch.sockets} == {"127.0.0.1"}, batch.sockets
 

@@ -18,7 +18,19 @@ from dataclasses import dataclass
 
 from stack.errors import ConfigError
 
-NO_PROFILER = {"distributed.worker.profile.enabled": False}
+#: Dask settings for the LocalCluster's workers (the nannies hand them on): planning holds
+#: the GIL in numpy/Drake and allocates and frees large arrays all the time, so
+#: - the statistical profiler (every worker thread's stack sampled each 10 ms) costs it
+#:   real time, and
+#: - Dask's MALLOC_TRIM_THRESHOLD_=65536 (glibc hands freed memory back to the system
+#:   at once, so the nanny sees what a worker really holds) makes every part 20-25 %
+#:   slower in CPU (bench_batch: hood 7.3 s instead of 6.0 s on one worker); glibc's own
+#:   adaptive threshold is kept instead. The memory limit still holds: the nanny measures
+#:   resident memory, freed-but-kept pages included, so it errs on the safe side.
+WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
 DASHBOARD = "127.0.0.1:8787"  # Dask's usual port; another free one if it is taken
 
 
@@ -124,10 +136,7 @@ def connect(
     if n < 1:
         raise ConfigError(f"--workers {n}: at least 1")
     limit = _memory_limit(memory_limit)
-    # Dask's statistical profiler samples every worker thread's stack each 10 ms: a
-    # planning task holds the GIL most of the time, so the sampling costs it real time
-    # (measured: bench_batch). The nannies hand this config to their worker processes.
-    with _sigint_ignored(), warnings.catch_warnings(), dask.config.set(NO_PROFILER):
+    with _sigint_ignored(), warnings.catch_warnings(), dask.config.set(WORKER_CONFIG):
         warnings.simplefilter("ignore")  # "port 8787 is in use": the address is printed
         cluster = LocalCluster(
             n_workers=n,
@@ -135,7 +144,7 @@ def connect(
             processes=True,
             host="127.0.0.1",
             dashboard_address=DASHBOARD,
-            worker_dashboard_address="127.0.0.1:0",
+            worker_dashboard_address=None,  # no Bokeh per worker: the scheduler's shows them
             memory_limit=limit,
             silence_logs=logging.ERROR,
         )

@@ -133,7 +133,7 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
     from stack.jobs.plan import plan_cell, plan_warnings, write_plan_outputs
     from stack.scenario import Scenario, parse_scenario
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     outcome = PartOutcome(task.name, "failed", worker=worker_id())
     with (
         tempfile.TemporaryDirectory(prefix="spraystack-batch-") as tmp,
@@ -148,7 +148,7 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
                 cfg, result, place = _placed(cfg, task)
             if result is None:
                 result = plan_cell(cfg)
-            seconds = time.perf_counter() - t0
+            seconds, cpu_seconds = time.perf_counter() - t0, time.thread_time() - c0
             flaws = plan_warnings(result.report(), cfg, task.min_in_tolerance)
             if task.strict and flaws:
                 more = f" (and {len(flaws) - 1} more)" if len(flaws) > 1 else ""
@@ -161,6 +161,7 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
                 "input_sha256": task.input_sha256,
                 "worker": outcome.worker,
                 "plan_seconds": round(seconds, 3),  # paths (+ place) + plan
+                "plan_cpu_seconds": round(cpu_seconds, 3),  # of the thread that planned
                 "output_seconds": round(time.perf_counter() - t0 - seconds, 3),  # the files
                 "import_seconds": round(imports, 3),  # a worker's first part imports Drake
                 "carried_files": copied,  # planned from copies sent to the worker
