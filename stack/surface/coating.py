@@ -482,6 +482,23 @@ class ThicknessStats:
         }
 
 
+def _kmeans_pp_seeds(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """k-means++ seeding (Arthur & Vassilvitskii 2007): each seed drawn with probability
+    ∝ the squared distance to the nearest seed so far. The nearest distances are kept and
+    updated per new seed, O(n k) (scipy's ``minit="++"`` recomputes them from every seed,
+    O(n k²): half a second for the 200 gauge points of a hood)."""
+    seeds = np.empty((k, points.shape[1]))
+    seeds[0] = points[rng.integers(len(points))]
+    d2 = np.einsum("ij,ij->i", points - seeds[0], points - seeds[0])
+    for i in range(1, k):
+        cum = np.cumsum(d2)
+        pick = min(int(np.searchsorted(cum, rng.random() * cum[-1])), len(points) - 1)
+        seeds[i] = points[pick]
+        diff = points - seeds[i]
+        np.minimum(d2, np.einsum("ij,ij->i", diff, diff), out=d2)
+    return seeds
+
+
 def even_surface_samples(
     mesh: trimesh.Trimesh,
     vertex_normals: np.ndarray,
@@ -502,7 +519,8 @@ def even_surface_samples(
         raise ConfigError("no painted faces to sample the coating on")
     sub = mesh.submesh([faces], append=True, repair=False)
     dense, _ = trimesh.sample.sample_surface(sub, max(40 * count, 8000), seed=seed)
-    centroids, _ = kmeans2(dense, count, seed=seed, minit="++")
+    start = _kmeans_pp_seeds(dense, min(count, len(dense)), np.random.default_rng(seed))
+    centroids, _ = kmeans2(dense, start, minit="matrix")
     closest, _, tri = trimesh.proximity.closest_point(sub, centroids)
     bary = trimesh.triangles.points_to_barycentric(sub.triangles[tri], closest)
     vn = np.asarray(vertex_normals)[mesh.faces[faces[tri]]]
