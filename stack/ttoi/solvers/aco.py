@@ -4,8 +4,10 @@ Why not the paper's colony: it builds every tour from scratch with m = |V| ants,
 O(|V|³) per iteration and converges to a 2-opt-improvable tour.  Here (after Stützle &
 Hoos, MAX-MIN Ant System, 2000):
 
-* start from greedy + local search (2-opt with direction flips, Or-opt of 1-3 segments
-  in either direction or any corner, in-place variant change; neighbour lists);
+* start from greedy + local search: ils' compiled descent (:class:`~stack.ttoi.solvers.ils.
+  Descent`: in-place variant change, Lin-Kernighan chains, re-phasing, Or-opt of 1-3
+  segments; alpha-nearness candidates) from 8 segments up, the Python 2-opt / Or-opt
+  (:class:`~stack.ttoi.solvers.common.LocalSearch`) below;
 * each iteration a few ants each *rebuild a window* of the best-so-far tour - the whole
   tour for small instances, a random stretch of 8-60 segments for large ones - choosing
   the next entry vertex with probability ∝ τ^α · (1/d)^β, then the local search repairs
@@ -53,6 +55,25 @@ def default_time_limit(n_segments: int) -> float:
     return float(min(120.0, 10.0 + 0.01 * n_segments))
 
 
+def _repair(P: Problem, neighbours: int):
+    """The ants' local search: ``repair(seq, var, dirty, deadline) -> (seq, var, length)``,
+    from the ``dirty`` segments (None: all). Compiled (ils' descent, about a hundred times
+    faster than the Python one, and with Lin-Kernighan moves) from 8 segments up."""
+    if P.n >= 8:
+        from stack.ttoi.solvers.ils import Descent
+
+        descent = Descent(P)
+        return lambda seq, var, dirty, deadline: descent(seq, var, dirty)
+    ls = LocalSearch(P, k=neighbours)
+
+    def python(seq, var, dirty, deadline):
+        ls.load(seq, var)
+        c = ls.optimise(dirty=dirty, deadline=deadline)
+        return ls.seq.copy(), ls.var.copy(), c
+
+    return python
+
+
 def check_iterations(value, what: str = "iterations") -> int:
     """A positive whole number of iterations, else a one-line ConfigError."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
@@ -88,10 +109,8 @@ def aco(
     n, V = P.n, P.V
     budget = default_iterations(n) if iterations is None else check_iterations(iterations)
     stall = default_stall(n) if stall is None else check_iterations(stall, "stall")
-    ls = LocalSearch(P, k=neighbours)
-    ls.load(*greedy(P))
-    best_c = ls.optimise(deadline=dl)
-    best_s, best_v = ls.seq.copy(), ls.var.copy()
+    repair = _repair(P, neighbours)
+    best_s, best_v, best_c = repair(*greedy(P), None, dl)
     history = [best_c]
 
     def result(reason: str):
@@ -151,11 +170,10 @@ def aco(
                 seq[p], var[p] = k, v
                 remaining[k] = False
                 cur = P.ext[k, v]
-            ls.load(seq, var)
             dirty = seq[max(st - 1, 0) : min(st + w + 1, n)]
-            c = ls.optimise(dirty=dirty, deadline=dl)
+            seq, var, c = repair(seq, var, dirty, dl)
             if c < it_best[0]:
-                it_best = (c, ls.seq.copy(), ls.var.copy())
+                it_best = (c, seq, var)
         if it_best[0] < best_c - 1e-12 * best_c:
             best_c, best_s, best_v = it_best
             lo_t, hi_t = bounds(best_c)

@@ -1398,16 +1398,15 @@ def ils(
     count chosen (``info["iterations"]``, ``stopped_by == "cpu_target"``) replays the
     same tour as ``kicks``.
     """
-    o = dict(
+    o = _search_options(
         long_share=long_share,
         near_share=near_share,
         window=window,
         tournament=tournament,
-        lk_depth=int(lk_depth),
-        breadth1=int(breadth[0]),
-        breadth2=int(breadth[1]),
-        lk_cand=int(lk_candidates),
-        max_run=int(max_run),
+        lk_depth=lk_depth,
+        breadth=breadth,
+        lk_candidates=lk_candidates,
+        max_run=max_run,
         neighbours=neighbours,
         alpha=alpha,
         accept=accept,
@@ -1481,3 +1480,40 @@ def ils(
     if rate is not None:
         info["kicks_per_cpu_second"] = rate
     return (seq, var, history, info) if return_info else (seq, var, history)
+
+
+def _search_options(**kw) -> dict:
+    """The compiled search's settings from :func:`ils`' keyword arguments (its defaults
+    for those not given)."""
+    kw = {**ils.__kwdefaults__, **kw}
+    return {
+        **{k: kw[k] for k in ("long_share", "near_share", "window", "tournament")},
+        **{k: kw[k] for k in ("neighbours", "alpha", "accept")},
+        "lk_depth": int(kw["lk_depth"]),
+        "breadth1": int(kw["breadth"][0]),
+        "breadth2": int(kw["breadth"][1]),
+        "lk_cand": int(kw["lk_candidates"]),
+        "max_run": int(kw["max_run"]),
+    }
+
+
+class Descent:
+    """ils' compiled local search alone, no kicks (variant change, Lin-Kernighan chains,
+    re-phasing, Or-opt from a queue of dirty segments): the repair step of a solver that
+    builds tours itself, as the ant colony's ants do. Candidate lists are built once."""
+
+    def __init__(self, P: Problem, **options):
+        self.P, self.arrays = P, _arrays(P)
+        self.o = _search_options(**options)
+        o = self.o
+        self.nb, self.eps, self.slack = _prepare(
+            self.arrays[0], self.arrays[5], o["neighbours"], o["alpha"], None, o["accept"]
+        )
+
+    def __call__(self, seq, var, dirty=None) -> tuple[np.ndarray, np.ndarray, float]:
+        """The local optimum reached from (seq, var), searched from the segments in
+        ``dirty`` (default all), canonical, and its length."""
+        args = (self.arrays, self.nb, self.eps, self.slack, seq, var, 0, 0, self.o, dirty)
+        s, v, _, _ = _run(*args)
+        s, v = self.P.canonical(s, v)
+        return s, v, self.P.cost(s, v)
