@@ -183,6 +183,18 @@ def test_clearance_sees_workpiece_and_obstacles(paint6):
     assert d2 < 0 and set(pair2) == {"gun_link", "obstacle"}
 
 
+def test_flat_or_broken_collision_pieces_are_refused():
+    """Drake takes the hull of a piece's points; a piece with no volume, or with a point
+    that is not a number, is refused in one line naming it."""
+    flat = np.random.default_rng(0).random((40, 3)) * [1.0, 1.0, 0.0] + [2.0, 0.0, 0.0]
+    with pytest.raises(ConfigError, match=r"^obstacle piece 0 is flat; give it some thickness"):
+        build_robot_model(builtin_robot_yaml("paint6"), obstacles=[flat])
+    broken = trimesh.creation.box(extents=[0.1, 0.1, 0.1]).vertices.copy()
+    broken[3, 1] = np.nan
+    with pytest.raises(ConfigError, match=r"^obstacle piece 0: a point is not a finite number"):
+        build_robot_model(builtin_robot_yaml("paint6"), obstacles=[broken])
+
+
 # ---------------------------------------------------------------- ROS-style URDFs
 
 ROS_ARM = Path(__file__).resolve().parent / "data" / "ros_arm"

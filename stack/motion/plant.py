@@ -216,7 +216,6 @@ ENVIRONMENT_FRAME = "spraystack_environment"
 
 
 def _add_pieces(plant, pieces: list[np.ndarray], label: str, body=None) -> int:
-    import trimesh
     from pydrake.common import MemoryFile
     from pydrake.geometry import Convex, InMemoryMesh
     from pydrake.math import RigidTransform
@@ -224,13 +223,16 @@ def _add_pieces(plant, pieces: list[np.ndarray], label: str, body=None) -> int:
 
     friction = CoulombFriction(0.5, 0.5)
     for i, pts in enumerate(pieces):
-        try:
-            hull = trimesh.convex.convex_hull(pts)
-        except Exception as exc:
-            raise ConfigError(f"{label} piece {i}: cannot build a convex hull ({exc})") from exc
-        if hull.volume <= 1e-12:
+        pts = np.asarray(pts, float)
+        if not np.all(np.isfinite(pts)):
+            raise ConfigError(f"{label} piece {i}: a point is not a finite number")
+        # Drake takes the hull of the points itself; a piece thinner than 1 µm in some
+        # direction has none worth the name
+        centred = pts - pts.mean(axis=0)
+        if np.linalg.svd(centred, compute_uv=False)[-1] <= 1e-6 * np.sqrt(len(pts)):
             raise ConfigError(f"{label} piece {i} is flat; give it some thickness")
-        mf = MemoryFile(_obj_text(hull.vertices, hull.faces), ".obj", f"{label}_{i}.obj")
+        no_faces = np.zeros((0, 3), int)
+        mf = MemoryFile(_obj_text(pts, no_faces), ".obj", f"{label}_{i}.obj")
         plant.RegisterCollisionGeometry(
             body if body is not None else plant.world_body(),
             RigidTransform(),
