@@ -584,7 +584,8 @@ def plot_thickness_map(
     ax2.set_title("plan view")
     fig.colorbar(matplotlib.cm.ScalarMappable(norm, cmap), ax=ax2, label="film thickness (µm)")
     fig.suptitle(title or "predicted film thickness")
-    fig.tight_layout()
+    # fixed margins: tight_layout draws the whole figure once more to measure it (0.3 s)
+    fig.subplots_adjust(left=0.03, right=0.97, top=0.9, bottom=0.1, wspace=0.12)
     save_figure_atomic(path, lambda tmp, fmt: fig.savefig(tmp, format=fmt, dpi=110))
     plt.close(fig)
 
