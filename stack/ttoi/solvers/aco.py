@@ -32,10 +32,11 @@ from stack.ttoi.solvers.common import Deadline, LocalSearch, Problem
 def default_iterations(n_segments: int) -> int:
     """Iteration budget used when the caller gives none: 20 + n // 16, at most 60.
 
-    Each iteration costs about the same at any size (ants rebuild windows of at most 60
-    segments): ~25-45 ms on the 2-core reference machine, so this is ~0.3-0.6 s for a few
-    dozen segments, ~1 s at 100 strokes, ~1.8 s at 500 and ~3 s at 2000 (where the tour
-    has settled after ~30 iterations).  See docs/ttoi.md for the quality per budget.
+    Ants rebuild windows of at most 60 segments, repaired by the compiled descent: ~5 ms
+    an iteration at 100 strokes, ~9 ms at 500, 17-27 ms at 2000 on the 2-core reference
+    machine, so ~0.1-0.3 s for a few dozen to 100 segments, ~0.45 s at 500 and 1.0-1.6 s
+    at 2000 (where the tour has settled after ~30 iterations).  See docs/ttoi.md for the
+    quality per budget.
     """
     return int(min(60, 20 + n_segments // 16))
 
