@@ -67,6 +67,17 @@ def test_every_command_refuses_a_bad_input_with_2_in_one_line(tmp_path, command)
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("command", ["plan", "batch"])
+@pytest.mark.parametrize(
+    ("value", "told"), [("120", "must be in [0, 100] %, got 120"), ("x", "'x' is not a number")]
+)
+def test_min_in_tolerance_is_a_percentage(tmp_path, command, value, told):
+    res = cli(command, str(PLATE), "--out", str(tmp_path / "out"), "--min-in-tolerance", value)
+    assert res.returncode == Exit.REFUSED
+    assert f"spraystack {command}: error: argument --min-in-tolerance: {told}" in res.stderr
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_installed_entry_point_answers_as_the_in_process_runner(tmp_path, monkeypatch):
     """The console script `spraystack` (the one the README runs), as a process of its own:
     the exit code and the output the in-process runner of these tests gives for the same

@@ -7,11 +7,9 @@ import json
 import sys
 from pathlib import Path
 
-from stack.errors import ConfigError
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from stack.cli.plan import MIN_IN_TOLERANCE_PERCENT
+    from stack.cli.plan import MIN_IN_TOLERANCE_PERCENT, add_min_in_tolerance
 
     p.add_argument("catalogue", type=Path, help="catalogue YAML (a cell template and parts)")
     p.add_argument("--out", type=Path, default=Path("out/batch"), help="output directory")
@@ -33,13 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--force", action="store_true", help="plan every part again, even those already done"
     )
-    p.add_argument(
-        "--min-in-tolerance",
-        type=float,
-        default=MIN_IN_TOLERANCE_PERCENT,
-        metavar="PERCENT",
-        help="as for `spraystack plan` (default %(default)g)",
-    )
+    add_min_in_tolerance(p, f"as for `spraystack plan` (default {MIN_IN_TOLERANCE_PERCENT:g})")
     p.add_argument("--strict", action="store_true", help="a plan with warnings is a failed part")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
 
@@ -57,8 +49,6 @@ def _run(args: argparse.Namespace) -> int:
     from stack.jobs.outdir import check_output_directory
     from stack.scenario.catalogue import load_catalogue
 
-    if not 0 <= args.min_in_tolerance <= 100:
-        raise ConfigError(f"--min-in-tolerance must be in [0, 100] %, got {args.min_in_tolerance}")
     catalogue = load_catalogue(args.catalogue)
     check_output_directory(args.out, "batch")  # before the cluster: a bad --out costs nothing
     options = BatchOptions(args.place, args.min_in_tolerance, args.strict, args.force)

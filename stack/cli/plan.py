@@ -9,7 +9,7 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from stack.errors import ConfigError, PlanningError
+from stack.errors import PlanningError
 from stack.io import shipped_dir
 from stack.jobs.plan import MIN_IN_TOLERANCE_PERCENT, plan_warnings
 from stack.scenario import Scenario, load_scenario
@@ -19,16 +19,35 @@ __all__ = ["MIN_IN_TOLERANCE_PERCENT", "load_cell", "plan_warnings", "run"]
 DEMO_CELL = shipped_dir("sim_configs") / "hood.yaml"
 
 
+def percent(text: str) -> float:
+    """An argparse type: a number in [0, 100]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 <= value <= 100:
+        raise argparse.ArgumentTypeError(f"must be in [0, 100] %, got {text}")
+    return value
+
+
+def add_min_in_tolerance(p: argparse.ArgumentParser, help: str) -> None:
+    """--min-in-tolerance, the same for `plan` and `batch`."""
+    p.add_argument(
+        "--min-in-tolerance",
+        type=percent,
+        default=MIN_IN_TOLERANCE_PERCENT,
+        metavar="PERCENT",
+        help=help,
+    )
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, nargs="?", help=f"cell YAML (default {DEMO_CELL.name})")
     p.add_argument("--out", type=Path, default=Path("out/plan"), help="output directory")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
-    p.add_argument(
-        "--min-in-tolerance",
-        type=float,
-        default=MIN_IN_TOLERANCE_PERCENT,
-        metavar="PERCENT",
-        help="warn when less of the predicted film (timed path) is within paint.target_um ± "
+    add_min_in_tolerance(
+        p,
+        "warn when less of the predicted film (timed path) is within paint.target_um ± "
         f"paint.tolerance_um (default {MIN_IN_TOLERANCE_PERCENT:g})",
     )
     p.add_argument(
@@ -91,8 +110,6 @@ def _run(args: argparse.Namespace) -> int:
     from stack.jobs.plan import plan_cell, write_plan_outputs
     from stack.motion.plant import PARSER_LOG, parser_summary
 
-    if not 0 <= args.min_in_tolerance <= 100:
-        raise ConfigError(f"--min-in-tolerance must be in [0, 100] %, got {args.min_in_tolerance}")
     cfg = load_cell(args.config)
     check_output_directory(args.out, "plan")  # before the plan: a bad --out costs no plan
     result = plan_cell(cfg, progress=not args.json)
