@@ -120,3 +120,16 @@ def test_time_scaling_keeps_the_path_and_scales_valve_events(planned_plate):
     assert locked.valve_events == [] and not locked.valve_open.any()
     assert len(locked.planning["locked_valve_events"]) == len(traj.valve_events)
     assert math.isclose(locked.duration_s, 10 * traj.duration_s, abs_tol=traj.control_period_s)
+
+
+def test_valve_command_from_event_pairs():
+    from stack.errors import ConfigError
+    from stack.motion.trajectory import ValveEvent, valve_command
+
+    t = np.arange(10) * 0.1
+    ev = [ValveEvent(0.2, True, 0, 0.25), ValveEvent(0.5, False, 0, 0.55)]
+    assert valve_command(t, ev).tolist() == [i in (2, 3, 4) for i in range(10)]
+    with pytest.raises(ConfigError, match="^valve event 1: the events must alternate"):
+        valve_command(t, ev[:1])
+    with pytest.raises(ConfigError, match="^valve event 0: the events must alternate"):
+        valve_command(t, ev[::-1])

@@ -143,6 +143,23 @@ def test_program_starting_on_a_stroke_begins_with_the_valve_shut(paint6, planned
     assert np.allclose(slow.qd[: dwell + 1], 0.0)
 
 
+def test_valve_stays_open_when_the_next_opening_comes_before_the_closing(paint6, planned):
+    """0.5 s opening delay, ~0.4 s between paint edges: the next stroke's open command falls
+    before this stroke's close command. Closing in between would shut the valve on the next
+    stroke (open, open, close: the second stroke unpainted), so the spans are one, said."""
+    gp, jp, _ = planned
+    slow = time_joint_path(paint6, gp, jp, TimingOptions(valve_open_delay_s=0.5))
+    ev = slow.valve_events
+    assert [e.open for e in ev] == [True, False]
+    assert (ev[0].stroke, ev[1].stroke) == (0, int(gp.stroke_id.max()))
+    t = slow.time_s
+    inside = (t >= ev[0].time_s) & (t < ev[1].time_s)
+    assert np.array_equal(slow.valve_open, inside)  # open through both transitions
+    said = [w for w in slow.report.warnings if "stays open across the transition" in w]
+    assert len(said) == int(gp.stroke_id.max())
+    assert said[0].startswith("strokes 0 and 1: the valve stays open")
+
+
 def test_unreachable_speed_reported_with_reachable_speed(paint6):
     gp = synthetic_raster_path(size=(0.07, 0.5), speed_m_s=2.0)  # 2 m/s after a 60 mm lead-in
     jp = solve_gun_path(paint6, gp, IKOptions(min_distance_m=None))

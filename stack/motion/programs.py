@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from stack.motion.trajectory import TrajectoryFile, ValveEvent
+from stack.motion.trajectory import TrajectoryFile, ValveEvent, valve_command
 
 
 def cosine_duration(
@@ -122,9 +122,7 @@ def time_scaled(traj: TrajectoryFile, fraction: float, lock_valve: bool) -> Traj
         ValveEvent(e.time_s / fraction, e.open, e.stroke, e.paint_edge_time_s / fraction)
         for e in traj.valve_events
     ]
-    valve = np.zeros(len(t), bool)
-    for a, b in zip(events[::2], events[1::2], strict=False):
-        valve[(t >= a.time_s) & (t < b.time_s)] = True
+    valve = valve_command(t, events)
     planning = {**traj.planning, "speed_override": fraction}
     if lock_valve:
         planning["locked_valve_events"] = [e.to_dict() for e in events]

@@ -55,7 +55,7 @@ from stack.errors import PlanningError
 from stack.motion.kinematics import JointPath
 from stack.motion.options import TimingOptions, Transitions, UnreachableSpeed
 from stack.motion.robot import RobotModel
-from stack.motion.trajectory import ValveDelays, ValveEvent
+from stack.motion.trajectory import ValveDelays, ValveEvent, valve_command
 from stack.surface.raster import GunPath
 
 logging.getLogger("toppra").setLevel(logging.ERROR)
@@ -1419,6 +1419,7 @@ def _valve_schedule(pieces, times, delays: ValveDelays, warnings: list[str], opt
     for p in pieces:
         if p.stroke >= 0:
             moving_since.setdefault(p.stroke, p.t0)
+    spans = []  # (open command, close command, stroke, paint on, paint off)
     for p in pieces:
         for a, b in p.paint_spans:
             t_on, t_off = p.t0 + p.law.t_at(a), p.t0 + p.law.t_at(b)
@@ -1435,13 +1436,28 @@ def _valve_schedule(pieces, times, delays: ValveDelays, warnings: list[str], opt
                     "not opened"
                 )
                 continue
-            events.append(ValveEvent(max(0.0, open_t), True, p.stroke, t_on))
-            events.append(ValveEvent(close_t, False, p.stroke, t_off))
-    events.sort(key=lambda e: e.time_s)
-    valve = np.zeros(len(times), dtype=bool)
-    for e_open, e_close in zip(events[0::2], events[1::2], strict=True):
-        valve |= (times >= e_open.time_s) & (times < e_close.time_s)
-    return events, valve
+            spans.append([max(0.0, open_t), close_t, p.stroke, t_on, p.stroke, t_off])
+    spans.sort(key=lambda x: x[0])
+    merged = []
+    for span in spans:
+        last = merged[-1] if merged else None
+        if last is not None and span[0] <= last[1]:
+            # the next stroke's opening command comes before this one's closing command:
+            # closing in between would shut the valve on the next stroke, so it stays open
+            warnings.append(
+                f"strokes {last[4]} and {span[2]}: the valve stays open across the transition "
+                f"between them ({span[3] - last[5]:.3f} s from paint edge to paint edge, less "
+                f"than the valve's opening delay minus its closing delay, {od - cd:.3f} s); "
+                "paint flows during the transition"
+            )
+            if span[1] > last[1]:
+                last[1], last[4], last[5] = span[1], span[4], span[5]
+            continue
+        merged.append(span)
+    for open_t, close_t, first, t_on, last_stroke, t_off in merged:
+        events.append(ValveEvent(open_t, True, first, t_on))
+        events.append(ValveEvent(close_t, False, last_stroke, t_off))
+    return events, valve_command(times, events)
 
 
 def _verify(pieces, smp: _Samples, model, opt: TimingOptions, issues, warnings, skipped, dyn):

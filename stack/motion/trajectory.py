@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from stack.errors import SprayStackError
+from stack.errors import ConfigError, SprayStackError
 from stack.io import write_stream_atomic
 from stack.motion.robot import RobotId
 
@@ -78,6 +78,23 @@ class ValveEvent:
             int(value.get("stroke", -1)),
             float(value.get("paint_edge_time_s", value["time_s"])),
         )
+
+
+def valve_command(times: np.ndarray, events: list[ValveEvent]) -> np.ndarray:
+    """The valve command (True: open) at each of ``times``, from open/close event pairs
+    sorted by time: open from an open event up to (not including) its close."""
+    opens = [e.open for e in events]
+    if opens != [True, False] * (len(events) // 2) or len(events) % 2:
+        k = next((i for i, o in enumerate(opens) if o != (i % 2 == 0)), len(events))
+        raise ConfigError(
+            f"valve event {k}: the events must alternate open, close (an open with no close, "
+            "or a close with no open)"
+        )
+    times = np.asarray(times, float)
+    valve = np.zeros(len(times), bool)
+    for e_open, e_close in zip(events[0::2], events[1::2], strict=True):
+        valve |= (times >= e_open.time_s) & (times < e_close.time_s)
+    return valve
 
 
 @dataclass(frozen=True)
