@@ -176,6 +176,10 @@ class ProcessWorker:
                 raise LinkLost(f"{why} after {first_snapshot_s:g} s")
             time.sleep(0.002)
         if self.lost is not None:
+            # the child raises the shared flag first, then sends why: wait for the why
+            until = time.perf_counter() + 1.0
+            while self._lost is None and time.perf_counter() < until:
+                time.sleep(0.002)
             text = self.lost
             self.stop()
             raise LinkLost(text)
