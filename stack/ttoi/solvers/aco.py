@@ -4,10 +4,11 @@ Why not the paper's colony: it builds every tour from scratch with m = |V| ants,
 O(|V|³) per iteration and converges to a 2-opt-improvable tour.  Here (after Stützle &
 Hoos, MAX-MIN Ant System, 2000):
 
-* start from greedy + local search: ils' compiled descent (:class:`~stack.ttoi.solvers.ils.
-  Descent`: in-place variant change, Lin-Kernighan chains, re-phasing, Or-opt of 1-3
-  segments; alpha-nearness candidates) from 8 segments up, the Python 2-opt / Or-opt
-  (:class:`~stack.ttoi.solvers.common.LocalSearch`) below;
+* start from greedy + local search: on tours of 8-61 segments (those the ants rebuild
+  whole) ils' compiled descent (:class:`~stack.ttoi.solvers.ils.Descent`: in-place
+  variant change, Lin-Kernighan chains, re-phasing, Or-opt of 1-3 segments;
+  alpha-nearness candidates), else the Python 2-opt / Or-opt with its long-edge pass
+  (:class:`~stack.ttoi.solvers.common.LocalSearch`);
 * each iteration a few ants each *rebuild a window* of the best-so-far tour - the whole
   tour for small instances, a random stretch of 8-60 segments for large ones - choosing
   the next entry vertex with probability ∝ τ^α · (1/d)^β, then the local search repairs
@@ -32,11 +33,11 @@ from stack.ttoi.solvers.common import Deadline, LocalSearch, Problem
 def default_iterations(n_segments: int) -> int:
     """Iteration budget used when the caller gives none: 20 + n // 16, at most 60.
 
-    Ants rebuild windows of at most 60 segments, repaired by the compiled descent: ~5 ms
-    an iteration at 100 strokes, ~9 ms at 500, 17-27 ms at 2000 on the 2-core reference
-    machine, so ~0.1-0.3 s for a few dozen to 100 segments, ~0.45 s at 500 and 1.0-1.6 s
-    at 2000 (where the tour has settled after ~30 iterations).  See docs/ttoi.md for the
-    quality per budget.
+    Each iteration costs about the same at any size above 61 segments (ants rebuild windows
+    of at most 60): ~25-45 ms on the 2-core reference machine, ~1 s at 100 strokes, ~1.8 s
+    at 500 and ~3 s at 2000 (where the tour has settled after ~30 iterations); up to 61
+    segments the compiled repair makes it a few ms (hood, 18 strokes: 0.2 s an order).
+    See docs/ttoi.md for the quality per budget.
     """
     return int(min(60, 20 + n_segments // 16))
 
@@ -56,11 +57,14 @@ def default_time_limit(n_segments: int) -> float:
     return float(min(120.0, 10.0 + 0.01 * n_segments))
 
 
-def _repair(P: Problem, neighbours: int):
+def _repair(P: Problem, neighbours: int, whole_tour: bool):
     """The ants' local search: ``repair(seq, var, dirty, deadline) -> (seq, var, length)``,
-    from the ``dirty`` segments (None: all). Compiled (ils' descent, about a hundred times
-    faster than the Python one, and with Lin-Kernighan moves) from 8 segments up."""
-    if P.n >= 8:
+    from the ``dirty`` segments (None: all). Where the ants rebuild the ``whole_tour`` (up to
+    61 segments) and from 8 segments up: ils' compiled descent (Lin-Kernighan moves, about a
+    hundred times faster). On larger tours the Python search, whose long-edge pass re-links
+    the patches that windowed ants never see whole (without it: 500-2000 strokes a few %
+    longer in air on multi-patch and corpus instances, measured)."""
+    if whole_tour and P.n >= 8:
         from stack.ttoi.solvers.ils import Descent
 
         descent = Descent(P)
@@ -110,7 +114,8 @@ def aco(
     n, V = P.n, P.V
     budget = default_iterations(n) if iterations is None else check_iterations(iterations)
     stall = default_stall(n) if stall is None else check_iterations(stall, "stall")
-    repair = _repair(P, neighbours)
+    free_full = n - 1 <= window[1]
+    repair = _repair(P, neighbours, free_full)
     best_s, best_v, best_c = repair(*greedy(P), None, dl)
     history = [best_c]
 
@@ -132,7 +137,6 @@ def aco(
     lo_t, hi_t = bounds(best_c)
     s = hi_t  # start at tau_max everywhere (MMAS)
     valid = np.arange(V)[None, :] < P.nvar[:, None]
-    free_full = n - 1 <= window[1]
     since = 0
     while True:
         # the deterministic budgets first: the clock is consulted only if it can cut work
