@@ -240,21 +240,29 @@ def _greedy(C, ent, ext, L, nvar, fixed):
 
 
 @njit(cache=True)
+def _flip(v, nv):
+    """The variant of a segment run backwards (``(v ^ 1) % nv`` without the division)."""
+    x = v ^ 1
+    return x - nv if x >= nv else x
+
+
+@njit(cache=True)
 def _reverse(seq, var, a, b, pos, nvar, i, j, n, rng_lohi):
     """Reverse the cyclic run of positions i .. j (forward), flipping every segment."""
-    m = (j - i) % n + 1
-    for t in range(m // 2):
-        p = (i + t) % n
-        q = (j - t) % n
+    m = j - i + 1 if j >= i else j - i + 1 + n
+    p, q = i, j
+    for _ in range(m // 2):
         sp, vp, ap, bp = seq[p], var[p], a[p], b[p]
-        seq[p], var[p], a[p], b[p] = seq[q], (var[q] ^ 1) % nvar[seq[q]], b[q], a[q]
-        seq[q], var[q], a[q], b[q] = sp, (vp ^ 1) % nvar[sp], bp, ap
-        pos[seq[p]] = p
-        pos[seq[q]] = q
+        sq = seq[q]
+        seq[p], var[p], a[p], b[p] = sq, _flip(var[q], nvar[sq]), b[q], a[q]
+        seq[q], var[q], a[q], b[q] = sp, _flip(vp, nvar[sp]), bp, ap
+        pos[sq] = p
+        pos[sp] = q
+        p = p + 1 if p < n - 1 else 0
+        q = q - 1 if q > 0 else n - 1
     if m % 2 == 1:
-        c = (i + m // 2) % n
-        var[c] = (var[c] ^ 1) % nvar[seq[c]]
-        a[c], b[c] = b[c], a[c]
+        var[p] = _flip(var[p], nvar[seq[p]])
+        a[p], b[p] = b[p], a[p]
     # dirty range for undo
     if i <= j:
         rng_lohi[0] = min(rng_lohi[0], i)
@@ -780,30 +788,40 @@ def _try_mirror(p, C, seq, var, a, b, nvar, n, eps, rng_lohi, max_run, touched):
     segments; returns its change of length (0 if none)."""
     best, bs, be = -eps, -1, -1
     m_max = min(max_run, n - 1)
-    for direction in range(2):
-        D = 0.0
-        for m in range(1, m_max + 1):
-            if direction == 0:
-                s_, e_ = p, (p + m - 1) % n
-                if m > 1:
-                    k = (e_ - 1) % n
-                    D += C[a[k], b[e_]] - C[b[k], a[e_]]
-            else:
-                s_, e_ = (p - m + 1) % n, p
-                if m > 1:
-                    k = (s_ + 1) % n
-                    D += C[a[s_], b[k]] - C[b[s_], a[k]]
-            sm, e1 = (s_ - 1) % n, (e_ + 1) % n
-            d = C[b[sm], b[s_]] + C[a[e_], a[e1]] - C[b[sm], a[s_]] - C[b[e_], a[e1]] + D
-            if d < best:
-                best, bs, be = d, s_, e_
+    pm = p - 1 if p > 0 else n - 1
+    pp = p + 1 if p < n - 1 else 0
+    # direction 0: runs p .. e; the edge into p stays, the edge out of e moves
+    bsm = b[pm]
+    head_in, head_out = C[bsm, b[p]], C[bsm, a[p]]
+    D, e_, e1 = 0.0, p, pp
+    for m in range(1, m_max + 1):
+        if m > 1:
+            k, e_ = e_, e1
+            e1 = e1 + 1 if e1 < n - 1 else 0
+            D += C[a[k], b[e_]] - C[b[k], a[e_]]
+        d = head_in + C[a[e_], a[e1]] - head_out - C[b[e_], a[e1]] + D
+        if d < best:
+            best, bs, be = d, p, e_
+    # direction 1: runs s .. p
+    ae1 = a[pp]
+    tail_in, tail_out = C[a[p], ae1], C[b[p], ae1]
+    D, s_, sm = 0.0, p, pm
+    for m in range(1, m_max + 1):
+        if m > 1:
+            k, s_ = s_, sm
+            sm = sm - 1 if sm > 0 else n - 1
+            D += C[a[s_], b[k]] - C[b[s_], a[k]]
+        d = C[b[sm], b[s_]] + tail_in - C[b[sm], a[s_]] - tail_out + D
+        if d < best:
+            best, bs, be = d, s_, p
     if bs < 0:
         return 0.0
-    m = (be - bs) % n + 1
-    for t in range(m):
-        q = (bs + t) % n
-        var[q] = (var[q] ^ 1) % nvar[seq[q]]
+    m = be - bs + 1 if be >= bs else be - bs + 1 + n
+    q = bs
+    for _ in range(m):
+        var[q] = _flip(var[q], nvar[seq[q]])
         a[q], b[q] = b[q], a[q]
+        q = q + 1 if q < n - 1 else 0
     if bs <= be:
         rng_lohi[0] = min(rng_lohi[0], bs)
         rng_lohi[1] = max(rng_lohi[1], be)
@@ -865,7 +883,8 @@ def _local_search(
         qstate[2] += 1
         inq[k] = False
         p = pos[k]
-        pm, pp = (p - 1) % n, (p + 1) % n
+        pm = p - 1 if p > 0 else n - 1
+        pp = p + 1 if p < n - 1 else 0
         # ---- in-place variant change
         if nvar[k] > 1:
             old = C[b[pm], a[p]] + C[b[p], a[pp]] + L[k, var[p]]
@@ -954,9 +973,14 @@ def _local_search(
             if n - m < 2 or moved:
                 break
             for side in range(2 if m > 1 else 1):
-                s = p if side == 0 else (p - m + 1) % n
-                e = (s + m - 1) % n
-                sm, e1 = (s - 1) % n, (e + 1) % n
+                s = p if side == 0 else p - m + 1
+                if s < 0:
+                    s += n
+                e = s + m - 1
+                if e >= n:
+                    e -= n
+                sm = s - 1 if s > 0 else n - 1
+                e1 = e + 1 if e < n - 1 else 0
                 gain = C[b[sm], a[s]] + C[b[e], a[e1]] - C[b[sm], a[e1]]
                 if gain <= eps:
                     continue
@@ -965,15 +989,17 @@ def _local_search(
                 for end in range(2):
                     x = a[s] if end == 0 else b[e]
                     for t in range(K):
-                        w = nb[x, t]
-                        if C[x, w] > gain + eps:
+                        if nbc[x, t] > gain + eps:
                             continue
-                        q = pos[seg_of[w]]
+                        q = pos[seg_of[nb[x, t]]]
                         for jj in range(2):
-                            j = q if jj == 0 else (q - 1) % n
-                            if (j - sm) % n <= m:  # j in s-1 .. e: not a move
+                            j = q if jj == 0 else (q - 1 if q > 0 else n - 1)
+                            off = j - sm
+                            if off < 0:
+                                off += n
+                            if off <= m:  # j in s-1 .. e: not a move
                                 continue
-                            j1 = (j + 1) % n
+                            j1 = j + 1 if j < n - 1 else 0
                             base = C[b[j], a[j1]]
                             if single_var:
                                 kk = seq[s]
@@ -996,7 +1022,8 @@ def _local_search(
                                 if d < bd:
                                     bd, bj, bfw = d, j, False
                 if bj >= 0:
-                    tch = (seq[sm], seq[s], seq[e], seq[e1], seq[bj], seq[(bj + 1) % n])
+                    bj1 = bj + 1 if bj < n - 1 else 0
+                    tch = (seq[sm], seq[s], seq[e], seq[e1], seq[bj], seq[bj1])
                     if bvar >= 0:
                         kk = seq[s]
                         var[s], a[s], b[s] = bvar, ent[kk, bvar], ext[kk, bvar]
@@ -1025,7 +1052,7 @@ def _long_edge(C, a, b, n, tournament):
     best, bp = -1.0, 0
     for _ in range(tournament):
         p = np.random.randint(0, n)
-        c = C[b[p], a[(p + 1) % n]]
+        c = C[b[p], a[p + 1 if p < n - 1 else 0]]
         if c > best:
             best, bp = c, p
     return bp
@@ -1035,11 +1062,13 @@ def _long_edge(C, a, b, n, tournament):
 def _longest_around(C, a, b, n, p, window):
     """Tail position of the longest air edge within ``window`` positions of p."""
     best, bp = -1.0, p
-    for d in range(-window, window + 1):
-        q = (p + d) % n
-        c = C[b[q], a[(q + 1) % n]]
+    q = (p - window) % n
+    for _ in range(2 * window + 1):
+        q1 = q + 1 if q < n - 1 else 0
+        c = C[b[q], a[q1]]
         if c > best:
             best, bp = c, q
+        q = q1
     return bp
 
 
