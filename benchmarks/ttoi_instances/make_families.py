@@ -8,7 +8,8 @@ Usage::
         --lkh-budget 1,2 --note "why fewer runs"      # a smaller LKH budget at 2000, noted
 
 Instances (:mod:`stack.ttoi.families`; seeds 1 and 2 at 500 strokes, seed 1 at 2000, and
-seed 3 at 500 of the held-out families, made after the solver was tuned):
+seed 3 at 500 of the held-out families, made after the solver was tuned; seeds 4-5 at 500
+and 2 at 2000 of them after its second tuning pass):
 ``<family>_<n>_s<seed>.json`` for the families uniform, clustered, rasters, multiscale and
 corpus (copies of the corpus parts' stroke sets on a skid).  The corpus stroke sets come
 from the planner itself: every part of :mod:`stack.surface.corpus` through
@@ -54,9 +55,11 @@ STROKES = HERE / "corpus_strokes.json"
 #: strokes -> (LKH seeds, runs per seed); LKH's default trials (= nodes) per run
 LKH_BUDGET = {500: (3, 10), 2000: (2, 3)}
 #: (strokes, seed) of every generated instance; seed 3 of the held-out families was made
-#: after the solver's parameters were fixed (never seen while tuning)
+#: after the issue-22 parameters were fixed (never seen while tuning); seeds 4-5 at 500 and
+#: seed 2 at 2000 after the second pass, which looked at seeds 1-3 (docs/ttoi.md)
 SIZES = ((500, 1), (500, 2), (2000, 1))
-FRESH = {"multiscale": ((500, 3),), "corpus": ((500, 3),)}
+_FRESH = ((500, 3), (500, 4), (500, 5), (2000, 2))
+FRESH = {"multiscale": _FRESH, "corpus": _FRESH}
 #: the detail gun's spray radius (mm) for the second set of corpus strokes
 DETAIL_RADIUS_MM = 30.0
 
