@@ -26,7 +26,8 @@ average is printed, because this host is shared.
 
 Goal (issue 22): at most 1 % above the reference within 2 s at ~500 strokes, 2 % within
 5 s at ~2000, on every family; ``tune`` / ``held-out`` says which families the solver's
-parameters were chosen on.
+parameters were chosen on; ``fresh`` marks held-out instances made after the second tuning
+pass (multiscale and corpus seeds 4-5 at 500, seed 2 at 2000), reported on their own.
 """
 
 from __future__ import annotations
@@ -251,6 +252,13 @@ ROLE = {
     "corpus": "held-out",
     "corpus-part": "held-out",
 }
+#: held-out instances made after the second tuning pass (which looked at the older seeds of
+#: multiscale and corpus once): reported on their own
+FRESH = {
+    f"{family}_{n}_s{seed}"
+    for family in ("multiscale", "corpus")
+    for n, seed in ((500, 4), (500, 5), (2000, 2))
+}
 #: (most strokes, CPU seconds, % above the reference) per size class; above 1000 the second
 GOALS = ((1000, 2.0, 1.0), (10**9, 5.0, 2.0))
 
@@ -319,7 +327,7 @@ def bench_families(
             row = {
                 "instance": path.stem,
                 "family": family,
-                "role": ROLE.get(family, "held-out"),
+                "role": "fresh" if path.stem in FRESH else ROLE.get(family, "held-out"),
                 "strokes": P.n_real,
                 "seed": seed,
                 "air_m": air,
@@ -387,8 +395,8 @@ def families_table(rows: list[dict]) -> list[str]:
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         size = "parts" if r["family"] == "corpus-part" else str(r["strokes"])
-        groups.setdefault((r["family"], size), []).append(r)
-    for (family, size), rs in groups.items():
+        groups.setdefault((r["family"], size, r["role"]), []).append(r)
+    for (family, size, _), rs in groups.items():
         if size == "parts":
             size = f"{min(r['strokes'] for r in rs)}-{max(r['strokes'] for r in rs)}"
         t_goal, g_goal = goal(max(r["strokes"] for r in rs))
