@@ -648,7 +648,7 @@ def main(argv=None) -> int:
     fam_rows = bench_families(names, seeds, args.cpu_target)
     load1 = os.getloadavg()
     budget = (
-        "ils budget: cpu_target (default_cpu_target: 1.7 s at 500, 4.4 s at 2000; kicks"
+        "ils budget: cpu_target (default_cpu_target: 1.65 s at 500, 4.3 s at 2000; kicks"
         " chosen per run, replayable as --iterations)"
         if args.cpu_target
         else "ils budget: default_kicks (fixed count, reproducible)"

@@ -76,12 +76,12 @@ def default_kicks(n_segments: int) -> int:
 
 
 def default_cpu_target(n_segments: int) -> float:
-    """CPU seconds ``cpu_target=True`` aims at: 3.4 ms per segment, at most 0.8 s + 1.8 ms
-    per segment (0.34 s at 100 segments, 1.7 s at 500, 4.4 s at 2000: the issue-22 goals,
-    2 s at ~500 and 5 s at ~2000, less what the estimate overshoots by on a loaded host,
-    up to ~10 %)."""
+    """CPU seconds ``cpu_target=True`` aims at: 3.3 ms per segment, at most 0.8 s + 1.75 ms
+    per segment (0.33 s at 100 segments, 1.65 s at 500, 4.3 s at 2000: the issue-22 goals,
+    2 s at ~500 and 5 s at ~2000, less what the count fixed after two rounds overshoots by
+    on some instances: up to 14 % at 500, 7 % at 2000)."""
     n = max(int(n_segments), 1)
-    return min(0.0034 * n, 0.8 + 0.0018 * n)
+    return min(0.0033 * n, 0.8 + 0.00175 * n)
 
 
 def round_shares(kicks: int, rounds: int, first: int, n_first: int = 2) -> list[int]:
