@@ -26,7 +26,7 @@ average is printed, because this host is shared.
 
 Goal (issue 22): at most 1 % above the reference within 2 s at ~500 strokes, 2 % within
 5 s at ~2000, on every family; ``tune`` / ``held-out`` says which families the solver's
-parameters were chosen on; ``fresh`` marks held-out instances made after the second tuning
+parameters were chosen on; ``fresh`` marks held-out instances made after the third tuning
 pass (multiscale and corpus seeds 4-5 at 500, seed 2 at 2000), reported on their own.
 """
 
@@ -252,7 +252,7 @@ ROLE = {
     "corpus": "held-out",
     "corpus-part": "held-out",
 }
-#: held-out instances made after the second tuning pass (which looked at the older seeds of
+#: held-out instances made after the third tuning pass (which looked at the older seeds of
 #: multiscale and corpus once): reported on their own
 FRESH = {
     f"{family}_{n}_s{seed}"
