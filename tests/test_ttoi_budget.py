@@ -140,3 +140,24 @@ def test_deadline_records_whether_it_was_hit():
     while not d.over():
         pass
     assert d.hit and d.over()
+
+
+def test_aco_time_limit_starts_after_the_compiled_first_descent(monkeypatch):
+    """A fresh environment compiles the repair's kernels in the first descent (~30 s here):
+    that is not search time, so the safety cap must not end the colony for it."""
+    import time
+
+    ils = importlib.import_module("stack.ttoi.solvers.ils")
+    first = [True]
+    call = ils.Descent.__call__
+
+    def slow_first(self, *args):
+        if first[0]:
+            first[0] = False
+            time.sleep(0.3)  # stands in for the compile
+        return call(self, *args)
+
+    monkeypatch.setattr(ils.Descent, "__call__", slow_first)
+    P = random_problem(20, 3)
+    t = solve_problem(P, "aco", seed=0, iterations=3, time_limit=0.2)
+    assert t.stopped_by == "iterations" and t.iterations == 3

@@ -83,10 +83,10 @@ def solve_problem(
                 P, seed=seed, kicks=iterations, return_info=True, time_limit=cap, **options
             )
     elif method == "aco":
-        dl = Deadline(default_time_limit(P.n) if time_limit is None else time_limit)
         seq, var, history, info = aco(
-            P, seed=seed, deadline=dl, iterations=iterations, return_info=True, **options
-        )
+            P, seed=seed, time_limit=time_limit, iterations=iterations, return_info=True,
+            **options,
+        )  # fmt: skip
     elif method == "paper-aco":
         _budget(options, "n_max", iterations)
         res = paper_aco(P, seed=seed, deadline=Deadline(time_limit), **options)

@@ -58,17 +58,18 @@ def default_time_limit(n_segments: int) -> float:
 
 
 def _repair(P: Problem, neighbours: int, whole_tour: bool):
-    """The ants' local search: ``repair(seq, var, dirty, deadline) -> (seq, var, length)``,
-    from the ``dirty`` segments (None: all). Where the ants rebuild the ``whole_tour`` (up to
-    61 segments) and from 8 segments up: ils' compiled descent (Lin-Kernighan moves, about a
-    hundred times faster). On larger tours the Python search, whose long-edge pass re-links
-    the patches that windowed ants never see whole (without it: 500-2000 strokes a few %
-    longer in air on multi-patch and corpus instances, measured)."""
+    """The ants' local search, ``repair(seq, var, dirty, deadline) -> (seq, var, length)``
+    from the ``dirty`` segments (None: all), and whether it is compiled. Where the ants
+    rebuild the ``whole_tour`` (up to 61 segments) and from 8 segments up: ils' compiled
+    descent (Lin-Kernighan moves, about a hundred times faster). On larger tours the Python
+    search, whose long-edge pass re-links the patches that windowed ants never see whole
+    (without it: 500-2000 strokes a few % longer in air on multi-patch and corpus
+    instances, measured)."""
     if whole_tour and P.n >= 8:
         from stack.ttoi.solvers.ils import Descent
 
         descent = Descent(P)
-        return lambda seq, var, dirty, deadline: descent(seq, var, dirty)
+        return (lambda seq, var, dirty, deadline: descent(seq, var, dirty)), True
     ls = LocalSearch(P, k=neighbours)
 
     def python(seq, var, dirty, deadline):
@@ -76,7 +77,7 @@ def _repair(P: Problem, neighbours: int, whole_tour: bool):
         c = ls.optimise(dirty=dirty, deadline=deadline)
         return ls.seq.copy(), ls.var.copy(), c
 
-    return python
+    return python, False
 
 
 def check_iterations(value, what: str = "iterations") -> int:
@@ -91,6 +92,7 @@ def aco(
     *,
     seed: int = 0,
     deadline: Deadline | None = None,
+    time_limit: float | None = None,
     iterations: int | None = None,
     n_ants: int = 4,
     alpha: float = 1.0,
@@ -104,19 +106,24 @@ def aco(
     """Returns the best (seq, var) and the best-so-far length per iteration.
 
     ``iterations`` (default :func:`default_iterations`) and ``stall`` (default
-    :func:`default_stall`) bound the search; ``deadline`` (default
-    :func:`default_time_limit`) is a wall-clock safety cap.  With ``return_info`` a
+    :func:`default_stall`) bound the search; ``time_limit`` (s, default
+    :func:`default_time_limit`) is a wall-clock safety cap, its clock started after the
+    first descent when that is compiled (a fresh environment compiles the kernels there,
+    ~10 s, which is not search time); ``deadline``: a cap already running instead.  With
+    ``return_info`` a
     fourth element ``{"iterations": run, "stopped_by": reason}`` is returned, reason one
     of ``"iterations"``, ``"stall"``, ``"complete"`` (n <= 3) or ``"time_limit"``.
     """
     rng = np.random.default_rng(seed)
-    dl = deadline or Deadline(default_time_limit(P.n))
+    cap = default_time_limit(P.n) if time_limit is None else time_limit
     n, V = P.n, P.V
     budget = default_iterations(n) if iterations is None else check_iterations(iterations)
     stall = default_stall(n) if stall is None else check_iterations(stall, "stall")
     free_full = n - 1 <= window[1]
-    repair = _repair(P, neighbours, free_full)
+    repair, compiled = _repair(P, neighbours, free_full)
+    dl = deadline or (None if compiled else Deadline(cap))
     best_s, best_v, best_c = repair(*greedy(P), None, dl)
+    dl = dl or Deadline(cap)
     history = [best_c]
 
     def result(reason: str):
