@@ -127,6 +127,7 @@ def import_planner() -> float:
 
 def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
     """Plan one part and return its plan output as bytes (see the module doc)."""
+    began = time.time()  # wall clock: the workers' timelines line up in the summary
     imports = import_planner()
 
     from stack.io import write_json_atomic
@@ -164,6 +165,7 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
                 "plan_cpu_seconds": round(cpu_seconds, 3),  # of the thread that planned
                 "output_seconds": round(time.perf_counter() - t0 - seconds, 3),  # the files
                 "import_seconds": round(imports, 3),  # a worker's first part imports Drake
+                "began_unix_s": round(began, 3),
                 "carried_files": copied,  # planned from copies sent to the worker
                 "base_pose": {k: list(v) for k, v in cfg.robot.base_pose.as_dict().items()},
                 "place": place,  # what `spraystack place` found (--place)
