@@ -109,10 +109,10 @@ def aco(
     :func:`default_stall`) bound the search; ``time_limit`` (s, default
     :func:`default_time_limit`) is a wall-clock safety cap, its clock started after the
     first descent when that is compiled (a fresh environment compiles the kernels there,
-    ~10 s, which is not search time); ``deadline``: a cap already running instead.  With
-    ``return_info`` a
-    fourth element ``{"iterations": run, "stopped_by": reason}`` is returned, reason one
-    of ``"iterations"``, ``"stall"``, ``"complete"`` (n <= 3) or ``"time_limit"``.
+    ~30 s here, which is not search time); ``deadline``: a cap already running instead.
+    With ``return_info`` a fourth element ``{"iterations": run, "stopped_by": reason}`` is
+    returned, reason one of ``"iterations"``, ``"stall"``, ``"complete"`` (n <= 3) or
+    ``"time_limit"``.
     """
     rng = np.random.default_rng(seed)
     cap = default_time_limit(P.n) if time_limit is None else time_limit

@@ -46,7 +46,8 @@ an iterated local search whose kicks are *spatially* local finds them all the ti
   count it chose replays the tour.
 
 The compiled kernels are cached on disk (numba ``cache=True``); the first call in a fresh
-environment compiles them (~10 s), later processes load them in well under a second.
+environment compiles them (~30 s on the 2-core reference machine), later processes load
+them in well under a second.
 """
 
 # numba-compiled code draws from numba's own seeded generator through the legacy np.random API
