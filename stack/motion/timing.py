@@ -1419,7 +1419,7 @@ def _valve_schedule(pieces, times, delays: ValveDelays, warnings: list[str], opt
     for p in pieces:
         if p.stroke >= 0:
             moving_since.setdefault(p.stroke, p.t0)
-    spans = []  # (open command, close command, stroke, paint on, paint off)
+    spans = []  # [open command, close command, first stroke, paint on, last stroke, paint off]
     for p in pieces:
         for a, b in p.paint_spans:
             t_on, t_off = p.t0 + p.law.t_at(a), p.t0 + p.law.t_at(b)
@@ -1444,11 +1444,16 @@ def _valve_schedule(pieces, times, delays: ValveDelays, warnings: list[str], opt
         if last is not None and span[0] <= last[1]:
             # the next stroke's opening command comes before this one's closing command:
             # closing in between would shut the valve on the next stroke, so it stays open
-            warnings.append(
+            where = (
                 f"strokes {last[4]} and {span[2]}: the valve stays open across the transition "
-                f"between them ({span[3] - last[5]:.3f} s from paint edge to paint edge, less "
-                f"than the valve's opening delay minus its closing delay, {od - cd:.3f} s); "
-                "paint flows during the transition"
+                "between them"
+                if last[4] != span[2]
+                else f"stroke {span[2]}: the valve stays open across the gap in its paint"
+            )
+            warnings.append(
+                f"{where} ({span[3] - last[5]:.3f} s from paint edge to paint edge, less than "
+                f"the valve's opening delay minus its closing delay, {od - cd:.3f} s); paint "
+                "flows there"
             )
             if span[1] > last[1]:
                 last[1], last[4], last[5] = span[1], span[4], span[5]
