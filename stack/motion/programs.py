@@ -151,6 +151,10 @@ def valve_test(like: TrajectoryFile, q, open_s: float) -> TrajectoryFile:
     t_close = t_open + open_s
     n = int(math.ceil((t_close + d.close_s + 0.3) / dt))
     t = np.arange(n + 1) * dt
+    events = [
+        ValveEvent(t_open, True, 0, t_open + d.open_s),
+        ValveEvent(t_close, False, 0, t_close + d.close_s),
+    ]
     return TrajectoryFile(
         robot=like.robot,
         joint_names=like.joint_names,
@@ -158,11 +162,8 @@ def valve_test(like: TrajectoryFile, q, open_s: float) -> TrajectoryFile:
         time_s=t,
         q=np.tile(np.asarray(q, float), (len(t), 1)),
         qd=np.zeros((len(t), len(q))),
-        valve_open=(t >= t_open) & (t < t_close),
-        valve_events=[
-            ValveEvent(t_open, True, 0, t_open + d.open_s),
-            ValveEvent(t_close, False, 0, t_close + d.close_s),
-        ],
+        valve_open=valve_command(t, events),
+        valve_events=events,
         cell=dict(like.cell),
         planning={  # the production paint and air set-points
             "kind": "valve test",

@@ -1414,12 +1414,11 @@ def _valve_schedule(pieces, times, delays: ValveDelays, warnings: list[str], opt
     """Valve events advanced by the valve delays, and the valve command at every sample."""
     od, cd = delays.open_s, delays.close_s
     rest = opt.transitions == Transitions.REST_TO_REST
-    events: list[ValveEvent] = []
     moving_since = {}  # stroke -> when its first piece starts (rest to rest)
     for p in pieces:
         if p.stroke >= 0:
             moving_since.setdefault(p.stroke, p.t0)
-    spans = []  # [open command, close command, first stroke, paint on, last stroke, paint off]
+    spans: list[tuple[ValveEvent, ValveEvent]] = []  # (open, close) per painted stretch
     for p in pieces:
         for a, b in p.paint_spans:
             t_on, t_off = p.t0 + p.law.t_at(a), p.t0 + p.law.t_at(b)
@@ -1436,32 +1435,35 @@ def _valve_schedule(pieces, times, delays: ValveDelays, warnings: list[str], opt
                     "not opened"
                 )
                 continue
-            spans.append([max(0.0, open_t), close_t, p.stroke, t_on, p.stroke, t_off])
-    spans.sort(key=lambda x: x[0])
-    merged = []
-    for span in spans:
-        last = merged[-1] if merged else None
-        if last is not None and span[0] <= last[1]:
+            spans.append(
+                (
+                    ValveEvent(max(0.0, open_t), True, p.stroke, t_on),
+                    ValveEvent(close_t, False, p.stroke, t_off),
+                )
+            )
+    spans.sort(key=lambda span: span[0].time_s)
+    merged: list[tuple[ValveEvent, ValveEvent]] = []
+    for opening, closing in spans:
+        if merged and opening.time_s <= merged[-1][1].time_s:
             # the next stroke's opening command comes before this one's closing command:
             # closing in between would shut the valve on the next stroke, so it stays open
+            first, last = merged[-1]
             where = (
-                f"strokes {last[4]} and {span[2]}: the valve stays open across the transition "
-                "between them"
-                if last[4] != span[2]
-                else f"stroke {span[2]}: the valve stays open across the gap in its paint"
+                f"strokes {last.stroke} and {opening.stroke}: the valve stays open across the "
+                "transition between them"
+                if last.stroke != opening.stroke
+                else f"stroke {opening.stroke}: the valve stays open across the gap in its paint"
             )
+            gap = opening.paint_edge_time_s - last.paint_edge_time_s
             warnings.append(
-                f"{where} ({span[3] - last[5]:.3f} s from paint edge to paint edge, less than "
-                f"the valve's opening delay minus its closing delay, {od - cd:.3f} s); paint "
-                "flows there"
+                f"{where} ({gap:.3f} s from paint edge to paint edge, less than the valve's "
+                f"opening delay minus its closing delay, {od - cd:.3f} s); paint flows there"
             )
-            if span[1] > last[1]:
-                last[1], last[4], last[5] = span[1], span[4], span[5]
+            if closing.time_s > last.time_s:
+                merged[-1] = (first, closing)
             continue
-        merged.append(span)
-    for open_t, close_t, first, t_on, last_stroke, t_off in merged:
-        events.append(ValveEvent(open_t, True, first, t_on))
-        events.append(ValveEvent(close_t, False, last_stroke, t_off))
+        merged.append((opening, closing))
+    events = [e for span in merged for e in span]
     return events, valve_command(times, events)
 
 
