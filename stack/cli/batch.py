@@ -9,7 +9,7 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from stack.cli.plan import MIN_IN_TOLERANCE_PERCENT, add_min_in_tolerance
+    from stack.cli.common import MIN_IN_TOLERANCE_PERCENT, add_min_in_tolerance
 
     p.add_argument("catalogue", type=Path, help="catalogue YAML (a cell template and parts)")
     p.add_argument("--out", type=Path, default=Path("out/batch"), help="output directory")
@@ -37,13 +37,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from stack.cli.plan import interrupt_is_interrupt
+    from stack.cli.common import interrupt_is_interrupt
 
     with interrupt_is_interrupt():
         return _run(args)
 
 
 def _run(args: argparse.Namespace) -> int:
+    from stack.jobs.batch.cluster import start_worker_template
+
+    if args.scheduler is None:
+        start_worker_template()  # its imports run while the catalogue is read
+
     from stack.jobs.batch import BatchInterrupted, BatchOptions, connect, run_batch
     from stack.jobs.batch.run import print_progress_line
     from stack.jobs.outdir import check_output_directory

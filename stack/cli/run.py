@@ -87,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
 def run_warnings(r: dict, cfg, out: Path, trajectory: Path | None) -> list[str]:
     """The plan's warnings again (a run of a flawed plan must not look clean), then the
     simulated film against the paint spec."""
-    from stack.jobs.plan import MIN_IN_TOLERANCE_PERCENT, plan_warnings
+    from stack.jobs.limits import MIN_IN_TOLERANCE_PERCENT
+    from stack.jobs.plan import plan_warnings
 
     out_lines = []
     report_path = out / "plan" / "report.json"

@@ -26,8 +26,6 @@ if TYPE_CHECKING:  # pragma: no cover
     from stack.surface.raster import GunPath
 
 MM = 1e-3
-#: below this share of gauge points in tolerance the plan is flagged (--min-in-tolerance)
-MIN_IN_TOLERANCE_PERCENT = 90.0
 
 
 def paint_flow(time_s: np.ndarray, valve_events, delays: ValveDelays) -> np.ndarray:
