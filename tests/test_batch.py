@@ -95,6 +95,42 @@ def test_every_endpoint_on_loopback(batch):
     assert {ip for ip, _, _ in batch.sockets} == {"127.0.0.1"}, batch.sockets
 
 
+def _worker_state() -> tuple:
+    import dask
+
+    return (
+        os.getppid(),
+        os.environ.get("OPENBLAS_NUM_THREADS"),
+        dask.config.get("distributed.admin.tick.interval"),
+        dask.config.get("distributed.worker.profile.enabled"),
+    )
+
+
+def test_workers_are_forked_from_the_planner_template(batch):
+    """The local cluster's workers come from one forkserver that imported the planner: no
+    part paid for Drake's import (a spawned worker's first part takes ~1 s for it), one BLAS
+    thread each, Dask's book-keeping slowed and its profiler off."""
+    state = batch.cluster.client.run(_worker_state)
+    parents = {ppid for ppid, *_ in state.values()}
+    assert len(parents) == 1 and os.getpid() not in parents, parents
+    blas = os.environ.get("OPENBLAS_NUM_THREADS", "1")
+    assert all(tuple(rest) == (blas, "1s", False) for _, *rest in state.values()), state
+    for report in batch.out.glob("*/report.json"):
+        assert json.loads(report.read_text())["batch"]["import_seconds"] < 0.25, report
+
+
+def test_the_batch_parser_imports_nothing_heavy():
+    """The CLI starts the worker template before it reads the catalogue: building its
+    parser must not import the planner, the scenario models or Dask."""
+    code = (
+        "import sys; from stack.cli import build_parser; build_parser(['batch', 'c.yaml']); "
+        "print(sorted(m for m in ('stack.scenario', 'stack.jobs.plan', 'distributed', "
+        "'pydrake', 'numba', 'scipy', 'trimesh') if m in sys.modules))"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "[]", res.stdout
+
+
 def test_two_planned_one_failed(batch):
     rows = {r.part: r for r in batch.result.rows}
     assert list(rows) == ["bracket", "machined_block", "broken"]

@@ -31,6 +31,31 @@ WORKER_CONFIG = {
     "distributed.worker.profile.enabled": False,
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
 }
+#: The local cluster's worker processes are forked from one forkserver that imported Dask's
+#: worker and the planner once (stack.jobs.batch.worker_imports): N workers start with the
+#: ~2 s of imports paid once instead of N times, and the CLI starts the forkserver before it
+#: reads the catalogue, so those imports run meanwhile on the other core.
+WORKER_TEMPLATE = ("stack.jobs.batch.worker_imports",)
+#: What Dask's nanny sets in a spawned worker's environment (its ``pre-spawn-environ``,
+#: less MALLOC_TRIM_THRESHOLD_): a forked worker has the forkserver's environment, so the
+#: forkserver starts with these. One BLAS thread per worker: the workers are the parallelism.
+WORKER_ENVIRON = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+#: Dask's processes wake often for book-keeping: the event-loop tick every 20 ms, the memory
+#: monitors of worker and nanny every 100 ms, the system monitor every 500 ms. On a worker
+#: each wake takes the GIL from the plan: with these four slower, the nine parts of
+#: bench_batch took 12 % less CPU (4 of 4 interleaved pairs). A memory limit is then
+#: enforced within a second instead of 0.1 s.
+QUIET_CONFIG = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.memory-monitor-interval": "1s",
+}
+LOCAL_CLUSTER_CONFIG = {
+    **WORKER_CONFIG,
+    **QUIET_CONFIG,
+    "distributed.worker.multiprocessing-method": "forkserver",
+}
 DASHBOARD = "127.0.0.1:8787"  # Dask's usual port; another free one if it is taken
 
 
@@ -90,6 +115,24 @@ def _sigint_ignored():
         signal.signal(signal.SIGINT, previous)
 
 
+def start_worker_template() -> None:
+    """Start the forkserver the local cluster's workers are forked from, unless it runs
+    already, and return at once: it imports in the background. A variable of
+    :data:`WORKER_ENVIRON` the user has set keeps the user's value."""
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    multiprocessing.get_context("forkserver").set_forkserver_preload(list(WORKER_TEMPLATE))
+    unset = [k for k in WORKER_ENVIRON if k not in os.environ]
+    os.environ.update({k: WORKER_ENVIRON[k] for k in unset})
+    try:
+        with _sigint_ignored():  # ignored in the forkserver, and so in every worker
+            forkserver.ensure_running()
+    finally:
+        for k in unset:
+            os.environ.pop(k, None)
+
+
 def _describe(client, scheduler: str, dashboard: str | None, local: bool) -> Cluster:
     info = client.scheduler_info()
     workers = info.get("workers", {})
@@ -136,7 +179,8 @@ def connect(
     if n < 1:
         raise ConfigError(f"--workers {n}: at least 1")
     limit = _memory_limit(memory_limit)
-    with _sigint_ignored(), warnings.catch_warnings(), dask.config.set(WORKER_CONFIG):
+    start_worker_template()
+    with _sigint_ignored(), warnings.catch_warnings(), dask.config.set(LOCAL_CLUSTER_CONFIG):
         warnings.simplefilter("ignore")  # "port 8787 is in use": the address is printed
         cluster = LocalCluster(
             n_workers=n,

@@ -26,8 +26,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from stack.errors import ConfigError
-from stack.jobs.batch.summary import Row, drop_thumbnail, make_thumbnail, write_summary
+from stack.jobs.batch.summary import Row, drop_thumbnail, write_summary, write_thumbnail
 from stack.jobs.batch.task import CarriedFile, PartOutcome, PartTask, plan_part
+from stack.jobs.limits import MIN_IN_TOLERANCE_PERCENT
 from stack.jobs.outdir import OUTPUTS, check_output_directory, staged_output
 from stack.scenario.catalogue import Catalogue, CataloguePart, file_sha256, spray_stack_version
 
@@ -41,7 +42,7 @@ WAKE_S = 0.05
 @dataclass(frozen=True)
 class BatchOptions:
     place: bool = False  # search each part's base pose (`spraystack place`) before planning
-    min_in_tolerance: float = 90.0  # % of the gauge points; below it the plan warns
+    min_in_tolerance: float = MIN_IN_TOLERANCE_PERCENT  # % of the gauge points; below: a warning
     strict: bool = False  # a plan with warnings is a failed part
     force: bool = False  # plan again even where an earlier output has the same inputs
 
@@ -123,7 +124,7 @@ def write_part(out: Path, outcome: PartOutcome) -> None:
             if "/" in name or name.startswith(".") or name not in OUTPUTS["plan"][1]:
                 raise ConfigError(f"{outcome.name}: the worker sent an unexpected file {name!r}")
             (tmp / name).write_bytes(data)
-    make_thumbnail(out, outcome.name)
+    write_thumbnail(out, outcome.name, outcome.thumbnail)
 
 
 def _drop_stale(out: Path, name: str) -> None:

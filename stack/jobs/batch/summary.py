@@ -12,7 +12,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from stack.io import write_json_atomic, write_text_atomic
+from stack.io import write_json_atomic, write_stream_atomic, write_text_atomic
 
 SUMMARY_JSON, SUMMARY_CSV, INDEX_HTML, THUMBNAILS = (
     "summary.json",
@@ -130,25 +130,31 @@ def write_summary(out: Path, head: dict, rows: list[Row]) -> dict:
     return doc
 
 
-def make_thumbnail(out: Path, part: str, shrink: int = 4) -> None:
-    """thumbnails/<part>.png: the part's thickness map, ``shrink`` times smaller (each
-    thumbnail pixel the mean of a block, so thin features do not alias away)."""
+def thumbnail_png(thickness_map: Path, shrink: int = 4) -> bytes | None:
+    """A thickness map ``shrink`` times smaller, as PNG bytes (each pixel the mean of a
+    block, so thin features do not alias away); None without a map. Made on the worker,
+    which has drawn the map with matplotlib already: the client only writes the bytes."""
     import numpy as np
     from matplotlib.image import imread, imsave
 
-    from stack.io import save_figure_atomic
-
-    source = out / part / "thickness_map.png"
-    if not source.is_file():
-        return
-    image = imread(source)
+    if not thickness_map.is_file():
+        return None
+    image = imread(thickness_map)
     h, w = (image.shape[0] // shrink) * shrink, (image.shape[1] // shrink) * shrink
     blocks = image[:h, :w].reshape(h // shrink, shrink, w // shrink, shrink, -1)
     small = np.clip(blocks.mean(axis=(1, 3)), 0.0, 1.0)
+    buf = io.BytesIO()
+    imsave(buf, small, format="png")
+    return buf.getvalue()
+
+
+def write_thumbnail(out: Path, part: str, png: bytes | None) -> None:
+    """thumbnails/<part>.png, written whole (or dropped, without a thumbnail)."""
+    if png is None:
+        drop_thumbnail(out, part)
+        return
     (out / THUMBNAILS).mkdir(exist_ok=True)
-    save_figure_atomic(
-        out / THUMBNAILS / f"{part}.png", lambda tmp, fmt: imsave(tmp, small, format=fmt)
-    )
+    write_stream_atomic(out / THUMBNAILS / f"{part}.png", lambda f: f.write(png))
 
 
 def drop_thumbnail(out: Path, part: str) -> None:

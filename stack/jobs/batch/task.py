@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from stack.errors import PlanningError, SprayStackError
+from stack.jobs.limits import MIN_IN_TOLERANCE_PERCENT
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ class PartTask:
     files: tuple[CarriedFile, ...]
     input_sha256: str
     place: bool = False
-    min_in_tolerance: float = 90.0
+    min_in_tolerance: float = MIN_IN_TOLERANCE_PERCENT
     strict: bool = False
 
 
@@ -49,6 +50,7 @@ class PartOutcome:
     reason: str = ""  # why it failed, one line
     report: dict | None = None
     files: dict[str, bytes] = field(default_factory=dict)  # the plan output, by file name
+    thumbnail: bytes | None = None  # the thickness map, a quarter size (PNG)
     seconds: float = 0.0  # wall time on the worker
     worker: str = ""  # host:pid
 
@@ -131,6 +133,7 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
     imports = import_planner()
 
     from stack.io import write_json_atomic
+    from stack.jobs.batch.summary import thumbnail_png
     from stack.jobs.plan import plan_cell, plan_warnings, write_plan_outputs
     from stack.scenario import Scenario, parse_scenario
 
@@ -172,6 +175,7 @@ def plan_part(task: PartTask, payloads: dict[str, bytes]) -> PartOutcome:
             }
             write_json_atomic(out / "report.json", report)
             outcome.files = {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+            outcome.thumbnail = thumbnail_png(out / "thickness_map.png")
             outcome.status, outcome.report = "planned", report
         except SprayStackError as exc:
             outcome.reason = _line(str(exc))
