@@ -16,7 +16,8 @@ the cores each run got (CPU seconds of its processes / wall) and the load averag
 the batch's workers then split one session's share and the speed-up shows only on a quiet
 machine (the cores-used row says what the run got).
 
-Run: .venv/bin/python benchmarks/bench_batch.py [--workers 2] [--json]
+Run: .venv/bin/python benchmarks/bench_batch.py [--workers 2] [--rounds 2] [--json]
+(--rounds: serial + batch pairs, run in ABBA order against the host's drift; means reported)
 Goal (issue 23): >= 1.6x with 2 workers on a 2-core machine.
 """
 
@@ -28,6 +29,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -89,18 +91,45 @@ def serial(catalogue: str, out: str) -> None:
 
 
 def timed(cmd: list[str]) -> dict:
-    """Run ``cmd``: its wall time, the CPU time of it and every process it started and
-    waited for, and the load average before and after."""
-    import resource
+    """Run ``cmd``: its wall time, the CPU time of it and of every process under it, and
+    the load average before and after. The CPU is sampled (psutil, every 50 ms, a
+    process's last sample counts): the batch's workers are children of a forkserver, not
+    of the command, so the kernel's per-child accounting would miss them."""
+    import psutil
 
-    def cpu() -> float:
-        r = resource.getrusage(resource.RUSAGE_CHILDREN)
-        return r.ru_utime + r.ru_stime
+    load0, t0 = os.getloadavg()[0], time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    root, seen = psutil.Process(proc.pid), {}
+    out: list[str] = []
+    err: list[str] = []
 
-    load0, cpu0, t0 = os.getloadavg()[0], cpu(), time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True)
+    def drain(stream, into):  # the pipes must not fill up while we sample
+        into.append(stream.read())
+
+    readers = [
+        threading.Thread(target=drain, args=(proc.stdout, out)),
+        threading.Thread(target=drain, args=(proc.stderr, err)),
+    ]
+    for r in readers:
+        r.start()
+    while proc.poll() is None:
+        try:
+            procs = [root, *root.children(recursive=True)]
+        except psutil.NoSuchProcess:
+            procs = []
+        for q in procs:
+            try:
+                c = q.cpu_times()
+                seen[q.pid] = c.user + c.system
+            except psutil.Error:
+                pass
+        time.sleep(0.05)
     wall = time.perf_counter() - t0
-    return {"wall": wall, "cpu": cpu() - cpu0, "load": (load0, os.getloadavg()[0]), "res": res}
+    for r in readers:
+        r.join()
+    res = subprocess.CompletedProcess(cmd, proc.returncode, "".join(out), "".join(err))
+    return {"wall": wall, "cpu": sum(seen.values()), "load": (load0, os.getloadavg()[0]),
+            "res": res}  # fmt: skip
 
 
 def worker_seconds(out: Path) -> dict[str, float]:
@@ -121,9 +150,49 @@ def autogroup() -> str:
     return "on" if on else "off"
 
 
+def run_serial(py: str, catalogue: Path, out: Path) -> dict:
+    r = timed([py, __file__, "--serial-run", str(catalogue), str(out)])
+    if r["res"].returncode != 0:
+        sys.exit(f"serial run failed:\n{r['res'].stderr[-2000:]}")
+    doc = json.loads(r["res"].stdout.strip().splitlines()[-1])
+    plan_s = {row["part"]: row["plan_seconds"] for row in doc["rows"]}
+    status = {row["part"]: row["status"] for row in doc["rows"]}
+    return {**r, "inner": doc["inner_wall_s"], "sums": worker_seconds(out), "plan_s": plan_s,
+            "status": status}  # fmt: skip
+
+
+def run_batch(py: str, catalogue: Path, out: Path, workers: int) -> dict:
+    r = timed(
+        [py, "-m", "stack.cli", "batch", str(catalogue), "--out", str(out),
+         "--workers", str(workers), "--json"]
+    )  # fmt: skip
+    if r["res"].returncode not in (0, 1):
+        sys.exit(f"batch run failed:\n{r['res'].stderr[-2000:]}")
+    doc = json.loads(r["res"].stdout)
+    plan_s = {row["part"]: row["plan_seconds"] for row in doc["parts"]}
+    status = {row["part"]: row["status"] for row in doc["parts"]}
+    return {**r, "inner": doc["wall_s"], "sums": worker_seconds(out), "plan_s": plan_s,
+            "status": status}  # fmt: skip
+
+
+def order(rounds: int) -> list[str]:
+    """Serial and batch runs in ABBA order (S B B S S B ...): the host's speed drifts
+    from minute to minute, and a drift that is linear in time then falls on both alike."""
+    pairs = [("serial", "batch") if k % 2 == 0 else ("batch", "serial") for k in range(rounds)]
+    return [kind for pair in pairs for kind in pair]
+
+
+def mean(values) -> float:
+    values = list(values)
+    return sum(values) / len(values)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--rounds", type=int, default=2, help="serial + batch pairs, in ABBA order (default 2)"
+    )
     parser.add_argument("--json", action="store_true")
     parser.add_argument(
         "--serial-run", nargs=2, metavar=("CATALOGUE", "OUT"), help=argparse.SUPPRESS
@@ -132,73 +201,80 @@ def main() -> None:
     if args.serial_run:
         serial(*args.serial_run)
         return
+    if args.rounds < 1:
+        parser.error("--rounds: at least 1")
     py = sys.executable
+    runs: dict[str, list[dict]] = {"serial": [], "batch": []}
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         tmp = Path(tmp)
         catalogue = write_catalogue(tmp / "parts")
-        s = timed([py, __file__, "--serial-run", str(catalogue), str(tmp / "serial")])
-        if s["res"].returncode != 0:
-            sys.exit(f"serial run failed:\n{s['res'].stderr[-2000:]}")
-        s_doc = json.loads(s["res"].stdout.strip().splitlines()[-1])
-        s_sum = worker_seconds(tmp / "serial")
-        b = timed(
-            [py, "-m", "stack.cli", "batch", str(catalogue), "--out", str(tmp / "batch"),
-             "--workers", str(args.workers), "--json"]
-        )  # fmt: skip
-        if b["res"].returncode not in (0, 1):
-            sys.exit(f"batch run failed:\n{b['res'].stderr[-2000:]}")
-        b_doc = json.loads(b["res"].stdout)
-        b_sum = worker_seconds(tmp / "batch")
-    n = len(s_doc["rows"])
-    b_rows = {r["part"]: r for r in b_doc["parts"]}
-    inner_s, inner_b = s_doc["inner_wall_s"], b_doc["wall_s"]
+        for k, kind in enumerate(order(args.rounds)):
+            out = tmp / f"{kind}-{k}"
+            if kind == "serial":
+                runs[kind].append(run_serial(py, catalogue, out))
+            else:
+                runs[kind].append(run_batch(py, catalogue, out, args.workers))
+    S, B = runs["serial"], runs["batch"]
+    n = len(S[0]["plan_s"])
+    wall_s, wall_b = mean(r["wall"] for r in S), mean(r["wall"] for r in B)
+    inner_s, inner_b = mean(r["inner"] for r in S), mean(r["inner"] for r in B)
+    s_sum = {k: mean(r["sums"][k] for r in S) for k in S[0]["sums"]}
+    b_sum = {k: mean(r["sums"][k] for r in B) for k in B[0]["sums"]}
     # a part's share of the time the workers spent neither importing, planning nor writing
     over_s = (inner_s - sum(s_sum.values())) / n
     over_b = (inner_b * args.workers - sum(b_sum.values())) / n
     result = {
         "parts": n,
         "workers": args.workers,
+        "rounds": args.rounds,
         "cpus": os.cpu_count(),
         "autogroup": autogroup(),
-        "serial_wall_s": round(s["wall"], 1),
-        "batch_wall_s": round(b["wall"], 1),
-        "speed_up": round(s["wall"] / b["wall"], 2),
+        "serial_wall_s": [round(r["wall"], 1) for r in S],
+        "batch_wall_s": [round(r["wall"], 1) for r in B],
+        "speed_up": round(wall_s / wall_b, 2),  # of the mean walls
+        "speed_up_per_round": [round(s["wall"] / b["wall"], 2) for s, b in zip(S, B, strict=True)],
         "speed_up_planning_phase": round(inner_s / inner_b, 2),
-        "serial_cores_used": round(s["cpu"] / s["wall"], 2),
-        "batch_cores_used": round(b["cpu"] / b["wall"], 2),
+        "serial_cores_used": round(mean(r["cpu"] / r["wall"] for r in S), 2),
+        "batch_cores_used": round(mean(r["cpu"] / r["wall"] for r in B), 2),
         "serial_seconds": {k: round(v, 1) for k, v in s_sum.items()},
         "batch_seconds": {k: round(v, 1) for k, v in b_sum.items()},
         "serial_planning_phase_s": round(inner_s, 1),
         "batch_planning_phase_s": round(inner_b, 1),
-        "batch_cli_and_cluster_s": round(b["wall"] - inner_b, 1),
+        "batch_cli_and_cluster_s": round(wall_b - inner_b, 1),
         "overhead_per_part_s": {"serial": round(over_s, 2), "batch": round(over_b, 2)},
-        "load": {"serial": s["load"], "batch": b["load"]},
+        "load": {"serial": [r["load"] for r in S], "batch": [r["load"] for r in B]},
         "parts_per_hour_per_worker": round(3600 * n / (s_sum["plan"] + s_sum["output"]), 1),
         "rows": [
             {
-                "part": r["part"],
-                "status": r["status"],
-                "serial_plan_s": r["plan_seconds"],
-                "batch_status": b_rows[r["part"]]["status"],
-                "batch_plan_s": b_rows[r["part"]]["plan_seconds"],
+                "part": part,
+                "status": S[0]["status"][part],
+                "serial_plan_s": round(mean(r["plan_s"][part] or 0 for r in S), 2),
+                "batch_status": B[0]["status"][part],
+                "batch_plan_s": round(mean(r["plan_s"][part] or 0 for r in B), 2),
             }
-            for r in s_doc["rows"]
+            for part in S[0]["plan_s"]
         ],
     }
     if args.json:
         print(json.dumps(result, indent=2))
         return
+    print(f"means over {args.rounds} round(s), run in the order {' '.join(order(args.rounds))}")
+    print()
     print("| part | serial: status, plan s | batch: status, plan s |")
     print("|---|---|---|")
     for r in result["rows"]:
-        print(f"| {r['part']} | {r['status']}, {r['serial_plan_s'] or 0:.1f} | "
-              f"{r['batch_status']}, {r['batch_plan_s'] or 0:.1f} |")  # fmt: skip
+        print(f"| {r['part']} | {r['status']}, {r['serial_plan_s']:.1f} | "
+              f"{r['batch_status']}, {r['batch_plan_s']:.1f} |")  # fmt: skip
     ss, bs = s_sum, b_sum
+    walls = lambda runs: " / ".join(f"{r['wall']:.1f}" for r in runs)  # noqa: E731
+    loads = lambda runs: " / ".join(f"{r['load'][0]:.2f}" for r in runs)  # noqa: E731
     print()
     print(f"| {n} parts | serial (1 process) | batch ({args.workers} workers) |")
     print("|---|---|---|")
-    print(f"| wall, end to end | {s['wall']:.1f} s | {b['wall']:.1f} s "
-          f"(**{result['speed_up']:.2f}x**) |")  # fmt: skip
+    print(f"| wall, end to end (each run) | {walls(S)} s | {walls(B)} s |")
+    per_round = ", ".join(f"{x:.2f}x" for x in result["speed_up_per_round"])
+    print(f"| wall, mean | {wall_s:.1f} s | {wall_b:.1f} s (**{result['speed_up']:.2f}x**; "
+          f"per round {per_round}) |")  # fmt: skip
     print(f"| planning phase (no start-up) | {inner_s:.1f} s | {inner_b:.1f} s "
           f"({result['speed_up_planning_phase']:.2f}x) |")  # fmt: skip
     print(f"| CLI + cluster start and stop | | {result['batch_cli_and_cluster_s']:.1f} s |")
@@ -208,8 +284,7 @@ def main() -> None:
     print(f"| overhead per part (not planning) | {over_s:.2f} s | {over_b:.2f} s |")
     print(f"| cores used (CPU s / wall s) | {result['serial_cores_used']:.2f} | "
           f"{result['batch_cores_used']:.2f} |")  # fmt: skip
-    print(f"| load average (start, end) | {s['load'][0]:.2f}, {s['load'][1]:.2f} | "
-          f"{b['load'][0]:.2f}, {b['load'][1]:.2f} |")  # fmt: skip
+    print(f"| load average at each start | {loads(S)} | {loads(B)} |")
     print(f"\n{os.cpu_count()} CPUs, scheduler autogroup {result['autogroup']} (on: a busy "
           "machine shares CPU per session, so the workers split this session's share); "
           f"parts per hour per worker from the serial times: "
