@@ -283,3 +283,63 @@ def test_ils_cpu_target_sets_the_kicks_and_the_count_replays_the_tour():
     assert info["stopped_by"] == "cpu_target" and info["kicks_per_cpu_second"] > 0
     with pytest.raises(ConfigError, match="cpu_target"):
         ils(P, cpu_target=-1.0)
+
+
+@pytest.mark.parametrize("home", [False, True])
+def test_merge_step_keeps_the_shared_edges_and_is_never_longer(home):
+    """Tour merging: the child is a valid tour, its length recomputed from scratch is the
+    one reported, no longer than the better parent, and it has every air edge the two
+    parents share (cut only where they differ)."""
+    from stack.ttoi.solvers.ils import (
+        _arrays,
+        _merge_step,
+        _prepare,
+        _search_options,
+        differing_edges,
+    )
+
+    P = random_problem(80, 5, home)
+    o = _search_options()
+    arrays = _arrays(P)
+    ctx = _prepare(arrays[0], arrays[5], o["neighbours"], o["alpha"], None, o["accept"])
+    ta, tb = (ils(P, seed=s, kicks=40, trajectories=1)[:2] for s in (1, 2))
+    assert len(differing_edges(P, ta, ta)) == 0
+    assert len(differing_edges(P, ta, tb)) > 4  # two short searches end apart
+    (s, v), q = _merge_step(P, arrays, ctx, ta, tb, 0, o, 3)
+    check_solution(P, s, v)
+    assert q == len(differing_edges(P, *sorted((ta, tb), key=lambda t: P.cost(*t))))
+    assert P.cost(s, v) <= min(P.cost(*ta), P.cost(*tb)) + 1e-12
+    shared = np.setdiff1d(np.arange(P.n), differing_edges(P, ta, tb))
+    a, b = P.ent[ta[0], ta[1]], P.ext[ta[0], ta[1]]
+    kept = {frozenset(e) for e in zip(b[shared], np.roll(a, -1)[shared], strict=True)}
+    ca, cb = P.ent[s, v], P.ext[s, v]
+    child = {frozenset(e) for e in zip(cb, np.roll(ca, -1), strict=True)}
+    assert kept <= child
+    # identical parents: nothing to merge
+    assert _merge_step(P, arrays, ctx, ta, ta, 0, o, 3)[1] == 0
+
+
+@pytest.mark.parametrize("home", [False, True])
+def test_two_merged_searches_give_valid_reproducible_tours(home):
+    """``trajectories=2`` (the default from 1000 segments on, forced here on a small
+    instance): a valid tour whose length is the last of the history, the same tour for
+    the same seed and count, the count replaying a CPU-target run, and one search below
+    the size threshold unless asked."""
+    from stack.ttoi.solvers.ils import TWO_SEARCHES_FROM
+
+    P = random_problem(120, 7, home)
+    s, v, h, info = ils(P, seed=3, kicks=1500, trajectories=2, return_info=True)
+    check_solution(P, s, v)
+    assert P.cost(s, v) == pytest.approx(h[-1], rel=1e-12)
+    assert info["iterations"] == 1500 and len(h) == 1501 and np.all(np.diff(h) <= 1e-12)
+    s2, v2, _ = ils(P, seed=3, kicks=1500, trajectories=2)
+    assert np.array_equal(s, s2) and np.array_equal(v, v2)
+    st, vt, _, t_info = ils(P, seed=3, cpu_target=0.4, trajectories=2, return_info=True)
+    assert t_info["stopped_by"] == "cpu_target"
+    sr, vr, _ = ils(P, seed=3, kicks=t_info["iterations"], trajectories=2)
+    assert np.array_equal(st, sr) and np.array_equal(vt, vr)
+    assert P.n < TWO_SEARCHES_FROM
+    one = ils(P, seed=3, kicks=1500)
+    assert np.array_equal(one[0], ils(P, seed=3, kicks=1500, trajectories=1)[0])
+    with pytest.raises(ConfigError, match="trajectories"):
+        ils(P, trajectories=3)

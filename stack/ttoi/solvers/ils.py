@@ -39,6 +39,13 @@ an iterated local search whose kicks are *spatially* local finds them all the ti
   segment with a raster's four variants: :func:`block_problem`) - the patch-level moves
   that single kicks find only by luck; the result is polished from the block ends and
   kept if shorter;
+* **two merged searches** (issue 22, from 1000 segments on): the rounds' kicks are split
+  between two searches from the same first descent; every two rounds and before the last
+  the two best tours are merged - the air edges both have are kept, the runs between
+  the edges they disagree on are searched as a block problem (tour merging) - and both go
+  on from the merged tour.  Two local optima disagree in independent places, each found
+  some of them well; on the multi-patch families at 2000 strokes this is what fixes the
+  patch order, which one search of the same CPU often leaves with extra long jumps;
 * ``kicks`` (default :func:`default_kicks`) is a count, the random numbers come from
   numba's own generator seeded with ``seed`` (and the round): the same seed gives the
   same tour on any machine and under any load.  Opt-in ``cpu_target`` (seconds) sets the
@@ -1157,7 +1164,7 @@ def _ils(
     history = np.empty(kicks + 1)
     history[0] = cur
     if n < 8:
-        return seq, var, history[:1], qstate[2]
+        return seq, var, history[:1], qstate[2], seq, var
     s0, v0, a0, b0 = seq.copy(), var.copy(), a.copy(), b.copy()
     sb, vb, best = seq.copy(), var.copy(), cur
     cuts = np.empty(3, np.int64)
@@ -1253,7 +1260,7 @@ def _ils(
                 seq[p], var[p], a[p], b[p] = s0[p], v0[p], a0[p], b0[p]
                 pos[seq[p]] = p
         history[it + 1] = best
-    return sb, vb, history, qstate[2]
+    return sb, vb, history, qstate[2], seq, var
 
 
 def _prepare(C, seg_of, neighbours: int, alpha: bool, pi, accept: float):
@@ -1340,12 +1347,12 @@ def expand_blocks(P: Problem, seq, var, blocks, bseq, bvar):
     return np.concatenate(out_s), np.concatenate(out_v)
 
 
-def _run(arrays, nb, eps, slack, seq, var, kicks, seed, o, dirty=None):
+def _run(arrays, nb, eps, slack, seq, var, kicks, seed, o, dirty=None, walk=False):
     """One call of the compiled search: local search (from the ``dirty`` segments, default
     all), then ``kicks`` kicks.  Returns (seq, var, best length after each kick, segments
-    searched from)."""
+    searched from), with ``walk`` also the tour the search ended at (seq, var)."""
     C, ent, ext, L, nvar, seg_of = arrays
-    return _ils(
+    out = _ils(
         C,
         ent,
         ext,
@@ -1366,6 +1373,7 @@ def _run(arrays, nb, eps, slack, seq, var, kicks, seed, o, dirty=None):
         np.array([o[k] for k in ("lk_depth", "breadth1", "breadth2", "lk_cand", "max_run")]),
         np.zeros(0, np.int64) if dirty is None else np.asarray(dirty, np.int64),
     )
+    return out if walk else out[:4]
 
 
 def _block_step(P: Problem, arrays, seq, var, m: int, seed: int, o: dict, block_kicks: int):
@@ -1383,6 +1391,54 @@ def _block_step(P: Problem, arrays, seq, var, m: int, seed: int, o: dict, block_
     bs, bv, _, _ = _run(qa, qnb, qeps, qslack, *ident, block_kicks * Q.n, seed, ob)
     ends = np.unique(seq[blocks % len(seq)])  # the segments next to a changed air edge
     return (*expand_blocks(P, seq, var, blocks, bs, bv), ends)
+
+
+#: what one kick of a merge's block problem is charged, in kicks of the budget: chosen so
+#: that a CPU target is used up (with 1.5 the runs at 2000 strokes ended at 3.35 s of 4.3 s
+#: on average, with 0.7 at 3.7 s; later rounds' kicks are cheaper than the first two's)
+MERGE_KICK_COST = 0.7
+
+#: instances from this many segments on are searched by two merged searches (at 500 strokes
+#: two were no better than one: issue 22, docs/ttoi.md)
+TWO_SEARCHES_FROM = 1000
+
+
+def differing_edges(P: Problem, tour_a, tour_b) -> np.ndarray:
+    """Positions p of ``tour_a`` whose air edge (after p) is not an air edge of ``tour_b``."""
+    (sa, va), (sb, vb) = tour_a, tour_b
+    a, b = P.ent[sa, va], P.ext[sa, va]
+    a2, b2 = P.ent[sb, vb], P.ext[sb, vb]
+    M = np.int64(P.C.shape[0])
+    na, nb_ = np.roll(a, -1), np.roll(a2, -1)
+    key_a = np.minimum(b, na) * M + np.maximum(b, na)
+    key_b = np.minimum(b2, nb_) * M + np.maximum(b2, nb_)
+    return np.flatnonzero(~np.isin(key_a, key_b))
+
+
+def _merge_step(P: Problem, arrays, ctx, tour_a, tour_b, seed: int, o: dict, merge_kicks: int):
+    """Tour merging: the better tour cut at every air edge the other does not have, the
+    blocks (runs both tours share) searched as a problem of their own
+    (:func:`block_problem`, the full local search there, ``merge_kicks`` kicks per block),
+    expanded and polished from the block ends.  Returns the shorter of that and the better
+    parent, and the number of blocks (0: no merge, the tours were nearly the same)."""
+    nb, eps, slack = ctx
+    if P.cost(*tour_b) < P.cost(*tour_a):
+        tour_a, tour_b = tour_b, tour_a
+    cuts = differing_edges(P, tour_a, tour_b)
+    if len(cuts) < 4:
+        return tour_a, 0
+    seq, var = tour_a
+    Q, blocks = block_problem(P, seq, var, cuts)
+    qa = _arrays(Q)
+    qnb, qeps, qslack = _prepare(qa[0], qa[5], o["neighbours"], o["alpha"], None, o["accept"])
+    ident = (np.arange(Q.n), np.zeros(Q.n, np.int64))
+    bs, bv, _, _ = _run(qa, qnb, qeps, qslack, *ident, merge_kicks * Q.n, seed, o)
+    ns, nv = expand_blocks(P, seq, var, blocks, bs, bv)
+    ends = np.unique(seq[blocks % len(seq)])
+    ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)
+    if P.cost(ns, nv) < P.cost(seq, var) - eps:
+        return (ns, nv), Q.n
+    return tour_a, Q.n
 
 
 def ils(
@@ -1409,6 +1465,9 @@ def ils(
     block_shares: tuple[float, ...] = (0.125, 0.25, 0.0625),
     block_kicks: int = 4,
     max_blocks: int = 256,
+    trajectories: int | None = None,
+    merge_every: int = 2,
+    merge_kicks: int = 3,
     time_limit: float | None = None,
     cpu_target: float | bool | None = None,
 ):
@@ -1421,13 +1480,21 @@ def ils(
     initial (seq, var) instead of the nearest-neighbour tour.  ``lk_depth`` 0 uses the
     sequential 3-opt of issue 15 instead of Lin-Kernighan chains.
 
+    ``trajectories`` 2 (default from :data:`TWO_SEARCHES_FROM` segments on, else 1: a
+    single search, the tours of before): two searches from the same first descent, each
+    round's kicks split between them (each with its own random numbers and block steps);
+    after every ``merge_every`` rounds and before the last round the two best tours are
+    merged (:func:`_merge_step`: the air edges both have are kept, the rest searched as a
+    block problem with ``merge_kicks`` kicks per block, charged to the budget of the
+    rounds after it) and both go on from the merged tour; the last round is one search.
+
     ``cpu_target`` (seconds of process CPU for the whole call; ``True``:
     :func:`default_cpu_target`), used when ``kicks`` is None: rounds 0 and 1 run their
     default shares, then the kick count is set from what their kicks and block steps
     cost on this instance and this machine (dense instances get fewer kicks, cheap ones
-    more; at most 4 x the default).  Not reproducible across machines or loads, but the
-    count chosen (``info["iterations"]``, ``stopped_by == "cpu_target"``) replays the
-    same tour as ``kicks``.
+    more; at most 4 x the default; the merges' kicks are part of the count).  Not
+    reproducible across machines or loads, but the count chosen (``info["iterations"]``,
+    ``stopped_by == "cpu_target"``) replays the same tour as ``kicks``.
     """
     o = _search_options(
         long_share=long_share,
@@ -1449,6 +1516,10 @@ def ils(
     adaptive = kicks is None and cpu_target not in (None, False)
     if adaptive and not (np.isfinite(cpu_target) and cpu_target > 0):
         raise ConfigError(f"ils cpu_target must be > 0 s, got {cpu_target}")
+    if trajectories is None:
+        trajectories = 2 if P.n >= TWO_SEARCHES_FROM else 1
+    if int(trajectories) not in (1, 2):
+        raise ConfigError(f"ils trajectories must be 1 or 2, got {trajectories}")
     budget = default_kicks(P.n) if kicks is None else int(kicks)
     arrays = _arrays(P)
     C = arrays[0]
@@ -1469,6 +1540,12 @@ def ils(
     rate = None
     if P.n >= 8:  # the descent from the start alone, so that the kicks can be timed
         seq, var, h, _ = _run(arrays, nb, eps, slack, seq, var, 0, seed, o)
+    n_traj = int(trajectories) if P.n >= 8 else 1
+    merge_every = max(1, int(merge_every))
+    # merges after every merge_every rounds and before the last round (run by one search)
+    merges = [r for r in range(rounds - 1) if (r + 1) % merge_every == 0 or r == rounds - 2]
+    merges = merges if n_traj > 1 else []
+    tours = [(seq, var)] + [(seq.copy(), var.copy()) for _ in range(n_traj - 1)]
     t_kicks = t_blocks = 0.0
     measured = 2  # rounds timed before an adaptive budget is fixed
     for r in range(rounds):
@@ -1477,22 +1554,29 @@ def ils(
             break
         dirty = None if P.n < 8 or r > 0 else seq[:1]  # round 0: already a local optimum
         c0 = time.process_time()
-        seq, var, h, _ = _run(
-            arrays, nb, eps, slack, seq, var, shares[r], seed + 7919 * r, o, dirty
-        )
+        parts = [shares[r] // n_traj + (1 if w < shares[r] % n_traj else 0) for w in range(n_traj)]
+        for w in range(n_traj):
+            s, v = tours[w]
+            s, v, h, _ = _run(
+                arrays, nb, eps, slack, s, v, parts[w], seed + 7919 * r + 104729 * w, o, dirty
+            )
+            tours[w] = (s, v)
+            history.extend((h if r == 0 and w == 0 else h[1:]).tolist())
         c1 = time.process_time()
         t_kicks += c1 - c0
-        history.extend((h if r == 0 else h[1:]).tolist())
         if r == 0 and time_limit is not None:
             deadline = Deadline(time_limit)
         m = int(block_shares[r % len(block_shares)] * P.n) if block_shares else 0
         m = min(m, max_blocks)
-        if r < rounds - 1 and m >= 4 and P.n >= 8:
-            ns, nv, ends = _block_step(P, arrays, seq, var, m, seed + r, o, block_kicks)
-            ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)
-            if P.cost(ns, nv) < P.cost(seq, var) - eps:
-                seq, var = ns, nv
-                history[-1] = min(history[-1], P.cost(seq, var))
+        for w in range(n_traj):
+            if r < rounds - 1 and m >= 4 and P.n >= 8:
+                s, v = tours[w]
+                sd = seed + r + 104729 * w
+                ns, nv, ends = _block_step(P, arrays, s, v, m, sd, o, block_kicks)
+                ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)
+                if P.cost(ns, nv) < P.cost(s, v) - eps:
+                    tours[w] = (ns, nv)
+                    history[-1] = min(history[-1], P.cost(ns, nv))
         t_blocks += time.process_time() - c1
         if adaptive and r == measured - 1 and r < rounds - 1 and P.n >= 8:
             done = sum(shares[:measured])
@@ -1505,6 +1589,20 @@ def ils(
             shares = round_shares(budget, rounds, first, measured)
             rate = 1.0 / per_kick
             stopped = "cpu_target"
+        if r in merges:
+            t, q = _merge_step(
+                P, arrays, (nb, eps, slack), tours[0], tours[1], seed + r, o, merge_kicks
+            )
+            # the merge's kicks come out of the rounds after it, so that the count still
+            # sets the CPU time
+            rest = sum(shares[r + 1 :])
+            spent = min(rest, int(MERGE_KICK_COST * q * merge_kicks))
+            left, k = rest - spent, rounds - 1 - r
+            shares[r + 1 :] = [left // k + (1 if i < left % k else 0) for i in range(k)]
+            history.extend([min(history[-1], P.cost(*t))] * spent)
+            tours = [t] if r == merges[-1] else [t, (t[0].copy(), t[1].copy())]
+            n_traj = len(tours)
+        seq, var = min(tours, key=lambda t: P.cost(*t))
     history = np.minimum.accumulate(np.array(history))
     seq, var = P.canonical(seq, var)
     info = {"iterations": len(history) - 1, "stopped_by": stopped}
