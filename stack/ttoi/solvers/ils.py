@@ -1164,7 +1164,7 @@ def _ils(
     history = np.empty(kicks + 1)
     history[0] = cur
     if n < 8:
-        return seq, var, history[:1], qstate[2], seq, var
+        return seq, var, history[:1], qstate[2]
     s0, v0, a0, b0 = seq.copy(), var.copy(), a.copy(), b.copy()
     sb, vb, best = seq.copy(), var.copy(), cur
     cuts = np.empty(3, np.int64)
@@ -1260,7 +1260,7 @@ def _ils(
                 seq[p], var[p], a[p], b[p] = s0[p], v0[p], a0[p], b0[p]
                 pos[seq[p]] = p
         history[it + 1] = best
-    return sb, vb, history, qstate[2], seq, var
+    return sb, vb, history, qstate[2]
 
 
 def _prepare(C, seg_of, neighbours: int, alpha: bool, pi, accept: float):
@@ -1347,12 +1347,12 @@ def expand_blocks(P: Problem, seq, var, blocks, bseq, bvar):
     return np.concatenate(out_s), np.concatenate(out_v)
 
 
-def _run(arrays, nb, eps, slack, seq, var, kicks, seed, o, dirty=None, walk=False):
+def _run(arrays, nb, eps, slack, seq, var, kicks, seed, o, dirty=None):
     """One call of the compiled search: local search (from the ``dirty`` segments, default
     all), then ``kicks`` kicks.  Returns (seq, var, best length after each kick, segments
-    searched from), with ``walk`` also the tour the search ended at (seq, var)."""
+    searched from)."""
     C, ent, ext, L, nvar, seg_of = arrays
-    out = _ils(
+    return _ils(
         C,
         ent,
         ext,
@@ -1373,7 +1373,6 @@ def _run(arrays, nb, eps, slack, seq, var, kicks, seed, o, dirty=None, walk=Fals
         np.array([o[k] for k in ("lk_depth", "breadth1", "breadth2", "lk_cand", "max_run")]),
         np.zeros(0, np.int64) if dirty is None else np.asarray(dirty, np.int64),
     )
-    return out if walk else out[:4]
 
 
 def _block_step(P: Problem, arrays, seq, var, m: int, seed: int, o: dict, block_kicks: int):
