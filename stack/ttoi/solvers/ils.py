@@ -75,7 +75,7 @@ def default_kicks(n_segments: int) -> int:
     """Kick budget used when the caller gives none: 20 n, at least 1000, at most
     3500 + 1.75 n and 40 000 (2000 at 100 segments, 4375 at 500, 7000 at 2000).
 
-    About 0.8-1.7 s of CPU at 500 strokes and 2.3-3.9 s at 2000 on the 2-core reference
+    About 0.8-1.7 s of CPU at 500 strokes and 2.3-4.4 s at 2000 on the 2-core reference
     machine (``time.process_time``, one core; docs/ttoi.md has the quality per instance
     family).  A kick costs more as the tour grows, hence less than linear above ~200.
     """
