@@ -10,6 +10,7 @@ when a worker dies, is the client's (stack.jobs.batch.run), the same on either c
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import signal
 import warnings
@@ -51,10 +52,12 @@ QUIET_CONFIG = {
     "distributed.worker.memory.monitor-interval": "1s",
     "distributed.nanny.memory-monitor-interval": "1s",
 }
+#: where there is no forkserver (Windows) the workers are spawned, each importing for itself
+FORKSERVER = "forkserver" in multiprocessing.get_all_start_methods()
 LOCAL_CLUSTER_CONFIG = {
     **WORKER_CONFIG,
     **QUIET_CONFIG,
-    "distributed.worker.multiprocessing-method": "forkserver",
+    "distributed.worker.multiprocessing-method": "forkserver" if FORKSERVER else "spawn",
 }
 DASHBOARD = "127.0.0.1:8787"  # Dask's usual port; another free one if it is taken
 
@@ -119,7 +122,8 @@ def start_worker_template() -> None:
     """Start the forkserver the local cluster's workers are forked from, unless it runs
     already, and return at once: it imports in the background. A variable of
     :data:`WORKER_ENVIRON` the user has set keeps the user's value."""
-    import multiprocessing
+    if not FORKSERVER:
+        return
     from multiprocessing import forkserver
 
     multiprocessing.get_context("forkserver").set_forkserver_preload(list(WORKER_TEMPLATE))
