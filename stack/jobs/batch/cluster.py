@@ -44,8 +44,8 @@ WORKER_ENVIRON = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_
 #: Dask's processes wake often for book-keeping: the event-loop tick every 20 ms, the memory
 #: monitors of worker and nanny every 100 ms, the system monitor every 500 ms. On a worker
 #: each wake takes the GIL from the plan: with these four slower, the nine parts of
-#: bench_batch took 12 % less CPU (4 of 4 interleaved pairs). A memory limit is then
-#: enforced within a second instead of 0.1 s.
+#: bench_batch took ~12 % less plan time (lower in 4 of 4 interleaved pairs). A memory
+#: limit is then enforced within a second instead of 0.1 s.
 QUIET_CONFIG = {
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "2s",
