@@ -303,7 +303,9 @@ def test_a_part_in_the_wrong_units_says_so_first(tmp_path):
 
 
 def test_ctrl_c_while_planning_says_so_in_one_line(tmp_path):
-    """A real SIGINT to a real process (the point is the signal and the exit code)."""
+    """A real SIGINT to a real process (the point is the signal and the exit code), sent
+    once IK has begun: on the hood, the longest demo plan, IK and what follows it take
+    ~4 s, so a loaded host's late poll still lands inside the plan."""
     import signal
     import time
 
@@ -315,7 +317,7 @@ def test_ctrl_c_while_planning_says_so_in_one_line(tmp_path):
                 "-m",
                 "stack.cli",
                 "plan",
-                str(PLATE_CELL),
+                str(ROOT / "sim_configs" / "hood.yaml"),
                 "--out",
                 str(tmp_path / "o"),
             ],
