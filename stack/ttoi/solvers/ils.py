@@ -92,6 +92,11 @@ def default_cpu_target(n_segments: int) -> float:
     return min(0.0033 * n, 0.8 + 0.00175 * n)
 
 
+def even_split(total: int, k: int) -> list[int]:
+    """``total`` in ``k`` whole shares that differ by at most one, the larger first."""
+    return [total // k + (1 if i < total % k else 0) for i in range(k)]
+
+
 def round_shares(kicks: int, rounds: int, first: int, n_first: int = 2) -> list[int]:
     """The kicks of each round: ``first`` in each of the first ``n_first`` rounds (as far
     as ``kicks`` goes), the rest spread evenly over the others.  A function of the counts
@@ -104,7 +109,7 @@ def round_shares(kicks: int, rounds: int, first: int, n_first: int = 2) -> list[
     for _ in range(n_first):
         head.append(min(int(first), kicks - sum(head)))
     rest, k = kicks - sum(head), rounds - n_first
-    return head + [rest // k + (1 if r < rest % k else 0) for r in range(k)]
+    return head + even_split(rest, k)
 
 
 @njit(cache=True)
@@ -1553,7 +1558,7 @@ def ils(
             break
         dirty = None if P.n < 8 or r > 0 else seq[:1]  # round 0: already a local optimum
         c0 = time.process_time()
-        parts = [shares[r] // n_traj + (1 if w < shares[r] % n_traj else 0) for w in range(n_traj)]
+        parts = even_split(shares[r], n_traj)
         for w in range(n_traj):
             s, v = tours[w]
             s, v, h, _ = _run(
@@ -1597,7 +1602,7 @@ def ils(
             rest = sum(shares[r + 1 :])
             spent = min(rest, int(MERGE_KICK_COST * q * merge_kicks))
             left, k = rest - spent, rounds - 1 - r
-            shares[r + 1 :] = [left // k + (1 if i < left % k else 0) for i in range(k)]
+            shares[r + 1 :] = even_split(left, k)
             history.extend([min(history[-1], P.cost(*t))] * spent)
             tours = [t] if r == merges[-1] else [t, (t[0].copy(), t[1].copy())]
             n_traj = len(tours)
