@@ -150,15 +150,20 @@ def autogroup() -> str:
     return "on" if on else "off"
 
 
+def measured(r: dict, inner_s: float, rows: list[dict], out: Path) -> dict:
+    """One run's figures: its timing, its planning phase, the parts' sums and rows."""
+    plan_s = {row["part"]: row["plan_seconds"] for row in rows}
+    status = {row["part"]: row["status"] for row in rows}
+    return {**r, "inner": inner_s, "sums": worker_seconds(out), "plan_s": plan_s,
+            "status": status}  # fmt: skip
+
+
 def run_serial(py: str, catalogue: Path, out: Path) -> dict:
     r = timed([py, __file__, "--serial-run", str(catalogue), str(out)])
     if r["res"].returncode != 0:
         sys.exit(f"serial run failed:\n{r['res'].stderr[-2000:]}")
     doc = json.loads(r["res"].stdout.strip().splitlines()[-1])
-    plan_s = {row["part"]: row["plan_seconds"] for row in doc["rows"]}
-    status = {row["part"]: row["status"] for row in doc["rows"]}
-    return {**r, "inner": doc["inner_wall_s"], "sums": worker_seconds(out), "plan_s": plan_s,
-            "status": status}  # fmt: skip
+    return measured(r, doc["inner_wall_s"], doc["rows"], out)
 
 
 def run_batch(py: str, catalogue: Path, out: Path, workers: int) -> dict:
@@ -169,10 +174,7 @@ def run_batch(py: str, catalogue: Path, out: Path, workers: int) -> dict:
     if r["res"].returncode not in (0, 1):
         sys.exit(f"batch run failed:\n{r['res'].stderr[-2000:]}")
     doc = json.loads(r["res"].stdout)
-    plan_s = {row["part"]: row["plan_seconds"] for row in doc["parts"]}
-    status = {row["part"]: row["status"] for row in doc["parts"]}
-    return {**r, "inner": doc["wall_s"], "sums": worker_seconds(out), "plan_s": plan_s,
-            "status": status}  # fmt: skip
+    return measured(r, doc["wall_s"], doc["parts"], out)
 
 
 def order(rounds: int) -> list[str]:
