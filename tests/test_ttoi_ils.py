@@ -343,3 +343,33 @@ def test_two_merged_searches_give_valid_reproducible_tours(home):
     assert np.array_equal(one[0], ils(P, seed=3, kicks=1500, trajectories=1)[0])
     with pytest.raises(ConfigError, match="trajectories"):
         ils(P, trajectories=3)
+
+
+@pytest.mark.parametrize("home", [False, True])
+def test_short_searches_from_several_starts_give_valid_reproducible_tours(home):
+    """Below ``TWO_SEARCHES_FROM`` segments the default budget first runs ``STARTS`` short
+    searches from different nearest-neighbour starts and merges them: a valid tour whose
+    length is the last of the history, one history entry per kick of the count, the same
+    tour for the same seed, a CPU-target run replayed by its count; a count too small for
+    the short searches runs the one search of before."""
+    from stack.ttoi.solvers.ils import START_SHARE, STARTS, default_kicks
+
+    P = random_problem(120, 7, home)
+    s, v, h, info = ils(P, seed=3, return_info=True)
+    check_solution(P, s, v)
+    assert P.cost(s, v) == pytest.approx(h[-1], rel=1e-12)
+    assert info["iterations"] == default_kicks(P.n) == len(h) - 1 and np.all(np.diff(h) <= 1e-12)
+    s2, v2, _ = ils(P, seed=3)
+    assert np.array_equal(s, s2) and np.array_equal(v, v2)
+    assert not np.array_equal(ils(P, seed=3, starts=1)[2], h)  # a different search
+    st, vt, _, t_info = ils(P, seed=3, cpu_target=0.4, return_info=True)
+    assert t_info["stopped_by"] == "cpu_target"
+    assert t_info["iterations"] > STARTS * int(START_SHARE * default_kicks(P.n)) // STARTS
+    sr, vr, _ = ils(P, seed=3, kicks=t_info["iterations"])
+    assert np.array_equal(st, sr) and np.array_equal(vt, vr)
+    few = int(START_SHARE * default_kicks(P.n)) - STARTS  # less than the short searches need
+    assert np.array_equal(ils(P, seed=3, kicks=few)[0], ils(P, seed=3, kicks=few, starts=1)[0])
+    with pytest.raises(ConfigError, match="starts"):
+        ils(P, starts=0)
+    with pytest.raises(ConfigError, match="starts"):
+        ils(P, starts=2, trajectories=2)

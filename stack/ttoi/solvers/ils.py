@@ -46,6 +46,12 @@ an iterated local search whose kicks are *spatially* local finds them all the ti
   on from the merged tour.  Two local optima disagree in independent places, each found
   some of them well; on the multi-patch families at 2000 strokes this is what fixes the
   patch order, which one search of the same CPU often leaves with extra long jumps;
+* **short searches from several starts** (issue 22, below 1000 segments, one search
+  after them): 4 short searches (together 45 % of the default kicks) from the
+  nearest-neighbour tours that begin at the fixed segment and at three random ones,
+  merged as above, and the search goes on from the merged tour.  Which basin a search
+  ends in is decided early, by its start (one 500-stroke instance: +0.2 ... +1.8 % above
+  LKH over six starts at the same CPU); the merge keeps what each start got right;
 * ``kicks`` (default :func:`default_kicks`) is a count, the random numbers come from
   numba's own generator seeded with ``seed`` (and the round): the same seed gives the
   same tour on any machine and under any load.  Opt-in ``cpu_target`` (seconds) sets the
@@ -1380,6 +1386,19 @@ def _run(arrays, nb, eps, slack, seq, var, kicks, seed, o, dirty=None):
     )
 
 
+def _block_round(P: Problem, arrays, ctx, seq, var, m: int, seed: int, o: dict, block_kicks: int):
+    """A block step of ``m`` blocks (:func:`_block_step`), polished from the block ends;
+    the result if it is shorter, else the tour as it was."""
+    nb, eps, slack = ctx
+    if m < 4 or P.n < 8:
+        return seq, var
+    ns, nv, ends = _block_step(P, arrays, seq, var, m, seed, o, block_kicks)
+    ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)  # no kicks: no randomness
+    if P.cost(ns, nv) < P.cost(seq, var) - eps:
+        return ns, nv
+    return seq, var
+
+
 def _block_step(P: Problem, arrays, seq, var, m: int, seed: int, o: dict, block_kicks: int):
     """Cut the tour at its ``m`` longest air edges and search the order and variants of the
     blocks (:func:`block_problem`; plain 3-opt local search there, it is small); returns
@@ -1405,6 +1424,16 @@ MERGE_KICK_COST = 0.7
 #: instances from this many segments on are searched by two merged searches (at 500 strokes
 #: two were no better than one: issue 22, docs/ttoi.md)
 TWO_SEARCHES_FROM = 1000
+
+#: below :data:`TWO_SEARCHES_FROM` segments: short searches from this many starts (nearest
+#: neighbour from the fixed segment and from random ones), merged into the tour the one
+#: search goes on from - the start decides the basin a search ends in (clustered_500_s2:
+#: +0.23 ... +1.76 % over six starts at the same CPU), and merging local optima from
+#: different basins keeps what each got right
+STARTS = 4
+
+#: the share of :func:`default_kicks` the short searches get, all together
+START_SHARE = 0.45
 
 
 def differing_edges(P: Problem, tour_a, tour_b) -> np.ndarray:
@@ -1445,6 +1474,46 @@ def _merge_step(P: Problem, arrays, ctx, tour_a, tour_b, seed: int, o: dict, mer
     return tour_a, Q.n
 
 
+def _short_searches(
+    P, arrays, ctx, first, n_starts, kicks, seed, o, block_kicks, max_blocks, merge_kicks
+):
+    """``n_starts`` short searches, merged: the first from the tour ``first`` (already a
+    local optimum), the others from nearest-neighbour tours that begin at random segments;
+    each runs ``kicks`` kicks in two parts, a block step (n/8, then n/4 blocks) after each;
+    then the best is merged with each of the others in turn, best first
+    (:func:`_merge_step`).  Returns the merged tour, the best length after each kick (the
+    merges' kicks charged as in the rounds, :data:`MERGE_KICK_COST`), and the CPU seconds
+    the kicks and the block steps took."""
+    nb, eps, slack = ctx
+    C = arrays[0]
+    rng = np.random.default_rng(seed)
+    others = [int(k) for k in rng.permutation(P.n) if k != P.fixed][: n_starts - 1]
+    runs = []
+    history = [P.cost(*first)]
+    t_kicks = t_blocks = 0.0
+    for i in range(n_starts):
+        sd = seed + 15485863 * (i + 1)
+        s, v = first if i == 0 else _greedy(C, *arrays[1:5], others[i - 1])
+        dirty = s[:1] if i == 0 else None  # a greedy tour: a full descent first
+        for j, k in enumerate(even_split(kicks, 2)):
+            c0 = time.process_time()
+            s, v, h, _ = _run(arrays, nb, eps, slack, s, v, k, sd + 7919 * j, o, dirty)
+            history.extend(h[1:].tolist())
+            c1 = time.process_time()
+            m = min(int((0.125, 0.25)[j] * P.n), max_blocks)
+            s, v = _block_round(P, arrays, ctx, s, v, m, sd + j, o, block_kicks)
+            t_kicks, t_blocks = t_kicks + c1 - c0, t_blocks + time.process_time() - c1
+            history[-1] = min(history[-1], P.cost(s, v))
+            dirty = s[:1]
+        runs.append((s, v))
+    runs.sort(key=lambda t: P.cost(*t))
+    tour = runs[0]
+    for i, other in enumerate(runs[1:]):
+        tour, q = _merge_step(P, arrays, ctx, tour, other, seed + i, o, merge_kicks)
+        history.extend([P.cost(*tour)] * int(MERGE_KICK_COST * q * merge_kicks))
+    return tour[0], tour[1], history, t_kicks, t_blocks
+
+
 def ils(
     P: Problem,
     *,
@@ -1474,6 +1543,8 @@ def ils(
     merge_kicks: int = 3,
     time_limit: float | None = None,
     cpu_target: float | bool | None = None,
+    starts: int | None = None,
+    start_share: float = START_SHARE,
 ):
     """Returns the best (seq, var) and the tour length after each kick.
 
@@ -1492,11 +1563,18 @@ def ils(
     block problem with ``merge_kicks`` kicks per block, charged to the budget of the
     rounds after it) and both go on from the merged tour; the last round is one search.
 
+    ``starts`` (default :data:`STARTS` with one search, else 1): that many short searches
+    first (``start_share`` of :func:`default_kicks` together, whatever the budget), from
+    the start tour and from nearest-neighbour tours beginning at random segments, merged
+    into the tour the rounds go on from (:func:`_short_searches`); their kicks and the
+    merges' are part of the count.  A count smaller than they need runs one search.
+
     ``cpu_target`` (seconds of process CPU for the whole call; ``True``:
     :func:`default_cpu_target`), used when ``kicks`` is None: rounds 0 and 1 run their
     default shares, then the kick count is set from what their kicks and block steps
     cost on this instance and this machine (dense instances get fewer kicks, cheap ones
-    more; at most 4 x the default; the merges' kicks are part of the count).  Not
+    more; at most 4 x the default; the merges' kicks are part of the count); with short
+    searches from several starts, from what their kicks and block steps cost instead.  Not
     reproducible across machines or loads, but the count chosen (``info["iterations"]``,
     ``stopped_by == "cpu_target"``) replays the same tour as ``kicks``.
     """
@@ -1537,7 +1615,6 @@ def ils(
     else:
         seq, var = (np.array(x, np.int64) for x in start)
     rounds = max(1, int(rounds))
-    shares = round_shares(budget, rounds, first, 2)
     history = []
     stopped = "iterations" if P.n >= 8 else "complete"
     deadline = None
@@ -1545,6 +1622,25 @@ def ils(
     if P.n >= 8:  # the descent from the start alone, so that the kicks can be timed
         seq, var, h, _ = _run(arrays, nb, eps, slack, seq, var, 0, seed, o)
     n_traj = int(trajectories) if P.n >= 8 else 1
+    if starts is None:
+        starts = STARTS if n_traj == 1 else 1
+    if int(starts) < 1 or (int(starts) > 1 and n_traj > 1):
+        raise ConfigError(f"ils starts must be >= 1, and 1 with two searches, got {starts}")
+    per_start = int(start_share * default_kicks(P.n)) // int(starts)
+    used = 0  # kicks spent before the rounds: the short searches and their merges
+    if int(starts) > 1 and P.n >= 8 and budget >= int(starts) * per_start:
+        seq, var, h, t_start_kicks, t_start_blocks = _short_searches(
+            P, arrays, (nb, eps, slack), (seq, var), int(starts), per_start, seed, o,
+            block_kicks, max_blocks, merge_kicks,
+        )  # fmt: skip
+        history, used = h, len(h) - 1
+        if adaptive:  # the kick count from what the short searches' kicks cost
+            per_kick = max(t_start_kicks, 1e-9) / (int(starts) * per_start)
+            left = float(cpu_target) - (time.process_time() - c_start)
+            left -= (rounds - 1) * t_start_blocks / (2 * int(starts))
+            budget = used + min(max(0, int(left / per_kick)), 4 * default_kicks(P.n) - used)
+            rate, stopped, adaptive = 1.0 / per_kick, "cpu_target", False
+    shares = round_shares(budget - used, rounds, first, 2)
     merge_every = max(1, int(merge_every))
     # merges after every merge_every rounds and before the last round (run by one search)
     merges = [r for r in range(rounds - 1) if (r + 1) % merge_every == 0 or r == rounds - 2]
@@ -1565,7 +1661,7 @@ def ils(
                 arrays, nb, eps, slack, s, v, parts[w], seed + 7919 * r + 104729 * w, o, dirty
             )
             tours[w] = (s, v)
-            history.extend((h if r == 0 and w == 0 else h[1:]).tolist())
+            history.extend((h[1:] if history else h).tolist())
         c1 = time.process_time()
         t_kicks += c1 - c0
         if r == 0 and time_limit is not None:
@@ -1573,14 +1669,11 @@ def ils(
         m = int(block_shares[r % len(block_shares)] * P.n) if block_shares else 0
         m = min(m, max_blocks)
         for w in range(n_traj):
-            if r < rounds - 1 and m >= 4 and P.n >= 8:
-                s, v = tours[w]
+            if r < rounds - 1:
                 sd = seed + r + 104729 * w
-                ns, nv, ends = _block_step(P, arrays, s, v, m, sd, o, block_kicks)
-                ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)
-                if P.cost(ns, nv) < P.cost(s, v) - eps:
-                    tours[w] = (ns, nv)
-                    history[-1] = min(history[-1], P.cost(ns, nv))
+                ctx = (nb, eps, slack)
+                tours[w] = _block_round(P, arrays, ctx, *tours[w], m, sd, o, block_kicks)
+                history[-1] = min(history[-1], P.cost(*tours[w]))
         t_blocks += time.process_time() - c1
         if adaptive and r == measured - 1 and r < rounds - 1 and P.n >= 8:
             done = sum(shares[:measured])
@@ -1589,7 +1682,7 @@ def ils(
             left = float(cpu_target) - (time.process_time() - c_start)
             left -= blocks_left * t_blocks / measured
             budget = done + max(0, int(left / per_kick))
-            budget = min(budget, 4 * default_kicks(P.n))
+            budget = min(budget, 4 * default_kicks(P.n) - used)
             shares = round_shares(budget, rounds, first, measured)
             rate = 1.0 / per_kick
             stopped = "cpu_target"
