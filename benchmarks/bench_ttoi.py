@@ -259,8 +259,18 @@ FRESH = {
     for family in ("multiscale", "corpus")
     for n, seed in ((500, 4), (500, 5), (2000, 2))
 }
+#: held-out instances made after the fifth pass had fixed its parameters (the short
+#: searches from several starts; the older held-out seeds were run while it was designed)
+FRESH_5 = {f"{family}_500_s{seed}" for family in ("multiscale", "corpus") for seed in (6, 7, 8)}
 #: (most strokes, CPU seconds, % above the reference) per size class; above 1000 the second
 GOALS = ((1000, 2.0, 1.0), (10**9, 5.0, 2.0))
+
+
+def role(stem: str, family: str) -> str:
+    """How an instance took part in tuning: tune, held-out, or one of the fresh sets."""
+    if stem in FRESH_5:
+        return "fresh, pass 5"
+    return "fresh" if stem in FRESH else ROLE.get(family, "held-out")
 
 
 def goal(n: int) -> tuple[float, float]:
@@ -327,7 +337,7 @@ def bench_families(
             row = {
                 "instance": path.stem,
                 "family": family,
-                "role": "fresh" if path.stem in FRESH else ROLE.get(family, "held-out"),
+                "role": role(path.stem, family),
                 "strokes": P.n_real,
                 "seed": seed,
                 "air_m": air,

@@ -9,7 +9,7 @@ Usage::
 
 Instances (:mod:`stack.ttoi.families`; seeds 1 and 2 at 500 strokes, seed 1 at 2000, and
 seed 3 at 500 of the held-out families, made after the solver was tuned; seeds 4-5 at 500
-and 2 at 2000 of them after its third tuning pass):
+and 2 at 2000 of them after its third tuning pass, seeds 6-8 at 500 after its fifth):
 ``<family>_<n>_s<seed>.json`` for the families uniform, clustered, rasters, multiscale and
 corpus (copies of the corpus parts' stroke sets on a skid).  The corpus stroke sets come
 from the planner itself: every part of :mod:`stack.surface.corpus` through
@@ -56,9 +56,10 @@ STROKES = HERE / "corpus_strokes.json"
 LKH_BUDGET = {500: (3, 10), 2000: (2, 3)}
 #: (strokes, seed) of every generated instance; seed 3 of the held-out families was made
 #: after the issue-22 parameters were fixed (never seen while tuning); seeds 4-5 at 500 and
-#: seed 2 at 2000 after the third pass, which ran seeds 1-3 of multiscale (docs/ttoi.md)
+#: seed 2 at 2000 after the third pass, which ran seeds 1-3 of multiscale (docs/ttoi.md);
+#: seeds 6-8 at 500 after the fifth pass had fixed its parameters
 SIZES = ((500, 1), (500, 2), (2000, 1))
-_FRESH = ((500, 3), (500, 4), (500, 5), (2000, 2))
+_FRESH = ((500, 3), (500, 4), (500, 5), (2000, 2), (500, 6), (500, 7), (500, 8))
 FRESH = {"multiscale": _FRESH, "corpus": _FRESH}
 #: the detail gun's spray radius (mm) for the second set of corpus strokes
 DETAIL_RADIUS_MM = 30.0
