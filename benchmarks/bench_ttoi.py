@@ -11,6 +11,8 @@ Usage::
     .venv/bin/python benchmarks/bench_ttoi.py --instances uniform_500_s1,part_tray --seeds 0
     .venv/bin/python benchmarks/bench_ttoi.py --cpu-target  # ils' adaptive budget instead
                                                           # of its fixed kick count
+    .venv/bin/python benchmarks/bench_ttoi.py --lkh-one-run 2  # LKH-3 itself, one run of
+                                                          # 2 s per seed, up to 1000 strokes
 
 The instances and their references live in ``benchmarks/ttoi_instances/`` (written once by
 ``make_families.py`` and ``make_reference.py`` there, checked here against each file's
@@ -27,7 +29,8 @@ average is printed, because this host is shared.
 Goal (issue 22): at most 1 % above the reference within 2 s at ~500 strokes, 2 % within
 5 s at ~2000, on every family; ``tune`` / ``held-out`` says which families the solver's
 parameters were chosen on; ``fresh`` marks held-out instances made after the third tuning
-pass (multiscale and corpus seeds 4-5 at 500, seed 2 at 2000), reported on their own.
+pass (multiscale and corpus seeds 4-5 at 500, seed 2 at 2000) and ``fresh, pass 5``
+those made after the fifth (seeds 6-8 at 500), reported on their own.
 """
 
 from __future__ import annotations
@@ -310,12 +313,18 @@ def load_stored(path: Path) -> tuple[Problem, dict, str]:
 
 
 def bench_families(
-    names: list[str] | None, seeds: tuple[int, ...], cpu_target: bool = False
+    names: list[str] | None,
+    seeds: tuple[int, ...],
+    cpu_target: bool = False,
+    lkh_seconds: float | None = None,
 ) -> list[dict]:
     """ils on every stored instance, per seed: gaps and seconds.  Default settings (the
     fixed kick count of ``default_kicks``: reproducible), or with ``cpu_target`` the
     adaptive budget (``default_cpu_target`` CPU seconds; the kicks it chose are stored,
-    and replay the tour as ``--iterations``)."""
+    and replay the tour as ``--iterations``).  With ``lkh_seconds``: one LKH-3 run per
+    seed instead (LKH seed 11 + seed, not one of the reference's; ``TIME_LIMIT`` that many
+    seconds, its preprocessing on top), on the instances up to 1000 strokes - what the
+    reference solver itself reaches in about the goal's time."""
     options = {"cpu_target": True} if cpu_target else {}
     rows = []
     paths = stored_instances(names)
@@ -324,6 +333,8 @@ def bench_families(
     print(f"ils warm-up (numba compile or cache load): {time.perf_counter() - t0:.1f} s")
     for path in paths:
         P, ref, family = load_stored(path)
+        if lkh_seconds is not None and P.n_real > 1000:
+            continue
         seg = float(P.L[: P.n_real, 0].sum())
         r_air = ref["reference"]["air_length_m"]
         b_air = ref["lower_bound"]["air_length_m"]
@@ -331,7 +342,11 @@ def bench_families(
         for seed in seeds:
             load = os.getloadavg()[0]
             c0, w0 = time.process_time(), time.perf_counter()
-            t = solve_problem(P, "ils", seed=seed, time_limit=CAP_S, **options)
+            if lkh_seconds is None:
+                t = solve_problem(P, "ils", seed=seed, time_limit=CAP_S, **options)
+            else:
+                lkh = {"runs": 1, "lkh_seed": 11 + seed, "lkh_time_limit": lkh_seconds}
+                t = solve_problem(P, "lkh", **lkh)
             cpu, wall = time.process_time() - c0, time.perf_counter() - w0
             air = t.total_length - seg
             row = {
@@ -354,18 +369,18 @@ def bench_families(
             }
             rows.append(row)
             print(
-                f"  {path.stem:20s} seed {seed}: {row['gap_ref_pct']:+.2f} % vs LKH,"
+                f"  {path.stem:20s} seed {seed}: {row['gap_ref_pct']:+.2f} % vs the reference,"
                 f" {cpu:.2f} s CPU, {wall:.2f} s wall (load {load:.1f})",
                 flush=True,
             )
     return rows
 
 
-def families_table(rows: list[dict]) -> list[str]:
+def families_table(rows: list[dict], solver: str = "ils") -> list[str]:
     seeds = sorted({r["seed"] for r in rows})
     out = [
-        "Per instance (air-move length; reference = LKH-3, bound = Held-Karp; ils, seeds"
-        f" {', '.join(map(str, seeds))}; CPU = process time of the solve):",
+        "Per instance (air-move length; reference = LKH-3, bound = Held-Karp;"
+        f" {solver}, seeds {', '.join(map(str, seeds))}; CPU = process time of the solve):",
         "",
         "| instance | family | role | strokes | air / m (best seed) | vs reference | vs bound"
         " | vs exact | kicks | CPU / s | wall / s |",
@@ -638,6 +653,13 @@ def main(argv=None) -> int:
         help="ils with its adaptive budget (default_cpu_target CPU seconds) instead of the"
         " fixed default kick count; writes bench_ttoi_cpu.md / .json",
     )
+    ap.add_argument(
+        "--lkh-one-run",
+        metavar="SECONDS",
+        type=float,
+        help="instead of ils: one LKH-3 run per seed with this TIME_LIMIT, on the instances"
+        " up to 1000 strokes (needs elkai); writes bench_ttoi_lkh1.md / .json",
+    )
     ap.add_argument("--out", default="benchmarks/out")
     args = ap.parse_args(argv)
     sizes = None
@@ -655,7 +677,9 @@ def main(argv=None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     load0 = os.getloadavg()
-    fam_rows = bench_families(names, seeds, args.cpu_target)
+    if args.lkh_one_run is not None and not args.lkh_one_run > 0:
+        ap.error(f"--lkh-one-run: expected seconds > 0, got {args.lkh_one_run}")
+    fam_rows = bench_families(names, seeds, args.cpu_target, args.lkh_one_run)
     load1 = os.getloadavg()
     budget = (
         "ils budget: cpu_target (default_cpu_target: 1.65 s at 500, 4.3 s at 2000; kicks"
@@ -663,13 +687,17 @@ def main(argv=None) -> int:
         if args.cpu_target
         else "ils budget: default_kicks (fixed count, reproducible)"
     )
+    solver = "ils"
+    if args.lkh_one_run is not None:
+        budget = f"LKH-3, one run per seed, TIME_LIMIT {args.lkh_one_run:g} s (instead of ils)"
+        solver = "LKH-3 one run"
     lines = [
         budget,
         "",
         f"load average at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f},"
         f" at end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} (2 cores, shared)",
         "",
-        *families_table(fam_rows),
+        *families_table(fam_rows, solver),
     ]
     rows = []
     if args.legacy:
@@ -678,6 +706,7 @@ def main(argv=None) -> int:
         convergence_figures(out_dir, lines)
         table1(lines)
     stem = "bench_ttoi_cpu" if args.cpu_target else "bench_ttoi"
+    stem = "bench_ttoi_lkh1" if args.lkh_one_run is not None else stem
     write_json_atomic(out_dir / f"{stem}.json", fam_rows + rows)
     lines.append(f"\nbenchmark wall time {time.perf_counter() - t_start:.0f} s")
     text = "\n".join(lines)
