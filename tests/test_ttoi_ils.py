@@ -373,3 +373,5 @@ def test_short_searches_from_several_starts_give_valid_reproducible_tours(home):
         ils(P, starts=0)
     with pytest.raises(ConfigError, match="starts"):
         ils(P, starts=2, trajectories=2)
+    with pytest.raises(ConfigError, match="start_share"):
+        ils(P, start_share=1.5)

@@ -1475,10 +1475,10 @@ def _merge_step(P: Problem, arrays, ctx, tour_a, tour_b, seed: int, o: dict, mer
 
 
 def _short_searches(
-    P, arrays, ctx, first, n_starts, kicks, seed, o, block_kicks, max_blocks, merge_kicks
+    P, arrays, ctx, start_tour, n_starts, kicks, seed, o, block_kicks, max_blocks, merge_kicks
 ):
-    """``n_starts`` short searches, merged: the first from the tour ``first`` (already a
-    local optimum), the others from nearest-neighbour tours that begin at random segments;
+    """``n_starts`` short searches, merged: the first from ``start_tour`` (already a local
+    optimum), the others from nearest-neighbour tours that begin at random segments;
     each runs ``kicks`` kicks in two parts, a block step (n/8, then n/4 blocks) after each;
     then the best is merged with each of the others in turn, best first
     (:func:`_merge_step`).  Returns the merged tour, the best length after each kick (the
@@ -1489,11 +1489,11 @@ def _short_searches(
     rng = np.random.default_rng(seed)
     others = [int(k) for k in rng.permutation(P.n) if k != P.fixed][: n_starts - 1]
     runs = []
-    history = [P.cost(*first)]
+    history = [P.cost(*start_tour)]
     t_kicks = t_blocks = 0.0
     for i in range(n_starts):
         sd = seed + 15485863 * (i + 1)
-        s, v = first if i == 0 else _greedy(C, *arrays[1:5], others[i - 1])
+        s, v = start_tour if i == 0 else _greedy(C, *arrays[1:5], others[i - 1])
         dirty = s[:1] if i == 0 else None  # a greedy tour: a full descent first
         for j, k in enumerate(even_split(kicks, 2)):
             c0 = time.process_time()
@@ -1626,6 +1626,8 @@ def ils(
         starts = STARTS if n_traj == 1 else 1
     if int(starts) < 1 or (int(starts) > 1 and n_traj > 1):
         raise ConfigError(f"ils starts must be >= 1, and 1 with two searches, got {starts}")
+    if not 0.0 < start_share < 1.0:
+        raise ConfigError(f"ils start_share must be between 0 and 1, got {start_share}")
     per_start = int(start_share * default_kicks(P.n)) // int(starts)
     used = 0  # kicks spent before the rounds: the short searches and their merges
     if int(starts) > 1 and P.n >= 8 and budget >= int(starts) * per_start:
