@@ -1386,34 +1386,38 @@ def _run(arrays, nb, eps, slack, seq, var, kicks, seed, o, dirty=None):
     )
 
 
-def _block_round(P: Problem, arrays, ctx, seq, var, m: int, seed: int, o: dict, block_kicks: int):
-    """A block step of ``m`` blocks (:func:`_block_step`), polished from the block ends;
-    the result if it is shorter, else the tour as it was."""
+def _relink(P: Problem, arrays, ctx, seq, var, cuts, kicks_per_block, seed, o, block_o=None):
+    """The tour cut at the air edges after positions ``cuts``, the order and variants of the
+    blocks searched as a problem of their own (:func:`block_problem`, the search
+    ``block_o`` there, default ``o``, ``kicks_per_block`` kicks per block), expanded and
+    polished from the block ends (the search ``o``).  Returns the result if it is shorter,
+    else the tour as it was, and the number of blocks."""
     nb, eps, slack = ctx
-    if m < 4 or P.n < 8:
-        return seq, var
-    ns, nv, ends = _block_step(P, arrays, seq, var, m, seed, o, block_kicks)
-    ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)  # no kicks: no randomness
-    if P.cost(ns, nv) < P.cost(seq, var) - eps:
-        return ns, nv
-    return seq, var
-
-
-def _block_step(P: Problem, arrays, seq, var, m: int, seed: int, o: dict, block_kicks: int):
-    """Cut the tour at its ``m`` longest air edges and search the order and variants of the
-    blocks (:func:`block_problem`; plain 3-opt local search there, it is small); returns
-    the expanded tour (not yet polished) and the segments at the block ends."""
-    C = arrays[0]
-    a, b = P.ent[seq, var], P.ext[seq, var]
-    cuts = np.argsort(-C[b, np.roll(a, -1)], kind="stable")[:m]
     Q, blocks = block_problem(P, seq, var, cuts)
     qa = _arrays(Q)
     qnb, qeps, qslack = _prepare(qa[0], qa[5], o["neighbours"], o["alpha"], None, o["accept"])
     ident = (np.arange(Q.n), np.zeros(Q.n, np.int64))
-    ob = dict(o, lk_depth=0)
-    bs, bv, _, _ = _run(qa, qnb, qeps, qslack, *ident, block_kicks * Q.n, seed, ob)
+    bo = o if block_o is None else block_o
+    bs, bv, _, _ = _run(qa, qnb, qeps, qslack, *ident, kicks_per_block * Q.n, seed, bo)
+    ns, nv = expand_blocks(P, seq, var, blocks, bs, bv)
     ends = np.unique(seq[blocks % len(seq)])  # the segments next to a changed air edge
-    return (*expand_blocks(P, seq, var, blocks, bs, bv), ends)
+    ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)  # no kicks: no randomness
+    if P.cost(ns, nv) < P.cost(seq, var) - eps:
+        return (ns, nv), Q.n
+    return (seq, var), Q.n
+
+
+def _block_round(P: Problem, arrays, ctx, seq, var, m: int, seed: int, o: dict, block_kicks: int):
+    """A block step: the tour cut at its ``m`` longest air edges, re-linked
+    (:func:`_relink`; plain 3-opt local search on the blocks, it is small); the result if
+    it is shorter, else the tour as it was."""
+    if m < 4 or P.n < 8:
+        return seq, var
+    C = arrays[0]
+    a, b = P.ent[seq, var], P.ext[seq, var]
+    cuts = np.argsort(-C[b, np.roll(a, -1)], kind="stable")[:m]
+    three_opt = dict(o, lk_depth=0)
+    return _relink(P, arrays, ctx, seq, var, cuts, block_kicks, seed, o, three_opt)[0]
 
 
 #: what one kick of a merge's block problem is charged, in kicks of the budget: chosen so
@@ -1450,28 +1454,15 @@ def differing_edges(P: Problem, tour_a, tour_b) -> np.ndarray:
 
 def _merge_step(P: Problem, arrays, ctx, tour_a, tour_b, seed: int, o: dict, merge_kicks: int):
     """Tour merging: the better tour cut at every air edge the other does not have, the
-    blocks (runs both tours share) searched as a problem of their own
-    (:func:`block_problem`, the full local search there, ``merge_kicks`` kicks per block),
-    expanded and polished from the block ends.  Returns the shorter of that and the better
+    blocks (runs both tours share) re-linked (:func:`_relink`, the full local search there,
+    ``merge_kicks`` kicks per block).  Returns the shorter of that and the better
     parent, and the number of blocks (0: no merge, the tours were nearly the same)."""
-    nb, eps, slack = ctx
     if P.cost(*tour_b) < P.cost(*tour_a):
         tour_a, tour_b = tour_b, tour_a
     cuts = differing_edges(P, tour_a, tour_b)
     if len(cuts) < 4:
         return tour_a, 0
-    seq, var = tour_a
-    Q, blocks = block_problem(P, seq, var, cuts)
-    qa = _arrays(Q)
-    qnb, qeps, qslack = _prepare(qa[0], qa[5], o["neighbours"], o["alpha"], None, o["accept"])
-    ident = (np.arange(Q.n), np.zeros(Q.n, np.int64))
-    bs, bv, _, _ = _run(qa, qnb, qeps, qslack, *ident, merge_kicks * Q.n, seed, o)
-    ns, nv = expand_blocks(P, seq, var, blocks, bs, bv)
-    ends = np.unique(seq[blocks % len(seq)])
-    ns, nv, _, _ = _run(arrays, nb, eps, slack, ns, nv, 0, seed, o, ends)
-    if P.cost(ns, nv) < P.cost(seq, var) - eps:
-        return (ns, nv), Q.n
-    return tour_a, Q.n
+    return _relink(P, arrays, ctx, *tour_a, cuts, merge_kicks, seed, o)
 
 
 def _short_searches(
