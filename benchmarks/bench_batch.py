@@ -32,6 +32,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from statistics import mean
 
 import yaml
 
@@ -182,11 +183,6 @@ def order(rounds: int) -> list[str]:
     from minute to minute, and a drift that is linear in time then falls on both alike."""
     pairs = [("serial", "batch") if k % 2 == 0 else ("batch", "serial") for k in range(rounds)]
     return [kind for pair in pairs for kind in pair]
-
-
-def mean(values) -> float:
-    values = list(values)
-    return sum(values) / len(values)
 
 
 def main() -> None:
